@@ -1,0 +1,15 @@
+//! Everything that crosses a process boundary, and the pure logic all processes share.
+//!
+//! - [`protocol`]: the versioned envelope, payloads, key expressions, encode/decode and
+//!   authentication (HMAC-SHA256 with the mission key). No Zenoh dependency.
+//! - [`clock`]: the mission clock (mission epoch + scaled wall time).
+//! - [`link`]: the deep-space link model (contact plans, store-and-forward queues,
+//!   loss, duplication, reordering, lifetimes, custody and retransmission) as pure logic
+//!   driven by mission time; the link process wraps it.
+//! - [`scenario`]: scenario files (terrain, hazards, rover, trials, link profile,
+//!   operations timeline).
+
+pub mod clock;
+pub mod link;
+pub mod protocol;
+pub mod scenario;

@@ -1,0 +1,546 @@
+//! Payload types. Each is the CBOR `body` of an envelope whose `kind` names it.
+//!
+//! Units: metres, radians, seconds of mission time, milliseconds of compute time.
+//! Trajectories in telemetry are in the world frame (x east, y north), so a console can
+//! draw them without knowing the rover's frame at planning time.
+
+use serde::{Deserialize, Serialize};
+
+use super::envelope::{MessageId, ProtocolError};
+
+/// The `kind` of an envelope: which payload type its body holds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PayloadKind {
+    Command,
+    Ack,
+    Telemetry,
+    Event,
+    CameraFrame,
+    RiskMap,
+    LinkStatus,
+    LinkReport,
+    HopAck,
+}
+
+impl PayloadKind {
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            PayloadKind::Command => "command",
+            PayloadKind::Ack => "ack",
+            PayloadKind::Telemetry => "telemetry",
+            PayloadKind::Event => "event",
+            PayloadKind::CameraFrame => "camera_frame",
+            PayloadKind::RiskMap => "risk_map",
+            PayloadKind::LinkStatus => "link_status",
+            PayloadKind::LinkReport => "link_report",
+            PayloadKind::HopAck => "hop_ack",
+        }
+    }
+}
+
+/// Every payload.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Payload {
+    Command(Command),
+    Ack(CommandAck),
+    Telemetry(Box<Telemetry>),
+    Event(Event),
+    CameraFrame(CameraFrame),
+    RiskMap(RiskMapImage),
+    LinkStatus(LinkStatus),
+    LinkReport(LinkReport),
+    HopAck(HopAck),
+}
+
+fn encode<T: Serialize>(v: &T) -> Vec<u8> {
+    let mut out = Vec::new();
+    if ciborium::into_writer(v, &mut out).is_err() {
+        out.clear();
+    }
+    out
+}
+
+fn decode<T: for<'de> Deserialize<'de>>(kind: PayloadKind, body: &[u8]) -> Result<T, ProtocolError> {
+    ciborium::from_reader(body)
+        .map_err(|e| ProtocolError::MalformedPayload { kind: kind.as_str().to_string(), detail: e.to_string() })
+}
+
+impl Payload {
+    pub fn kind(&self) -> PayloadKind {
+        match self {
+            Payload::Command(_) => PayloadKind::Command,
+            Payload::Ack(_) => PayloadKind::Ack,
+            Payload::Telemetry(_) => PayloadKind::Telemetry,
+            Payload::Event(_) => PayloadKind::Event,
+            Payload::CameraFrame(_) => PayloadKind::CameraFrame,
+            Payload::RiskMap(_) => PayloadKind::RiskMap,
+            Payload::LinkStatus(_) => PayloadKind::LinkStatus,
+            Payload::LinkReport(_) => PayloadKind::LinkReport,
+            Payload::HopAck(_) => PayloadKind::HopAck,
+        }
+    }
+
+    pub fn encode_body(&self) -> Vec<u8> {
+        match self {
+            Payload::Command(v) => encode(v),
+            Payload::Ack(v) => encode(v),
+            Payload::Telemetry(v) => encode(v),
+            Payload::Event(v) => encode(v),
+            Payload::CameraFrame(v) => encode(v),
+            Payload::RiskMap(v) => encode(v),
+            Payload::LinkStatus(v) => encode(v),
+            Payload::LinkReport(v) => encode(v),
+            Payload::HopAck(v) => encode(v),
+        }
+    }
+
+    pub fn decode_body(kind: PayloadKind, body: &[u8]) -> Result<Payload, ProtocolError> {
+        Ok(match kind {
+            PayloadKind::Command => Payload::Command(decode(kind, body)?),
+            PayloadKind::Ack => Payload::Ack(decode(kind, body)?),
+            PayloadKind::Telemetry => Payload::Telemetry(Box::new(decode(kind, body)?)),
+            PayloadKind::Event => Payload::Event(decode(kind, body)?),
+            PayloadKind::CameraFrame => Payload::CameraFrame(decode(kind, body)?),
+            PayloadKind::RiskMap => Payload::RiskMap(decode(kind, body)?),
+            PayloadKind::LinkStatus => Payload::LinkStatus(decode(kind, body)?),
+            PayloadKind::LinkReport => Payload::LinkReport(decode(kind, body)?),
+            PayloadKind::HopAck => Payload::HopAck(decode(kind, body)?),
+        })
+    }
+
+    /// Range checks on the values (see [`crate::protocol::validate`]).
+    pub fn validate(&self) -> Result<(), ProtocolError> {
+        match self {
+            Payload::Command(c) => c.validate(),
+            _ => Ok(()),
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------
+// Commands (ground -> rover)
+
+/// A goal image: what the rover should see when it has arrived.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GoalImage {
+    /// Operator's name for the goal (at most 64 bytes).
+    pub label: String,
+    /// PNG file bytes (8-bit RGB or RGBA, at most 1024 x 1024).
+    #[serde(with = "serde_bytes")]
+    pub png: Vec<u8>,
+}
+
+/// How System 1 and System 2 are combined (the guidance method and its parameters).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "method", rename_all = "snake_case", deny_unknown_fields)]
+pub enum GuidanceSettings {
+    /// Plain DDPM sampling ("vanilla").
+    None,
+    /// Classifier guidance, eps = eps_theta + eta * grad c_risk.
+    Classifier { eta: f64 },
+    /// Sample unguided, truncate each trajectory before its first unsafe waypoint.
+    Filter,
+    /// Algorithm 1: rejection (t > t2), previous projection (t1 < t <= t2),
+    /// small-action projection (t <= t1), every loop bounded.
+    Projection { t1: u32, t2: u32, a: f64, max_rejections: u32, max_projection_iters: u32 },
+}
+
+impl GuidanceSettings {
+    pub fn name(&self) -> &'static str {
+        match self {
+            GuidanceSettings::None => "none",
+            GuidanceSettings::Classifier { .. } => "classifier",
+            GuidanceSettings::Filter => "filter",
+            GuidanceSettings::Projection { .. } => "projection",
+        }
+    }
+}
+
+/// Risk settings commanded by the operator.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RiskSettings {
+    /// Risk tolerance: a trajectory is safe iff CVaR_alpha of its cost <= gamma.
+    pub gamma: f64,
+    /// CVaR level in (0, 1].
+    pub alpha: f64,
+    /// Guidance method and its parameters.
+    pub guidance: GuidanceSettings,
+    /// Number of trajectories sampled per cycle (N), 1..=256.
+    pub samples: u32,
+}
+
+impl Default for RiskSettings {
+    fn default() -> Self {
+        Self {
+            gamma: 0.5,
+            alpha: 0.9,
+            guidance: GuidanceSettings::Projection { t1: 3, t2: 6, a: 0.3, max_rejections: 20, max_projection_iters: 30 },
+            samples: 50,
+        }
+    }
+}
+
+/// Mode commands.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ModeCommand {
+    /// Start driving toward the current goal (or explore if none).
+    Start,
+    /// Hold position; keep goals and settings.
+    Pause,
+    /// Stop now and stay stopped until `resume`.
+    SafeStop,
+    /// Leave pause or safe stop.
+    Resume,
+}
+
+/// A command. Internally tagged by `type`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Command {
+    /// Replace the goal with one goal image.
+    Goal { goal: GoalImage },
+    /// Replace the goal with a route of goal images, followed in order.
+    Route { goals: Vec<GoalImage> },
+    /// Set gamma, alpha, the method and its parameters.
+    RiskSettings { settings: RiskSettings },
+    /// Change mode.
+    Mode { mode: ModeCommand },
+}
+
+impl Command {
+    pub fn name(&self) -> &'static str {
+        match self {
+            Command::Goal { .. } => "goal",
+            Command::Route { .. } => "route",
+            Command::RiskSettings { .. } => "risk_settings",
+            Command::Mode { .. } => "mode",
+        }
+    }
+    /// A one-line human description for logs and reports.
+    pub fn describe(&self) -> String {
+        match self {
+            Command::Goal { goal } => format!("goal '{}'", goal.label),
+            Command::Route { goals } => {
+                format!("route of {} goals [{}]", goals.len(), goals.iter().map(|g| g.label.as_str()).collect::<Vec<_>>().join(", "))
+            }
+            Command::RiskSettings { settings } => format!(
+                "risk settings gamma={} alpha={} method={} N={}",
+                settings.gamma,
+                settings.alpha,
+                settings.guidance.name(),
+                settings.samples
+            ),
+            Command::Mode { mode } => format!("mode {mode:?}").to_lowercase(),
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------
+// Acknowledgements (rover -> ground)
+
+/// What became of a command.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "status", rename_all = "snake_case", deny_unknown_fields)]
+pub enum AckStatus {
+    /// Valid; journaled; takes effect at the next cycle.
+    Accepted,
+    /// Refused; `code` is machine-readable (see docs/protocol.md), `reason` for people.
+    Rejected { code: String, reason: String },
+    /// The same message id was already processed; nothing was done again. `original`
+    /// repeats the first answer's status ("accepted" or "rejected").
+    Duplicate { original: String },
+    /// Took effect in the rover's control cycle.
+    Applied,
+}
+
+/// Answer to one received command bundle.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CommandAck {
+    /// Id of the command answered; `None` when the bundle could not be decoded at all.
+    pub command_id: Option<MessageId>,
+    /// Its sequence number, when known.
+    pub command_seq: Option<u64>,
+    /// First 8 bytes of SHA-256 of the received bytes, hex: lets a sender match an
+    /// answer to an undecodable bundle.
+    pub digest: String,
+    pub status: AckStatus,
+    /// Mission time the rover received (or applied, for `applied`) it.
+    pub t: f64,
+}
+
+// ---------------------------------------------------------------------------------
+// Telemetry (rover -> ground)
+
+/// Rover mode.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RoverMode {
+    /// Nothing to do (no start command yet, or route complete).
+    Idle,
+    Driving,
+    Paused,
+    /// Stopped by command or by the autonomy (no safe trajectory); see events.
+    SafeStopped,
+}
+
+/// 3-D pose in the world frame.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Pose {
+    pub x: f64,
+    pub y: f64,
+    pub z: f64,
+    pub yaw: f64,
+    pub pitch: f64,
+    pub roll: f64,
+}
+
+/// Statistics of one guided sampling call.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GuidanceStats {
+    pub method: String,
+    pub rejections: u32,
+    pub projections: u32,
+    pub fallbacks: u32,
+    /// Fraction of the N returned samples that are in the safe set.
+    pub safe_fraction: f32,
+}
+
+/// Summary of the rover's current risk map.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RiskSummary {
+    pub alpha: f32,
+    pub gamma: f32,
+    /// Fraction of map cells observed.
+    pub known_fraction: f32,
+    /// Fraction of map cells in the safe set (CVaR <= gamma).
+    pub safe_fraction: f32,
+    pub max_cvar: f32,
+    /// c_risk of the executed trajectory (<= 0 safe).
+    pub executed_c_risk: f32,
+}
+
+/// Compute time per stage of the last cycle, milliseconds of wall time.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ComputeTimes {
+    pub sense_ms: f32,
+    pub map_ms: f32,
+    pub risk_ms: f32,
+    pub encode_ms: f32,
+    pub sample_ms: f32,
+    pub total_ms: f32,
+}
+
+/// Health of the rover process.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Health {
+    /// Wall seconds since the process started.
+    pub uptime_s: f64,
+    /// Records in the command journal.
+    pub journal_records: u64,
+    /// Commands accepted and rejected since the journal began.
+    pub accepted: u64,
+    pub rejected: u64,
+    /// Control cycles that overran their period.
+    pub overruns: u64,
+    /// Downlink messages waiting on the rover for rate or contact.
+    pub downlink_backlog: u32,
+}
+
+/// Progress along the current goal route.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GoalProgress {
+    /// Index of the current subgoal in the route.
+    pub index: u32,
+    pub count: u32,
+    pub label: String,
+    /// The policy's temporal-distance estimate to the current subgoal, steps.
+    pub predicted_distance: Option<f32>,
+}
+
+/// Routine telemetry, one per control cycle or heartbeat.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Telemetry {
+    pub cycle: u64,
+    pub mode: RoverMode,
+    pub pose: Pose,
+    /// Commanded linear (m/s) and angular (rad/s) velocity.
+    pub velocity: [f32; 2],
+    /// The trajectory being executed, world frame, metres.
+    pub executed: Vec<[f32; 2]>,
+    /// All N sampled trajectories of the last cycle, world frame (may be thinned).
+    pub samples: Vec<Vec<[f32; 2]>>,
+    pub guidance: Option<GuidanceStats>,
+    pub risk: Option<RiskSummary>,
+    pub compute: ComputeTimes,
+    pub health: Health,
+    pub goal: Option<GoalProgress>,
+    pub settings: RiskSettings,
+}
+
+/// Event kinds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EventKind {
+    Started,
+    CommandAccepted,
+    CommandRejected,
+    CommandApplied,
+    ModeChanged,
+    GoalReached,
+    RouteComplete,
+    /// The autonomy stopped: no safe trajectory.
+    SafetyStop,
+    /// Ground truth of the simulator (rehearsal only): a safety failure happened.
+    SimSafetyFailure,
+    Overrun,
+    Warning,
+}
+
+/// Something that happened, never dropped for rate.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Event {
+    pub kind: EventKind,
+    pub detail: String,
+    /// Related command, when there is one.
+    pub command_id: Option<MessageId>,
+}
+
+/// A camera frame (bulk).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraFrame {
+    pub cycle: u64,
+    #[serde(with = "serde_bytes")]
+    pub png: Vec<u8>,
+}
+
+/// A compressed risk map (bulk): CVaR per cell quantised to a byte.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RiskMapImage {
+    pub cycle: u64,
+    /// World coordinates of the centre of cell (0, 0), metres.
+    pub origin: [f64; 2],
+    pub resolution: f64,
+    pub width: u32,
+    pub height: u32,
+    pub alpha: f32,
+    /// CVaR of cell (i, j) = q / 254 * cvar_max; q = 255 marks an unknown cell.
+    /// Row-major, row j = 0 at the lowest y.
+    #[serde(with = "serde_bytes")]
+    pub cvar_q: Vec<u8>,
+    pub cvar_max: f32,
+}
+
+// ---------------------------------------------------------------------------------
+// Link (link -> both sides; receivers -> link)
+
+/// Queue depth of one priority.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct QueueDepth {
+    pub bundles: u32,
+    pub bytes: u64,
+}
+
+/// A contact window as the console shows it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ContactWindowInfo {
+    pub start: f64,
+    pub end: f64,
+    pub rate_bps: f64,
+    pub light_time_s: f64,
+}
+
+/// Counters of one direction.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LinkCounters {
+    pub offered: u64,
+    pub accepted: u64,
+    pub refused: u64,
+    pub radiated: u64,
+    pub lost: u64,
+    pub duplicated: u64,
+    pub delivered: u64,
+    pub retransmitted: u64,
+    pub expired: u64,
+    pub acked: u64,
+    pub bytes_radiated: u64,
+}
+
+/// State of one direction of the link.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DirectionStatus {
+    /// "uplink" (ground -> rover) or "downlink".
+    pub direction: String,
+    pub in_contact: bool,
+    /// One-way light time now (or of the next contact when out of contact), seconds.
+    pub light_time_s: f64,
+    pub rate_bps: f64,
+    /// Start and end of the current or next contact.
+    pub next_contact: Option<[f64; 2]>,
+    /// The whole contact plan, for timelines.
+    pub contacts: Vec<ContactWindowInfo>,
+    /// Bundles waiting for transmission, by priority (index = priority).
+    pub queue: [QueueDepth; 4],
+    /// Bundles radiated and not yet acknowledged.
+    pub awaiting_ack: u32,
+    pub counters: LinkCounters,
+}
+
+/// The link's own state, published periodically on both networks.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LinkStatus {
+    pub uplink: DirectionStatus,
+    pub downlink: DirectionStatus,
+}
+
+/// What the link did with a bundle, reported to the bundle's sender.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "event", rename_all = "snake_case", deny_unknown_fields)]
+pub enum BundleEvent {
+    /// The link took custody: it will deliver the bundle or report its expiry.
+    CustodyAccepted,
+    /// The link refused the bundle (queue full, malformed, expired on arrival).
+    Refused { reason: String },
+    /// Transmission started; `eta` is the expected arrival on the mission clock.
+    Radiated { attempt: u32, eta: f64 },
+    /// The receiver's hop acknowledgement came back: delivered.
+    Delivered { receiver_t: f64 },
+    /// The lifetime ran out before delivery was confirmed; never delivered.
+    Expired,
+    /// The lifetime ran out after at least one transmission, with no acknowledgement.
+    Unconfirmed,
+}
+
+/// A report about one bundle.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LinkReport {
+    pub bundle_id: MessageId,
+    pub event: BundleEvent,
+}
+
+/// Receiver's hop acknowledgement of bundles it received from the link.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HopAck {
+    pub ids: Vec<MessageId>,
+}

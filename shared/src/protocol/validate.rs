@@ -1,0 +1,165 @@
+//! Range checks on command values. A command that fails is rejected with the reason.
+
+use super::envelope::ProtocolError;
+use super::payload::{Command, GoalImage, GuidanceSettings, RiskSettings};
+
+/// Largest goal image side, pixels.
+pub const MAX_GOAL_IMAGE_SIDE: u32 = 1024;
+/// Most goals in one route.
+pub const MAX_ROUTE_GOALS: usize = 32;
+/// Longest goal label, bytes.
+pub const MAX_LABEL_BYTES: usize = 64;
+/// Largest gamma accepted (CVaR of the normalised cost is far below this).
+pub const MAX_GAMMA: f64 = 100.0;
+/// Number of diffusion steps of the shipped model; projection's t1, t2 must not exceed it.
+pub const DIFFUSION_STEPS: u32 = 10;
+
+fn out_of_range(msg: String) -> ProtocolError {
+    ProtocolError::OutOfRange(msg)
+}
+
+impl Command {
+    /// Checks every value; the error names the field and the allowed range.
+    pub fn validate(&self) -> Result<(), ProtocolError> {
+        match self {
+            Command::Goal { goal } => goal.validate(),
+            Command::Route { goals } => {
+                if goals.is_empty() {
+                    return Err(out_of_range("route must hold at least one goal".into()));
+                }
+                if goals.len() > MAX_ROUTE_GOALS {
+                    return Err(out_of_range(format!("route holds {} goals, at most {MAX_ROUTE_GOALS}", goals.len())));
+                }
+                for (i, g) in goals.iter().enumerate() {
+                    g.validate().map_err(|e| out_of_range(format!("route goal {i}: {e}")))?;
+                }
+                Ok(())
+            }
+            Command::RiskSettings { settings } => settings.validate(),
+            Command::Mode { .. } => Ok(()),
+        }
+    }
+}
+
+impl GoalImage {
+    pub fn validate(&self) -> Result<(), ProtocolError> {
+        if self.label.len() > MAX_LABEL_BYTES {
+            return Err(out_of_range(format!("goal label is {} bytes, at most {MAX_LABEL_BYTES}", self.label.len())));
+        }
+        let (w, h) = png_size(&self.png).map_err(|e| out_of_range(format!("goal image '{}': {e}", self.label)))?;
+        if w == 0 || h == 0 || w > MAX_GOAL_IMAGE_SIDE || h > MAX_GOAL_IMAGE_SIDE {
+            return Err(out_of_range(format!(
+                "goal image '{}' is {w}x{h}, sides must be 1..={MAX_GOAL_IMAGE_SIDE}",
+                self.label
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// Width and height of a PNG, after checking it decodes as 8-bit RGB or RGBA.
+pub fn png_size(bytes: &[u8]) -> Result<(u32, u32), String> {
+    let decoder = png::Decoder::new(std::io::Cursor::new(bytes));
+    let reader = decoder.read_info().map_err(|e| format!("not a PNG image: {e}"))?;
+    let info = reader.info();
+    let ok_color = matches!(info.color_type, png::ColorType::Rgb | png::ColorType::Rgba);
+    if !ok_color || info.bit_depth != png::BitDepth::Eight {
+        return Err(format!("PNG must be 8-bit RGB or RGBA, got {:?} {:?}", info.color_type, info.bit_depth));
+    }
+    Ok((info.width, info.height))
+}
+
+impl RiskSettings {
+    pub fn validate(&self) -> Result<(), ProtocolError> {
+        if !self.gamma.is_finite() {
+            return Err(out_of_range(format!("gamma must be a finite number, got {}", self.gamma)));
+        }
+        if !(0.0..=MAX_GAMMA).contains(&self.gamma) {
+            return Err(out_of_range(format!("gamma must be in [0, {MAX_GAMMA}], got {}", self.gamma)));
+        }
+        if !(self.alpha.is_finite() && self.alpha > 0.0 && self.alpha <= 1.0) {
+            return Err(out_of_range(format!("alpha must be in (0, 1], got {}", self.alpha)));
+        }
+        if !(1..=256).contains(&self.samples) {
+            return Err(out_of_range(format!("samples (N) must be in 1..=256, got {}", self.samples)));
+        }
+        self.guidance.validate()
+    }
+}
+
+impl GuidanceSettings {
+    pub fn validate(&self) -> Result<(), ProtocolError> {
+        match *self {
+            GuidanceSettings::None | GuidanceSettings::Filter => Ok(()),
+            GuidanceSettings::Classifier { eta } => {
+                if eta.is_finite() && (0.0..=1.0e6).contains(&eta) {
+                    Ok(())
+                } else {
+                    Err(out_of_range(format!("classifier eta must be finite and in [0, 1e6], got {eta}")))
+                }
+            }
+            GuidanceSettings::Projection { t1, t2, a, max_rejections, max_projection_iters } => {
+                if t1 > t2 || t2 > DIFFUSION_STEPS {
+                    return Err(out_of_range(format!(
+                        "projection needs 0 <= t1 <= t2 <= {DIFFUSION_STEPS}, got t1={t1} t2={t2}"
+                    )));
+                }
+                if !(a.is_finite() && a > 0.0 && a < 1.0) {
+                    return Err(out_of_range(format!("projection step a must be in (0, 1), got {a}")));
+                }
+                if !(1..=1000).contains(&max_rejections) || !(1..=1000).contains(&max_projection_iters) {
+                    return Err(out_of_range(format!(
+                        "projection iteration bounds must be in 1..=1000, got max_rejections={max_rejections} max_projection_iters={max_projection_iters}"
+                    )));
+                }
+                Ok(())
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    fn settings() -> RiskSettings {
+        RiskSettings::default()
+    }
+
+    #[test]
+    fn defaults_are_valid() {
+        settings().validate().unwrap();
+    }
+
+    #[test]
+    fn non_finite_gamma_and_bad_alpha_are_named() {
+        let mut s = settings();
+        s.gamma = f64::NAN;
+        assert!(s.validate().unwrap_err().to_string().contains("gamma must be a finite number"));
+        let mut s = settings();
+        s.alpha = 0.0;
+        assert!(s.validate().unwrap_err().to_string().contains("alpha must be in (0, 1]"));
+        s.alpha = 1.5;
+        assert!(s.validate().is_err());
+        s.alpha = 1.0;
+        s.validate().unwrap();
+    }
+
+    #[test]
+    fn projection_bounds_are_checked() {
+        let mut s = settings();
+        s.guidance = GuidanceSettings::Projection { t1: 7, t2: 3, a: 0.3, max_rejections: 10, max_projection_iters: 10 };
+        assert!(s.validate().unwrap_err().to_string().contains("t1 <= t2"));
+        s.guidance = GuidanceSettings::Projection { t1: 1, t2: 3, a: 1.0, max_rejections: 10, max_projection_iters: 10 };
+        assert!(s.validate().is_err());
+        s.guidance = GuidanceSettings::Classifier { eta: f64::INFINITY };
+        assert!(s.validate().is_err());
+    }
+
+    #[test]
+    fn goal_image_must_be_png() {
+        let g = GoalImage { label: "g".into(), png: b"not a png".to_vec() };
+        assert!(g.validate().unwrap_err().to_string().contains("not a PNG"));
+    }
+}

@@ -1,0 +1,186 @@
+//! Link profiles (`scenarios/links/*.toml`): contact plans and impairments per direction.
+//!
+//! ```toml
+//! name = "mars-relay"
+//! description = "..."
+//! seed = 7                      # seeds loss, duplication and reordering
+//! queue_bundles = 2000          # per direction
+//! queue_bytes = 20_000_000
+//!
+//! [uplink]                      # ground -> rover
+//! loss = 0.0                    # probability per transmission
+//! duplicate = 0.0
+//! reorder = 0.0                 # probability of an extra U(0, reorder_max_s) delay
+//! reorder_max_s = 0.0
+//! contacts = [ { start = 0, end = 3600, rate_bps = 8000, light_time_s = 600 } ]
+//! # or, for regular passes:
+//! # periodic = { first_start = 0, period_s = 7200, duration_s = 3600, count = 10, rate_bps = 8000, light_time_s = 600, light_time_drift_s = 5 }
+//!
+//! [downlink]                    # rover -> ground, same keys
+//! ```
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use super::{ScenarioError, parse_toml};
+use crate::link::{Contact, ContactPlan, DirectionConfig};
+
+/// Regularly repeating contact windows.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PeriodicContacts {
+    pub first_start: f64,
+    pub period_s: f64,
+    pub duration_s: f64,
+    pub count: u32,
+    pub rate_bps: f64,
+    pub light_time_s: f64,
+    /// Change of light time from one window to the next, seconds.
+    #[serde(default)]
+    pub light_time_drift_s: f64,
+}
+
+/// One direction of a link profile.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DirectionSpec {
+    #[serde(default)]
+    pub loss: f64,
+    #[serde(default)]
+    pub duplicate: f64,
+    #[serde(default)]
+    pub reorder: f64,
+    #[serde(default)]
+    pub reorder_max_s: f64,
+    #[serde(default)]
+    pub contacts: Vec<Contact>,
+    #[serde(default)]
+    pub periodic: Option<PeriodicContacts>,
+}
+
+/// A link profile file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LinkProfile {
+    pub name: String,
+    #[serde(default)]
+    pub description: String,
+    pub seed: u64,
+    pub queue_bundles: usize,
+    pub queue_bytes: usize,
+    pub uplink: DirectionSpec,
+    pub downlink: DirectionSpec,
+}
+
+fn probability(name: &str, v: f64) -> Result<(), String> {
+    if v.is_finite() && (0.0..1.0).contains(&v) { Ok(()) } else { Err(format!("{name} must be in [0, 1), got {v}")) }
+}
+
+impl DirectionSpec {
+    /// The contact plan: explicit windows plus the periodic ones, sorted.
+    pub fn plan(&self) -> Result<ContactPlan, String> {
+        let mut all = self.contacts.clone();
+        if let Some(p) = &self.periodic {
+            if !(p.period_s > 0.0 && p.duration_s > 0.0 && p.duration_s <= p.period_s) {
+                return Err(format!(
+                    "periodic: need 0 < duration_s <= period_s, got duration_s={} period_s={}",
+                    p.duration_s, p.period_s
+                ));
+            }
+            for k in 0..p.count {
+                let start = p.first_start + k as f64 * p.period_s;
+                all.push(Contact {
+                    start,
+                    end: start + p.duration_s,
+                    rate_bps: p.rate_bps,
+                    light_time_s: p.light_time_s + k as f64 * p.light_time_drift_s,
+                });
+            }
+        }
+        all.sort_by(|a, b| a.start.total_cmp(&b.start));
+        ContactPlan::new(all).map_err(|e| e.to_string())
+    }
+
+    fn validate(&self) -> Result<(), String> {
+        probability("loss", self.loss)?;
+        probability("duplicate", self.duplicate)?;
+        probability("reorder", self.reorder)?;
+        if !(self.reorder_max_s.is_finite() && self.reorder_max_s >= 0.0) {
+            return Err(format!("reorder_max_s must be >= 0, got {}", self.reorder_max_s));
+        }
+        let plan = self.plan()?;
+        if plan.contacts.is_empty() {
+            return Err("no contacts: give `contacts = [...]` or `periodic = {...}`".into());
+        }
+        Ok(())
+    }
+}
+
+impl LinkProfile {
+    pub fn from_toml_named(text: &str, path: &str) -> Result<LinkProfile, ScenarioError> {
+        let p: LinkProfile = parse_toml(text, path)?;
+        let invalid = |message: String| ScenarioError::Invalid { path: path.to_string(), message };
+        p.uplink.validate().map_err(|e| invalid(format!("uplink: {e}")))?;
+        p.downlink.validate().map_err(|e| invalid(format!("downlink: {e}")))?;
+        if p.queue_bundles == 0 || p.queue_bytes == 0 {
+            return Err(invalid("queue_bundles and queue_bytes must be > 0".into()));
+        }
+        Ok(p)
+    }
+
+    pub fn load(path: &Path) -> Result<LinkProfile, ScenarioError> {
+        let p = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Read { path: p.clone(), source })?;
+        Self::from_toml_named(&text, &p)
+    }
+
+    /// Model configuration of both directions (uplink, downlink).
+    pub fn configs(&self) -> Result<(DirectionConfig, DirectionConfig), String> {
+        let mk = |d: &DirectionSpec, salt: u64| -> Result<DirectionConfig, String> {
+            Ok(DirectionConfig {
+                plan: d.plan()?,
+                loss: d.loss,
+                duplicate: d.duplicate,
+                reorder: d.reorder,
+                reorder_max_s: d.reorder_max_s,
+                queue_bundles: self.queue_bundles,
+                queue_bytes: self.queue_bytes,
+                seed: self.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15).wrapping_add(salt),
+            })
+        };
+        Ok((mk(&self.uplink, 1)?, mk(&self.downlink, 2)?))
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    const P: &str = r#"
+name = "p"
+seed = 3
+queue_bundles = 10
+queue_bytes = 100000
+[uplink]
+loss = 0.1
+contacts = [ { start = 0, end = 100, rate_bps = 1000, light_time_s = 5 } ]
+[downlink]
+periodic = { first_start = 0, period_s = 100, duration_s = 50, count = 3, rate_bps = 1000, light_time_s = 5, light_time_drift_s = 1 }
+"#;
+
+    #[test]
+    fn periodic_contacts_expand_with_drift() {
+        let p = LinkProfile::from_toml_named(P, "p.toml").unwrap();
+        let plan = p.downlink.plan().unwrap();
+        assert_eq!(plan.contacts.len(), 3);
+        assert_eq!(plan.contacts[2].light_time_s, 7.0);
+    }
+
+    #[test]
+    fn bad_probability_is_named() {
+        let e = LinkProfile::from_toml_named(&P.replace("loss = 0.1", "loss = 1.5"), "p.toml").unwrap_err().to_string();
+        assert!(e.contains("uplink: loss must be in [0, 1)"), "{e}");
+    }
+}
