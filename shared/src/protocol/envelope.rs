@@ -178,6 +178,32 @@ struct VersionProbe {
     v: u16,
 }
 
+/// The header fields a store-and-forward node needs, read without checking the version
+/// or the tag (a link forwards bundles of any version).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct RoutingHeader {
+    pub id: MessageId,
+    pub prio: Priority,
+    pub t: f64,
+    pub life: f64,
+}
+
+impl RoutingHeader {
+    /// Reads the routing header of an encoded envelope (of any size: the caller
+    /// decides what to do with oversized bundles).
+    pub fn read(bytes: &[u8]) -> Result<RoutingHeader, ProtocolError> {
+        let h: RoutingHeader = ciborium::from_reader(bytes).map_err(|e| ProtocolError::Malformed(e.to_string()))?;
+        if !(h.t.is_finite() && h.life.is_finite() && h.life > 0.0) {
+            return Err(ProtocolError::Malformed(format!("t and life must be finite, life > 0 (t={}, life={})", h.t, h.life)));
+        }
+        Ok(h)
+    }
+
+    pub fn expires_at(&self) -> f64 {
+        self.t + self.life
+    }
+}
+
 /// A decoded, authenticated envelope together with its payload.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Opened {

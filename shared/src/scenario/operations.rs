@@ -15,7 +15,7 @@
 //!
 //! [[operations]]
 //! at_s = 20.0
-//! route = [ { label = "wp1", pose = [5.0, 2.0, 0.0] }, { label = "wp2", image = "goals/wp2.png" } ]
+//! route = [ { label = "wp1", pose = [5.0, 2.0, 0.0], flag = [7.0, 2.0] }, { label = "wp2", image = "goals/wp2.png" } ]
 //!
 //! [[operations]]
 //! at_s = 30.0
@@ -47,6 +47,9 @@ pub struct GoalSpec {
     /// Pose (x, y, yaw) whose camera view is the goal image.
     #[serde(default)]
     pub pose: Option<[f64; 3]>,
+    /// With `pose`: a survey flag planted at this point (x, y) shows in the image.
+    #[serde(default)]
+    pub flag: Option<[f64; 2]>,
 }
 
 /// Risk settings in the timeline; unspecified parameters take the defaults.

@@ -213,6 +213,9 @@ fn default_max_range_m() -> f64 {
 fn default_fog_m() -> f64 {
     35.0
 }
+fn default_camera_pitch_deg() -> f64 {
+    -12.0
+}
 
 /// `[rover.camera]`: egocentric RGB pinhole camera.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -227,8 +230,9 @@ pub struct CameraSpec {
     /// Horizontal field of view, degrees. Default 90.
     #[serde(default = "default_hfov_deg")]
     pub hfov_deg: f64,
-    /// Mount pitch relative to the body, degrees, positive up. Default 0.
-    #[serde(default)]
+    /// Mount pitch relative to the body, degrees, positive up. Default -12 (looking
+    /// slightly down, so the ground ahead fills more of the image).
+    #[serde(default = "default_camera_pitch_deg")]
     pub pitch_deg: f64,
     /// Farthest rendered distance, metres. Default 40.
     #[serde(default = "default_max_range_m")]
@@ -244,7 +248,7 @@ impl Default for CameraSpec {
             width: default_camera_px(),
             height: default_camera_px(),
             hfov_deg: default_hfov_deg(),
-            pitch_deg: 0.0,
+            pitch_deg: default_camera_pitch_deg(),
             max_range_m: default_max_range_m(),
             fog_m: default_fog_m(),
         }

@@ -1,0 +1,468 @@
+//! `ground rehearse SCENARIO`: starts the link and the rover as their own processes on
+//! loopback, runs the scenario's operations timeline from the ground, stops everything
+//! by itself, and writes `report.json` and `report.md` into the run directory.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use serde::Serialize;
+use shared::clock::MissionClock;
+use shared::protocol::{Command as Cmd, GoalImage, LinkStatus, MissionKey, RoverMode};
+use shared::scenario::{GoalSpec, LoadedScenario, OpsAction, Scenario};
+
+use crate::station::{CommandRecord, Station};
+
+/// Options of a rehearsal.
+#[derive(Debug, Clone)]
+pub struct RehearseOptions {
+    pub scenario: PathBuf,
+    /// Run directory; default `logs/<scenario>-<unix time>`.
+    pub out: Option<PathBuf>,
+    /// Override of the scenario's time scale.
+    pub time_scale: Option<f64>,
+    /// Stop at the scenario's duration even when everything settled earlier.
+    pub full_duration: bool,
+}
+
+/// The rehearsal report (`report.json`).
+#[derive(Debug, Serialize)]
+pub struct Report {
+    pub scenario: String,
+    pub mission: String,
+    pub time_scale: f64,
+    pub duration_mission_s: f64,
+    pub duration_wall_s: f64,
+    pub ended_because: String,
+    pub commands: Vec<CommandRecord>,
+    pub summary: Summary,
+    pub link: Option<LinkStatus>,
+    pub rover_final: Option<RoverFinal>,
+    pub events: Vec<EventLine>,
+}
+
+#[derive(Debug, Serialize)]
+pub struct Summary {
+    pub sent: usize,
+    pub delivered: usize,
+    pub accepted: usize,
+    pub rejected: usize,
+    pub rejected_as_expected: usize,
+    pub expired: usize,
+    pub refused_by_link: usize,
+    pub applied: usize,
+    pub unsettled: usize,
+    pub mean_one_way_delay_s: Option<f64>,
+    pub max_one_way_delay_s: Option<f64>,
+    pub telemetry_received: usize,
+    pub downlink_duplicates_dropped: u64,
+    pub goals_reached: usize,
+    pub safety_failures: usize,
+}
+
+#[derive(Debug, Serialize)]
+pub struct RoverFinal {
+    pub mode: RoverMode,
+    pub gamma: f64,
+    pub alpha: f64,
+    pub method: String,
+    pub goal: Option<String>,
+    pub accepted: u64,
+    pub rejected: u64,
+    pub journal_records: u64,
+}
+
+#[derive(Debug, Serialize)]
+pub struct EventLine {
+    pub t: f64,
+    pub kind: String,
+    pub detail: String,
+}
+
+struct Children(Vec<(String, Child)>);
+
+impl Drop for Children {
+    fn drop(&mut self) {
+        for (_, c) in &mut self.0 {
+            let _ = Command::new("kill").arg("-TERM").arg(c.id().to_string()).status();
+        }
+        let deadline = Instant::now() + Duration::from_secs(5);
+        for (name, c) in &mut self.0 {
+            loop {
+                match c.try_wait() {
+                    Ok(Some(_)) => break,
+                    Ok(None) if Instant::now() < deadline => std::thread::sleep(Duration::from_millis(20)),
+                    _ => {
+                        tracing::warn!("{name} did not stop in time; killing it");
+                        let _ = c.kill();
+                        let _ = c.wait();
+                        break;
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Finds a sibling binary (same directory as this executable), e.g. `rover`, `link`.
+pub fn sibling_binary(name: &str) -> anyhow::Result<PathBuf> {
+    let exe = std::env::current_exe().context("locating the ground executable")?;
+    let dir = exe.parent().map(Path::to_path_buf).unwrap_or_default();
+    let p = dir.join(name);
+    if p.exists() {
+        return Ok(p);
+    }
+    bail!("cannot find the `{name}` binary next to {} (build the workspace: cargo build --release)", exe.display())
+}
+
+fn spawn(name: &str, args: &[String], log: &Path) -> anyhow::Result<Child> {
+    let bin = sibling_binary(name)?;
+    let f = std::fs::File::create(log).with_context(|| format!("creating {}", log.display()))?;
+    let f2 = f.try_clone()?;
+    Command::new(&bin)
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(Stdio::from(f))
+        .stderr(Stdio::from(f2))
+        .spawn()
+        .with_context(|| format!("starting {}", bin.display()))
+}
+
+/// Loads (or renders from the scenario's world) the goal image of a timeline goal.
+pub fn goal_image(sc: &LoadedScenario, world: Option<&rover::world::sim::World>, g: &GoalSpec) -> anyhow::Result<GoalImage> {
+    match (&g.image, &g.pose) {
+        (Some(img), _) => {
+            let p = sc.resolve(img);
+            let png = std::fs::read(&p).with_context(|| format!("goal '{}': reading {}", g.label, p.display()))?;
+            shared::protocol::validate::png_size(&png).map_err(|e| anyhow::anyhow!("goal '{}': {}: {e}", g.label, p.display()))?;
+            Ok(GoalImage { label: g.label.clone(), png })
+        }
+        (None, Some(p)) => {
+            let Some(w) = world else {
+                bail!("goal '{}': a goal given by pose needs the scenario's [terrain] and [rover] sections", g.label)
+            };
+            let pose = rover::frame::Pose2::new(p[0], p[1], p[2]);
+            let state = w.settle(pose).ok_or_else(|| anyhow::anyhow!("goal '{}': pose {p:?} is off the terrain", g.label))?;
+            let flags: Vec<_> = g.flag.iter().map(|f| w.goal_flag(*f)).collect();
+            let png = w.render(&state, &flags).encode_png().map_err(|e| anyhow::anyhow!("goal '{}': {e}", g.label))?;
+            Ok(GoalImage { label: g.label.clone(), png })
+        }
+        (None, None) => bail!("goal '{}': no image", g.label),
+    }
+}
+
+fn progress(clock: &MissionClock, msg: &str) {
+    println!("[mission t = {:>9.1} s] {msg}", clock.now());
+    let _ = std::io::stdout().flush();
+}
+
+/// Runs a rehearsal and returns the report (also written to the run directory).
+pub fn run(opts: &RehearseOptions) -> anyhow::Result<(Report, PathBuf)> {
+    let sc = Scenario::load(&opts.scenario)?;
+    let profile = sc.link_profile()?;
+    let s = &sc.scenario;
+    let time_scale = opts.time_scale.or(s.clock.as_ref().map(|c| c.time_scale)).unwrap_or(1.0);
+    let mission_start = s.clock.as_ref().map(|c| c.mission_start_s).unwrap_or(0.0);
+    let duration = s.rehearsal.as_ref().map(|r| r.duration_s).unwrap_or(3600.0);
+    let world = match (&s.terrain, &s.rover) {
+        (Some(_), Some(_)) => Some(rover::world::sim::World::from_scenario(s).map_err(|e| anyhow::anyhow!("{}: {e}", opts.scenario.display()))?),
+        _ => None,
+    };
+    // Check the timeline before starting anything.
+    let mut actions = Vec::new();
+    for (i, op) in s.operations.iter().enumerate() {
+        let a = op.action().map_err(|e| anyhow::anyhow!("operations[{i}]: {e}"))?;
+        let cmd = match a {
+            OpsAction::Goal(g) => Some(Cmd::Goal { goal: goal_image(&sc, world.as_ref(), g)? }),
+            OpsAction::Route(r) => Some(Cmd::Route { goals: r.iter().map(|g| goal_image(&sc, world.as_ref(), g)).collect::<Result<_, _>>()? }),
+            OpsAction::Risk(settings) => Some(Cmd::RiskSettings { settings }),
+            OpsAction::Mode(mode) => Some(Cmd::Mode { mode }),
+            OpsAction::Inject(_) => None,
+        };
+        actions.push((op.at_s, op.lifetime(), cmd, op.inject));
+    }
+    actions.sort_by(|a, b| a.0.total_cmp(&b.0));
+
+    let run_dir = match &opts.out {
+        Some(d) => d.clone(),
+        None => PathBuf::from("logs").join(format!("{}-{}", s.name, shared::clock::unix_ms_now() / 1000)),
+    };
+    std::fs::create_dir_all(&run_dir).with_context(|| format!("creating {}", run_dir.display()))?;
+    let key = MissionKey::generate();
+    let key_file = run_dir.join("mission.key");
+    std::fs::write(&key_file, key.to_hex()).context("writing the mission key")?;
+    let g_port = rover::net::free_local_port()?;
+    let r_port = rover::net::free_local_port()?;
+    let clock = MissionClock::starting_in(Duration::from_secs(2), mission_start, time_scale)?;
+    let mission = s.mission();
+    let profile_path = sc.resolve(&s.link.as_ref().map(|l| l.profile.clone()).unwrap_or_default());
+    println!(
+        "rehearsal '{}': link profile '{}', time scale {time_scale}x, duration {duration} s mission; run dir {}",
+        s.name,
+        profile.name,
+        run_dir.display()
+    );
+    let mut common = vec!["--mission".to_string(), mission.clone(), "--key-file".into(), key_file.display().to_string()];
+    common.extend(clock.to_args());
+    let mut link_args = vec![
+        "--profile".to_string(),
+        profile_path.display().to_string(),
+        "--ground-listen".into(),
+        format!("tcp/127.0.0.1:{g_port}"),
+        "--rover-listen".into(),
+        format!("tcp/127.0.0.1:{r_port}"),
+        "--status-out".into(),
+        run_dir.join("link-status.json").display().to_string(),
+    ];
+    link_args.extend(common.clone());
+    let start = s.rover.as_ref().map(|r| r.start).unwrap_or([0.0, 0.0, 0.0]);
+    let mut rover_args = vec![
+        "--connect".to_string(),
+        format!("tcp/127.0.0.1:{r_port}"),
+        "--state-dir".into(),
+        run_dir.join("rover-state").display().to_string(),
+        "--start-pose".into(),
+        format!("{},{},{}", start[0], start[1], start[2]),
+    ];
+    rover_args.extend(common);
+    let mut children = Children(Vec::new());
+    children.0.push(("link".into(), spawn("link", &link_args, &run_dir.join("link.log"))?));
+    children.0.push(("rover".into(), spawn("rover", &rover_args, &run_dir.join("rover.log"))?));
+
+    let session = rover::net::open_session(&rover::net::Endpoints {
+        connect: vec![format!("tcp/127.0.0.1:{g_port}")],
+        ..Default::default()
+    })?;
+    let mut st = Station::new(session, &mission, key, clock)?;
+    let wall0 = Instant::now();
+    // Wait for the link's first status before the timeline starts.
+    while !st.link_heard() {
+        st.poll();
+        if wall0.elapsed() > Duration::from_secs(20) {
+            bail!("the link did not come up within 20 s (see {})", run_dir.join("link.log").display());
+        }
+        for (name, c) in &mut children.0 {
+            if let Ok(Some(status)) = c.try_wait() {
+                bail!("{name} exited early ({status}); see {}", run_dir.join(format!("{name}.log")).display());
+            }
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    progress(&clock, "link is up; running the operations timeline");
+    let mut next = 0usize;
+    let mut reported: Vec<String> = Vec::new();
+    let ended_because;
+    loop {
+        let now = clock.now();
+        while next < actions.len() && actions[next].0 <= now {
+            let (_, life, cmd, inj) = &actions[next];
+            let idx = match (cmd, inj) {
+                (Some(c), _) => st.send_command(c.clone(), *life),
+                (None, Some(i)) => st.send_injection(*i, *life),
+                _ => usize::MAX,
+            };
+            if let Some(c) = st.commands.get(idx) {
+                progress(&clock, &format!("sent #{idx} (seq {}): {}", c.seq, c.description));
+            }
+            next += 1;
+        }
+        st.poll();
+        reported.resize(st.commands.len(), String::new());
+        for c in &st.commands {
+            let stage = c.stage().to_string();
+            if reported[c.index] != stage {
+                let extra = match (stage.as_str(), c.one_way_delay_s, &c.reason, &c.link_detail) {
+                    ("accepted", Some(d), _, _) => format!(" (one-way delay {d:.1} s)"),
+                    ("rejected", _, Some(r), _) => format!(": {r}"),
+                    ("refused", _, _, Some(r)) => format!(": {r}"),
+                    ("in flight", _, _, _) => c.eta.map(|e| format!(" (eta t = {e:.1} s)")).unwrap_or_default(),
+                    _ => String::new(),
+                };
+                progress(&clock, &format!("#{} {}{extra}", c.index, stage));
+                reported[c.index] = stage;
+            }
+        }
+        for (name, c) in &mut children.0 {
+            if let Ok(Some(status)) = c.try_wait() {
+                bail!("{name} exited during the rehearsal ({status}); see {}", run_dir.join(format!("{name}.log")).display());
+            }
+        }
+        if now >= duration {
+            ended_because = format!("reached the scenario duration ({duration} s)");
+            break;
+        }
+        let all_sent = next == actions.len();
+        if !opts.full_duration && all_sent && st.commands.iter().all(CommandRecord::settled) {
+            // One more heartbeat of telemetry, then stop.
+            let hb_wait = clock.wall_span(15.0).min(Duration::from_secs(5));
+            let until = Instant::now() + hb_wait;
+            while Instant::now() < until {
+                st.poll();
+                std::thread::sleep(Duration::from_millis(10));
+            }
+            ended_because = "every command settled".into();
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let t_end = clock.now();
+    progress(&clock, &format!("rehearsal ends: {ended_because}"));
+    drop(children);
+    let link_final: Option<LinkStatus> = std::fs::read_to_string(run_dir.join("link-status.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok())
+        .or_else(|| st.heard.link_status.clone());
+    let report = build_report(s, &mission, time_scale, t_end, wall0.elapsed().as_secs_f64(), ended_because, &st, link_final);
+    std::fs::write(run_dir.join("report.json"), serde_json::to_string_pretty(&report)?)?;
+    std::fs::write(run_dir.join("report.md"), report_markdown(&report))?;
+    st.close();
+    println!("report: {}", run_dir.join("report.md").display());
+    Ok((report, run_dir))
+}
+
+#[allow(clippy::too_many_arguments)]
+fn build_report(
+    s: &Scenario,
+    mission: &str,
+    time_scale: f64,
+    t_end: f64,
+    wall: f64,
+    ended_because: String,
+    st: &Station,
+    link: Option<LinkStatus>,
+) -> Report {
+    let cs = &st.commands;
+    let delays: Vec<f64> = cs.iter().filter_map(|c| c.one_way_delay_s).collect();
+    let rover_final = st.heard.telemetry.last().map(|t| RoverFinal {
+        mode: t.mode,
+        gamma: t.settings.gamma,
+        alpha: t.settings.alpha,
+        method: t.settings.guidance.name().into(),
+        goal: t.goal.as_ref().map(|g| g.label.clone()),
+        accepted: t.health.accepted,
+        rejected: t.health.rejected,
+        journal_records: t.health.journal_records,
+    });
+    let count_events = |k: shared::protocol::EventKind| st.heard.events.iter().filter(|(_, e)| e.kind == k).count();
+    let summary = Summary {
+        sent: cs.len(),
+        delivered: cs.iter().filter(|c| c.received.is_some()).count(),
+        accepted: cs.iter().filter(|c| c.status.as_deref() == Some("accepted")).count(),
+        rejected: cs.iter().filter(|c| c.status.as_deref() == Some("rejected")).count(),
+        rejected_as_expected: cs
+            .iter()
+            .filter(|c| c.expect_rejection.is_some() && (c.rejection_code == c.expect_rejection || c.link_outcome.as_deref() == Some("refused")))
+            .count(),
+        expired: cs.iter().filter(|c| c.link_outcome.as_deref() == Some("expired")).count(),
+        refused_by_link: cs.iter().filter(|c| c.link_outcome.as_deref() == Some("refused")).count(),
+        applied: cs.iter().filter(|c| c.applied.is_some()).count(),
+        unsettled: cs.iter().filter(|c| !c.settled()).count(),
+        mean_one_way_delay_s: (!delays.is_empty()).then(|| delays.iter().sum::<f64>() / delays.len() as f64),
+        max_one_way_delay_s: delays.iter().copied().reduce(f64::max),
+        telemetry_received: st.heard.telemetry.len(),
+        downlink_duplicates_dropped: st.heard.downlink_duplicates,
+        goals_reached: count_events(shared::protocol::EventKind::GoalReached),
+        safety_failures: count_events(shared::protocol::EventKind::SimSafetyFailure),
+    };
+    Report {
+        scenario: s.name.clone(),
+        mission: mission.into(),
+        time_scale,
+        duration_mission_s: t_end,
+        duration_wall_s: wall,
+        ended_because,
+        commands: cs.clone(),
+        summary,
+        link,
+        rover_final,
+        events: st
+            .heard
+            .events
+            .iter()
+            .map(|(t, e)| EventLine { t: *t, kind: format!("{:?}", e.kind), detail: e.detail.clone() })
+            .collect(),
+    }
+}
+
+fn opt(v: Option<f64>) -> String {
+    v.map(|x| format!("{x:.1}")).unwrap_or_else(|| "-".into())
+}
+
+/// The markdown form of the report.
+pub fn report_markdown(r: &Report) -> String {
+    let mut m = String::new();
+    let s = &r.summary;
+    m += &format!("# Rehearsal report: {}\n\n", r.scenario);
+    m += &format!(
+        "Mission `{}`, time scale {}x: {:.1} s of mission time in {:.1} s of wall time; ended because {}.\n\n",
+        r.mission, r.time_scale, r.duration_mission_s, r.duration_wall_s, r.ended_because
+    );
+    m += "## Summary\n\n| sent | delivered | accepted | rejected (as expected) | expired | refused by link | applied | unsettled | mean one-way delay (s) | max (s) |\n|---|---|---|---|---|---|---|---|---|---|\n";
+    m += &format!(
+        "| {} | {} | {} | {} ({}) | {} | {} | {} | {} | {} | {} |\n\n",
+        s.sent,
+        s.delivered,
+        s.accepted,
+        s.rejected,
+        s.rejected_as_expected,
+        s.expired,
+        s.refused_by_link,
+        s.applied,
+        s.unsettled,
+        opt(s.mean_one_way_delay_s),
+        opt(s.max_one_way_delay_s)
+    );
+    m += &format!(
+        "Goals reached: {}. Safety failures (simulator ground truth): {}. Telemetry messages received: {}; downlink duplicates dropped: {}.\n\n",
+        s.goals_reached, s.safety_failures, s.telemetry_received, s.downlink_duplicates_dropped
+    );
+    m += "## Commands (mission times, seconds)\n\n| # | seq | command | sent | queued at link | radiated | attempts | received by rover | one-way delay | answer | applied | note |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n";
+    for c in &r.commands {
+        let note = c.reason.clone().or(c.link_detail.clone()).or(c.link_outcome.clone()).unwrap_or_default();
+        m += &format!(
+            "| {} | {} | {} | {:.1} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
+            c.index,
+            c.seq,
+            c.description,
+            c.sent,
+            opt(c.custody),
+            opt(c.radiated),
+            c.attempts,
+            opt(c.received),
+            opt(c.one_way_delay_s),
+            c.status.clone().or(c.link_outcome.clone()).unwrap_or_else(|| "-".into()),
+            opt(c.applied),
+            note.replace('|', "/")
+        );
+    }
+    if let Some(l) = &r.link {
+        m += "\n## Link\n\n| direction | offered | accepted | refused | radiated | lost | duplicated | delivered | retransmitted | expired | acknowledged | bytes radiated |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n";
+        for d in [&l.uplink, &l.downlink] {
+            let c = &d.counters;
+            m += &format!(
+                "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
+                d.direction, c.offered, c.accepted, c.refused, c.radiated, c.lost, c.duplicated, c.delivered, c.retransmitted, c.expired, c.acked, c.bytes_radiated
+            );
+        }
+    }
+    if let Some(f) = &r.rover_final {
+        m += &format!(
+            "\n## Rover at the end (last telemetry)\n\nMode {:?}; gamma {}, alpha {}, method {}; goal {}; journal {} records ({} accepted, {} rejected).\n",
+            f.mode,
+            f.gamma,
+            f.alpha,
+            f.method,
+            f.goal.clone().unwrap_or_else(|| "none".into()),
+            f.journal_records,
+            f.accepted,
+            f.rejected
+        );
+    }
+    m += "\n## Events from the rover\n\n";
+    for e in &r.events {
+        m += &format!("- t = {:.1} s, {}: {}\n", e.t, e.kind, e.detail);
+    }
+    m
+}

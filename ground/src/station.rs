@@ -1,0 +1,380 @@
+//! The ground station's side of the protocol: signs and sends commands, re-offers them
+//! until the link takes custody, acknowledges downlink bundles, deduplicates them, and
+//! tracks every command through its stages.
+
+use std::collections::{HashMap, HashSet};
+use std::time::Duration;
+
+use rover::net::PendingOffers;
+use serde::Serialize;
+use shared::clock::MissionClock;
+use shared::protocol::keys::Keys;
+use shared::protocol::{
+    AckStatus, BundleEvent, Command, Envelope, Event, Header, HopAck, LinkStatus, MessageId, MissionKey, Payload,
+    Priority, Sender, Telemetry,
+};
+use zenoh::Wait;
+
+/// Stages of a command on the mission clock.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct CommandRecord {
+    pub index: usize,
+    pub id: String,
+    pub seq: u64,
+    pub description: String,
+    /// Expected rejection code for injected faults.
+    pub expect_rejection: Option<String>,
+    pub sent: f64,
+    /// The link took custody ("queued" at the link).
+    pub custody: Option<f64>,
+    /// First transmission ("radiated") and its expected arrival.
+    pub radiated: Option<f64>,
+    pub eta: Option<f64>,
+    pub attempts: u32,
+    /// The rover's receive time, from its answer.
+    pub received: Option<f64>,
+    /// One-way delay: rover receive time minus send time, mission seconds.
+    pub one_way_delay_s: Option<f64>,
+    /// accepted | rejected | duplicate
+    pub status: Option<String>,
+    pub rejection_code: Option<String>,
+    pub reason: Option<String>,
+    /// When the answer reached the ground.
+    pub answered: Option<f64>,
+    pub applied: Option<f64>,
+    /// The link's last word when it was not a delivery: expired | refused | unconfirmed.
+    pub link_outcome: Option<String>,
+    pub link_detail: Option<String>,
+}
+
+impl CommandRecord {
+    /// No further stage is expected.
+    pub fn settled(&self) -> bool {
+        match self.status.as_deref() {
+            Some("accepted") => self.applied.is_some(),
+            Some(_) => true,
+            None => matches!(self.link_outcome.as_deref(), Some("expired" | "refused")),
+        }
+    }
+
+    /// The stage now, as the console shows it.
+    pub fn stage(&self) -> &'static str {
+        if self.applied.is_some() {
+            "applied"
+        } else if let Some(s) = self.status.as_deref() {
+            match s {
+                "accepted" => "accepted",
+                "rejected" => "rejected",
+                _ => "duplicate",
+            }
+        } else if let Some(o) = self.link_outcome.as_deref() {
+            match o {
+                "expired" => "expired",
+                "refused" => "refused",
+                _ => "unconfirmed",
+            }
+        } else if self.radiated.is_some() {
+            "in flight"
+        } else if self.custody.is_some() {
+            "queued at link"
+        } else {
+            "sent"
+        }
+    }
+}
+
+/// Everything the ground has heard.
+#[derive(Debug, Default)]
+pub struct Heard {
+    pub telemetry: Vec<Telemetry>,
+    pub events: Vec<(f64, Event)>,
+    pub link_status: Option<LinkStatus>,
+    pub downlink_bundles: u64,
+    pub downlink_duplicates: u64,
+    pub rejected_downlink: u64,
+}
+
+/// The ground station.
+pub struct Station {
+    session: zenoh::Session,
+    keys: Keys,
+    key: MissionKey,
+    pub clock: MissionClock,
+    uplink: zenoh::pubsub::Publisher<'static>,
+    hop_ack: zenoh::pubsub::Publisher<'static>,
+    downlink: zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    reports: zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    status: zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    next_seq: u64,
+    offers: PendingOffers,
+    pub commands: Vec<CommandRecord>,
+    by_id: HashMap<MessageId, usize>,
+    seen_downlink: HashSet<MessageId>,
+    pub heard: Heard,
+    /// Every envelope sent and received, for recordings: (mission time, key, bytes).
+    pub wire_log: Vec<(f64, String, Vec<u8>)>,
+    last_sent: Option<(u64, Vec<u8>)>,
+}
+
+fn zerr(e: zenoh::Error) -> anyhow::Error {
+    anyhow::anyhow!("zenoh: {e}")
+}
+
+impl Station {
+    pub fn new(session: zenoh::Session, mission: &str, key: MissionKey, clock: MissionClock) -> anyhow::Result<Self> {
+        let keys = Keys::for_mission(mission)?;
+        let uplink = session.declare_publisher(keys.uplink.clone()).wait().map_err(zerr)?;
+        let hop_ack = session.declare_publisher(keys.hop_ack_downlink.clone()).wait().map_err(zerr)?;
+        let downlink = session.declare_subscriber(keys.downlink.clone()).wait().map_err(zerr)?;
+        let reports = session.declare_subscriber(keys.link_report.clone()).wait().map_err(zerr)?;
+        let status = session.declare_subscriber(keys.link_status.clone()).wait().map_err(zerr)?;
+        Ok(Self {
+            session,
+            keys,
+            key,
+            clock,
+            uplink,
+            hop_ack,
+            downlink,
+            reports,
+            status,
+            next_seq: 1,
+            offers: PendingOffers::new(Duration::from_millis(500)),
+            commands: Vec::new(),
+            by_id: HashMap::new(),
+            seen_downlink: HashSet::new(),
+            heard: Heard::default(),
+            wire_log: Vec::new(),
+            last_sent: None,
+        })
+    }
+
+    pub fn keys(&self) -> &Keys {
+        &self.keys
+    }
+
+    /// Whether the link's ground side has been heard from (status received).
+    pub fn link_heard(&self) -> bool {
+        self.heard.link_status.is_some()
+    }
+
+    fn publish(&mut self, id: MessageId, bytes: Vec<u8>, life: f64, description: String, expect: Option<String>, seq: u64) -> usize {
+        let now = self.clock.now();
+        if let Err(e) = self.uplink.put(bytes.clone()).wait() {
+            tracing::warn!("uplink publish failed (will retry): {e}");
+        }
+        self.wire_log.push((now, self.keys.uplink.clone(), bytes.clone()));
+        self.offers.sent(id, bytes, self.clock.wall_span(life));
+        let index = self.commands.len();
+        self.commands.push(CommandRecord {
+            index,
+            id: id.hex(),
+            seq,
+            description,
+            expect_rejection: expect,
+            sent: now,
+            ..Default::default()
+        });
+        self.by_id.insert(id, index);
+        index
+    }
+
+    /// Signs and sends a command; returns its record index.
+    pub fn send_command(&mut self, c: Command, life: f64) -> usize {
+        let id = MessageId::random();
+        let seq = self.next_seq;
+        self.next_seq += 1;
+        let h = Header { id, seq, sender: Sender::Ground, t: self.clock.now(), prio: Priority::Command, life };
+        let description = c.describe();
+        let bytes = Envelope::seal(h, &Payload::Command(c), &self.key);
+        self.last_sent = Some((seq, bytes.clone()));
+        self.publish(id, bytes, life, description, None, seq)
+    }
+
+    /// Sends a deliberately faulty command (rehearsing the rover's refusals).
+    pub fn send_injection(&mut self, inj: shared::scenario::operations::Injection, life: f64) -> usize {
+        use shared::scenario::operations::Injection as I;
+        let id = MessageId::random();
+        let now = self.clock.now();
+        let mode = Payload::Command(Command::Mode { mode: shared::protocol::ModeCommand::Pause });
+        let seq = self.next_seq;
+        let header = |seq| Header { id, seq, sender: Sender::Ground, t: now, prio: Priority::Command, life };
+        let (bytes, desc, code, seq) = match inj {
+            I::BadTag => {
+                self.next_seq += 1;
+                (Envelope::seal(header(seq), &mode, &MissionKey::generate()), "fault: wrong mission key", "bad_tag", seq)
+            }
+            I::Replay => {
+                let old = self.last_sent.as_ref().map(|(s, _)| *s).unwrap_or(1);
+                (Envelope::seal(header(old), &mode, &self.key), "fault: reused sequence number", "replay", old)
+            }
+            I::Malformed => {
+                self.next_seq += 1;
+                let mut env = Envelope {
+                    v: shared::protocol::SCHEMA_VERSION,
+                    id,
+                    seq,
+                    sender: Sender::Ground,
+                    t: now,
+                    prio: Priority::Command,
+                    life,
+                    kind: shared::protocol::PayloadKind::Command,
+                    body: b"\xa1\x64type\x65bogus".to_vec(),
+                    tag: Vec::new(),
+                };
+                env.tag = resign(&env, &self.key);
+                (env.encode(), "fault: malformed payload", "malformed_payload", seq)
+            }
+            I::UnknownVersion => {
+                self.next_seq += 1;
+                let mut env = match Envelope::decode_unverified(&Envelope::seal(header(seq), &mode, &self.key)) {
+                    Ok(e) => e,
+                    Err(_) => return usize::MAX,
+                };
+                env.v = 99;
+                env.tag = resign(&env, &self.key);
+                (env.encode(), "fault: unknown schema version 99", "unknown_version", seq)
+            }
+            I::Oversized => {
+                self.next_seq += 1;
+                let big = Payload::Command(Command::Goal {
+                    goal: shared::protocol::GoalImage {
+                        label: "oversized".into(),
+                        png: vec![0u8; shared::protocol::MAX_ENVELOPE_BYTES + 16],
+                    },
+                });
+                (Envelope::seal(header(seq), &big, &self.key), "fault: oversized envelope", "oversized", seq)
+            }
+            I::OutOfRange => {
+                self.next_seq += 1;
+                let mut s = shared::protocol::RiskSettings::default();
+                s.gamma = f64::NAN;
+                let p = Payload::Command(Command::RiskSettings { settings: s });
+                (Envelope::seal(header(seq), &p, &self.key), "fault: gamma = NaN", "out_of_range", seq)
+            }
+        };
+        self.publish(id, bytes, life, desc.to_string(), Some(code.to_string()), seq)
+    }
+
+    /// Handles everything received so far; re-offers what the link has not taken.
+    pub fn poll(&mut self) {
+        for (_, bytes) in self.offers.due() {
+            let _ = self.uplink.put(bytes).wait();
+        }
+        while let Ok(Some(s)) = self.reports.try_recv() {
+            let bytes = s.payload().to_bytes().to_vec();
+            let now = self.clock.now();
+            self.wire_log.push((now, self.keys.link_report.clone(), bytes.clone()));
+            let Ok(o) = Envelope::open(&bytes, &self.key) else { continue };
+            let Payload::LinkReport(r) = o.payload else { continue };
+            self.offers.on_report(&r);
+            let Some(&i) = self.by_id.get(&r.bundle_id) else { continue };
+            let c = &mut self.commands[i];
+            match &r.event {
+                BundleEvent::CustodyAccepted => {
+                    c.custody.get_or_insert(now);
+                }
+                BundleEvent::Radiated { attempt, eta } => {
+                    c.radiated.get_or_insert(now);
+                    c.eta = Some(*eta);
+                    c.attempts = *attempt;
+                }
+                BundleEvent::Delivered { .. } => {}
+                BundleEvent::Refused { reason } => {
+                    c.link_outcome = Some("refused".into());
+                    c.link_detail = Some(reason.clone());
+                }
+                BundleEvent::Expired => c.link_outcome = Some("expired".into()),
+                BundleEvent::Unconfirmed => c.link_outcome = Some("unconfirmed".into()),
+            }
+        }
+        while let Ok(Some(s)) = self.status.try_recv() {
+            let bytes = s.payload().to_bytes();
+            if let Ok(o) = Envelope::open(&bytes, &self.key)
+                && let Payload::LinkStatus(st) = o.payload
+            {
+                self.heard.link_status = Some(st);
+            }
+        }
+        while let Ok(Some(s)) = self.downlink.try_recv() {
+            let bytes = s.payload().to_bytes().to_vec();
+            self.on_downlink(bytes);
+        }
+    }
+
+    fn on_downlink(&mut self, bytes: Vec<u8>) {
+        let now = self.clock.now();
+        let o = match Envelope::open(&bytes, &self.key) {
+            Ok(o) => o,
+            Err(e) => {
+                self.heard.rejected_downlink += 1;
+                tracing::warn!("ignored a downlink bundle: {e}");
+                return;
+            }
+        };
+        // Hop acknowledgement to the link, also for duplicates (our earlier ack may be lost).
+        let h = Header { id: MessageId::random(), seq: 0, sender: Sender::Ground, t: now, prio: Priority::Command, life: 3600.0 };
+        let ack = Envelope::seal(h, &Payload::HopAck(HopAck { ids: vec![o.envelope.id] }), &self.key);
+        let _ = self.hop_ack.put(ack).wait();
+        if !self.seen_downlink.insert(o.envelope.id) {
+            self.heard.downlink_duplicates += 1;
+            return;
+        }
+        self.heard.downlink_bundles += 1;
+        self.wire_log.push((now, self.keys.downlink.clone(), bytes));
+        match o.payload {
+            Payload::Ack(a) => {
+                let Some(i) = a.command_id.and_then(|id| self.by_id.get(&id).copied()) else {
+                    tracing::info!("answer to an unknown command: {:?}", a.status);
+                    return;
+                };
+                let c = &mut self.commands[i];
+                match a.status {
+                    AckStatus::Accepted => {
+                        c.status = Some("accepted".into());
+                        c.received = Some(a.t);
+                        c.answered = Some(now);
+                    }
+                    AckStatus::Rejected { code, reason } => {
+                        c.status = Some("rejected".into());
+                        c.rejection_code = Some(code);
+                        c.reason = Some(reason);
+                        c.received = Some(a.t);
+                        c.answered = Some(now);
+                    }
+                    AckStatus::Duplicate { original } => {
+                        if c.status.is_none() {
+                            c.status = Some(original);
+                        }
+                    }
+                    AckStatus::Applied => c.applied = Some(a.t),
+                }
+                if let Some(r) = c.received {
+                    c.one_way_delay_s = Some(r - c.sent);
+                }
+            }
+            Payload::Telemetry(t) => self.heard.telemetry.push(*t),
+            Payload::Event(e) => self.heard.events.push((o.envelope.t, e)),
+            _ => {}
+        }
+    }
+
+    pub fn close(self) {
+        let _ = self.session.close().wait();
+    }
+}
+
+fn resign(env: &Envelope, key: &MissionKey) -> Vec<u8> {
+    let input = shared::protocol::auth::signing_input(&shared::protocol::auth::SignedFields {
+        version: env.v,
+        id: &env.id.0,
+        seq: env.seq,
+        sender: env.sender.as_str(),
+        t: env.t,
+        priority: env.prio.into(),
+        lifetime: env.life,
+        kind: env.kind.as_str(),
+        body: &env.body,
+    });
+    key.tag(&input).to_vec()
+}
