@@ -5,21 +5,21 @@
 //! All terms are normalised by the rover's capability ([`RoverCapability`]): a term of
 //! 1.0 means "at the limit of what the rover can do". Windows (square, clipped to the
 //! map, only known cells enter the sums; `res` is the cell side):
-//! - plane window: half-width `k_p = max(1, round(footprint_radius / res))` cells,
-//!   `(2 k_p + 1)^2` cells, the ground the body rests on;
+//! - plane window: half-width `k_p = max(1, round(plane_window / res))` cells,
+//!   `(2 k_p + 1)^2` cells (default `plane_window` 0.3 m: 7 x 7 cells); the terms are
+//!   local properties of the ground at the cell, the body's extent enters later through
+//!   the footprint dilation of the risk map (so it is not counted twice);
 //! - step window: the 8 neighbours of the cell.
 //!
 //! For a known cell `i` whose plane window has `W` known cells (centred coordinates `x`,
 //! `y` in cells, mean window variance `vbar = sum v / W`) and a least-squares plane
 //! `z = a + b x + c y`:
-//! - **step**: the largest height jump to a known 8-neighbour after removing the fitted
-//!   plane, `h = max_{j in N8(i), known} |(z_j - z_i) - (b dx_j + c dy_j)|` (`dx_j, dy_j`
-//!   the offsets in cells), so a uniform slope is counted once, by the slope term; term
-//!   `t_step = h / step_height`, variance `(v_i + v_j*) / step_height^2` (`j*` the
-//!   maximising neighbour). For a clean step of height `H` at the centre of the plane
-//!   window the plane takes `3 H / (2 (2 k_p + 1))` per cell of it (least squares), so
-//!   `h = H (1 - 3 / (2 (2 k_p + 1)))` (0.83 H at `k_p = 4`); the slope and roughness
-//!   terms take up the rest;
+//! - **step**: the largest height jump to a known 8-neighbour,
+//!   `h = max_{j in N8(i), known} |z_j - z_i|`, term `t_step = h / step_height`, variance
+//!   `(v_i + v_j*) / step_height^2` (`j*` the maximising neighbour). On a uniform slope
+//!   `theta` this is `sqrt 2 res tan(theta)` (diagonal neighbour), below the slope term
+//!   for the default capabilities, so with the max-combination below a slope is judged by
+//!   the slope term;
 //! - **slope**: gradient `g = sqrt(b^2 + c^2) / res` (m/m), angle `theta = atan(g)`,
 //!   `t_slope = theta / max_slope`. The fitted coefficients have covariance
 //!   `vbar (X^T X)^-1` (exact for equal variances; `vbar` otherwise); the variance of the
@@ -33,14 +33,14 @@
 //!   `d = max(0, plane_i - z_i)`, `t_neg = d / step_height` (a wheel or foot that drops
 //!   more than the step height cannot climb out), variance `(v_i + vbar / W) / step_height^2`.
 //!
-//! **Combination**: `C = t_vert + w_slope t_slope + w_rough t_rough` with the vertical
-//! discontinuity `t_vert` the larger (by mean) of `w_step t_step` and `w_neg t_neg`,
-//! carrying that term's variance (step and drop measure the same thing, a height jump,
-//! from two sides; adding both would count one jump twice). Weights default 1. `C` is
-//! taken Gaussian with mean the sum of the term means and standard deviation the sum of
-//! the term standard deviations: the terms share the same heights and are correlated,
-//! and by Cauchy-Schwarz `sd(sum) <= sum sd`, so this is an upper bound on the variance
-//! whatever the correlation.
+//! **Combination** (the worst factor): each term `k` is Gaussian `N(w_k t_k, (w_k s_k)^2)`
+//! (weights default 1); the cell's cost is the term with the largest CVaR at the map's
+//! level, `k* = argmax_k w_k (t_k + kappa(alpha) s_k)`, so that the cell's CVaR is
+//! `max_k CVaR_alpha(term_k)`: a cell is in the safe set iff every factor is. (At
+//! `alpha = 1`, `kappa = inf`, the term with the largest standard deviation.) Each term is
+//! 1.0 at the rover's limit, so the cost reads as "fraction of capability used by the
+//! worst factor". A sum would count one edge several times: a step edge also tilts the
+//! local plane (slope) and leaves a residual (roughness).
 //!
 //! **Unknown**: a cell is *unknown-cost* if it is unknown itself, or its plane window has
 //! fewer than `max(6, min_known_fraction * (2 k_p + 1)^2)` known cells, or the plane fit is
@@ -49,6 +49,7 @@
 //! set for gamma < 1.
 
 use super::RiskError;
+use crate::world::BodyProfile;
 
 /// What the rover body can traverse. Plain data so the world's body profiles map onto it.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -65,25 +66,38 @@ pub struct RoverCapability {
 }
 
 impl RoverCapability {
-    /// A Carter-like wheeled rover: 0.10 m step, 20 deg slope, 0.40 m footprint radius,
-    /// 0.05 m RMS roughness.
+    /// A Carter-like wheeled rover (as [`BodyProfile::carter`]): 0.10 m step, 25 deg
+    /// slope, 0.430 m footprint radius (half the diagonal of 0.7 m x 0.5 m), 0.05 m RMS
+    /// roughness.
     pub fn wheeled() -> Self {
         Self {
             step_height: 0.10,
-            max_slope: 20f64.to_radians(),
-            footprint_radius: 0.40,
+            max_slope: 25f64.to_radians(),
+            footprint_radius: 0.5 * 0.7f64.hypot(0.5),
             max_roughness: 0.05,
         }
     }
 
-    /// A Spot-like legged rover: 0.30 m step, 30 deg slope, 0.60 m footprint radius,
-    /// 0.12 m RMS roughness.
+    /// A Spot-like legged rover (as [`BodyProfile::spot`]): 0.30 m step, 35 deg slope,
+    /// 0.604 m footprint radius (half the diagonal of 1.1 m x 0.5 m), 0.15 m RMS roughness.
     pub fn legged() -> Self {
         Self {
             step_height: 0.30,
-            max_slope: 30f64.to_radians(),
-            footprint_radius: 0.60,
-            max_roughness: 0.12,
+            max_slope: 35f64.to_radians(),
+            footprint_radius: 0.5 * 1.1f64.hypot(0.5),
+            max_roughness: 0.15,
+        }
+    }
+
+    /// The capability of a simulated body: step = `max_step_m`, slope = `max_tilt_rad`,
+    /// footprint radius = half the body diagonal, roughness = `max_step_m / 2` (an RMS
+    /// residual of half a step means steps of about that size all over the footprint).
+    pub fn from_body(body: &BodyProfile) -> Self {
+        Self {
+            step_height: body.max_step_m,
+            max_slope: body.max_tilt_rad,
+            footprint_radius: body.footprint_radius_m(),
+            max_roughness: 0.5 * body.max_step_m,
         }
     }
 
@@ -154,6 +168,10 @@ pub struct CostModel {
     pub unknown_std: f64,
     /// Fraction of the plane window that must be known. Default 0.5.
     pub min_known_fraction: f64,
+    /// Half-width of the local plane window (slope, roughness, drop), metres. Default
+    /// 0.3 (7 x 7 cells at 0.1 m). The terms are local properties of the terrain at a
+    /// cell; the body's extent enters through the footprint dilation of the risk map.
+    pub plane_window: f64,
 }
 
 impl Default for CostModel {
@@ -164,6 +182,7 @@ impl Default for CostModel {
             unknown_mean: 1.0,
             unknown_std: 0.5,
             min_known_fraction: 0.5,
+            plane_window: 0.3,
         }
     }
 }
@@ -201,12 +220,18 @@ impl CostModel {
                 "must be in (0, 1]",
             ));
         }
+        if !(self.plane_window.is_finite() && self.plane_window > 0.0 && self.plane_window <= 5.0) {
+            return Err(RiskError::invalid(
+                "plane_window",
+                "must be in (0, 5] metres",
+            ));
+        }
         Ok(())
     }
 
     /// Plane-window half-width in cells for cell side `res`.
     pub fn plane_half_width(&self, res: f64) -> usize {
-        ((self.capability.footprint_radius / res).round() as usize).max(1)
+        ((self.plane_window / res).round() as usize).max(1)
     }
 }
 
@@ -227,6 +252,25 @@ pub struct CostLayers {
     pub std: Vec<f32>,
 }
 
+/// The term with the largest `mu + kappa s` (at `kappa = inf`: the largest `s`, then the
+/// largest `mu`).
+fn worst_term(terms: &[(f64, f64)], kappa: f64) -> (f64, f64) {
+    let key = |t: &(f64, f64)| {
+        if kappa.is_finite() {
+            (t.0 + kappa * t.1, 0.0)
+        } else {
+            (t.1, t.0)
+        }
+    };
+    let mut best = terms[0];
+    for t in &terms[1..] {
+        if key(t) > key(&best) {
+            best = *t;
+        }
+    }
+    best
+}
+
 /// Computes the Gaussian cost (mean, standard deviation) of every cell of an `n x n`
 /// grid (row-major, `index = ix + n iy`) of height means and variances (`+inf` =
 /// unknown). Writes `out` (resized to `n * n`).
@@ -236,6 +280,7 @@ pub(crate) fn compute_cost(
     n: usize,
     mean: &[f32],
     var: &[f32],
+    kappa: f64,
     scratch: &mut CostScratch,
     out: &mut CostLayers,
 ) {
@@ -376,8 +421,7 @@ pub(crate) fn compute_cost(
                     let j = jx + n * jy;
                     let vj = var[j];
                     if j != i && vj.is_finite() {
-                        let dplane = pb * (jx as f64 - ix as f64) + pc * (jy as f64 - iy as f64);
-                        let dh = ((mean[j] - zi32) as f64 - dplane).abs();
+                        let dh = (mean[j] - zi32).abs() as f64;
                         if dh > h {
                             h = dh;
                             vh = vi as f64 + vj as f64;
@@ -387,14 +431,14 @@ pub(crate) fn compute_cost(
             }
             let t_step = h * inv_step;
             let s_step = vh.sqrt() * inv_step;
-            // Vertical discontinuity: the larger of the weighted step and negative terms.
-            let (t_vert, s_vert) = if wts.negative * t_neg > wts.step * t_step {
-                (wts.negative * t_neg, wts.negative * s_neg)
-            } else {
-                (wts.step * t_step, wts.step * s_step)
-            };
-            let mu = t_vert + wts.slope * t_slope + wts.roughness * t_rough;
-            let sd = s_vert + wts.slope * s_slope + wts.roughness * s_rough;
+            // The worst factor: largest weighted CVaR (mu + kappa s).
+            let terms = [
+                (wts.step * t_step, wts.step * s_step),
+                (wts.slope * t_slope, wts.slope * s_slope),
+                (wts.roughness * t_rough, wts.roughness * s_rough),
+                (wts.negative * t_neg, wts.negative * s_neg),
+            ];
+            let (mu, sd) = worst_term(&terms, kappa);
             cost_mean[i] = mu as f32;
             cost_std[i] = sd as f32;
         }

@@ -171,6 +171,7 @@ impl RiskMap {
             n,
             &self.height_mean,
             &self.height_var,
+            self.kappa,
             &mut self.scratch,
             &mut self.cost,
         );

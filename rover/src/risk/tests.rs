@@ -387,3 +387,31 @@ fn sensed_world_flat_path_is_safe_and_wall_and_shadow_are_not() {
     let cv = r.cvar_at(3.5, 0.0);
     assert!(cv >= r.unknown_cvar() - 1e-6, "shadow cvar {cv}");
 }
+
+#[test]
+fn capability_follows_the_body_profiles() {
+    use crate::world::BodyProfile;
+    let c = RoverCapability::from_body(&BodyProfile::carter());
+    let w = RoverCapability::wheeled();
+    assert!((c.footprint_radius - w.footprint_radius).abs() < 1e-12);
+    assert_eq!((c.step_height, c.max_slope), (w.step_height, w.max_slope));
+    let s = RoverCapability::from_body(&BodyProfile::spot());
+    let l = RoverCapability::legged();
+    assert!((s.footprint_radius - l.footprint_radius).abs() < 1e-12);
+    assert_eq!((s.step_height, s.max_slope), (l.step_height, l.max_slope));
+    // The legged rover takes a 0.15 m step the wheeled one cannot.
+    let m = map_from(|x, _| Some(if x > 1.5 { 0.15 } else { 0.0 }));
+    let legged = RiskParams {
+        cost: CostModel {
+            capability: s,
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    let rl = RiskMap::from_elevation(&m, legged).unwrap();
+    let rw = risk(&m);
+    let u = straight(2.4);
+    let cw = TrajectoryRisk::new(&rw, Pose2::default(), 0.8).c_risk(&u);
+    let cl = TrajectoryRisk::new(&rl, Pose2::default(), 0.8).c_risk(&u);
+    assert!(cw > 0.0 && cl <= 0.0, "wheeled {cw} legged {cl}");
+}
