@@ -1,0 +1,2 @@
+//! Guidance benchmarks (under construction).
+fn main() {}
