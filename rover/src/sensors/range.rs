@@ -36,6 +36,10 @@ use super::HeightField;
 use super::elevation_map::{ElevationMap, HeightMeasurement};
 use crate::frame::Pose2;
 
+/// Variance of the proprioceptive ground prior under the rover in
+/// [`RangeSensor::perceive`], m^2: (2 cm)^2.
+pub const FOOTPRINT_PRIOR_VARIANCE: f64 = 4e-4;
+
 /// Errors of the range sensor.
 #[derive(Debug, Error, PartialEq)]
 pub enum RangeError {
@@ -306,6 +310,41 @@ impl RangeSensor {
         })
     }
 
+    /// One perception cycle into `map`: process noise for `dt_s` seconds and
+    /// `travelled_m` metres driven since the last cycle ([`ElevationMap::predict`]),
+    /// recentre the map on the rover, scan from `pose` and fuse the returns, then fuse the
+    /// ground under the rover (cells within `footprint_radius`, which the sensor cannot
+    /// see) at the ground height the scan started from, with variance
+    /// [`FOOTPRINT_PRIOR_VARIANCE`]. Returns the number of returns fused.
+    #[allow(clippy::too_many_arguments)]
+    pub fn perceive<H, R>(
+        &self,
+        field: &H,
+        pose: Pose2,
+        rng: &mut R,
+        map: &mut ElevationMap,
+        dt_s: f64,
+        travelled_m: f64,
+        footprint_radius: f64,
+    ) -> Result<usize, RangeError>
+    where
+        H: HeightField + ?Sized,
+        R: Rng + ?Sized,
+    {
+        let scan = self.scan(field, pose, rng)?;
+        map.predict(dt_s, travelled_m);
+        map.recenter(pose.x, pose.y);
+        let fused = scan.fuse_into(map);
+        map.fuse_footprint(
+            pose.x,
+            pose.y,
+            footprint_radius,
+            scan.origin[2] - self.cfg.mount_height,
+            FOOTPRINT_PRIOR_VARIANCE,
+        );
+        Ok(fused)
+    }
+
     /// True range of the first surface crossing along `d` from `o`, if within range.
     fn march<H: HeightField + ?Sized>(&self, field: &H, o: [f64; 3], d: [f64; 3]) -> Option<f64> {
         let below = |s: f64| -> Option<bool> {
@@ -546,6 +585,32 @@ mod tests {
         let (v4, c4) = total_var(&map);
         assert!(c4 >= c1 && c1 > 50);
         assert!(v4 < 0.4 * v1, "{v1} -> {v4}");
+    }
+
+    #[test]
+    fn perceive_follows_the_rover_and_knows_the_ground_under_it() {
+        let s = small_sensor();
+        let mut rng = ChaCha8Rng::seed_from_u64(6);
+        let mut map = ElevationMap::new(ElevationMapConfig::default(), 0.0, 0.0).unwrap();
+        s.perceive(&Flat, Pose2::default(), &mut rng, &mut map, 0.25, 0.0, 0.45)
+            .unwrap();
+        assert!(map.at(0.0, 0.0).is_some());
+        let before = map.known_count();
+        // Drive 2 m east: the map recentres, keeps the overlap and sees new ground.
+        s.perceive(
+            &Flat,
+            Pose2::new(2.0, 0.0, 0.0),
+            &mut rng,
+            &mut map,
+            0.25,
+            2.0,
+            0.45,
+        )
+        .unwrap();
+        assert_eq!(map.cell_of(2.01, 0.01), Some((50, 50)));
+        assert!(map.at(2.0, 0.0).is_some());
+        assert!(map.at(6.5, 0.0).is_some());
+        assert!(map.known_count() >= before / 2);
     }
 
     #[test]
