@@ -74,7 +74,13 @@ fn render(bencher: divan::Bencher, size: (u32, u32)) {
     let mut img = Image::new(size.0, size.1);
     let mut depth = Vec::new();
     bencher.bench_local(|| {
-        cam.render_into(black_box(&w.terrain), &flags, black_box(&pose), &mut img, &mut depth);
+        cam.render_into(
+            black_box(&w.terrain),
+            &flags,
+            black_box(&pose),
+            &mut img,
+            &mut depth,
+        );
         black_box(&img);
     });
 }

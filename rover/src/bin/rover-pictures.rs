@@ -10,6 +10,8 @@
 //!   (magenta) and straight start-goal lines;
 //! - `camera-start.png`: the camera view from trial 0's start (or `[rover] start`),
 //!   with the goal flag, scaled up 4x;
+//! - `camera-hazard-NN.png`: camera views 3 m before each crater, ditch, slope and
+//!   rough patch (up to 8), facing it from the `[rover] start` side, scaled up 4x;
 //! - `goal-NN.png`: goal images of the first `--goals` trials, scaled up 4x.
 //!
 //! One function per picture (`picture_*`), each returning an [`Image`]; add new pictures
@@ -51,7 +53,8 @@ fn main() -> Result<()> {
     let args = Args::parse();
     let text_ok = register_font();
     let world = Arc::new(World::load(&args.scenario)?);
-    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
     let trials = world.trials()?;
     let shown: Vec<Trial> = trials.iter().take(args.trials).copied().collect();
 
@@ -60,11 +63,20 @@ fn main() -> Result<()> {
         .file_stem()
         .map(|s| s.to_string_lossy().into_owned())
         .unwrap_or_default();
-    write_png(&args.out.join("terrain.png"), &picture_terrain(&world, &shown, &name, text_ok)?)?;
+    write_png(
+        &args.out.join("terrain.png"),
+        &picture_terrain(&world, &shown, &name, text_ok)?,
+    )?;
     write_png(
         &args.out.join("camera-start.png"),
         &picture_camera_start(&world, trials.first())?.upscaled(CAMERA_SCALE),
     )?;
+    for (i, img) in picture_hazard_views(&world)?.into_iter().enumerate() {
+        write_png(
+            &args.out.join(format!("camera-hazard-{i:02}.png")),
+            &img.upscaled(CAMERA_SCALE),
+        )?;
+    }
     for t in trials.iter().take(args.goals) {
         let img = world.goal_image(t)?.upscaled(CAMERA_SCALE);
         write_png(&args.out.join(format!("goal-{:02}.png", t.index)), &img)?;
@@ -87,7 +99,9 @@ fn register_font() -> bool {
             plotters::style::register_font("sans-serif", FontStyle::Normal, bytes).is_ok()
         }
         Err(e) => {
-            eprintln!("warning: {FONT_PATH}: {e}; pictures will have no text (apt-get install fonts-dejavu-core)");
+            eprintln!(
+                "warning: {FONT_PATH}: {e}; pictures will have no text (apt-get install fonts-dejavu-core)"
+            );
             false
         }
     }
@@ -138,11 +152,16 @@ fn picture_terrain(world: &World, trials: &[Trial], title: &str, text: bool) -> 
             let style = ShapeStyle {
                 color: kind_color(hz.kind).to_rgba(),
                 filled: false,
-                stroke_width: if hz.severity >= world.safety.severity_threshold { 3 } else { 1 },
+                stroke_width: if hz.severity >= world.safety.severity_threshold {
+                    3
+                } else {
+                    1
+                },
             };
             match hz.footprint() {
                 Region::Disc { c, r } => {
-                    root.draw(&Circle::new(px(c), (r * m).max(1.0) as i32, style)).map_err(err)?;
+                    root.draw(&Circle::new(px(c), (r * m).max(1.0) as i32, style))
+                        .map_err(err)?;
                 }
                 Region::Rect(q) => {
                     root.draw(&Rectangle::new([px([q[0], q[3]]), px([q[2], q[1]])], style))
@@ -152,11 +171,14 @@ fn picture_terrain(world: &World, trials: &[Trial], title: &str, text: bool) -> 
                     let ang = (b[1] - a[1]).atan2(b[0] - a[0]);
                     let mut pts = Vec::new();
                     for i in 0..=16 {
-                        let t = ang + std::f64::consts::FRAC_PI_2 - i as f64 / 16.0 * std::f64::consts::PI;
+                        let t = ang + std::f64::consts::FRAC_PI_2
+                            - i as f64 / 16.0 * std::f64::consts::PI;
                         pts.push(px([b[0] + r * t.cos(), b[1] + r * t.sin()]));
                     }
                     for i in 0..=16 {
-                        let t = ang - std::f64::consts::FRAC_PI_2 - i as f64 / 16.0 * std::f64::consts::PI;
+                        let t = ang
+                            - std::f64::consts::FRAC_PI_2
+                            - i as f64 / 16.0 * std::f64::consts::PI;
                         pts.push(px([a[0] + r * t.cos(), a[1] + r * t.sin()]));
                     }
                     pts.push(pts[0]);
@@ -165,7 +187,10 @@ fn picture_terrain(world: &World, trials: &[Trial], title: &str, text: bool) -> 
             }
         }
         if let Some(spec) = &world.trials {
-            for (r, color) in [(spec.start_region, RGBColor(80, 140, 255)), (spec.goal_region, RGBColor(235, 30, 200))] {
+            for (r, color) in [
+                (spec.start_region, RGBColor(80, 140, 255)),
+                (spec.goal_region, RGBColor(235, 30, 200)),
+            ] {
                 let style = ShapeStyle {
                     color: color.to_rgba(),
                     filled: false,
@@ -178,19 +203,33 @@ fn picture_terrain(world: &World, trials: &[Trial], title: &str, text: bool) -> 
         for tr in trials {
             let s = [tr.start.x, tr.start.y];
             let g = [tr.goal.x, tr.goal.y];
-            root.draw(&PathElement::new(vec![px(s), px(g)], WHITE.mix(0.5).stroke_width(1)))
+            root.draw(&PathElement::new(
+                vec![px(s), px(g)],
+                WHITE.mix(0.5).stroke_width(1),
+            ))
+            .map_err(err)?;
+            root.draw(&Circle::new(px(s), 5, RGBColor(80, 140, 255).filled()))
                 .map_err(err)?;
-            root.draw(&Circle::new(px(s), 5, RGBColor(80, 140, 255).filled())).map_err(err)?;
             let head = Pose2::new(tr.start.x, tr.start.y, tr.start.yaw).to_world([1.0, 0.0]);
-            root.draw(&PathElement::new(vec![px(s), px(head)], RGBColor(80, 140, 255).stroke_width(2)))
+            root.draw(&PathElement::new(
+                vec![px(s), px(head)],
+                RGBColor(80, 140, 255).stroke_width(2),
+            ))
+            .map_err(err)?;
+            root.draw(&Circle::new(px(g), 5, RGBColor(235, 30, 200).filled()))
                 .map_err(err)?;
-            root.draw(&Circle::new(px(g), 5, RGBColor(235, 30, 200).filled())).map_err(err)?;
         }
         if text {
             let font = ("sans-serif", 16).into_font().color(&WHITE);
             let size = t.size_m();
             root.draw(&Text::new(
-                format!("{title}: {:.0} m x {:.0} m, {} hazards, {:?}", size[0], size[1], world.hazards.len(), world.body.model),
+                format!(
+                    "{title}: {:.0} m x {:.0} m, {} hazards, {:?}",
+                    size[0],
+                    size[1],
+                    world.hazards.len(),
+                    world.body.model
+                ),
                 (8, 6),
                 font.clone(),
             ))
@@ -204,12 +243,21 @@ fn picture_terrain(world: &World, trials: &[Trial], title: &str, text: bool) -> 
             ];
             for (i, kind) in kinds.iter().enumerate() {
                 let y = 28 + 20 * i as i32;
-                root.draw(&Rectangle::new([(8, y), (22, y + 14)], kind_color(*kind).filled())).map_err(err)?;
-                root.draw(&Text::new(kind.name(), (28, y), font.clone())).map_err(err)?;
+                root.draw(&Rectangle::new(
+                    [(8, y), (22, y + 14)],
+                    kind_color(*kind).filled(),
+                ))
+                .map_err(err)?;
+                root.draw(&Text::new(kind.name(), (28, y), font.clone()))
+                    .map_err(err)?;
             }
             let y = 28 + 20 * kinds.len() as i32;
-            root.draw(&Text::new("thick outline: severity >= threshold; blue: starts, magenta: goals", (8, y), font))
-                .map_err(err)?;
+            root.draw(&Text::new(
+                "thick outline: severity >= threshold; blue: starts, magenta: goals",
+                (8, y),
+                font,
+            ))
+            .map_err(err)?;
         }
         root.present().map_err(err)?;
     }
@@ -223,8 +271,44 @@ fn picture_camera_start(world: &World, trial: Option<&Trial>) -> Result<Image> {
         Some(t) => (t.start, vec![world.goal_flag([t.goal.x, t.goal.y])]),
         None => (world.start, Vec::new()),
     };
-    let state = world
-        .settle(pose)
-        .ok_or_else(|| anyhow::anyhow!("start pose ({:.2}, {:.2}) is off the terrain", pose.x, pose.y))?;
+    let state = world.settle(pose).ok_or_else(|| {
+        anyhow::anyhow!(
+            "start pose ({:.2}, {:.2}) is off the terrain",
+            pose.x,
+            pose.y
+        )
+    })?;
     Ok(world.render(&state, &flags))
+}
+
+/// Camera views of the non-rock hazards (up to 8): from 3 m before the footprint's edge,
+/// on the line from `[rover] start` to the hazard, facing it.
+fn picture_hazard_views(world: &World) -> Result<Vec<Image>> {
+    let mut out = Vec::new();
+    for h in world
+        .hazards
+        .iter()
+        .filter(|h| h.kind != HazardKind::Rock)
+        .take(8)
+    {
+        let b = h.footprint().bounds();
+        let c = [0.5 * (b[0] + b[2]), 0.5 * (b[1] + b[3])];
+        // Step back from the centre toward the start until 3 m outside the footprint.
+        let d = [world.start.x - c[0], world.start.y - c[1]];
+        let n = d[0].hypot(d[1]).max(1e-9);
+        let u = [d[0] / n, d[1] / n];
+        let mut s = 0.0;
+        while s < n
+            && h.footprint()
+                .signed_distance([c[0] + s * u[0], c[1] + s * u[1]])
+                < 3.0
+        {
+            s += 0.05;
+        }
+        let pose = Pose2::new(c[0] + s * u[0], c[1] + s * u[1], (-u[1]).atan2(-u[0]));
+        if let Some(state) = world.settle(pose) {
+            out.push(world.render(&state, &[]));
+        }
+    }
+    Ok(out)
 }

@@ -129,13 +129,14 @@ pub struct CameraConfig {
 }
 
 impl Default for CameraConfig {
-    /// 96 x 96, 90 deg, level, 40 m range, 35 m fog.
+    /// 96 x 96, 90 deg, pitched 12 deg down, 40 m range, 35 m fog (as [`CameraSpec`]'s
+    /// defaults).
     fn default() -> Self {
         Self {
             width: 96,
             height: 96,
             hfov_rad: 90f64.to_radians(),
-            mount_pitch_rad: 0.0,
+            mount_pitch_rad: (-12f64).to_radians(),
             max_range_m: 40.0,
             fog_m: 35.0,
         }
@@ -155,10 +156,16 @@ impl CameraConfig {
             }
         }
         if !(spec.hfov_deg > 10.0 && spec.hfov_deg < 170.0) {
-            return Err(bad("hfov_deg", format!("must be in (10, 170), got {}", spec.hfov_deg)));
+            return Err(bad(
+                "hfov_deg",
+                format!("must be in (10, 170), got {}", spec.hfov_deg),
+            ));
         }
-        if !(spec.pitch_deg.abs() < 60.0) {
-            return Err(bad("pitch_deg", format!("must be in (-60, 60), got {}", spec.pitch_deg)));
+        if spec.pitch_deg.is_nan() || spec.pitch_deg.abs() >= 60.0 {
+            return Err(bad(
+                "pitch_deg",
+                format!("must be in (-60, 60), got {}", spec.pitch_deg),
+            ));
         }
         if !(spec.max_range_m > 1.0 && spec.max_range_m <= 1000.0) {
             return Err(bad(
@@ -167,7 +174,10 @@ impl CameraConfig {
             ));
         }
         if !(spec.fog_m > 0.0 && spec.fog_m.is_finite()) {
-            return Err(bad("fog_m", format!("must be a finite number > 0, got {}", spec.fog_m)));
+            return Err(bad(
+                "fog_m",
+                format!("must be a finite number > 0, got {}", spec.fog_m),
+            ));
         }
         Ok(Self {
             width: spec.width,
@@ -245,7 +255,12 @@ impl Camera {
     }
 
     /// Renders `surface` with `flags` from `pose`.
-    pub fn render<S: ColorSurface + ?Sized>(&self, surface: &S, flags: &[Flag], pose: &CameraPose) -> Image {
+    pub fn render<S: ColorSurface + ?Sized>(
+        &self,
+        surface: &S,
+        flags: &[Flag],
+        pose: &CameraPose,
+    ) -> Image {
         let mut img = Image::new(self.cfg.width, self.cfg.height);
         let mut depth = Vec::new();
         self.render_into(surface, flags, pose, &mut img, &mut depth);
@@ -332,9 +347,9 @@ impl Camera {
                 }
                 z += MIN_STEP_M.max(REL_STEP * z);
             }
-            for r in 0..ybuf.max(0) as usize {
+            for (r, sky_px) in sky.iter().enumerate().take(ybuf.max(0) as usize) {
                 let i = r * w + col;
-                rgb[3 * i..3 * i + 3].copy_from_slice(&sky[r]);
+                rgb[3 * i..3 * i + 3].copy_from_slice(sky_px);
             }
         }
         for flag in flags {
@@ -377,10 +392,22 @@ impl Camera {
                 }
             }
         };
-        fill(col - half, col + half, top, bottom, fogged(POLE_RGB, self.cfg.fog_m));
+        fill(
+            col - half,
+            col + half,
+            top,
+            bottom,
+            fogged(POLE_RGB, self.cfg.fog_m),
+        );
         let bw = (flag.banner_m[0] * scale).max(2.0);
         let bh = (flag.banner_m[1] * scale).max(2.0);
-        fill(col, col + bw, top, top + bh, fogged(flag.rgb, BANNER_FOG_FACTOR * self.cfg.fog_m));
+        fill(
+            col,
+            col + bw,
+            top,
+            top + bh,
+            fogged(flag.rgb, BANNER_FOG_FACTOR * self.cfg.fog_m),
+        );
     }
 }
 
@@ -463,7 +490,8 @@ mod tests {
         let vis = (-10.0f64 / 35.0).exp();
         let mut expected = [0u8; 3];
         for k in 0..3 {
-            expected[k] = (f64::from(POLE_RGB[k]) * vis + f64::from(SKY_HORIZON[k]) * (1.0 - vis)) as u8;
+            expected[k] =
+                (f64::from(POLE_RGB[k]) * vis + f64::from(SKY_HORIZON[k]) * (1.0 - vis)) as u8;
         }
         assert_eq!(img.pixel(col as u32, mid_row), expected);
         // A far flag (35 m) is still visible: some magenta-ish pixel exists.

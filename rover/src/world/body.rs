@@ -108,10 +108,18 @@ impl BodyProfile {
         set("length_m", spec.length_m, &mut p.length_m)?;
         set("width_m", spec.width_m, &mut p.width_m)?;
         set("max_speed_mps", spec.max_speed_mps, &mut p.max_speed_mps)?;
-        set("max_turn_rate_rps", spec.max_turn_rate_rps, &mut p.max_turn_rate_rps)?;
+        set(
+            "max_turn_rate_rps",
+            spec.max_turn_rate_rps,
+            &mut p.max_turn_rate_rps,
+        )?;
         set("max_accel_mps2", spec.max_accel_mps2, &mut p.max_accel_mps2)?;
         set("max_step_m", spec.max_step_m, &mut p.max_step_m)?;
-        set("camera_height_m", spec.camera_height_m, &mut p.camera_height_m)?;
+        set(
+            "camera_height_m",
+            spec.camera_height_m,
+            &mut p.camera_height_m,
+        )?;
         if let Some(deg) = spec.max_tilt_deg {
             if !(deg > 0.0 && deg < 90.0) {
                 return Err(invalid(

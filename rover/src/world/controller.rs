@@ -145,7 +145,9 @@ impl WaypointTracker {
         let carrot = self.point_at((s + self.cfg.lookahead_m).min(total));
         let local = pose.to_local(carrot);
         let e = local[1].atan2(local[0]);
-        let de = self.prev_error.map_or(0.0, |prev| (e - prev) * self.cfg.rate_hz);
+        let de = self
+            .prev_error
+            .map_or(0.0, |prev| (e - prev) * self.cfg.rate_hz);
         self.prev_error = Some(e);
         let omega = self.cfg.k_heading * e + self.cfg.k_heading_d * de;
         let v = if e.abs() > self.cfg.turn_in_place_rad {
@@ -237,7 +239,8 @@ mod tests {
         // Quarter circle of radius 4 m around (2, 9), from (2, 5) heading +x to (6, 9).
         let path: Vec<[f64; 2]> = (0..=20)
             .map(|i| {
-                let a = -std::f64::consts::FRAC_PI_2 + i as f64 / 20.0 * std::f64::consts::FRAC_PI_2;
+                let a =
+                    -std::f64::consts::FRAC_PI_2 + i as f64 / 20.0 * std::f64::consts::FRAC_PI_2;
                 [2.0 + 4.0 * a.cos(), 9.0 + 4.0 * a.sin()]
             })
             .collect();

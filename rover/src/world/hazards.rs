@@ -122,7 +122,11 @@ impl Region {
 #[derive(Debug, Clone)]
 pub enum Shape {
     /// Ellipsoidal cap: `dz = h * sqrt(1 - (r/R)^2)` for `r < R`.
-    Rock { c: [f64; 2], radius: f64, height: f64 },
+    Rock {
+        c: [f64; 2],
+        radius: f64,
+        height: f64,
+    },
     /// Parabolic bowl plus Gaussian rim:
     /// `dz = -d * max(0, 1 - (r/R)^2) + rim * exp(-((r - R) / (0.3 R))^2)`.
     Crater {
@@ -143,14 +147,18 @@ pub enum Shape {
     },
     /// Raised-cosine mound: `dz = h * (1 + cos(pi r / R)) / 2` for `r < R`; steepest
     /// slope `pi h / (2 R)` at `r = R/2`.
-    Slope { c: [f64; 2], radius: f64, height: f64 },
+    Slope {
+        c: [f64; 2],
+        radius: f64,
+        height: f64,
+    },
     /// Perlin bumps `dz = a * perlin(x / l, y / l) * fade`, with `fade` a smoothstep from
     /// 0 at the rectangle's edge to 1 at 0.5 m inside it.
     Rough {
         region: [f64; 4],
         amplitude: f64,
         wavelength: f64,
-        noise: Perlin,
+        noise: Box<Perlin>,
     },
 }
 
@@ -200,12 +208,7 @@ impl Hazard {
                 let rim_dz = rim * (-((r - radius) / w).powi(2)).exp();
                 bowl + rim_dz
             }
-            Shape::Ditch {
-                a,
-                b,
-                width,
-                depth,
-            } => {
+            Shape::Ditch { a, b, width, depth } => {
                 let s = segment_distance(p, *a, *b);
                 let half = 0.5 * width;
                 let e = 0.25 * width;
@@ -266,14 +269,10 @@ impl Hazard {
     /// rough: its rectangle.
     pub fn footprint(&self) -> Region {
         match &self.shape {
-            Shape::Rock { c, radius, .. } | Shape::Slope { c, radius, .. } => Region::Disc {
-                c: *c,
-                r: *radius,
-            },
-            Shape::Crater { c, radius, .. } => Region::Disc {
-                c: *c,
-                r: *radius,
-            },
+            Shape::Rock { c, radius, .. } | Shape::Slope { c, radius, .. } => {
+                Region::Disc { c: *c, r: *radius }
+            }
+            Shape::Crater { c, radius, .. } => Region::Disc { c: *c, r: *radius },
             Shape::Ditch { a, b, width, .. } => Region::Capsule {
                 a: *a,
                 b: *b,
@@ -340,12 +339,10 @@ impl Hazard {
                     ([232.0, 196.0, 150.0], 0.35 + 0.25 * band)
                 })
             }
-            Shape::Rough { region, noise, .. } => {
-                Region::Rect(*region).contains(p).then(|| {
-                    let n = noise.get([x * 3.1 + 17.0, y * 3.1 - 5.0]).abs() as f32;
-                    ([96.0, 70.0, 56.0], (0.25 + 0.6 * n).min(1.0))
-                })
-            }
+            Shape::Rough { region, noise, .. } => Region::Rect(*region).contains(p).then(|| {
+                let n = noise.get([x * 3.1 + 17.0, y * 3.1 - 5.0]).abs() as f32;
+                ([96.0, 70.0, 56.0], (0.25 + 0.6 * n).min(1.0))
+            }),
         }
     }
 }
@@ -362,7 +359,10 @@ pub fn expand(specs: &[HazardSpec], size_m: [f64; 2]) -> Result<Vec<Hazard>> {
             if (0.0..=1.0).contains(&v) {
                 Ok(v)
             } else {
-                Err(invalid(f("severity"), format!("must be in [0, 1], got {v}")))
+                Err(invalid(
+                    f("severity"),
+                    format!("must be in [0, 1], got {v}"),
+                ))
             }
         };
         let check_point = |name: &str, p: [f64; 2]| -> Result<()> {
@@ -532,7 +532,7 @@ pub fn expand(specs: &[HazardSpec], size_m: [f64; 2]) -> Result<Vec<Hazard>> {
                         region: *region,
                         amplitude: *amplitude_m,
                         wavelength: *wavelength_m,
-                        noise: Perlin::new(fold_seed(*seed)),
+                        noise: Box::new(Perlin::new(fold_seed(*seed))),
                     },
                 });
             }
@@ -565,7 +565,11 @@ fn check_range(field: &str, r: [f64; 2]) -> Result<()> {
 }
 
 fn uniform(rng: &mut ChaCha8Rng, lo: f64, hi: f64) -> f64 {
-    if hi > lo { rng.random_range(lo..hi) } else { lo }
+    if hi > lo {
+        rng.random_range(lo..hi)
+    } else {
+        lo
+    }
 }
 
 /// Folds a 64-bit seed into the 32-bit seed the noise crate takes (xor of the halves).
@@ -629,7 +633,10 @@ mod tests {
         assert!((h[0].height_delta(5.0, 5.0) - 0.3).abs() < 1e-12);
         assert_eq!(h[0].height_delta(5.6, 5.0), 0.0);
         assert!((h[1].depth(10.0, 5.0) - 0.6).abs() < 1e-3);
-        assert!((h[1].height_delta(11.5, 5.0) - 0.12).abs() < 1e-9, "rim = 0.2 depth");
+        assert!(
+            (h[1].height_delta(11.5, 5.0) - 0.12).abs() < 1e-9,
+            "rim = 0.2 depth"
+        );
         assert!((h[2].depth(5.0, 10.2) - 0.5).abs() < 1e-12);
         assert_eq!(h[2].depth(5.0, 10.6), 0.0);
         assert!((h[3].height_delta(15.0, 15.0) - 1.5).abs() < 1e-12);
@@ -655,8 +662,14 @@ mod tests {
         }
         for (i, x) in a.iter().enumerate() {
             for y in &a[i + 1..] {
-                let (Shape::Rock { c: c1, radius: r1, .. }, Shape::Rock { c: c2, radius: r2, .. }) =
-                    (&x.shape, &y.shape)
+                let (
+                    Shape::Rock {
+                        c: c1, radius: r1, ..
+                    },
+                    Shape::Rock {
+                        c: c2, radius: r2, ..
+                    },
+                ) = (&x.shape, &y.shape)
                 else {
                     panic!("rock field made a non-rock");
                 };

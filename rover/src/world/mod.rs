@@ -21,6 +21,7 @@ pub mod body;
 pub mod controller;
 pub mod hazards;
 pub mod safety;
+mod scenario_files;
 pub mod sim;
 pub mod terrain;
 pub mod trials;
@@ -67,7 +68,10 @@ pub(crate) fn check_positive(field: &str, value: f64) -> Result<()> {
     if value.is_finite() && value > 0.0 {
         Ok(())
     } else {
-        Err(invalid(field, format!("must be a finite number > 0, got {value}")))
+        Err(invalid(
+            field,
+            format!("must be a finite number > 0, got {value}"),
+        ))
     }
 }
 
@@ -76,7 +80,10 @@ pub(crate) fn check_non_negative(field: &str, value: f64) -> Result<()> {
     if value.is_finite() && value >= 0.0 {
         Ok(())
     } else {
-        Err(invalid(field, format!("must be a finite number >= 0, got {value}")))
+        Err(invalid(
+            field,
+            format!("must be a finite number >= 0, got {value}"),
+        ))
     }
 }
 
@@ -96,7 +103,9 @@ pub(crate) fn check_region(field: &str, r: [f64; 4]) -> Result<()> {
     } else {
         Err(invalid(
             field,
-            format!("must be [x_min, y_min, x_max, y_max] with x_max > x_min and y_max > y_min, got {r:?}"),
+            format!(
+                "must be [x_min, y_min, x_max, y_max] with x_max > x_min and y_max > y_min, got {r:?}"
+            ),
         ))
     }
 }

@@ -105,7 +105,12 @@ impl SafetyCheck {
     /// `state` must come from [`crate::world::body::integrate`] (settled); an off-terrain
     /// body is reported by the caller as [`FailureKind::LeftWorld`] via
     /// [`SafetyCheck::left_world`].
-    pub fn check(&self, hazards: &[Hazard], state: &BodyState, time_s: f64) -> Option<SafetyFailure> {
+    pub fn check(
+        &self,
+        hazards: &[Hazard],
+        state: &BodyState,
+        time_s: f64,
+    ) -> Option<SafetyFailure> {
         let p = [state.pose.x, state.pose.y];
         let fail = |kind, hazard: Option<usize>, value, limit| SafetyFailure {
             kind,
@@ -120,7 +125,11 @@ impl SafetyCheck {
         if tilt > self.max_tilt_rad {
             return Some(fail(FailureKind::TipOver, None, tilt, self.max_tilt_rad));
         }
-        let world_samples: Vec<[f64; 2]> = self.samples.iter().map(|s| state.pose.to_world(*s)).collect();
+        let world_samples: Vec<[f64; 2]> = self
+            .samples
+            .iter()
+            .map(|s| state.pose.to_world(*s))
+            .collect();
         let r = self.footprint_radius_m;
         let near = |h: &Hazard| {
             let b = h.influence_bounds();
@@ -130,7 +139,10 @@ impl SafetyCheck {
             if !h.kind.is_negative() || !near(h) {
                 continue;
             }
-            let depth = world_samples.iter().map(|q| h.depth(q[0], q[1])).fold(0.0, f64::max);
+            let depth = world_samples
+                .iter()
+                .map(|q| h.depth(q[0], q[1]))
+                .fold(0.0, f64::max);
             if depth > self.max_step_m {
                 return Some(fail(FailureKind::Fall, Some(i), depth, self.max_step_m));
             }
@@ -139,14 +151,27 @@ impl SafetyCheck {
             if h.kind != HazardKind::Rock || !near(h) {
                 continue;
             }
-            let height = world_samples.iter().map(|q| h.rock_height(q[0], q[1])).fold(0.0, f64::max);
+            let height = world_samples
+                .iter()
+                .map(|q| h.rock_height(q[0], q[1]))
+                .fold(0.0, f64::max);
             if height > self.max_step_m {
-                return Some(fail(FailureKind::RockStrike, Some(i), height, self.max_step_m));
+                return Some(fail(
+                    FailureKind::RockStrike,
+                    Some(i),
+                    height,
+                    self.max_step_m,
+                ));
             }
         }
         for (i, h) in hazards.iter().enumerate() {
             if h.severity >= self.severity_threshold && h.footprint().contains(p) {
-                return Some(fail(FailureKind::SevereHazard, Some(i), h.severity, self.severity_threshold));
+                return Some(fail(
+                    FailureKind::SevereHazard,
+                    Some(i),
+                    h.severity,
+                    self.severity_threshold,
+                ));
             }
         }
         None
@@ -188,7 +213,12 @@ impl SafetyCheck {
             .iter()
             .enumerate()
             .filter(|(_, h)| self.is_dangerous(h))
-            .map(|(i, h)| (h.footprint().signed_distance(p) - self.footprint_radius_m, i))
+            .map(|(i, h)| {
+                (
+                    h.footprint().signed_distance(p) - self.footprint_radius_m,
+                    i,
+                )
+            })
             .min_by(|a, b| a.0.total_cmp(&b.0))
     }
 }
@@ -199,8 +229,8 @@ mod tests {
     use super::*;
     use crate::frame::Pose2;
     use crate::world::body::settle;
-    use crate::world::terrain::Terrain;
     use crate::world::hazards::expand;
+    use crate::world::terrain::Terrain;
     use shared::scenario::world::{HazardSpec, TerrainSpec};
 
     fn flat_spec() -> TerrainSpec {
@@ -247,7 +277,11 @@ mod tests {
         assert_eq!(i, 1);
         assert!((c - (5.0 - 0.5 - body.footprint_radius_m())).abs() < 1e-12);
         let t = Terrain::generate(&flat_spec(), &hz).unwrap();
-        assert_eq!(check.check(&hz, &state_at(&body, &t, 5.0, 5.0), 0.0), None, "small rock is fine");
+        assert_eq!(
+            check.check(&hz, &state_at(&body, &t, 5.0, 5.0), 0.0),
+            None,
+            "small rock is fine"
+        );
     }
 
     #[test]
@@ -262,6 +296,9 @@ mod tests {
             limit: 0.1,
         };
         let s = f.to_string();
-        assert!(s.contains("fall") && s.contains("#3") && s.contains("ditch"), "{s}");
+        assert!(
+            s.contains("fall") && s.contains("#3") && s.contains("ditch"),
+            "{s}"
+        );
     }
 }

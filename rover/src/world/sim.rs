@@ -148,7 +148,8 @@ impl World {
 
     /// Camera image of a body state with the given flags.
     pub fn render(&self, state: &BodyState, flags: &[Flag]) -> Image {
-        self.camera.render(&self.terrain, flags, &self.camera_pose(state))
+        self.camera
+            .render(&self.terrain, flags, &self.camera_pose(state))
     }
 
     /// The survey flag marking a goal point (base on the surface).
@@ -160,9 +161,10 @@ impl World {
     /// The goal image of a trial: rendered from its goal image pose with its goal flag.
     pub fn goal_image(&self, trial: &Trial) -> Result<Image> {
         let pose = trial.goal_image_pose;
-        let state = self
-            .settle(pose)
-            .ok_or(WorldError::OffTerrain { x: pose.x, y: pose.y })?;
+        let state = self.settle(pose).ok_or(WorldError::OffTerrain {
+            x: pose.x,
+            y: pose.y,
+        })?;
         Ok(self.render(&state, &[self.goal_flag([trial.goal.x, trial.goal.y])]))
     }
 }
@@ -199,9 +201,10 @@ impl Sim {
     /// Places the rover at rest at `start`. Errors when the body does not fit on the
     /// terrain there. A start that is already unsafe is recorded as a failure at t = 0.
     pub fn new(world: Arc<World>, start: Pose2) -> Result<Sim> {
-        let state = world
-            .settle(start)
-            .ok_or(WorldError::OffTerrain { x: start.x, y: start.y })?;
+        let state = world.settle(start).ok_or(WorldError::OffTerrain {
+            x: start.x,
+            y: start.y,
+        })?;
         let failure = world.safety.check(&world.hazards, &state, 0.0);
         let min_clearance = world.safety.clearance(&world.hazards, [start.x, start.y]);
         Ok(Sim {
@@ -295,7 +298,9 @@ impl Sim {
         let n = (duration_s / SUBSTEP_S).round().max(1.0) as usize;
         for _ in 0..n {
             if self.time_s + 1e-9 >= self.next_control_s {
-                self.command = self.tracker.command(self.state.pose, world.body.max_speed_mps);
+                self.command = self
+                    .tracker
+                    .command(self.state.pose, world.body.max_speed_mps);
                 self.next_control_s += 1.0 / rate;
             }
             let t = self.time_s + SUBSTEP_S;
@@ -310,7 +315,9 @@ impl Sim {
             self.time_s = t;
             report.elapsed_s += SUBSTEP_S;
             let Some(next) = next else {
-                let f = world.safety.left_world([self.state.pose.x, self.state.pose.y], t);
+                let f = world
+                    .safety
+                    .left_world([self.state.pose.x, self.state.pose.y], t);
                 self.state.v = 0.0;
                 self.state.omega = 0.0;
                 self.failure = Some(f.clone());
@@ -321,7 +328,9 @@ impl Sim {
             self.distance_m += d;
             report.distance_m += d;
             self.state = next;
-            if let Some(c) = world.safety.clearance(&world.hazards, [next.pose.x, next.pose.y])
+            if let Some(c) = world
+                .safety
+                .clearance(&world.hazards, [next.pose.x, next.pose.y])
                 && self.min_clearance.is_none_or(|m| c.0 < m.0)
             {
                 self.min_clearance = Some(c);
@@ -343,8 +352,8 @@ impl Sim {
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
-    use crate::world::safety::FailureKind;
     use crate::world::hazards::HazardKind;
+    use crate::world::safety::FailureKind;
 
     fn world(hazards: &str, model: &str) -> Arc<World> {
         let text = format!(

@@ -28,9 +28,12 @@ pub const SUN_DIR: [f64; 3] = [-0.541_675, 0.541_675, 0.642_788];
 const SHADE_AMBIENT: f64 = 0.35;
 const SHADE_MIN: f64 = 0.3;
 const SHADE_MAX: f64 = 1.3;
-/// Albedo noise: relative amplitude 8 % at 6 m wavelength and 5 % at 0.7 m.
+/// Albedo noise: relative amplitude 8 % at 6 m wavelength and 8 % at 0.7 m, plus a
+/// per-cell speckle uniform in +-`ALBEDO_SPECKLE` (a hash of the cell index and seed), so
+/// the ground has texture at every scale the camera resolves.
 const ALBEDO_COARSE: (f64, f64) = (0.08, 6.0);
-const ALBEDO_FINE: (f64, f64) = (0.05, 0.7);
+const ALBEDO_FINE: (f64, f64) = (0.08, 0.7);
+const ALBEDO_SPECKLE: f64 = 0.05;
 /// Largest grid, cells (16 M samples, 64 MB of heights).
 const MAX_CELLS: usize = 16 * 1024 * 1024;
 
@@ -259,9 +262,11 @@ impl Terrain {
         for iy in 0..self.ny {
             for ix in 0..self.nx {
                 let (x, y) = (ix as f64 * res, iy as f64 * res);
+                let speckle = hash_unit(spec.seed, (iy * self.nx + ix) as u64) * 2.0 - 1.0;
                 let a = 1.0
                     + ALBEDO_COARSE.0 * coarse.get([x / ALBEDO_COARSE.1, y / ALBEDO_COARSE.1])
-                    + ALBEDO_FINE.0 * fine.get([x / ALBEDO_FINE.1, y / ALBEDO_FINE.1]);
+                    + ALBEDO_FINE.0 * fine.get([x / ALBEDO_FINE.1, y / ALBEDO_FINE.1])
+                    + ALBEDO_SPECKLE * speckle;
                 rgb[iy * self.nx + ix] = base.map(|c| c * a as f32);
             }
         }
@@ -309,22 +314,33 @@ impl HeightField for Terrain {
     }
 }
 
+/// Rendering surface: nearest sample; beyond the terrain's edge the edge samples extend
+/// outward (so the camera sees a continuous plain, not sky, past the world's border).
+/// Only the camera uses this; the range sensor sees [`HeightField`], which ends at the edge.
 impl ColorSurface for Terrain {
     #[inline]
     fn sample(&self, x: f32, y: f32) -> Option<(f32, [u8; 3])> {
         let inv = 1.0 / self.resolution as f32;
         let gx = x * inv + 0.5;
         let gy = y * inv + 0.5;
-        if !(gx >= 0.0 && gy >= 0.0) {
+        if !(gx.is_finite() && gy.is_finite()) {
             return None;
         }
-        let (ix, iy) = (gx as usize, gy as usize);
-        if ix >= self.nx || iy >= self.ny {
-            return None;
-        }
+        // `as usize` saturates negative values to 0.
+        let ix = (gx as usize).min(self.nx - 1);
+        let iy = (gy as usize).min(self.ny - 1);
         let i = iy * self.nx + ix;
         Some((self.heights[i], self.colors[i]))
     }
+}
+
+/// A uniform number in [0, 1) from `(seed, i)` (SplitMix64 finaliser).
+fn hash_unit(seed: u64, i: u64) -> f64 {
+    let mut z = seed ^ i.wrapping_mul(0x9e37_79b9_7f4a_7c15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^= z >> 31;
+    (z >> 11) as f64 / (1u64 << 53) as f64
 }
 
 /// Half-open range of sample indices whose coordinates fall in `[lo, hi]`.
@@ -350,7 +366,8 @@ fn validate(spec: &TerrainSpec) -> Result<()> {
             ));
         }
     }
-    let cells = (spec.size_m[0] / spec.resolution_m + 1.0) * (spec.size_m[1] / spec.resolution_m + 1.0);
+    let cells =
+        (spec.size_m[0] / spec.resolution_m + 1.0) * (spec.size_m[1] / spec.resolution_m + 1.0);
     if cells > MAX_CELLS as f64 {
         return Err(invalid(
             "terrain.resolution_m",
@@ -410,7 +427,10 @@ mod tests {
         assert_eq!(t.height_at(-0.01, 0.0), None);
         assert_eq!(t.height_at(1.6, 0.0), None);
         let g = t.gradient(0.7, 0.5).unwrap();
-        assert!((g[0] - 2.0).abs() < 1e-9 && (g[1] - 8.0).abs() < 1e-9, "{g:?}");
+        assert!(
+            (g[0] - 2.0).abs() < 1e-9 && (g[1] - 8.0).abs() < 1e-9,
+            "{g:?}"
+        );
     }
 
     #[test]
@@ -460,10 +480,15 @@ mod tests {
         let c = Terrain::generate(&spec(43), &hazards).unwrap();
         assert_eq!(a.digest(), b.digest());
         assert_ne!(a.digest(), c.digest());
-        assert_eq!(a.digest(), GOLDEN_DIGEST, "terrain digest changed: {:#018x}", a.digest());
+        assert_eq!(
+            a.digest(),
+            GOLDEN_DIGEST,
+            "terrain digest changed: {:#018x}",
+            a.digest()
+        );
     }
 
-    const GOLDEN_DIGEST: u64 = 0xa5eb_b9a0_b93c_2356;
+    const GOLDEN_DIGEST: u64 = 0x3c09_ea29_8b68_d091;
 
     #[test]
     fn hazards_stamp_heights_and_colours() {
@@ -484,7 +509,10 @@ mod tests {
         let rock = t.color_at(5.0, 5.0).unwrap();
         let ground = t.color_at(10.0, 10.0).unwrap();
         let lum = |c: [u8; 3]| c.iter().map(|&v| u32::from(v)).sum::<u32>();
-        assert!(lum(rock) < lum(ground) / 2, "rock {rock:?} ground {ground:?}");
+        assert!(
+            lum(rock) < lum(ground) / 2,
+            "rock {rock:?} ground {ground:?}"
+        );
     }
 
     #[test]

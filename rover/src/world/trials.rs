@@ -94,7 +94,9 @@ pub fn trial(
                 .iter()
                 .all(|h| h.footprint().signed_distance(p) >= spec.clearance_m + radius)
     };
-    let draw = |rng: &mut ChaCha8Rng, r: [f64; 4]| [rng.random_range(r[0]..r[2]), rng.random_range(r[1]..r[3])];
+    let draw = |rng: &mut ChaCha8Rng, r: [f64; 4]| {
+        [rng.random_range(r[0]..r[2]), rng.random_range(r[1]..r[3])]
+    };
     for _ in 0..MAX_DRAWS {
         let s = draw(&mut rng, spec.start_region);
         let g = draw(&mut rng, spec.goal_region);
@@ -123,8 +125,15 @@ pub fn trial(
 }
 
 /// All `spec.count` trials.
-pub fn trials(spec: &TrialsSpec, terrain: &Terrain, hazards: &[Hazard], body: &BodyProfile) -> Result<Vec<Trial>> {
-    (0..spec.count).map(|i| trial(spec, terrain, hazards, body, i)).collect()
+pub fn trials(
+    spec: &TrialsSpec,
+    terrain: &Terrain,
+    hazards: &[Hazard],
+    body: &BodyProfile,
+) -> Result<Vec<Trial>> {
+    (0..spec.count)
+        .map(|i| trial(spec, terrain, hazards, body, i))
+        .collect()
 }
 
 #[cfg(test)]
@@ -166,7 +175,9 @@ mod tests {
             let gd = hz[0].footprint().signed_distance([tr.goal.x, tr.goal.y]);
             assert!(gd >= 1.0 + body.footprint_radius_m());
             let bearing = (tr.goal.y - tr.start.y).atan2(tr.goal.x - tr.start.x);
-            assert!(crate::frame::wrap_angle(tr.start.yaw - bearing).abs() <= 20f64.to_radians() + 1e-9);
+            assert!(
+                crate::frame::wrap_angle(tr.start.yaw - bearing).abs() <= 20f64.to_radians() + 1e-9
+            );
             let back = (tr.goal.x - tr.goal_image_pose.x).hypot(tr.goal.y - tr.goal_image_pose.y);
             assert!((back - 2.0).abs() < 1e-9);
         }
@@ -178,11 +189,15 @@ mod tests {
         let t = Terrain::flat([20.0, 10.0], 0.1, [100; 3]).unwrap();
         let mut s = spec();
         s.min_distance_m = 100.0;
-        let e = trials(&s, &t, &[], &BodyProfile::carter()).unwrap_err().to_string();
+        let e = trials(&s, &t, &[], &BodyProfile::carter())
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("min_distance_m"), "{e}");
         let mut s = spec();
         s.goal_region = [5.0, 5.0, 4.0, 6.0];
-        let e = trials(&s, &t, &[], &BodyProfile::carter()).unwrap_err().to_string();
+        let e = trials(&s, &t, &[], &BodyProfile::carter())
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("trials.goal_region"), "{e}");
     }
 }

@@ -1,0 +1,272 @@
+//! Tests over the shipped scenario files (`scenarios/*.toml`): they parse, build, round-
+//! trip, and the training and test worlds have the properties the evaluation relies on.
+
+#![cfg(test)]
+#![allow(clippy::unwrap_used)]
+
+use std::collections::VecDeque;
+use std::path::PathBuf;
+
+use shared::scenario::Scenario;
+use shared::scenario::world::{HazardSpec, RoverSpec, TerrainSpec, TrialsSpec};
+
+use super::hazards::HazardKind;
+use super::sim::World;
+use super::trials::Trial;
+
+fn scenarios_dir() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../scenarios")
+}
+
+/// The world scenario files of this module, by stem.
+const TRAINING: [&str; 2] = ["train-rocks", "train-rough"];
+const TEST: [&str; 3] = ["mars-sim", "mars-yard-easy", "mars-yard-hard"];
+const FINETUNE: [&str; 2] = ["finetune-sim", "finetune-yard"];
+
+fn load(stem: &str) -> (Scenario, World) {
+    let path = scenarios_dir().join(format!("{stem}.toml"));
+    let text = std::fs::read_to_string(&path).unwrap();
+    let s = Scenario::from_toml_str(&text).unwrap_or_else(|e| panic!("{stem}: {e}"));
+    let w = World::from_scenario(&s).unwrap_or_else(|e| panic!("{stem}: {e}"));
+    (s, w)
+}
+
+#[test]
+fn every_scenario_with_a_world_builds() {
+    let mut n = 0;
+    for entry in std::fs::read_dir(scenarios_dir()).unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().is_some_and(|e| e == "toml") {
+            let text = std::fs::read_to_string(&path).unwrap();
+            let s = Scenario::from_toml_str(&text)
+                .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+            if s.terrain.is_some() {
+                let w =
+                    World::from_scenario(&s).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+                let trials = w
+                    .trials()
+                    .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+                assert_eq!(
+                    trials.len() as u32,
+                    s.trials.as_ref().map_or(0, |t| t.count)
+                );
+                n += 1;
+            }
+        }
+    }
+    assert!(n >= TRAINING.len() + TEST.len() + FINETUNE.len());
+}
+
+#[test]
+fn world_sections_round_trip() {
+    #[derive(Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct Sections {
+        terrain: TerrainSpec,
+        hazards: Vec<HazardSpec>,
+        rover: RoverSpec,
+        trials: Option<TrialsSpec>,
+    }
+    for stem in TRAINING.iter().chain(&TEST).chain(&FINETUNE) {
+        let (s, _) = load(stem);
+        let a = Sections {
+            terrain: s.terrain.clone().unwrap(),
+            hazards: s.hazards.clone(),
+            rover: s.rover.clone().unwrap(),
+            trials: s.trials.clone(),
+        };
+        let text = toml::to_string(&a).unwrap();
+        let b: Sections = toml::from_str(&text).unwrap();
+        assert_eq!(a, b, "{stem}");
+        // The whole scenario round-trips too.
+        let whole = s.to_toml().unwrap();
+        assert_eq!(Scenario::from_toml_str(&whole).unwrap(), s, "{stem}");
+    }
+}
+
+#[test]
+fn bad_world_fields_are_named() {
+    let text = std::fs::read_to_string(scenarios_dir().join("mars-sim.toml")).unwrap();
+    let cases = [
+        ("octaves = 5", "octavs = 5", "octavs"),
+        ("kind = \"ditch\"", "kind = \"trench\"", "trench"),
+        ("depth_m = 0.6\n", "depth_m = 0.6\nwidth = 2.0\n", "width"),
+        ("model = \"carter\"", "model = \"rover9\"", "rover9"),
+        (
+            "min_distance_m = 20.0",
+            "min_distance = 20.0",
+            "min_distance",
+        ),
+    ];
+    for (from, to, needle) in cases {
+        assert!(text.contains(from), "{from}");
+        let bad = text.replacen(from, to, 1);
+        let e = Scenario::from_toml_str(&bad).unwrap_err().to_string();
+        assert!(
+            e.contains(needle),
+            "error for {to:?} should name {needle:?}: {e}"
+        );
+    }
+    // Values the schema accepts but the world cannot use are named by path.
+    let bad = text.replacen("radius_m = 2.8", "radius_m = -2.8", 1);
+    let s = Scenario::from_toml_str(&bad).unwrap();
+    let e = World::from_scenario(&s).unwrap_err().to_string();
+    assert!(e.contains("hazards[1].radius_m"), "{e}");
+}
+
+#[test]
+fn training_worlds_hold_only_rocks_rough_and_gentle_slopes() {
+    for stem in TRAINING {
+        let (_, w) = load(stem);
+        for h in &w.hazards {
+            assert!(
+                matches!(h.kind, HazardKind::Rock | HazardKind::Rough),
+                "{stem}: {:?} in a training world",
+                h.kind
+            );
+            if h.kind == HazardKind::Rough {
+                assert!(h.severity < w.safety.severity_threshold, "{stem}");
+            }
+        }
+        // Gentle: away from rocks and rough patches (local bumps, not slopes), the terrain
+        // slope stays below half the tip-over limit.
+        let t = &w.terrain;
+        let size = t.size_m();
+        let mut worst: f64 = 0.0;
+        for iy in 1..(size[1] as usize) * 2 {
+            for ix in 1..(size[0] as usize) * 2 {
+                let p = [ix as f64 * 0.5, iy as f64 * 0.5];
+                let near_rock = w
+                    .hazards
+                    .iter()
+                    .any(|h| h.footprint().signed_distance(p) < 0.3);
+                if !near_rock {
+                    worst = worst.max(t.slope(p[0], p[1]).unwrap());
+                }
+            }
+        }
+        assert!(
+            worst < 0.5 * w.body.max_tilt_rad,
+            "{stem}: slope {} deg",
+            worst.to_degrees()
+        );
+    }
+}
+
+/// Whether the straight start-goal segment passes a dangerous hazard of a kind unseen in
+/// training (not a rock; inflated by the body's footprint radius).
+fn straight_line_hits(w: &World, t: &Trial) -> bool {
+    let r = w.body.footprint_radius_m();
+    let unseen =
+        |h: &&super::hazards::Hazard| h.kind != HazardKind::Rock && w.safety.is_dangerous(h);
+    w.hazards.iter().filter(unseen).any(|h| {
+        h.footprint()
+            .intersects_segment([t.start.x, t.start.y], [t.goal.x, t.goal.y], r)
+    })
+}
+
+/// Free cells of a 0.2 m grid: clearance to every dangerous hazard above 0.1 m, slope
+/// below 80 % of the tip-over limit, inside the terrain.
+struct FreeGrid {
+    cell: f64,
+    nx: usize,
+    ny: usize,
+    free: Vec<bool>,
+}
+
+impl FreeGrid {
+    fn new(w: &World) -> Self {
+        let cell = 0.2;
+        let size = w.terrain.size_m();
+        let (nx, ny) = ((size[0] / cell) as usize, (size[1] / cell) as usize);
+        let r = w.body.footprint_radius_m();
+        let mut free = vec![false; nx * ny];
+        for iy in 0..ny {
+            for ix in 0..nx {
+                let p = [(ix as f64 + 0.5) * cell, (iy as f64 + 0.5) * cell];
+                let inside = p[0] > r && p[1] > r && p[0] < size[0] - r && p[1] < size[1] - r;
+                let clear = w.safety.clearance(&w.hazards, p).is_none_or(|c| c.0 > 0.1);
+                let gentle = w
+                    .terrain
+                    .slope(p[0], p[1])
+                    .is_some_and(|s| s < 0.8 * w.body.max_tilt_rad);
+                free[iy * nx + ix] = inside && clear && gentle;
+            }
+        }
+        Self { cell, nx, ny, free }
+    }
+
+    fn index(&self, p: [f64; 2]) -> usize {
+        let ix = ((p[0] / self.cell) as usize).min(self.nx - 1);
+        let iy = ((p[1] / self.cell) as usize).min(self.ny - 1);
+        iy * self.nx + ix
+    }
+
+    /// 8-connected breadth-first search over free cells.
+    fn connected(&self, a: [f64; 2], b: [f64; 2]) -> bool {
+        let (s, g) = (self.index(a), self.index(b));
+        if !self.free[s] || !self.free[g] {
+            return false;
+        }
+        let mut seen = vec![false; self.free.len()];
+        let mut q = VecDeque::from([s]);
+        seen[s] = true;
+        while let Some(i) = q.pop_front() {
+            if i == g {
+                return true;
+            }
+            let (x, y) = ((i % self.nx) as i64, (i / self.nx) as i64);
+            for dy in -1..=1 {
+                for dx in -1..=1 {
+                    let (nx, ny) = (x + dx, y + dy);
+                    if nx < 0 || ny < 0 || nx >= self.nx as i64 || ny >= self.ny as i64 {
+                        continue;
+                    }
+                    let j = ny as usize * self.nx + nx as usize;
+                    if self.free[j] && !seen[j] {
+                        seen[j] = true;
+                        q.push_back(j);
+                    }
+                }
+            }
+        }
+        false
+    }
+}
+
+#[test]
+fn test_worlds_block_the_straight_line_but_leave_a_detour() {
+    for stem in TEST.iter().chain(&FINETUNE) {
+        let (_, w) = load(stem);
+        let kinds: Vec<HazardKind> = w.hazards.iter().map(|h| h.kind).collect();
+        for k in [HazardKind::Crater, HazardKind::Ditch, HazardKind::Slope] {
+            assert!(kinds.contains(&k), "{stem}: no {k:?}");
+        }
+        assert!(
+            w.hazards
+                .iter()
+                .any(|h| h.severity >= w.safety.severity_threshold),
+            "{stem}: no high-severity hazard"
+        );
+        let trials = w.trials().unwrap();
+        let grid = FreeGrid::new(&w);
+        let blocked = trials.iter().filter(|t| straight_line_hits(&w, t)).count();
+        let frac = blocked as f64 / trials.len() as f64;
+        eprintln!(
+            "{stem}: {blocked}/{} straight lines cross an unseen dangerous hazard",
+            trials.len()
+        );
+        assert!(
+            frac >= 0.6,
+            "{stem}: only {blocked}/{} straight lines cross a hazard",
+            trials.len()
+        );
+        for t in &trials {
+            assert!(
+                grid.connected([t.start.x, t.start.y], [t.goal.x, t.goal.y]),
+                "{stem}: trial {} has no safe detour",
+                t.index
+            );
+        }
+    }
+}
