@@ -252,6 +252,16 @@ pub struct CostLayers {
     pub std: Vec<f32>,
 }
 
+/// A view of an `n x n` height grid: cell side `res`, row-major means and variances
+/// (`+inf` = unknown).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct HeightLayers<'a> {
+    pub res: f64,
+    pub n: usize,
+    pub mean: &'a [f32],
+    pub var: &'a [f32],
+}
+
 /// The term with the largest `mu + kappa s` (at `kappa = inf`: the largest `s`, then the
 /// largest `mu`).
 fn worst_term(terms: &[(f64, f64)], kappa: f64) -> (f64, f64) {
@@ -276,14 +286,12 @@ fn worst_term(terms: &[(f64, f64)], kappa: f64) -> (f64, f64) {
 /// unknown). Writes `out` (resized to `n * n`).
 pub(crate) fn compute_cost(
     model: &CostModel,
-    res: f64,
-    n: usize,
-    mean: &[f32],
-    var: &[f32],
+    heights: HeightLayers<'_>,
     kappa: f64,
     scratch: &mut CostScratch,
     out: &mut CostLayers,
 ) {
+    let HeightLayers { res, n, mean, var } = heights;
     let cost_mean = &mut out.mean;
     let cost_std = &mut out.std;
     let nn = n * n;

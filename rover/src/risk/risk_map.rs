@@ -26,7 +26,7 @@ use parry2d::query::PointQuery;
 use parry2d::shape::Ball;
 
 use super::RiskError;
-use super::cost::{CostLayers, CostModel, CostScratch, compute_cost};
+use super::cost::{CostLayers, CostModel, CostScratch, HeightLayers, compute_cost};
 use super::cvar::gaussian_cvar_factor;
 use crate::sensors::elevation_map::ElevationMap;
 
@@ -167,10 +167,12 @@ impl RiskMap {
         map.copy_window(&mut self.height_mean, &mut self.height_var);
         compute_cost(
             &self.params.cost,
-            res,
-            n,
-            &self.height_mean,
-            &self.height_var,
+            HeightLayers {
+                res,
+                n,
+                mean: &self.height_mean,
+                var: &self.height_var,
+            },
             self.kappa,
             &mut self.scratch,
             &mut self.cost,
