@@ -11,7 +11,10 @@ use shared::clock::MissionClock;
 use shared::link::{Direction, LinkAction, LinkModel, Offer};
 use shared::protocol::envelope::Header;
 use shared::protocol::keys::Keys;
-use shared::protocol::{BundleEvent, Envelope, LinkReport, LinkStatus, MAX_ENVELOPE_BYTES, RoutingHeader, MessageId, MissionKey, Payload, Priority, Sender};
+use shared::protocol::{
+    BundleEvent, Envelope, LinkReport, LinkStatus, MAX_ENVELOPE_BYTES, MessageId, MissionKey,
+    Payload, Priority, RoutingHeader, Sender,
+};
 use shared::scenario::LinkProfile;
 use zenoh::Wait;
 
@@ -43,29 +46,83 @@ fn zerr(e: zenoh::Error) -> anyhow::Error {
     anyhow::anyhow!("zenoh: {e}")
 }
 
-fn side(ep: &Endpoints, deliver_key: &str, offer_key: &str, hop_ack_key: &str, keys: &Keys) -> anyhow::Result<Side> {
+fn side(
+    ep: &Endpoints,
+    deliver_key: &str,
+    offer_key: &str,
+    hop_ack_key: &str,
+    keys: &Keys,
+) -> anyhow::Result<Side> {
     let session = open_session(ep)?;
-    let deliver = session.declare_publisher(deliver_key.to_string()).wait().map_err(zerr)?;
-    let report = session.declare_publisher(keys.link_report.clone()).wait().map_err(zerr)?;
-    let status = session.declare_publisher(keys.link_status.clone()).wait().map_err(zerr)?;
-    let offers = session.declare_subscriber(offer_key.to_string()).wait().map_err(zerr)?;
-    let hop_acks = session.declare_subscriber(hop_ack_key.to_string()).wait().map_err(zerr)?;
-    Ok(Side { session, deliver, report, status, offers, hop_acks })
+    let deliver = session
+        .declare_publisher(deliver_key.to_string())
+        .wait()
+        .map_err(zerr)?;
+    let report = session
+        .declare_publisher(keys.link_report.clone())
+        .wait()
+        .map_err(zerr)?;
+    let status = session
+        .declare_publisher(keys.link_status.clone())
+        .wait()
+        .map_err(zerr)?;
+    let offers = session
+        .declare_subscriber(offer_key.to_string())
+        .wait()
+        .map_err(zerr)?;
+    let hop_acks = session
+        .declare_subscriber(hop_ack_key.to_string())
+        .wait()
+        .map_err(zerr)?;
+    Ok(Side {
+        session,
+        deliver,
+        report,
+        status,
+        offers,
+        hop_acks,
+    })
 }
 
 /// Runs the link until `stop` is set. Returns the final status.
 pub fn run(cfg: LinkConfig, stop: Arc<AtomicBool>) -> anyhow::Result<LinkStatus> {
     let keys = Keys::for_mission(&cfg.mission)?;
-    let (up, down) = cfg.profile.configs().map_err(|e| anyhow::anyhow!("link profile {}: {e}", cfg.profile.name))?;
+    let (up, down) = cfg
+        .profile
+        .configs()
+        .map_err(|e| anyhow::anyhow!("link profile {}: {e}", cfg.profile.name))?;
     let mut model = LinkModel::new(up, down);
     // Ground side: ground offers on `uplink`, we deliver downlink bundles on `downlink`.
-    let ground = side(&cfg.ground, &keys.downlink, &keys.uplink, &keys.hop_ack_downlink, &keys)?;
+    let ground = side(
+        &cfg.ground,
+        &keys.downlink,
+        &keys.uplink,
+        &keys.hop_ack_downlink,
+        &keys,
+    )?;
     // Rover side: rover offers on `downlink`, we deliver uplink bundles on `uplink`.
-    let rover = side(&cfg.rover, &keys.uplink, &keys.downlink, &keys.hop_ack_uplink, &keys)?;
-    tracing::info!("link up: profile '{}', mission '{}'", cfg.profile.name, cfg.mission);
+    let rover = side(
+        &cfg.rover,
+        &keys.uplink,
+        &keys.downlink,
+        &keys.hop_ack_uplink,
+        &keys,
+    )?;
+    tracing::info!(
+        "link up: profile '{}', mission '{}'",
+        cfg.profile.name,
+        cfg.mission
+    );
     let mut seq: u64 = 1;
     let mut seal = |payload: &Payload, now: f64| {
-        let h = Header { id: MessageId::random(), seq, sender: Sender::Link, t: now, prio: Priority::Command, life: 3600.0 };
+        let h = Header {
+            id: MessageId::random(),
+            seq,
+            sender: Sender::Link,
+            t: now,
+            prio: Priority::Command,
+            life: 3600.0,
+        };
         seq += 1;
         Envelope::seal(h, payload, &cfg.key)
     };
@@ -78,16 +135,37 @@ pub fn run(cfg: LinkConfig, stop: Arc<AtomicBool>) -> anyhow::Result<LinkStatus>
                 let bytes = sample.payload().to_bytes().to_vec();
                 match RoutingHeader::read(&bytes) {
                     Ok(env) if bytes.len() > MAX_ENVELOPE_BYTES => {
-                        let reason = format!("oversized: {} bytes, the limit is {MAX_ENVELOPE_BYTES}", bytes.len());
-                        tracing::warn!("{}: refused bundle {}: {reason}", dir.name(), env.id.short());
-                        let report = LinkReport { bundle_id: env.id, event: BundleEvent::Refused { reason } };
-                        actions.push(LinkAction::Report { direction: dir, report });
+                        let reason = format!(
+                            "oversized: {} bytes, the limit is {MAX_ENVELOPE_BYTES}",
+                            bytes.len()
+                        );
+                        tracing::warn!(
+                            "{}: refused bundle {}: {reason}",
+                            dir.name(),
+                            env.id.short()
+                        );
+                        let report = LinkReport {
+                            bundle_id: env.id,
+                            event: BundleEvent::Refused { reason },
+                        };
+                        actions.push(LinkAction::Report {
+                            direction: dir,
+                            report,
+                        });
                     }
                     Ok(env) => {
-                        let offer = Offer { id: env.id, priority: env.prio, expires_at: env.expires_at(), bytes };
+                        let offer = Offer {
+                            id: env.id,
+                            priority: env.prio,
+                            expires_at: env.expires_at(),
+                            bytes,
+                        };
                         actions.extend(model.offer(dir, offer, now));
                     }
-                    Err(e) => tracing::warn!("{}: refused an offer that is not an envelope: {e}", dir.name()),
+                    Err(e) => tracing::warn!(
+                        "{}: refused an offer that is not an envelope: {e}",
+                        dir.name()
+                    ),
                 }
             }
         }
@@ -110,15 +188,28 @@ pub fn run(cfg: LinkConfig, stop: Arc<AtomicBool>) -> anyhow::Result<LinkStatus>
         actions.extend(model.poll(now));
         for a in actions {
             match a {
-                LinkAction::Deliver { direction, bytes, .. } => {
-                    let to = if direction == Direction::Uplink { &rover } else { &ground };
+                LinkAction::Deliver {
+                    direction, bytes, ..
+                } => {
+                    let to = if direction == Direction::Uplink {
+                        &rover
+                    } else {
+                        &ground
+                    };
                     if let Err(e) = to.deliver.put(bytes.as_ref().clone()).wait() {
                         tracing::warn!("delivery publish failed: {e}");
                     }
                 }
                 LinkAction::Report { direction, report } => {
-                    let to = if direction == Direction::Uplink { &ground } else { &rover };
-                    let _ = to.report.put(seal(&Payload::LinkReport(report), now)).wait();
+                    let to = if direction == Direction::Uplink {
+                        &ground
+                    } else {
+                        &rover
+                    };
+                    let _ = to
+                        .report
+                        .put(seal(&Payload::LinkReport(report), now))
+                        .wait();
                 }
             }
         }
@@ -130,7 +221,10 @@ pub fn run(cfg: LinkConfig, stop: Arc<AtomicBool>) -> anyhow::Result<LinkStatus>
             let _ = rover.status.put(bytes).wait();
         }
         // Sleep until the next event or for at most 2 ms of wall time.
-        let wait = model.next_event().map(|t| cfg.clock.wall_until(t)).unwrap_or(Duration::from_millis(2));
+        let wait = model
+            .next_event()
+            .map(|t| cfg.clock.wall_until(t))
+            .unwrap_or(Duration::from_millis(2));
         std::thread::sleep(wait.min(Duration::from_millis(2)));
     }
     let status = model.status(cfg.clock.now());

@@ -33,18 +33,32 @@ enum Sub {
 
 fn main() {
     tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()))
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()),
+        )
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
     let args = Args::parse();
     let result = match args.command {
-        Sub::Rehearse { scenario, out, time_scale, full_duration } => {
-            run(&RehearseOptions { scenario, out, time_scale, full_duration }).map(|(r, _)| {
-                if r.summary.unsettled > 0 {
-                    eprintln!("ground: {} command(s) did not settle; see the report", r.summary.unsettled);
-                }
-            })
-        }
+        Sub::Rehearse {
+            scenario,
+            out,
+            time_scale,
+            full_duration,
+        } => run(&RehearseOptions {
+            scenario,
+            out,
+            time_scale,
+            full_duration,
+        })
+        .map(|(r, _)| {
+            if r.summary.unsettled > 0 {
+                eprintln!(
+                    "ground: {} command(s) did not settle; see the report",
+                    r.summary.unsettled
+                );
+            }
+        }),
     };
     if let Err(e) = result {
         eprintln!("ground: error: {e:#}");

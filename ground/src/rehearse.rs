@@ -86,14 +86,19 @@ struct Children(Vec<(String, Child)>);
 impl Drop for Children {
     fn drop(&mut self) {
         for (_, c) in &mut self.0 {
-            let _ = Command::new("kill").arg("-TERM").arg(c.id().to_string()).status();
+            let _ = Command::new("kill")
+                .arg("-TERM")
+                .arg(c.id().to_string())
+                .status();
         }
         let deadline = Instant::now() + Duration::from_secs(5);
         for (name, c) in &mut self.0 {
             loop {
                 match c.try_wait() {
                     Ok(Some(_)) => break,
-                    Ok(None) if Instant::now() < deadline => std::thread::sleep(Duration::from_millis(20)),
+                    Ok(None) if Instant::now() < deadline => {
+                        std::thread::sleep(Duration::from_millis(20))
+                    }
                     _ => {
                         tracing::warn!("{name} did not stop in time; killing it");
                         let _ = c.kill();
@@ -114,7 +119,10 @@ pub fn sibling_binary(name: &str) -> anyhow::Result<PathBuf> {
     if p.exists() {
         return Ok(p);
     }
-    bail!("cannot find the `{name}` binary next to {} (build the workspace: cargo build --release)", exe.display())
+    bail!(
+        "cannot find the `{name}` binary next to {} (build the workspace: cargo build --release)",
+        exe.display()
+    )
 }
 
 fn spawn(name: &str, args: &[String], log: &Path) -> anyhow::Result<Child> {
@@ -131,23 +139,43 @@ fn spawn(name: &str, args: &[String], log: &Path) -> anyhow::Result<Child> {
 }
 
 /// Loads (or renders from the scenario's world) the goal image of a timeline goal.
-pub fn goal_image(sc: &LoadedScenario, world: Option<&rover::world::sim::World>, g: &GoalSpec) -> anyhow::Result<GoalImage> {
+pub fn goal_image(
+    sc: &LoadedScenario,
+    world: Option<&rover::world::sim::World>,
+    g: &GoalSpec,
+) -> anyhow::Result<GoalImage> {
     match (&g.image, &g.pose) {
         (Some(img), _) => {
             let p = sc.resolve(img);
-            let png = std::fs::read(&p).with_context(|| format!("goal '{}': reading {}", g.label, p.display()))?;
-            shared::protocol::validate::png_size(&png).map_err(|e| anyhow::anyhow!("goal '{}': {}: {e}", g.label, p.display()))?;
-            Ok(GoalImage { label: g.label.clone(), png })
+            let png = std::fs::read(&p)
+                .with_context(|| format!("goal '{}': reading {}", g.label, p.display()))?;
+            shared::protocol::validate::png_size(&png)
+                .map_err(|e| anyhow::anyhow!("goal '{}': {}: {e}", g.label, p.display()))?;
+            Ok(GoalImage {
+                label: g.label.clone(),
+                png,
+            })
         }
         (None, Some(p)) => {
             let Some(w) = world else {
-                bail!("goal '{}': a goal given by pose needs the scenario's [terrain] and [rover] sections", g.label)
+                bail!(
+                    "goal '{}': a goal given by pose needs the scenario's [terrain] and [rover] sections",
+                    g.label
+                )
             };
             let pose = rover::frame::Pose2::new(p[0], p[1], p[2]);
-            let state = w.settle(pose).ok_or_else(|| anyhow::anyhow!("goal '{}': pose {p:?} is off the terrain", g.label))?;
+            let state = w.settle(pose).ok_or_else(|| {
+                anyhow::anyhow!("goal '{}': pose {p:?} is off the terrain", g.label)
+            })?;
             let flags: Vec<_> = g.flag.iter().map(|f| w.goal_flag(*f)).collect();
-            let png = w.render(&state, &flags).encode_png().map_err(|e| anyhow::anyhow!("goal '{}': {e}", g.label))?;
-            Ok(GoalImage { label: g.label.clone(), png })
+            let png = w
+                .render(&state, &flags)
+                .encode_png()
+                .map_err(|e| anyhow::anyhow!("goal '{}': {e}", g.label))?;
+            Ok(GoalImage {
+                label: g.label.clone(),
+                png,
+            })
         }
         (None, None) => bail!("goal '{}': no image", g.label),
     }
@@ -163,20 +191,35 @@ pub fn run(opts: &RehearseOptions) -> anyhow::Result<(Report, PathBuf)> {
     let sc = Scenario::load(&opts.scenario)?;
     let profile = sc.link_profile()?;
     let s = &sc.scenario;
-    let time_scale = opts.time_scale.or(s.clock.as_ref().map(|c| c.time_scale)).unwrap_or(1.0);
+    let time_scale = opts
+        .time_scale
+        .or(s.clock.as_ref().map(|c| c.time_scale))
+        .unwrap_or(1.0);
     let mission_start = s.clock.as_ref().map(|c| c.mission_start_s).unwrap_or(0.0);
     let duration = s.rehearsal.as_ref().map(|r| r.duration_s).unwrap_or(3600.0);
     let world = match (&s.terrain, &s.rover) {
-        (Some(_), Some(_)) => Some(rover::world::sim::World::from_scenario(s).map_err(|e| anyhow::anyhow!("{}: {e}", opts.scenario.display()))?),
+        (Some(_), Some(_)) => Some(
+            rover::world::sim::World::from_scenario(s)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", opts.scenario.display()))?,
+        ),
         _ => None,
     };
     // Check the timeline before starting anything.
     let mut actions = Vec::new();
     for (i, op) in s.operations.iter().enumerate() {
-        let a = op.action().map_err(|e| anyhow::anyhow!("operations[{i}]: {e}"))?;
+        let a = op
+            .action()
+            .map_err(|e| anyhow::anyhow!("operations[{i}]: {e}"))?;
         let cmd = match a {
-            OpsAction::Goal(g) => Some(Cmd::Goal { goal: goal_image(&sc, world.as_ref(), g)? }),
-            OpsAction::Route(r) => Some(Cmd::Route { goals: r.iter().map(|g| goal_image(&sc, world.as_ref(), g)).collect::<Result<_, _>>()? }),
+            OpsAction::Goal(g) => Some(Cmd::Goal {
+                goal: goal_image(&sc, world.as_ref(), g)?,
+            }),
+            OpsAction::Route(r) => Some(Cmd::Route {
+                goals: r
+                    .iter()
+                    .map(|g| goal_image(&sc, world.as_ref(), g))
+                    .collect::<Result<_, _>>()?,
+            }),
             OpsAction::Risk(settings) => Some(Cmd::RiskSettings { settings }),
             OpsAction::Mode(mode) => Some(Cmd::Mode { mode }),
             OpsAction::Inject(_) => None,
@@ -187,7 +230,11 @@ pub fn run(opts: &RehearseOptions) -> anyhow::Result<(Report, PathBuf)> {
 
     let run_dir = match &opts.out {
         Some(d) => d.clone(),
-        None => PathBuf::from("logs").join(format!("{}-{}", s.name, shared::clock::unix_ms_now() / 1000)),
+        None => PathBuf::from("logs").join(format!(
+            "{}-{}",
+            s.name,
+            shared::clock::unix_ms_now() / 1000
+        )),
     };
     std::fs::create_dir_all(&run_dir).with_context(|| format!("creating {}", run_dir.display()))?;
     let key = MissionKey::generate();
@@ -197,14 +244,24 @@ pub fn run(opts: &RehearseOptions) -> anyhow::Result<(Report, PathBuf)> {
     let r_port = rover::net::free_local_port()?;
     let clock = MissionClock::starting_in(Duration::from_secs(2), mission_start, time_scale)?;
     let mission = s.mission();
-    let profile_path = sc.resolve(&s.link.as_ref().map(|l| l.profile.clone()).unwrap_or_default());
+    let profile_path = sc.resolve(
+        &s.link
+            .as_ref()
+            .map(|l| l.profile.clone())
+            .unwrap_or_default(),
+    );
     println!(
         "rehearsal '{}': link profile '{}', time scale {time_scale}x, duration {duration} s mission; run dir {}",
         s.name,
         profile.name,
         run_dir.display()
     );
-    let mut common = vec!["--mission".to_string(), mission.clone(), "--key-file".into(), key_file.display().to_string()];
+    let mut common = vec![
+        "--mission".to_string(),
+        mission.clone(),
+        "--key-file".into(),
+        key_file.display().to_string(),
+    ];
     common.extend(clock.to_args());
     let mut link_args = vec![
         "--profile".to_string(),
@@ -228,8 +285,14 @@ pub fn run(opts: &RehearseOptions) -> anyhow::Result<(Report, PathBuf)> {
     ];
     rover_args.extend(common);
     let mut children = Children(Vec::new());
-    children.0.push(("link".into(), spawn("link", &link_args, &run_dir.join("link.log"))?));
-    children.0.push(("rover".into(), spawn("rover", &rover_args, &run_dir.join("rover.log"))?));
+    children.0.push((
+        "link".into(),
+        spawn("link", &link_args, &run_dir.join("link.log"))?,
+    ));
+    children.0.push((
+        "rover".into(),
+        spawn("rover", &rover_args, &run_dir.join("rover.log"))?,
+    ));
 
     let session = rover::net::open_session(&rover::net::Endpoints {
         connect: vec![format!("tcp/127.0.0.1:{g_port}")],
@@ -241,11 +304,17 @@ pub fn run(opts: &RehearseOptions) -> anyhow::Result<(Report, PathBuf)> {
     while !st.link_heard() {
         st.poll();
         if wall0.elapsed() > Duration::from_secs(20) {
-            bail!("the link did not come up within 20 s (see {})", run_dir.join("link.log").display());
+            bail!(
+                "the link did not come up within 20 s (see {})",
+                run_dir.join("link.log").display()
+            );
         }
         for (name, c) in &mut children.0 {
             if let Ok(Some(status)) = c.try_wait() {
-                bail!("{name} exited early ({status}); see {}", run_dir.join(format!("{name}.log")).display());
+                bail!(
+                    "{name} exited early ({status}); see {}",
+                    run_dir.join(format!("{name}.log")).display()
+                );
             }
         }
         std::thread::sleep(Duration::from_millis(20));
@@ -264,7 +333,10 @@ pub fn run(opts: &RehearseOptions) -> anyhow::Result<(Report, PathBuf)> {
                 _ => usize::MAX,
             };
             if let Some(c) = st.commands.get(idx) {
-                progress(&clock, &format!("sent #{idx} (seq {}): {}", c.seq, c.description));
+                progress(
+                    &clock,
+                    &format!("sent #{idx} (seq {}): {}", c.seq, c.description),
+                );
             }
             next += 1;
         }
@@ -277,7 +349,10 @@ pub fn run(opts: &RehearseOptions) -> anyhow::Result<(Report, PathBuf)> {
                     ("accepted", Some(d), _, _) => format!(" (one-way delay {d:.1} s)"),
                     ("rejected", _, Some(r), _) => format!(": {r}"),
                     ("refused", _, _, Some(r)) => format!(": {r}"),
-                    ("in flight", _, _, _) => c.eta.map(|e| format!(" (eta t = {e:.1} s)")).unwrap_or_default(),
+                    ("in flight", _, _, _) => c
+                        .eta
+                        .map(|e| format!(" (eta t = {e:.1} s)"))
+                        .unwrap_or_default(),
                     _ => String::new(),
                 };
                 progress(&clock, &format!("#{} {}{extra}", c.index, stage));
@@ -286,7 +361,10 @@ pub fn run(opts: &RehearseOptions) -> anyhow::Result<(Report, PathBuf)> {
         }
         for (name, c) in &mut children.0 {
             if let Ok(Some(status)) = c.try_wait() {
-                bail!("{name} exited during the rehearsal ({status}); see {}", run_dir.join(format!("{name}.log")).display());
+                bail!(
+                    "{name} exited during the rehearsal ({status}); see {}",
+                    run_dir.join(format!("{name}.log")).display()
+                );
             }
         }
         if now >= duration {
@@ -314,8 +392,20 @@ pub fn run(opts: &RehearseOptions) -> anyhow::Result<(Report, PathBuf)> {
         .ok()
         .and_then(|t| serde_json::from_str(&t).ok())
         .or_else(|| st.heard.link_status.clone());
-    let report = build_report(s, &mission, time_scale, t_end, wall0.elapsed().as_secs_f64(), ended_because, &st, link_final);
-    std::fs::write(run_dir.join("report.json"), serde_json::to_string_pretty(&report)?)?;
+    let report = build_report(
+        s,
+        &mission,
+        time_scale,
+        t_end,
+        wall0.elapsed().as_secs_f64(),
+        ended_because,
+        &st,
+        link_final,
+    );
+    std::fs::write(
+        run_dir.join("report.json"),
+        serde_json::to_string_pretty(&report)?,
+    )?;
     std::fs::write(run_dir.join("report.md"), report_markdown(&report))?;
     st.close();
     println!("report: {}", run_dir.join("report.md").display());
@@ -345,21 +435,40 @@ fn build_report(
         rejected: t.health.rejected,
         journal_records: t.health.journal_records,
     });
-    let count_events = |k: shared::protocol::EventKind| st.heard.events.iter().filter(|(_, e)| e.kind == k).count();
+    let count_events = |k: shared::protocol::EventKind| {
+        st.heard.events.iter().filter(|(_, e)| e.kind == k).count()
+    };
     let summary = Summary {
         sent: cs.len(),
         delivered: cs.iter().filter(|c| c.received.is_some()).count(),
-        accepted: cs.iter().filter(|c| c.status.as_deref() == Some("accepted")).count(),
-        rejected: cs.iter().filter(|c| c.status.as_deref() == Some("rejected")).count(),
+        accepted: cs
+            .iter()
+            .filter(|c| c.status.as_deref() == Some("accepted"))
+            .count(),
+        rejected: cs
+            .iter()
+            .filter(|c| c.status.as_deref() == Some("rejected"))
+            .count(),
         rejected_as_expected: cs
             .iter()
-            .filter(|c| c.expect_rejection.is_some() && (c.rejection_code == c.expect_rejection || c.link_outcome.as_deref() == Some("refused")))
+            .filter(|c| {
+                c.expect_rejection.is_some()
+                    && (c.rejection_code == c.expect_rejection
+                        || c.link_outcome.as_deref() == Some("refused"))
+            })
             .count(),
-        expired: cs.iter().filter(|c| c.link_outcome.as_deref() == Some("expired")).count(),
-        refused_by_link: cs.iter().filter(|c| c.link_outcome.as_deref() == Some("refused")).count(),
+        expired: cs
+            .iter()
+            .filter(|c| c.link_outcome.as_deref() == Some("expired"))
+            .count(),
+        refused_by_link: cs
+            .iter()
+            .filter(|c| c.link_outcome.as_deref() == Some("refused"))
+            .count(),
         applied: cs.iter().filter(|c| c.applied.is_some()).count(),
         unsettled: cs.iter().filter(|c| !c.settled()).count(),
-        mean_one_way_delay_s: (!delays.is_empty()).then(|| delays.iter().sum::<f64>() / delays.len() as f64),
+        mean_one_way_delay_s: (!delays.is_empty())
+            .then(|| delays.iter().sum::<f64>() / delays.len() as f64),
         max_one_way_delay_s: delays.iter().copied().reduce(f64::max),
         telemetry_received: st.heard.telemetry.len(),
         downlink_duplicates_dropped: st.heard.downlink_duplicates,
@@ -381,7 +490,11 @@ fn build_report(
             .heard
             .events
             .iter()
-            .map(|(t, e)| EventLine { t: *t, kind: format!("{:?}", e.kind), detail: e.detail.clone() })
+            .map(|(t, e)| EventLine {
+                t: *t,
+                kind: format!("{:?}", e.kind),
+                detail: e.detail.clone(),
+            })
             .collect(),
     }
 }
@@ -420,7 +533,12 @@ pub fn report_markdown(r: &Report) -> String {
     );
     m += "## Commands (mission times, seconds)\n\n| # | seq | command | sent | queued at link | radiated | attempts | received by rover | one-way delay | answer | applied | note |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n";
     for c in &r.commands {
-        let note = c.reason.clone().or(c.link_detail.clone()).or(c.link_outcome.clone()).unwrap_or_default();
+        let note = c
+            .reason
+            .clone()
+            .or(c.link_detail.clone())
+            .or(c.link_outcome.clone())
+            .unwrap_or_default();
         m += &format!(
             "| {} | {} | {} | {:.1} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
             c.index,
@@ -432,7 +550,10 @@ pub fn report_markdown(r: &Report) -> String {
             c.attempts,
             opt(c.received),
             opt(c.one_way_delay_s),
-            c.status.clone().or(c.link_outcome.clone()).unwrap_or_else(|| "-".into()),
+            c.status
+                .clone()
+                .or(c.link_outcome.clone())
+                .unwrap_or_else(|| "-".into()),
             opt(c.applied),
             note.replace('|', "/")
         );
@@ -443,7 +564,18 @@ pub fn report_markdown(r: &Report) -> String {
             let c = &d.counters;
             m += &format!(
                 "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
-                d.direction, c.offered, c.accepted, c.refused, c.radiated, c.lost, c.duplicated, c.delivered, c.retransmitted, c.expired, c.acked, c.bytes_radiated
+                d.direction,
+                c.offered,
+                c.accepted,
+                c.refused,
+                c.radiated,
+                c.lost,
+                c.duplicated,
+                c.delivered,
+                c.retransmitted,
+                c.expired,
+                c.acked,
+                c.bytes_radiated
             );
         }
     }

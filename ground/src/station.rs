@@ -10,8 +10,8 @@ use serde::Serialize;
 use shared::clock::MissionClock;
 use shared::protocol::keys::Keys;
 use shared::protocol::{
-    AckStatus, BundleEvent, Command, Envelope, Event, Header, HopAck, LinkStatus, MessageId, MissionKey, Payload,
-    Priority, Sender, Telemetry,
+    AckStatus, BundleEvent, Command, Envelope, Event, Header, HopAck, LinkStatus, MessageId,
+    MissionKey, Payload, Priority, Sender, Telemetry,
 };
 use zenoh::Wait;
 
@@ -89,6 +89,10 @@ pub struct Heard {
     pub telemetry: Vec<Telemetry>,
     pub events: Vec<(f64, Event)>,
     pub link_status: Option<LinkStatus>,
+    /// Every command answer, in arrival order (also those to unknown commands).
+    pub acks: Vec<shared::protocol::CommandAck>,
+    /// Every distinct downlink bundle: (ground receive time, kind, generation time, priority).
+    pub arrivals: Vec<(f64, shared::protocol::PayloadKind, f64, Priority)>,
     pub downlink_bundles: u64,
     pub downlink_duplicates: u64,
     pub rejected_downlink: u64,
@@ -121,13 +125,33 @@ fn zerr(e: zenoh::Error) -> anyhow::Error {
 }
 
 impl Station {
-    pub fn new(session: zenoh::Session, mission: &str, key: MissionKey, clock: MissionClock) -> anyhow::Result<Self> {
+    pub fn new(
+        session: zenoh::Session,
+        mission: &str,
+        key: MissionKey,
+        clock: MissionClock,
+    ) -> anyhow::Result<Self> {
         let keys = Keys::for_mission(mission)?;
-        let uplink = session.declare_publisher(keys.uplink.clone()).wait().map_err(zerr)?;
-        let hop_ack = session.declare_publisher(keys.hop_ack_downlink.clone()).wait().map_err(zerr)?;
-        let downlink = session.declare_subscriber(keys.downlink.clone()).wait().map_err(zerr)?;
-        let reports = session.declare_subscriber(keys.link_report.clone()).wait().map_err(zerr)?;
-        let status = session.declare_subscriber(keys.link_status.clone()).wait().map_err(zerr)?;
+        let uplink = session
+            .declare_publisher(keys.uplink.clone())
+            .wait()
+            .map_err(zerr)?;
+        let hop_ack = session
+            .declare_publisher(keys.hop_ack_downlink.clone())
+            .wait()
+            .map_err(zerr)?;
+        let downlink = session
+            .declare_subscriber(keys.downlink.clone())
+            .wait()
+            .map_err(zerr)?;
+        let reports = session
+            .declare_subscriber(keys.link_report.clone())
+            .wait()
+            .map_err(zerr)?;
+        let status = session
+            .declare_subscriber(keys.link_status.clone())
+            .wait()
+            .map_err(zerr)?;
         Ok(Self {
             session,
             keys,
@@ -158,12 +182,21 @@ impl Station {
         self.heard.link_status.is_some()
     }
 
-    fn publish(&mut self, id: MessageId, bytes: Vec<u8>, life: f64, description: String, expect: Option<String>, seq: u64) -> usize {
+    fn publish(
+        &mut self,
+        id: MessageId,
+        bytes: Vec<u8>,
+        life: f64,
+        description: String,
+        expect: Option<String>,
+        seq: u64,
+    ) -> usize {
         let now = self.clock.now();
         if let Err(e) = self.uplink.put(bytes.clone()).wait() {
             tracing::warn!("uplink publish failed (will retry): {e}");
         }
-        self.wire_log.push((now, self.keys.uplink.clone(), bytes.clone()));
+        self.wire_log
+            .push((now, self.keys.uplink.clone(), bytes.clone()));
         self.offers.sent(id, bytes, self.clock.wall_span(life));
         let index = self.commands.len();
         self.commands.push(CommandRecord {
@@ -184,7 +217,14 @@ impl Station {
         let id = MessageId::random();
         let seq = self.next_seq;
         self.next_seq += 1;
-        let h = Header { id, seq, sender: Sender::Ground, t: self.clock.now(), prio: Priority::Command, life };
+        let h = Header {
+            id,
+            seq,
+            sender: Sender::Ground,
+            t: self.clock.now(),
+            prio: Priority::Command,
+            life,
+        };
         let description = c.describe();
         let bytes = Envelope::seal(h, &Payload::Command(c), &self.key);
         self.last_sent = Some((seq, bytes.clone()));
@@ -192,21 +232,44 @@ impl Station {
     }
 
     /// Sends a deliberately faulty command (rehearsing the rover's refusals).
-    pub fn send_injection(&mut self, inj: shared::scenario::operations::Injection, life: f64) -> usize {
+    pub fn send_injection(
+        &mut self,
+        inj: shared::scenario::operations::Injection,
+        life: f64,
+    ) -> usize {
         use shared::scenario::operations::Injection as I;
         let id = MessageId::random();
         let now = self.clock.now();
-        let mode = Payload::Command(Command::Mode { mode: shared::protocol::ModeCommand::Pause });
+        let mode = Payload::Command(Command::Mode {
+            mode: shared::protocol::ModeCommand::Pause,
+        });
         let seq = self.next_seq;
-        let header = |seq| Header { id, seq, sender: Sender::Ground, t: now, prio: Priority::Command, life };
+        let header = |seq| Header {
+            id,
+            seq,
+            sender: Sender::Ground,
+            t: now,
+            prio: Priority::Command,
+            life,
+        };
         let (bytes, desc, code, seq) = match inj {
             I::BadTag => {
                 self.next_seq += 1;
-                (Envelope::seal(header(seq), &mode, &MissionKey::generate()), "fault: wrong mission key", "bad_tag", seq)
+                (
+                    Envelope::seal(header(seq), &mode, &MissionKey::generate()),
+                    "fault: wrong mission key",
+                    "bad_tag",
+                    seq,
+                )
             }
             I::Replay => {
                 let old = self.last_sent.as_ref().map(|(s, _)| *s).unwrap_or(1);
-                (Envelope::seal(header(old), &mode, &self.key), "fault: reused sequence number", "replay", old)
+                (
+                    Envelope::seal(header(old), &mode, &self.key),
+                    "fault: reused sequence number",
+                    "replay",
+                    old,
+                )
             }
             I::Malformed => {
                 self.next_seq += 1;
@@ -223,17 +286,31 @@ impl Station {
                     tag: Vec::new(),
                 };
                 env.tag = resign(&env, &self.key);
-                (env.encode(), "fault: malformed payload", "malformed_payload", seq)
+                (
+                    env.encode(),
+                    "fault: malformed payload",
+                    "malformed_payload",
+                    seq,
+                )
             }
             I::UnknownVersion => {
                 self.next_seq += 1;
-                let mut env = match Envelope::decode_unverified(&Envelope::seal(header(seq), &mode, &self.key)) {
+                let mut env = match Envelope::decode_unverified(&Envelope::seal(
+                    header(seq),
+                    &mode,
+                    &self.key,
+                )) {
                     Ok(e) => e,
                     Err(_) => return usize::MAX,
                 };
                 env.v = 99;
                 env.tag = resign(&env, &self.key);
-                (env.encode(), "fault: unknown schema version 99", "unknown_version", seq)
+                (
+                    env.encode(),
+                    "fault: unknown schema version 99",
+                    "unknown_version",
+                    seq,
+                )
             }
             I::Oversized => {
                 self.next_seq += 1;
@@ -243,17 +320,34 @@ impl Station {
                         png: vec![0u8; shared::protocol::MAX_ENVELOPE_BYTES + 16],
                     },
                 });
-                (Envelope::seal(header(seq), &big, &self.key), "fault: oversized envelope", "oversized", seq)
+                (
+                    Envelope::seal(header(seq), &big, &self.key),
+                    "fault: oversized envelope",
+                    "oversized",
+                    seq,
+                )
             }
             I::OutOfRange => {
                 self.next_seq += 1;
                 let mut s = shared::protocol::RiskSettings::default();
                 s.gamma = f64::NAN;
                 let p = Payload::Command(Command::RiskSettings { settings: s });
-                (Envelope::seal(header(seq), &p, &self.key), "fault: gamma = NaN", "out_of_range", seq)
+                (
+                    Envelope::seal(header(seq), &p, &self.key),
+                    "fault: gamma = NaN",
+                    "out_of_range",
+                    seq,
+                )
             }
         };
-        self.publish(id, bytes, life, desc.to_string(), Some(code.to_string()), seq)
+        self.publish(
+            id,
+            bytes,
+            life,
+            desc.to_string(),
+            Some(code.to_string()),
+            seq,
+        )
     }
 
     /// Handles everything received so far; re-offers what the link has not taken.
@@ -264,11 +358,18 @@ impl Station {
         while let Ok(Some(s)) = self.reports.try_recv() {
             let bytes = s.payload().to_bytes().to_vec();
             let now = self.clock.now();
-            self.wire_log.push((now, self.keys.link_report.clone(), bytes.clone()));
-            let Ok(o) = Envelope::open(&bytes, &self.key) else { continue };
-            let Payload::LinkReport(r) = o.payload else { continue };
+            self.wire_log
+                .push((now, self.keys.link_report.clone(), bytes.clone()));
+            let Ok(o) = Envelope::open(&bytes, &self.key) else {
+                continue;
+            };
+            let Payload::LinkReport(r) = o.payload else {
+                continue;
+            };
             self.offers.on_report(&r);
-            let Some(&i) = self.by_id.get(&r.bundle_id) else { continue };
+            let Some(&i) = self.by_id.get(&r.bundle_id) else {
+                continue;
+            };
             let c = &mut self.commands[i];
             match &r.event {
                 BundleEvent::CustodyAccepted => {
@@ -313,17 +414,34 @@ impl Station {
             }
         };
         // Hop acknowledgement to the link, also for duplicates (our earlier ack may be lost).
-        let h = Header { id: MessageId::random(), seq: 0, sender: Sender::Ground, t: now, prio: Priority::Command, life: 3600.0 };
-        let ack = Envelope::seal(h, &Payload::HopAck(HopAck { ids: vec![o.envelope.id] }), &self.key);
+        let h = Header {
+            id: MessageId::random(),
+            seq: 0,
+            sender: Sender::Ground,
+            t: now,
+            prio: Priority::Command,
+            life: 3600.0,
+        };
+        let ack = Envelope::seal(
+            h,
+            &Payload::HopAck(HopAck {
+                ids: vec![o.envelope.id],
+            }),
+            &self.key,
+        );
         let _ = self.hop_ack.put(ack).wait();
         if !self.seen_downlink.insert(o.envelope.id) {
             self.heard.downlink_duplicates += 1;
             return;
         }
         self.heard.downlink_bundles += 1;
+        self.heard
+            .arrivals
+            .push((now, o.envelope.kind, o.envelope.t, o.envelope.prio));
         self.wire_log.push((now, self.keys.downlink.clone(), bytes));
         match o.payload {
             Payload::Ack(a) => {
+                self.heard.acks.push(a.clone());
                 let Some(i) = a.command_id.and_then(|id| self.by_id.get(&id).copied()) else {
                     tracing::info!("answer to an unknown command: {:?}", a.status);
                     return;
@@ -357,6 +475,12 @@ impl Station {
             Payload::Event(e) => self.heard.events.push((o.envelope.t, e)),
             _ => {}
         }
+    }
+
+    /// Publishes raw bytes on the uplink (tests of the rover's refusals), tracked as a
+    /// command under `id` if given.
+    pub fn publish_raw(&mut self, bytes: Vec<u8>) {
+        let _ = self.uplink.put(bytes).wait();
     }
 
     pub fn close(self) {

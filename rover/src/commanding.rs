@@ -21,8 +21,8 @@ use std::path::Path;
 
 use sha2::{Digest, Sha256};
 use shared::protocol::{
-    AckStatus, Command, CommandAck, Envelope, Event, EventKind, GoalImage, MessageId, MissionKey, ModeCommand, Payload,
-    ProtocolError, RiskSettings, RoverMode, Sender,
+    AckStatus, Command, CommandAck, Envelope, Event, EventKind, GoalImage, MessageId, MissionKey,
+    ModeCommand, Payload, ProtocolError, RiskSettings, RoverMode, Sender,
 };
 
 use crate::journal::{Journal, JournalError, Record};
@@ -35,7 +35,9 @@ pub const REPLAY_WINDOW: u64 = 1024;
 pub enum GateError {
     #[error(transparent)]
     Journal(#[from] JournalError),
-    #[error("journal record {index}: an accepted command no longer verifies ({detail}); was the mission key changed?")]
+    #[error(
+        "journal record {index}: an accepted command no longer verifies ({detail}); was the mission key changed?"
+    )]
     Replay { index: usize, detail: String },
 }
 
@@ -57,12 +59,20 @@ pub enum SeqVerdict {
 impl ReplayWindow {
     pub fn check(&self, seq: u64) -> SeqVerdict {
         if seq == 0 {
-            return SeqVerdict::Stale { highest: self.highest };
+            return SeqVerdict::Stale {
+                highest: self.highest,
+            };
         }
         if seq + REPLAY_WINDOW <= self.highest {
-            return SeqVerdict::Stale { highest: self.highest };
+            return SeqVerdict::Stale {
+                highest: self.highest,
+            };
         }
-        if self.seen.contains(&seq) { SeqVerdict::Replayed } else { SeqVerdict::Fresh }
+        if self.seen.contains(&seq) {
+            SeqVerdict::Replayed
+        } else {
+            SeqVerdict::Fresh
+        }
     }
 
     pub fn mark(&mut self, seq: u64) {
@@ -95,7 +105,12 @@ pub struct CommandState {
 
 impl Default for CommandState {
     fn default() -> Self {
-        Self { mode: RoverMode::Idle, settings: RiskSettings::default(), route: Vec::new(), route_index: 0 }
+        Self {
+            mode: RoverMode::Idle,
+            settings: RiskSettings::default(),
+            route: Vec::new(),
+            route_index: 0,
+        }
     }
 }
 
@@ -178,9 +193,15 @@ impl CommandGate {
         for (index, r) in records.iter().enumerate() {
             match r {
                 Record::Accepted { envelope, .. } => {
-                    let o = Envelope::open(envelope, &g.key).map_err(|e| GateError::Replay { index, detail: e.to_string() })?;
+                    let o = Envelope::open(envelope, &g.key).map_err(|e| GateError::Replay {
+                        index,
+                        detail: e.to_string(),
+                    })?;
                     let Payload::Command(c) = o.payload else {
-                        return Err(GateError::Replay { index, detail: "not a command".into() });
+                        return Err(GateError::Replay {
+                            index,
+                            detail: "not a command".into(),
+                        });
                     };
                     g.window.mark(o.envelope.seq);
                     g.answered.insert(o.envelope.id, "accepted".into());
@@ -229,16 +250,39 @@ impl CommandGate {
         reason: String,
         remember: bool,
     ) -> Result<Vec<Reply>, JournalError> {
-        tracing::warn!("rejected command {}: {code}: {reason}", id.map(|i| i.short()).unwrap_or_else(|| format!("digest {dig}")));
-        self.journal.append(&Record::Rejected { t: now, id, seq, code: code.into(), reason: reason.clone() })?;
+        tracing::warn!(
+            "rejected command {}: {code}: {reason}",
+            id.map(|i| i.short())
+                .unwrap_or_else(|| format!("digest {dig}"))
+        );
+        self.journal.append(&Record::Rejected {
+            t: now,
+            id,
+            seq,
+            code: code.into(),
+            reason: reason.clone(),
+        })?;
         self.rejected += 1;
         if remember && let Some(id) = id {
             self.answered.insert(id, "rejected".into());
         }
-        let status = AckStatus::Rejected { code: code.into(), reason: reason.clone() };
+        let status = AckStatus::Rejected {
+            code: code.into(),
+            reason: reason.clone(),
+        };
         Ok(vec![
-            Reply::Ack(CommandAck { command_id: id, command_seq: seq, digest: dig, status, t: now }),
-            Reply::Event(Event { kind: EventKind::CommandRejected, detail: format!("{code}: {reason}"), command_id: id }),
+            Reply::Ack(CommandAck {
+                command_id: id,
+                command_seq: seq,
+                digest: dig,
+                status,
+                t: now,
+            }),
+            Reply::Event(Event {
+                kind: EventKind::CommandRejected,
+                detail: format!("{code}: {reason}"),
+                command_id: id,
+            }),
         ])
     }
 
@@ -257,25 +301,34 @@ impl CommandGate {
                 };
                 // Only authenticated ids are remembered (a forger must not poison them).
                 let remember = !matches!(e, ProtocolError::BadTag | ProtocolError::Malformed(_));
-                let remember = remember && id.is_some() && !matches!(e, ProtocolError::UnknownVersion { .. });
+                let remember =
+                    remember && id.is_some() && !matches!(e, ProtocolError::UnknownVersion { .. });
                 return self.reject(now, id, seq, dig, e.code(), e.to_string(), remember);
             }
         };
         let env = &opened.envelope;
         let (id, seq) = (env.id, env.seq);
         if let Some(original) = self.answered.get(&id) {
-            tracing::info!("duplicate of command {} ({original}); not processed again", id.short());
+            tracing::info!(
+                "duplicate of command {} ({original}); not processed again",
+                id.short()
+            );
             let ack = CommandAck {
                 command_id: Some(id),
                 command_seq: Some(seq),
                 digest: dig,
-                status: AckStatus::Duplicate { original: original.clone() },
+                status: AckStatus::Duplicate {
+                    original: original.clone(),
+                },
                 t: now,
             };
             return Ok(vec![Reply::Ack(ack)]);
         }
         if env.sender != Sender::Ground {
-            let reason = format!("commands must come from the ground, this one says sender={}", env.sender.as_str());
+            let reason = format!(
+                "commands must come from the ground, this one says sender={}",
+                env.sender.as_str()
+            );
             return self.reject(now, Some(id), Some(seq), dig, "wrong_sender", reason, true);
         }
         let Payload::Command(command) = opened.payload else {
@@ -285,29 +338,51 @@ impl CommandGate {
         match self.window.check(seq) {
             SeqVerdict::Fresh => {}
             SeqVerdict::Replayed => {
-                let reason = format!("sequence number {seq} was already used by another command (replay)");
+                let reason =
+                    format!("sequence number {seq} was already used by another command (replay)");
                 return self.reject(now, Some(id), Some(seq), dig, "replay", reason, true);
             }
             SeqVerdict::Stale { highest } => {
-                let reason =
-                    format!("sequence number {seq} is older than the anti-replay window (highest seen {highest}, window {REPLAY_WINDOW})");
+                let reason = format!(
+                    "sequence number {seq} is older than the anti-replay window (highest seen {highest}, window {REPLAY_WINDOW})"
+                );
                 return self.reject(now, Some(id), Some(seq), dig, "stale", reason, true);
             }
         }
         if env.expires_at() < now {
-            let reason = format!("lifetime ended at mission time {:.1} s, received at {now:.1} s", env.expires_at());
+            let reason = format!(
+                "lifetime ended at mission time {:.1} s, received at {now:.1} s",
+                env.expires_at()
+            );
             return self.reject(now, Some(id), Some(seq), dig, "expired", reason, true);
         }
-        self.journal.append(&Record::Accepted { t: now, envelope: bytes.to_vec() })?;
+        self.journal.append(&Record::Accepted {
+            t: now,
+            envelope: bytes.to_vec(),
+        })?;
         self.window.mark(seq);
         self.answered.insert(id, "accepted".into());
         self.accepted += 1;
-        tracing::info!("accepted command {} seq {seq}: {}", id.short(), command.describe());
+        tracing::info!(
+            "accepted command {} seq {seq}: {}",
+            id.short(),
+            command.describe()
+        );
         let detail = command.describe();
         self.pending.push((id, command));
         Ok(vec![
-            Reply::Ack(CommandAck { command_id: Some(id), command_seq: Some(seq), digest: dig, status: AckStatus::Accepted, t: now }),
-            Reply::Event(Event { kind: EventKind::CommandAccepted, detail, command_id: Some(id) }),
+            Reply::Ack(CommandAck {
+                command_id: Some(id),
+                command_seq: Some(seq),
+                digest: dig,
+                status: AckStatus::Accepted,
+                t: now,
+            }),
+            Reply::Event(Event {
+                kind: EventKind::CommandAccepted,
+                detail,
+                command_id: Some(id),
+            }),
         ])
     }
 
@@ -326,7 +401,11 @@ impl CommandGate {
                 status: AckStatus::Applied,
                 t: now,
             }));
-            out.push(Reply::Event(Event { kind: EventKind::CommandApplied, detail: c.describe(), command_id: Some(id) }));
+            out.push(Reply::Event(Event {
+                kind: EventKind::CommandApplied,
+                detail: c.describe(),
+                command_id: Some(id),
+            }));
         }
         Ok(out)
     }
@@ -350,7 +429,14 @@ mod tests {
     }
 
     fn cmd(key: &MissionKey, seq: u64, c: Command) -> Vec<u8> {
-        let h = Header { id: MessageId::random(), seq, sender: Sender::Ground, t: 0.0, prio: Priority::Command, life: 1e6 };
+        let h = Header {
+            id: MessageId::random(),
+            seq,
+            sender: Sender::Ground,
+            t: 0.0,
+            prio: Priority::Command,
+            life: 1e6,
+        };
         Envelope::seal(h, &Payload::Command(c), key)
     }
 
@@ -379,16 +465,42 @@ mod tests {
         s.gamma = 0.123;
         {
             let mut g = CommandGate::open(&d, key.clone()).unwrap();
-            let r = g.handle(&cmd(&key, 1, Command::RiskSettings { settings: s.clone() }), 1.0).unwrap();
+            let r = g
+                .handle(
+                    &cmd(
+                        &key,
+                        1,
+                        Command::RiskSettings {
+                            settings: s.clone(),
+                        },
+                    ),
+                    1.0,
+                )
+                .unwrap();
             assert_eq!(status(&r), AckStatus::Accepted);
             g.apply_pending(2.0).unwrap();
-            let r = g.handle(&cmd(&key, 2, Command::Mode { mode: ModeCommand::Start }), 3.0).unwrap();
+            let r = g
+                .handle(
+                    &cmd(
+                        &key,
+                        2,
+                        Command::Mode {
+                            mode: ModeCommand::Start,
+                        },
+                    ),
+                    3.0,
+                )
+                .unwrap();
             assert_eq!(status(&r), AckStatus::Accepted);
             // Not applied before the "crash".
         }
         let g = CommandGate::open(&d, key.clone()).unwrap();
         assert_eq!(g.state.settings.gamma, 0.123);
-        assert_eq!(g.pending(), 1, "accepted but unapplied command is still pending");
+        assert_eq!(
+            g.pending(),
+            1,
+            "accepted but unapplied command is still pending"
+        );
         let _ = std::fs::remove_dir_all(&d);
     }
 
@@ -397,14 +509,43 @@ mod tests {
         let d = tmpdir("refuse");
         let key = MissionKey::generate();
         let mut g = CommandGate::open(&d, key.clone()).unwrap();
-        let b = cmd(&key, 1, Command::Mode { mode: ModeCommand::Start });
+        let b = cmd(
+            &key,
+            1,
+            Command::Mode {
+                mode: ModeCommand::Start,
+            },
+        );
         assert_eq!(status(&g.handle(&b, 0.0).unwrap()), AckStatus::Accepted);
-        assert_eq!(status(&g.handle(&b, 0.0).unwrap()), AckStatus::Duplicate { original: "accepted".into() });
-        let replay = cmd(&key, 1, Command::Mode { mode: ModeCommand::Pause });
-        assert!(matches!(status(&g.handle(&replay, 0.0).unwrap()), AckStatus::Rejected { code, .. } if code == "replay"));
-        let forged = cmd(&MissionKey::generate(), 9, Command::Mode { mode: ModeCommand::Pause });
-        assert!(matches!(status(&g.handle(&forged, 0.0).unwrap()), AckStatus::Rejected { code, .. } if code == "bad_tag"));
-        assert!(matches!(status(&g.handle(b"garbage", 0.0).unwrap()), AckStatus::Rejected { code, .. } if code == "malformed"));
+        assert_eq!(
+            status(&g.handle(&b, 0.0).unwrap()),
+            AckStatus::Duplicate {
+                original: "accepted".into()
+            }
+        );
+        let replay = cmd(
+            &key,
+            1,
+            Command::Mode {
+                mode: ModeCommand::Pause,
+            },
+        );
+        assert!(
+            matches!(status(&g.handle(&replay, 0.0).unwrap()), AckStatus::Rejected { code, .. } if code == "replay")
+        );
+        let forged = cmd(
+            &MissionKey::generate(),
+            9,
+            Command::Mode {
+                mode: ModeCommand::Pause,
+            },
+        );
+        assert!(
+            matches!(status(&g.handle(&forged, 0.0).unwrap()), AckStatus::Rejected { code, .. } if code == "bad_tag")
+        );
+        assert!(
+            matches!(status(&g.handle(b"garbage", 0.0).unwrap()), AckStatus::Rejected { code, .. } if code == "malformed")
+        );
         assert_eq!(g.accepted, 1);
         assert_eq!(g.rejected, 3);
         let _ = std::fs::remove_dir_all(&d);

@@ -28,9 +28,16 @@ const MAX_RECORD: usize = 64 * 1024 * 1024;
 #[derive(Debug, thiserror::Error)]
 pub enum JournalError {
     #[error("journal {path}: {source}")]
-    Io { path: String, source: std::io::Error },
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
     #[error("journal {path}: record {index} does not decode: {detail}")]
-    Corrupt { path: String, index: usize, detail: String },
+    Corrupt {
+        path: String,
+        index: usize,
+        detail: String,
+    },
 }
 
 /// One journal record.
@@ -44,7 +51,13 @@ pub enum Record {
         envelope: Vec<u8>,
     },
     /// A command was rejected (kept for audit and to answer duplicates the same way).
-    Rejected { t: f64, id: Option<MessageId>, seq: Option<u64>, code: String, reason: String },
+    Rejected {
+        t: f64,
+        id: Option<MessageId>,
+        seq: Option<u64>,
+        code: String,
+        reason: String,
+    },
     /// An accepted command took effect in the control cycle.
     Applied { t: f64, id: MessageId },
     /// The rover's own downlink sequence numbers up to `next_seq` may have been used.
@@ -62,11 +75,16 @@ impl Journal {
     /// Opens (creating) the journal in `dir` and returns it with every intact record.
     pub fn open(dir: &Path) -> Result<(Journal, Vec<Record>), JournalError> {
         let path = dir.join("journal.bin");
-        let io = |source| JournalError::Io { path: path.display().to_string(), source };
+        let io = |source| JournalError::Io {
+            path: path.display().to_string(),
+            source,
+        };
         std::fs::create_dir_all(dir).map_err(io)?;
         let mut bytes = Vec::new();
         if path.exists() {
-            File::open(&path).and_then(|mut f| f.read_to_end(&mut bytes)).map_err(io)?;
+            File::open(&path)
+                .and_then(|mut f| f.read_to_end(&mut bytes))
+                .map_err(io)?;
         }
         let (records, good_len) = parse(&bytes, &path)?;
         if good_len < bytes.len() {
@@ -79,14 +97,28 @@ impl Journal {
             f.set_len(good_len as u64).map_err(io)?;
             f.sync_all().map_err(io)?;
         }
-        let file = OpenOptions::new().create(true).append(true).open(&path).map_err(io)?;
+        let file = OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&path)
+            .map_err(io)?;
         let n = records.len() as u64;
-        Ok((Journal { path, file, records: n }, records))
+        Ok((
+            Journal {
+                path,
+                file,
+                records: n,
+            },
+            records,
+        ))
     }
 
     /// Appends a record and syncs it to disk.
     pub fn append(&mut self, rec: &Record) -> Result<(), JournalError> {
-        let io = |source| JournalError::Io { path: self.path.display().to_string(), source };
+        let io = |source| JournalError::Io {
+            path: self.path.display().to_string(),
+            source,
+        };
         let mut body = Vec::new();
         ciborium::into_writer(rec, &mut body)
             .map_err(|e| io(std::io::Error::other(format!("encoding a record: {e}"))))?;
@@ -113,8 +145,14 @@ fn parse(bytes: &[u8], path: &Path) -> Result<(Vec<Record>, usize), JournalError
     let mut out = Vec::new();
     let mut off = 0usize;
     while off + 8 <= bytes.len() {
-        let len = u32::from_le_bytes([bytes[off], bytes[off + 1], bytes[off + 2], bytes[off + 3]]) as usize;
-        let crc = u32::from_le_bytes([bytes[off + 4], bytes[off + 5], bytes[off + 6], bytes[off + 7]]);
+        let len = u32::from_le_bytes([bytes[off], bytes[off + 1], bytes[off + 2], bytes[off + 3]])
+            as usize;
+        let crc = u32::from_le_bytes([
+            bytes[off + 4],
+            bytes[off + 5],
+            bytes[off + 6],
+            bytes[off + 7],
+        ]);
         if len > MAX_RECORD || off + 8 + len > bytes.len() {
             break; // torn tail
         }
@@ -157,7 +195,11 @@ mod tests {
         {
             let (mut j, recs) = Journal::open(&d).unwrap();
             assert!(recs.is_empty());
-            j.append(&Record::Accepted { t: 1.0, envelope: vec![1, 2, 3] }).unwrap();
+            j.append(&Record::Accepted {
+                t: 1.0,
+                envelope: vec![1, 2, 3],
+            })
+            .unwrap();
             j.append(&Record::SeqReserve { next_seq: 1000 }).unwrap();
         }
         // Simulate a crash in the middle of a third record.
@@ -168,7 +210,13 @@ mod tests {
         let (j, recs) = Journal::open(&d).unwrap();
         assert_eq!(recs.len(), 2);
         assert_eq!(j.records(), 2);
-        assert_eq!(recs[0], Record::Accepted { t: 1.0, envelope: vec![1, 2, 3] });
+        assert_eq!(
+            recs[0],
+            Record::Accepted {
+                t: 1.0,
+                envelope: vec![1, 2, 3]
+            }
+        );
         let _ = std::fs::remove_dir_all(&d);
     }
 }

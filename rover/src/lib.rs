@@ -13,8 +13,8 @@
 
 pub mod commanding;
 pub mod constraint;
-pub mod frame;
 pub mod diffusion;
+pub mod frame;
 pub mod guidance;
 pub mod journal;
 pub mod net;

@@ -54,7 +54,10 @@ struct Args {
 
 fn main() {
     tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info,zenoh=warn".into()))
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| "info,zenoh=warn".into()),
+        )
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
     let args = Args::parse();
@@ -71,11 +74,12 @@ fn real_main(a: Args) -> anyhow::Result<()> {
     if !(a.heartbeat_s.is_finite() && a.heartbeat_s > 0.0) {
         anyhow::bail!("--heartbeat-s must be > 0, got {}", a.heartbeat_s);
     }
-    let start_pose: [f64; 3] = a
-        .start_pose
-        .as_slice()
-        .try_into()
-        .map_err(|_| anyhow::anyhow!("--start-pose needs x,y,yaw, got {} numbers", a.start_pose.len()))?;
+    let start_pose: [f64; 3] = a.start_pose.as_slice().try_into().map_err(|_| {
+        anyhow::anyhow!(
+            "--start-pose needs x,y,yaw, got {} numbers",
+            a.start_pose.len()
+        )
+    })?;
     let epoch = a.clock_epoch_ms.unwrap_or_else(shared::clock::unix_ms_now);
     let clock = MissionClock::new(epoch, a.mission_start, a.time_scale)?;
     let stop = Arc::new(AtomicBool::new(false));
@@ -83,7 +87,11 @@ fn real_main(a: Args) -> anyhow::Result<()> {
     ctrlc::set_handler(move || s.store(true, Ordering::Relaxed))?;
     run(
         RoverConfig {
-            endpoints: Endpoints { listen: a.listen, connect: a.connect, config_file: a.zenoh_config },
+            endpoints: Endpoints {
+                listen: a.listen,
+                connect: a.connect,
+                config_file: a.zenoh_config,
+            },
             key_file: a.key_file,
             state_dir: a.state_dir,
             mission: a.mission,

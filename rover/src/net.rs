@@ -36,19 +36,27 @@ pub struct Endpoints {
 }
 
 fn json_list(v: &[String]) -> String {
-    let items: Vec<String> = v.iter().map(|e| format!("\"{}\"", e.replace('"', ""))).collect();
+    let items: Vec<String> = v
+        .iter()
+        .map(|e| format!("\"{}\"", e.replace('"', "")))
+        .collect();
     format!("[{}]", items.join(","))
 }
 
 /// Opens a peer session with multicast scouting off and the given endpoints.
 pub fn open_session(ep: &Endpoints) -> Result<zenoh::Session, NetError> {
     let mut config = match &ep.config_file {
-        Some(p) => zenoh::Config::from_file(p)
-            .map_err(|e| NetError::Config { path: p.display().to_string(), detail: e.to_string() })?,
+        Some(p) => zenoh::Config::from_file(p).map_err(|e| NetError::Config {
+            path: p.display().to_string(),
+            detail: e.to_string(),
+        })?,
         None => zenoh::Config::default(),
     };
     let set = |c: &mut zenoh::Config, k: &str, v: &str| {
-        c.insert_json5(k, v).map_err(|e| NetError::Config { path: k.to_string(), detail: e.to_string() })
+        c.insert_json5(k, v).map_err(|e| NetError::Config {
+            path: k.to_string(),
+            detail: e.to_string(),
+        })
     };
     if ep.config_file.is_none() {
         set(&mut config, "mode", "\"peer\"")?;
@@ -56,7 +64,10 @@ pub fn open_session(ep: &Endpoints) -> Result<zenoh::Session, NetError> {
     }
     for e in ep.listen.iter().chain(ep.connect.iter()) {
         if !e.contains('/') {
-            return Err(NetError::Endpoint { endpoint: e.clone(), detail: "expected PROTOCOL/ADDRESS, e.g. tcp/127.0.0.1:7447".into() });
+            return Err(NetError::Endpoint {
+                endpoint: e.clone(),
+                detail: "expected PROTOCOL/ADDRESS, e.g. tcp/127.0.0.1:7447".into(),
+            });
         }
     }
     if !ep.listen.is_empty() {
@@ -68,12 +79,19 @@ pub fn open_session(ep: &Endpoints) -> Result<zenoh::Session, NetError> {
         set(&mut config, "connect/timeout_ms", "-1")?;
         set(&mut config, "connect/exit_on_failure", "false")?;
     }
-    zenoh::open(config).wait().map_err(|e| NetError::Open(e.to_string()))
+    zenoh::open(config)
+        .wait()
+        .map_err(|e| NetError::Open(e.to_string()))
 }
 
 /// Loads a config file only to check it, for early clear errors.
 pub fn check_config_file(p: &Path) -> Result<(), NetError> {
-    zenoh::Config::from_file(p).map(|_| ()).map_err(|e| NetError::Config { path: p.display().to_string(), detail: e.to_string() })
+    zenoh::Config::from_file(p)
+        .map(|_| ())
+        .map_err(|e| NetError::Config {
+            path: p.display().to_string(),
+            detail: e.to_string(),
+        })
 }
 
 /// A free TCP port on 127.0.0.1 (bound and released; callers retry if it is taken
@@ -101,13 +119,23 @@ struct Pending {
 
 impl PendingOffers {
     pub fn new(retry: Duration) -> Self {
-        Self { retry, pending: HashMap::new() }
+        Self {
+            retry,
+            pending: HashMap::new(),
+        }
     }
 
     /// Remembers a just-published offer. `lifetime_wall` bounds the retries.
     pub fn sent(&mut self, id: MessageId, bytes: Vec<u8>, lifetime_wall: Duration) {
         let now = Instant::now();
-        self.pending.insert(id, Pending { bytes, last_sent: now, expires_wall: now + lifetime_wall });
+        self.pending.insert(
+            id,
+            Pending {
+                bytes,
+                last_sent: now,
+                expires_wall: now + lifetime_wall,
+            },
+        );
     }
 
     /// Applies a link report; returns true if it ended an offer's wait.

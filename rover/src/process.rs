@@ -11,8 +11,8 @@ use shared::clock::MissionClock;
 use shared::protocol::envelope::Header;
 use shared::protocol::keys::Keys;
 use shared::protocol::{
-    ComputeTimes, Envelope, Event, EventKind, GoalProgress, Health, HopAck, MessageId, MissionKey, Payload, Pose,
-    Priority, Sender, Telemetry,
+    ComputeTimes, Envelope, Event, EventKind, GoalProgress, Health, HopAck, MessageId, MissionKey,
+    Payload, Pose, Priority, Sender, Telemetry,
 };
 use zenoh::Wait;
 
@@ -52,12 +52,26 @@ pub struct Downlink {
 }
 
 impl Downlink {
-    fn send(&mut self, gate: &mut CommandGate, payload: &Payload, prio: Priority, life: f64) -> anyhow::Result<()> {
+    fn send(
+        &mut self,
+        gate: &mut CommandGate,
+        payload: &Payload,
+        prio: Priority,
+        life: f64,
+    ) -> anyhow::Result<()> {
         if self.next_seq >= gate.seq_floor {
-            gate.reserve_seq(self.next_seq + SEQ_BLOCK).context("reserving downlink sequence numbers")?;
+            gate.reserve_seq(self.next_seq + SEQ_BLOCK)
+                .context("reserving downlink sequence numbers")?;
         }
         let id = MessageId::random();
-        let header = Header { id, seq: self.next_seq, sender: Sender::Rover, t: self.clock.now(), prio, life };
+        let header = Header {
+            id,
+            seq: self.next_seq,
+            sender: Sender::Rover,
+            t: self.clock.now(),
+            prio,
+            life,
+        };
         self.next_seq += 1;
         let bytes = Envelope::seal(header, payload, &self.key);
         if let Err(e) = self.publisher.put(bytes.clone()).wait() {
@@ -88,10 +102,22 @@ pub fn run(cfg: RoverConfig, stop: Arc<AtomicBool>) -> anyhow::Result<()> {
         gate.pending()
     );
     let session = open_session(&cfg.endpoints)?;
-    let uplink = session.declare_subscriber(keys.uplink.clone()).wait().map_err(|e| anyhow::anyhow!("{e}"))?;
-    let reports = session.declare_subscriber(keys.link_report.clone()).wait().map_err(|e| anyhow::anyhow!("{e}"))?;
-    let hop_ack = session.declare_publisher(keys.hop_ack_uplink.clone()).wait().map_err(|e| anyhow::anyhow!("{e}"))?;
-    let publisher = session.declare_publisher(keys.downlink.clone()).wait().map_err(|e| anyhow::anyhow!("{e}"))?;
+    let uplink = session
+        .declare_subscriber(keys.uplink.clone())
+        .wait()
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let reports = session
+        .declare_subscriber(keys.link_report.clone())
+        .wait()
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let hop_ack = session
+        .declare_publisher(keys.hop_ack_uplink.clone())
+        .wait()
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let publisher = session
+        .declare_publisher(keys.downlink.clone())
+        .wait()
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
     let mut down = Downlink {
         publisher,
         key: key.clone(),
@@ -101,13 +127,20 @@ pub fn run(cfg: RoverConfig, stop: Arc<AtomicBool>) -> anyhow::Result<()> {
     };
     let started = Instant::now();
     let detail = if gate.journal_records() > 0 {
-        format!("rover restarted; journal holds {} accepted commands", gate.accepted)
+        format!(
+            "rover restarted; journal holds {} accepted commands",
+            gate.accepted
+        )
     } else {
         "rover started with an empty journal".into()
     };
     down.send(
         &mut gate,
-        &Payload::Event(Event { kind: EventKind::Started, detail, command_id: None }),
+        &Payload::Event(Event {
+            kind: EventKind::Started,
+            detail,
+            command_id: None,
+        }),
         Priority::Event,
         EVENT_LIFETIME_S,
     )?;
@@ -118,14 +151,31 @@ pub fn run(cfg: RoverConfig, stop: Arc<AtomicBool>) -> anyhow::Result<()> {
     let mut overruns: u64 = 0;
     while !stop.load(Ordering::Relaxed) {
         // Wait for the next cycle, handling bundles as they come.
-        let wait = cfg.clock.wall_until(next_cycle).min(Duration::from_millis(50));
+        let wait = cfg
+            .clock
+            .wall_until(next_cycle)
+            .min(Duration::from_millis(50));
         if let Ok(Some(sample)) = uplink.recv_timeout(wait) {
             let bytes = sample.payload().to_bytes().to_vec();
-            handle_bundle(&bytes, &key, &hop_ack, &mut gate, &mut down, cfg.clock.now())?;
+            handle_bundle(
+                &bytes,
+                &key,
+                &hop_ack,
+                &mut gate,
+                &mut down,
+                cfg.clock.now(),
+            )?;
         }
         while let Ok(Some(sample)) = uplink.try_recv() {
             let bytes = sample.payload().to_bytes().to_vec();
-            handle_bundle(&bytes, &key, &hop_ack, &mut gate, &mut down, cfg.clock.now())?;
+            handle_bundle(
+                &bytes,
+                &key,
+                &hop_ack,
+                &mut gate,
+                &mut down,
+                cfg.clock.now(),
+            )?;
         }
         while let Ok(Some(sample)) = reports.try_recv() {
             let bytes = sample.payload().to_bytes();
@@ -156,7 +206,12 @@ pub fn run(cfg: RoverConfig, stop: Arc<AtomicBool>) -> anyhow::Result<()> {
             let tel = Telemetry {
                 cycle,
                 mode: st.mode,
-                pose: Pose { x: cfg.start_pose[0], y: cfg.start_pose[1], yaw: cfg.start_pose[2], ..Pose::default() },
+                pose: Pose {
+                    x: cfg.start_pose[0],
+                    y: cfg.start_pose[1],
+                    yaw: cfg.start_pose[2],
+                    ..Pose::default()
+                },
                 velocity: [0.0, 0.0],
                 executed: Vec::new(),
                 samples: Vec::new(),
@@ -179,7 +234,12 @@ pub fn run(cfg: RoverConfig, stop: Arc<AtomicBool>) -> anyhow::Result<()> {
                 }),
                 settings: st.settings.clone(),
             };
-            down.send(&mut gate, &Payload::Telemetry(Box::new(tel)), Priority::Telemetry, TELEMETRY_LIFETIME_S)?;
+            down.send(
+                &mut gate,
+                &Payload::Telemetry(Box::new(tel)),
+                Priority::Telemetry,
+                TELEMETRY_LIFETIME_S,
+            )?;
         }
     }
     tracing::info!("rover stopping");
@@ -204,7 +264,14 @@ fn handle_bundle(
 ) -> anyhow::Result<()> {
     // Hop acknowledgement first: the bundle reached us, whatever we make of it.
     if let Ok(env) = Envelope::decode_unverified(bytes) {
-        let h = Header { id: MessageId::random(), seq: 0, sender: Sender::Rover, t: now, prio: Priority::Command, life: 3600.0 };
+        let h = Header {
+            id: MessageId::random(),
+            seq: 0,
+            sender: Sender::Rover,
+            t: now,
+            prio: Priority::Command,
+            life: 3600.0,
+        };
         let ack = Envelope::seal(h, &Payload::HopAck(HopAck { ids: vec![env.id] }), key);
         let _ = hop_ack.put(ack).wait();
     }

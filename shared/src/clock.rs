@@ -41,18 +41,30 @@ pub struct MissionClock {
 
 impl MissionClock {
     /// A clock with the given epoch, start and scale.
-    pub fn new(epoch_unix_ms: i64, mission_start_s: f64, time_scale: f64) -> Result<Self, ClockError> {
+    pub fn new(
+        epoch_unix_ms: i64,
+        mission_start_s: f64,
+        time_scale: f64,
+    ) -> Result<Self, ClockError> {
         if !(time_scale.is_finite() && time_scale > 0.0 && time_scale <= MAX_TIME_SCALE) {
             return Err(ClockError::BadScale(time_scale));
         }
         if !mission_start_s.is_finite() {
             return Err(ClockError::BadStart(mission_start_s));
         }
-        Ok(Self { epoch_unix_ms, mission_start_s, time_scale })
+        Ok(Self {
+            epoch_unix_ms,
+            mission_start_s,
+            time_scale,
+        })
     }
 
     /// A clock whose epoch is `delay` from now.
-    pub fn starting_in(delay: Duration, mission_start_s: f64, time_scale: f64) -> Result<Self, ClockError> {
+    pub fn starting_in(
+        delay: Duration,
+        mission_start_s: f64,
+        time_scale: f64,
+    ) -> Result<Self, ClockError> {
         let epoch = unix_ms_now() + delay.as_millis() as i64;
         Self::new(epoch, mission_start_s, time_scale)
     }
@@ -71,13 +83,21 @@ impl MissionClock {
     /// (zero if it already has).
     pub fn wall_until(&self, mission_t: f64) -> Duration {
         let dt = (mission_t - self.now()) / self.time_scale;
-        if dt.is_finite() && dt > 0.0 { Duration::from_secs_f64(dt.min(1.0e6)) } else { Duration::ZERO }
+        if dt.is_finite() && dt > 0.0 {
+            Duration::from_secs_f64(dt.min(1.0e6))
+        } else {
+            Duration::ZERO
+        }
     }
 
     /// Converts a mission-time span to the wall-clock span it takes.
     pub fn wall_span(&self, mission_s: f64) -> Duration {
         let w = mission_s / self.time_scale;
-        if w.is_finite() && w > 0.0 { Duration::from_secs_f64(w.min(1.0e6)) } else { Duration::ZERO }
+        if w.is_finite() && w > 0.0 {
+            Duration::from_secs_f64(w.min(1.0e6))
+        } else {
+            Duration::ZERO
+        }
     }
 
     /// Command-line form understood by every process (`--clock-epoch-ms E --mission-start S --time-scale X`).

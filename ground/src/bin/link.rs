@@ -57,7 +57,10 @@ struct Args {
 
 fn main() {
     tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info,zenoh=warn".into()))
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| "info,zenoh=warn".into()),
+        )
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
     if let Err(e) = real_main(Args::parse()) {
@@ -69,14 +72,26 @@ fn main() {
 fn real_main(a: Args) -> anyhow::Result<()> {
     let profile = LinkProfile::load(&a.profile)?;
     let key = MissionKey::load(&a.key_file)?;
-    let clock = MissionClock::new(a.clock_epoch_ms.unwrap_or_else(shared::clock::unix_ms_now), a.mission_start, a.time_scale)?;
+    let clock = MissionClock::new(
+        a.clock_epoch_ms.unwrap_or_else(shared::clock::unix_ms_now),
+        a.mission_start,
+        a.time_scale,
+    )?;
     let stop = Arc::new(AtomicBool::new(false));
     let s = stop.clone();
     ctrlc::set_handler(move || s.store(true, Ordering::Relaxed))?;
     run(
         LinkConfig {
-            ground: Endpoints { listen: a.ground_listen, connect: a.ground_connect, config_file: a.ground_zenoh_config },
-            rover: Endpoints { listen: a.rover_listen, connect: a.rover_connect, config_file: a.rover_zenoh_config },
+            ground: Endpoints {
+                listen: a.ground_listen,
+                connect: a.ground_connect,
+                config_file: a.ground_zenoh_config,
+            },
+            rover: Endpoints {
+                listen: a.rover_listen,
+                connect: a.rover_connect,
+                config_file: a.rover_zenoh_config,
+            },
             profile,
             mission: a.mission,
             key,

@@ -44,13 +44,19 @@ impl ContactPlan {
         for (index, c) in contacts.iter().enumerate() {
             let bad = |detail: String| ContactPlanError::Bad { index, detail };
             if !(c.start.is_finite() && c.end.is_finite()) || c.end <= c.start {
-                return Err(bad(format!("needs finite start < end, got start={} end={}", c.start, c.end)));
+                return Err(bad(format!(
+                    "needs finite start < end, got start={} end={}",
+                    c.start, c.end
+                )));
             }
             if !(c.rate_bps.is_finite() && c.rate_bps > 0.0) {
                 return Err(bad(format!("rate_bps must be > 0, got {}", c.rate_bps)));
             }
             if !(c.light_time_s.is_finite() && c.light_time_s >= 0.0) {
-                return Err(bad(format!("light_time_s must be >= 0, got {}", c.light_time_s)));
+                return Err(bad(format!(
+                    "light_time_s must be >= 0, got {}",
+                    c.light_time_s
+                )));
             }
         }
         for i in 1..contacts.len() {
@@ -74,7 +80,8 @@ impl ContactPlan {
 
     /// The window open at `t`, or else the next one to open after `t`.
     pub fn current_or_next(&self, t: f64) -> Option<&Contact> {
-        self.at(t).or_else(|| self.contacts.iter().find(|c| c.start > t))
+        self.at(t)
+            .or_else(|| self.contacts.iter().find(|c| c.start > t))
     }
 
     /// Earliest time >= `t` at which a transmission of `bits` can start and finish inside
@@ -94,7 +101,12 @@ mod tests {
     use super::*;
 
     fn c(start: f64, end: f64, lt: f64) -> Contact {
-        Contact { start, end, rate_bps: 1000.0, light_time_s: lt }
+        Contact {
+            start,
+            end,
+            rate_bps: 1000.0,
+            light_time_s: lt,
+        }
     }
 
     #[test]

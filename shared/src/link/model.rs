@@ -10,8 +10,8 @@ use rand_chacha::ChaCha8Rng;
 
 use super::contact_plan::ContactPlan;
 use crate::protocol::{
-    BundleEvent, ContactWindowInfo, DirectionStatus, LinkCounters, LinkReport, LinkStatus, MessageId, Priority,
-    QueueDepth,
+    BundleEvent, ContactWindowInfo, DirectionStatus, LinkCounters, LinkReport, LinkStatus,
+    MessageId, Priority, QueueDepth,
 };
 
 /// Size assumed for a hop acknowledgement, bytes (for its transmission time).
@@ -78,9 +78,16 @@ pub struct Offer {
 #[derive(Debug, Clone, PartialEq)]
 pub enum LinkAction {
     /// Publish `bytes` to the receiving side of `direction`.
-    Deliver { direction: Direction, id: MessageId, bytes: Arc<Vec<u8>> },
+    Deliver {
+        direction: Direction,
+        id: MessageId,
+        bytes: Arc<Vec<u8>>,
+    },
     /// Send `report` to the sending side of `direction`.
-    Report { direction: Direction, report: LinkReport },
+    Report {
+        direction: Direction,
+        report: LinkReport,
+    },
 }
 
 /// Mission time as a totally ordered key.
@@ -206,7 +213,11 @@ impl DirectionState {
         let mut queue = [QueueDepth::default(); 4];
         for (p, q) in self.queues.iter().enumerate() {
             queue[p].bundles = q.len() as u32;
-            queue[p].bytes = q.iter().filter_map(|id| self.custody.get(id)).map(|c| c.offer.bytes.len() as u64).sum();
+            queue[p].bytes = q
+                .iter()
+                .filter_map(|id| self.custody.get(id))
+                .map(|c| c.offer.bytes.len() as u64)
+                .sum();
         }
         let cur = self.cfg.plan.current_or_next(now);
         DirectionStatus {
@@ -220,7 +231,12 @@ impl DirectionState {
                 .plan
                 .contacts
                 .iter()
-                .map(|c| ContactWindowInfo { start: c.start, end: c.end, rate_bps: c.rate_bps, light_time_s: c.light_time_s })
+                .map(|c| ContactWindowInfo {
+                    start: c.start,
+                    end: c.end,
+                    rate_bps: c.rate_bps,
+                    light_time_s: c.light_time_s,
+                })
                 .collect(),
             queue,
             awaiting_ack: self.custody.values().filter(|c| !c.queued).count() as u32,
@@ -236,7 +252,9 @@ pub struct LinkModel {
 
 impl LinkModel {
     pub fn new(uplink: DirectionConfig, downlink: DirectionConfig) -> Self {
-        Self { dirs: [DirectionState::new(uplink), DirectionState::new(downlink)] }
+        Self {
+            dirs: [DirectionState::new(uplink), DirectionState::new(downlink)],
+        }
     }
 
     fn d(&mut self, dir: Direction) -> &mut DirectionState {
@@ -247,7 +265,13 @@ impl LinkModel {
     /// or refused with the reason; eviction reports for bundles pushed out).
     pub fn offer(&mut self, dir: Direction, offer: Offer, now: f64) -> Vec<LinkAction> {
         let mut out = Vec::new();
-        let report = |id, event| LinkAction::Report { direction: dir, report: LinkReport { bundle_id: id, event } };
+        let report = |id, event| LinkAction::Report {
+            direction: dir,
+            report: LinkReport {
+                bundle_id: id,
+                event,
+            },
+        };
         let d = self.d(dir);
         d.counters.offered += 1;
         let id = offer.id;
@@ -262,7 +286,12 @@ impl LinkModel {
         }
         if offer.expires_at <= now {
             d.counters.refused += 1;
-            out.push(report(id, BundleEvent::Refused { reason: "expired on arrival at the link".into() }));
+            out.push(report(
+                id,
+                BundleEvent::Refused {
+                    reason: "expired on arrival at the link".into(),
+                },
+            ));
             return out;
         }
         if offer.bytes.len() > d.cfg.queue_bytes {
@@ -270,16 +299,24 @@ impl LinkModel {
             out.push(report(
                 id,
                 BundleEvent::Refused {
-                    reason: format!("bundle of {} bytes exceeds the queue capacity of {} bytes", offer.bytes.len(), d.cfg.queue_bytes),
+                    reason: format!(
+                        "bundle of {} bytes exceeds the queue capacity of {} bytes",
+                        offer.bytes.len(),
+                        d.cfg.queue_bytes
+                    ),
                 },
             ));
             return out;
         }
         // Make room by evicting lower-priority bundles, newest first.
-        while d.queued_count + 1 > d.cfg.queue_bundles || d.queued_bytes + offer.bytes.len() > d.cfg.queue_bytes {
+        while d.queued_count + 1 > d.cfg.queue_bundles
+            || d.queued_bytes + offer.bytes.len() > d.cfg.queue_bytes
+        {
             match d.evict_below(offer.priority) {
                 Some(victim) => {
-                    let ev = BundleEvent::Refused { reason: "evicted from a full queue for higher-priority traffic".into() };
+                    let ev = BundleEvent::Refused {
+                        reason: "evicted from a full queue for higher-priority traffic".into(),
+                    };
                     d.finish(victim, ev.clone());
                     d.counters.refused += 1;
                     out.push(report(victim, ev));
@@ -302,7 +339,14 @@ impl LinkModel {
         d.counters.accepted += 1;
         d.custody.insert(
             id,
-            Custody { offer: Arc::new(offer), queued_at: now, attempts: 0, delivered: false, rto_at: None, queued: false },
+            Custody {
+                offer: Arc::new(offer),
+                queued_at: now,
+                attempts: 0,
+                delivered: false,
+                rto_at: None,
+                queued: false,
+            },
         );
         d.enqueue(id, false);
         out.push(report(id, BundleEvent::CustodyAccepted));
@@ -314,7 +358,11 @@ impl LinkModel {
     /// reverse direction and releases custody when it arrives.
     pub fn hop_ack(&mut self, dir: Direction, id: MessageId, receiver_t: f64, now: f64) {
         let rev = &mut self.dirs[dir.reverse() as usize];
-        let fit = rev.cfg.plan.earliest_fit(now, (ACK_BYTES * 8) as f64).map(|(s, c)| (s, *c));
+        let fit = rev
+            .cfg
+            .plan
+            .earliest_fit(now, (ACK_BYTES * 8) as f64)
+            .map(|(s, c)| (s, *c));
         let lost = rev.rng.random::<f64>() < rev.cfg.loss;
         if let Some((s, c)) = fit
             && !lost
@@ -336,11 +384,19 @@ impl LinkModel {
     }
 
     fn poll_dir(&mut self, dir: Direction, now: f64, out: &mut Vec<LinkAction>) {
-        let report = |id, event| LinkAction::Report { direction: dir, report: LinkReport { bundle_id: id, event } };
+        let report = |id, event| LinkAction::Report {
+            direction: dir,
+            report: LinkReport {
+                bundle_id: id,
+                event,
+            },
+        };
         // 1. Acknowledgements arriving back at the sending side.
         loop {
             let d = self.d(dir);
-            let Some(entry) = d.acks.first_entry() else { break };
+            let Some(entry) = d.acks.first_entry() else {
+                break;
+            };
             if entry.key().0.0 > now {
                 break;
             }
@@ -355,7 +411,9 @@ impl LinkModel {
         // 2. Bundles arriving at the receiving side.
         loop {
             let d = self.d(dir);
-            let Some(entry) = d.arrivals.first_entry() else { break };
+            let Some(entry) = d.arrivals.first_entry() else {
+                break;
+            };
             let at = entry.key().0.0;
             if at > now {
                 break;
@@ -368,7 +426,11 @@ impl LinkModel {
             if let Some(c) = d.custody.get_mut(&a.id) {
                 c.delivered = true;
             }
-            out.push(LinkAction::Deliver { direction: dir, id: a.id, bytes: a.bytes });
+            out.push(LinkAction::Deliver {
+                direction: dir,
+                id: a.id,
+                bytes: a.bytes,
+            });
         }
         // 3. Expiry and retransmission deadlines.
         let d = self.d(dir);
@@ -387,7 +449,11 @@ impl LinkModel {
         retransmit.sort();
         for (id, delivered) in expired {
             d.counters.expired += 1;
-            let ev = if delivered { BundleEvent::Unconfirmed } else { BundleEvent::Expired };
+            let ev = if delivered {
+                BundleEvent::Unconfirmed
+            } else {
+                BundleEvent::Expired
+            };
             d.finish(id, ev.clone());
             out.push(report(id, ev));
         }
@@ -400,7 +466,9 @@ impl LinkModel {
         }
         // 4. Transmissions that can start by now, highest priority first.
         loop {
-            let Some(next) = self.next_transmission(dir) else { break };
+            let Some(next) = self.next_transmission(dir) else {
+                break;
+            };
             let (id, start, rate, light_time) = next;
             if start > now {
                 break;
@@ -426,7 +494,15 @@ impl LinkModel {
         None
     }
 
-    fn radiate(&mut self, dir: Direction, id: MessageId, start: f64, rate: f64, light_time: f64, out: &mut Vec<LinkAction>) {
+    fn radiate(
+        &mut self,
+        dir: Direction,
+        id: MessageId,
+        start: f64,
+        rate: f64,
+        light_time: f64,
+        out: &mut Vec<LinkAction>,
+    ) {
         // Expected time for the acknowledgement to come back over the reverse direction.
         let d = &self.dirs[dir as usize];
         let Some(c) = d.custody.get(&id) else { return };
@@ -445,9 +521,15 @@ impl LinkModel {
         let lost = d.rng.random::<f64>() < d.cfg.loss;
         let dup = d.rng.random::<f64>() < d.cfg.duplicate;
         let reorder = d.rng.random::<f64>() < d.cfg.reorder;
-        let extra = if reorder { d.rng.random::<f64>() * d.cfg.reorder_max_s } else { 0.0 };
+        let extra = if reorder {
+            d.rng.random::<f64>() * d.cfg.reorder_max_s
+        } else {
+            0.0
+        };
         let dup_extra = d.rng.random::<f64>() * d.cfg.reorder_max_s.max(0.5);
-        let Some(c) = d.custody.get_mut(&id) else { return };
+        let Some(c) = d.custody.get_mut(&id) else {
+            return;
+        };
         c.attempts += 1;
         let attempt = c.attempts;
         let expires_at = c.offer.expires_at;
@@ -465,16 +547,36 @@ impl LinkModel {
             d.counters.lost += 1;
         } else {
             let k = d.next_key(eta + extra);
-            d.arrivals.insert(k, Arrival { id, expires_at, bytes: bytes.clone() });
+            d.arrivals.insert(
+                k,
+                Arrival {
+                    id,
+                    expires_at,
+                    bytes: bytes.clone(),
+                },
+            );
             if dup {
                 d.counters.duplicated += 1;
                 let k = d.next_key(eta + extra + dup_extra);
-                d.arrivals.insert(k, Arrival { id, expires_at, bytes });
+                d.arrivals.insert(
+                    k,
+                    Arrival {
+                        id,
+                        expires_at,
+                        bytes,
+                    },
+                );
             }
         }
         out.push(LinkAction::Report {
             direction: dir,
-            report: LinkReport { bundle_id: id, event: BundleEvent::Radiated { attempt, eta: eta + extra } },
+            report: LinkReport {
+                bundle_id: id,
+                event: BundleEvent::Radiated {
+                    attempt,
+                    eta: eta + extra,
+                },
+            },
         });
     }
 
@@ -495,7 +597,11 @@ impl LinkModel {
                     consider(r);
                 }
             }
-            let dir = if i == 0 { Direction::Uplink } else { Direction::Downlink };
+            let dir = if i == 0 {
+                Direction::Uplink
+            } else {
+                Direction::Downlink
+            };
             if let Some((_, s, _, _)) = self.next_transmission(dir) {
                 consider(s);
             }
@@ -505,12 +611,19 @@ impl LinkModel {
 
     /// Snapshot for the console.
     pub fn status(&self, now: f64) -> LinkStatus {
-        LinkStatus { uplink: self.dirs[0].status("uplink", now), downlink: self.dirs[1].status("downlink", now) }
+        LinkStatus {
+            uplink: self.dirs[0].status("uplink", now),
+            downlink: self.dirs[1].status("downlink", now),
+        }
     }
 
     /// Light time of `dir` at `now` (of the next window when out of contact).
     pub fn light_time(&self, dir: Direction, now: f64) -> Option<f64> {
-        self.dirs[dir as usize].cfg.plan.current_or_next(now).map(|c| c.light_time_s)
+        self.dirs[dir as usize]
+            .cfg
+            .plan
+            .current_or_next(now)
+            .map(|c| c.light_time_s)
     }
 }
 
@@ -521,8 +634,18 @@ mod tests {
     use crate::link::Contact;
 
     fn plan(windows: &[(f64, f64, f64)]) -> ContactPlan {
-        ContactPlan::new(windows.iter().map(|&(s, e, lt)| Contact { start: s, end: e, rate_bps: 1.0e6, light_time_s: lt }).collect())
-            .unwrap()
+        ContactPlan::new(
+            windows
+                .iter()
+                .map(|&(s, e, lt)| Contact {
+                    start: s,
+                    end: e,
+                    rate_bps: 1.0e6,
+                    light_time_s: lt,
+                })
+                .collect(),
+        )
+        .unwrap()
     }
 
     fn cfg(p: ContactPlan, loss: f64, dup: f64, seed: u64) -> DirectionConfig {
@@ -539,7 +662,12 @@ mod tests {
     }
 
     fn offer(prio: Priority, expires: f64) -> Offer {
-        Offer { id: MessageId::random(), priority: prio, expires_at: expires, bytes: vec![0u8; 100] }
+        Offer {
+            id: MessageId::random(),
+            priority: prio,
+            expires_at: expires,
+            bytes: vec![0u8; 100],
+        }
     }
 
     /// Runs the model with a perfect receiver that hop-acks every delivery at once.
@@ -569,7 +697,10 @@ mod tests {
 
     #[test]
     fn delivery_takes_the_light_time() {
-        let mut m = LinkModel::new(cfg(plan(&[(0.0, 1000.0, 60.0)]), 0.0, 0.0, 1), cfg(plan(&[(0.0, 1000.0, 60.0)]), 0.0, 0.0, 2));
+        let mut m = LinkModel::new(
+            cfg(plan(&[(0.0, 1000.0, 60.0)]), 0.0, 0.0, 1),
+            cfg(plan(&[(0.0, 1000.0, 60.0)]), 0.0, 0.0, 2),
+        );
         let o = offer(Priority::Command, 500.0);
         let id = o.id;
         m.offer(Direction::Uplink, o, 0.0);
@@ -579,7 +710,16 @@ mod tests {
         assert_eq!(d[0].1, id);
         assert!((d[0].0 - 60.0).abs() <= 0.5, "{:?}", d);
         // Custody released after the round trip.
-        assert!(log.iter().any(|(t, a)| matches!(a, LinkAction::Report { report: LinkReport { event: BundleEvent::Delivered { .. }, .. }, .. }) && (*t - 120.0).abs() <= 1.0));
+        assert!(log.iter().any(|(t, a)| matches!(
+            a,
+            LinkAction::Report {
+                report: LinkReport {
+                    event: BundleEvent::Delivered { .. },
+                    ..
+                },
+                ..
+            }
+        ) && (*t - 120.0).abs() <= 1.0));
     }
 
     #[test]
@@ -660,7 +800,13 @@ mod tests {
     #[test]
     fn rate_limits_transmission() {
         // 100-byte bundles at 800 bit/s take 1 s each: the 10th leaves about 9 s after the first.
-        let p = ContactPlan::new(vec![Contact { start: 0.0, end: 1000.0, rate_bps: 800.0, light_time_s: 0.0 }]).unwrap();
+        let p = ContactPlan::new(vec![Contact {
+            start: 0.0,
+            end: 1000.0,
+            rate_bps: 800.0,
+            light_time_s: 0.0,
+        }])
+        .unwrap();
         let mut m = LinkModel::new(cfg(p.clone(), 0.0, 0.0, 1), cfg(p, 0.0, 0.0, 2));
         for _ in 0..10 {
             m.offer(Direction::Uplink, offer(Priority::Telemetry, 900.0), 0.0);

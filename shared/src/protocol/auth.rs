@@ -21,7 +21,10 @@ type HmacSha256 = Hmac<Sha256>;
 #[derive(Debug, thiserror::Error)]
 pub enum KeyError {
     #[error("cannot read mission key file {path}: {source}")]
-    Read { path: String, source: std::io::Error },
+    Read {
+        path: String,
+        source: std::io::Error,
+    },
     #[error("mission key file {path} must hold 64 hexadecimal digits (32 bytes), {detail}")]
     Format { path: String, detail: String },
 }
@@ -65,7 +68,10 @@ impl MissionKey {
     /// Reads a key file (64 hex digits).
     pub fn load(path: &Path) -> Result<Self, KeyError> {
         let p = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| KeyError::Read { path: p.clone(), source })?;
+        let text = std::fs::read_to_string(path).map_err(|source| KeyError::Read {
+            path: p.clone(),
+            source,
+        })?;
         Self::from_hex(&text, &p)
     }
 
@@ -167,7 +173,9 @@ mod tests {
     fn key_file_errors_say_what_is_wrong() {
         let e = MissionKey::from_hex("zz", "k.hex").unwrap_err().to_string();
         assert!(e.contains("not hexadecimal"), "{e}");
-        let e = MissionKey::from_hex("abcd", "k.hex").unwrap_err().to_string();
+        let e = MissionKey::from_hex("abcd", "k.hex")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("got 2 bytes"), "{e}");
         let k = MissionKey::generate();
         let back = MissionKey::from_hex(&k.to_hex(), "x").unwrap();

@@ -78,7 +78,12 @@ pub enum Priority {
 }
 
 impl Priority {
-    pub const ALL: [Priority; 4] = [Priority::Command, Priority::Event, Priority::Telemetry, Priority::Bulk];
+    pub const ALL: [Priority; 4] = [
+        Priority::Command,
+        Priority::Event,
+        Priority::Telemetry,
+        Priority::Bulk,
+    ];
     pub fn index(self) -> usize {
         self as usize
     }
@@ -192,9 +197,13 @@ impl RoutingHeader {
     /// Reads the routing header of an encoded envelope (of any size: the caller
     /// decides what to do with oversized bundles).
     pub fn read(bytes: &[u8]) -> Result<RoutingHeader, ProtocolError> {
-        let h: RoutingHeader = ciborium::from_reader(bytes).map_err(|e| ProtocolError::Malformed(e.to_string()))?;
+        let h: RoutingHeader =
+            ciborium::from_reader(bytes).map_err(|e| ProtocolError::Malformed(e.to_string()))?;
         if !(h.t.is_finite() && h.life.is_finite() && h.life > 0.0) {
-            return Err(ProtocolError::Malformed(format!("t and life must be finite, life > 0 (t={}, life={})", h.t, h.life)));
+            return Err(ProtocolError::Malformed(format!(
+                "t and life must be finite, life > 0 (t={}, life={})",
+                h.t, h.life
+            )));
         }
         Ok(h)
     }
@@ -269,22 +278,35 @@ impl Envelope {
     /// The link uses this: bundles are opaque to it except for their header.
     pub fn decode_unverified(bytes: &[u8]) -> Result<Envelope, ProtocolError> {
         if bytes.len() > MAX_ENVELOPE_BYTES {
-            return Err(ProtocolError::Oversized { size: bytes.len(), limit: MAX_ENVELOPE_BYTES });
+            return Err(ProtocolError::Oversized {
+                size: bytes.len(),
+                limit: MAX_ENVELOPE_BYTES,
+            });
         }
-        let probe: VersionProbe =
-            ciborium::from_reader(bytes).map_err(|e| ProtocolError::Malformed(format!("not a CBOR envelope map: {e}")))?;
+        let probe: VersionProbe = ciborium::from_reader(bytes)
+            .map_err(|e| ProtocolError::Malformed(format!("not a CBOR envelope map: {e}")))?;
         if probe.v != SCHEMA_VERSION {
             return Err(ProtocolError::UnknownVersion { got: probe.v });
         }
-        let env: Envelope = ciborium::from_reader(bytes).map_err(|e| ProtocolError::Malformed(e.to_string()))?;
+        let env: Envelope =
+            ciborium::from_reader(bytes).map_err(|e| ProtocolError::Malformed(e.to_string()))?;
         if env.tag.len() != TAG_LEN {
-            return Err(ProtocolError::Malformed(format!("tag must be {TAG_LEN} bytes, got {}", env.tag.len())));
+            return Err(ProtocolError::Malformed(format!(
+                "tag must be {TAG_LEN} bytes, got {}",
+                env.tag.len()
+            )));
         }
         if !env.t.is_finite() {
-            return Err(ProtocolError::Malformed(format!("generation time t must be finite, got {}", env.t)));
+            return Err(ProtocolError::Malformed(format!(
+                "generation time t must be finite, got {}",
+                env.t
+            )));
         }
         if !(env.life.is_finite() && env.life > 0.0) {
-            return Err(ProtocolError::Malformed(format!("lifetime must be finite and > 0, got {}", env.life)));
+            return Err(ProtocolError::Malformed(format!(
+                "lifetime must be finite and > 0, got {}",
+                env.life
+            )));
         }
         Ok(env)
     }
@@ -313,13 +335,22 @@ mod tests {
     use crate::protocol::payload::{Command, ModeCommand};
 
     fn header(seq: u64) -> Header {
-        Header { id: MessageId::random(), seq, sender: Sender::Ground, t: 12.5, prio: Priority::Command, life: 600.0 }
+        Header {
+            id: MessageId::random(),
+            seq,
+            sender: Sender::Ground,
+            t: 12.5,
+            prio: Priority::Command,
+            life: 600.0,
+        }
     }
 
     #[test]
     fn seal_then_open_round_trips() {
         let key = MissionKey::generate();
-        let p = Payload::Command(Command::Mode { mode: ModeCommand::Pause });
+        let p = Payload::Command(Command::Mode {
+            mode: ModeCommand::Pause,
+        });
         let bytes = Envelope::seal(header(7), &p, &key);
         let o = Envelope::open(&bytes, &key).unwrap();
         assert_eq!(o.payload, p);
@@ -330,18 +361,28 @@ mod tests {
     #[test]
     fn wrong_key_and_altered_bytes_fail_the_tag() {
         let key = MissionKey::generate();
-        let p = Payload::Command(Command::Mode { mode: ModeCommand::Start });
+        let p = Payload::Command(Command::Mode {
+            mode: ModeCommand::Start,
+        });
         let bytes = Envelope::seal(header(1), &p, &key);
-        assert_eq!(Envelope::open(&bytes, &MissionKey::generate()), Err(ProtocolError::BadTag));
+        assert_eq!(
+            Envelope::open(&bytes, &MissionKey::generate()),
+            Err(ProtocolError::BadTag)
+        );
         let mut env = Envelope::decode_unverified(&bytes).unwrap();
         env.seq = 2;
-        assert_eq!(Envelope::open(&env.encode(), &key), Err(ProtocolError::BadTag));
+        assert_eq!(
+            Envelope::open(&env.encode(), &key),
+            Err(ProtocolError::BadTag)
+        );
     }
 
     #[test]
     fn unknown_version_is_named() {
         let key = MissionKey::generate();
-        let p = Payload::Command(Command::Mode { mode: ModeCommand::Start });
+        let p = Payload::Command(Command::Mode {
+            mode: ModeCommand::Start,
+        });
         let mut env = Envelope::decode_unverified(&Envelope::seal(header(1), &p, &key)).unwrap();
         env.v = 9;
         let e = Envelope::open(&env.encode(), &key).unwrap_err();
@@ -353,6 +394,9 @@ mod tests {
     fn oversized_is_refused_before_decoding() {
         let key = MissionKey::generate();
         let big = vec![0u8; MAX_ENVELOPE_BYTES + 1];
-        assert!(matches!(Envelope::open(&big, &key), Err(ProtocolError::Oversized { .. })));
+        assert!(matches!(
+            Envelope::open(&big, &key),
+            Err(ProtocolError::Oversized { .. })
+        ));
     }
 }

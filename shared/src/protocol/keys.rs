@@ -33,7 +33,9 @@ impl Keys {
     pub fn for_mission(mission: &str) -> Result<Self, BadMissionName> {
         let ok = !mission.is_empty()
             && mission.len() <= 32
-            && mission.chars().all(|c| c.is_ascii_lowercase() || c.is_ascii_digit() || c == '-' || c == '_');
+            && mission
+                .chars()
+                .all(|c| c.is_ascii_lowercase() || c.is_ascii_digit() || c == '-' || c == '_');
         if !ok {
             return Err(BadMissionName(mission.to_string()));
         }

@@ -16,7 +16,9 @@ pub mod payload;
 pub mod validate;
 
 pub use auth::{MissionKey, TAG_LEN};
-pub use envelope::{Envelope, Header, MessageId, Opened, Priority, ProtocolError, RoutingHeader, Sender};
+pub use envelope::{
+    Envelope, Header, MessageId, Opened, Priority, ProtocolError, RoutingHeader, Sender,
+};
 pub use payload::*;
 
 /// Schema version of the envelope and payloads. A receiver refuses other versions.

@@ -61,9 +61,14 @@ fn encode<T: Serialize>(v: &T) -> Vec<u8> {
     out
 }
 
-fn decode<T: for<'de> Deserialize<'de>>(kind: PayloadKind, body: &[u8]) -> Result<T, ProtocolError> {
-    ciborium::from_reader(body)
-        .map_err(|e| ProtocolError::MalformedPayload { kind: kind.as_str().to_string(), detail: e.to_string() })
+fn decode<T: for<'de> Deserialize<'de>>(
+    kind: PayloadKind,
+    body: &[u8],
+) -> Result<T, ProtocolError> {
+    ciborium::from_reader(body).map_err(|e| ProtocolError::MalformedPayload {
+        kind: kind.as_str().to_string(),
+        detail: e.to_string(),
+    })
 }
 
 impl Payload {
@@ -144,7 +149,13 @@ pub enum GuidanceSettings {
     Filter,
     /// Algorithm 1: rejection (t > t2), previous projection (t1 < t <= t2),
     /// small-action projection (t <= t1), every loop bounded.
-    Projection { t1: u32, t2: u32, a: f64, max_rejections: u32, max_projection_iters: u32 },
+    Projection {
+        t1: u32,
+        t2: u32,
+        a: f64,
+        max_rejections: u32,
+        max_projection_iters: u32,
+    },
 }
 
 impl GuidanceSettings {
@@ -177,7 +188,13 @@ impl Default for RiskSettings {
         Self {
             gamma: 0.5,
             alpha: 0.9,
-            guidance: GuidanceSettings::Projection { t1: 3, t2: 6, a: 0.3, max_rejections: 20, max_projection_iters: 30 },
+            guidance: GuidanceSettings::Projection {
+                t1: 3,
+                t2: 6,
+                a: 0.3,
+                max_rejections: 20,
+                max_projection_iters: 30,
+            },
             samples: 50,
         }
     }
@@ -225,7 +242,15 @@ impl Command {
         match self {
             Command::Goal { goal } => format!("goal '{}'", goal.label),
             Command::Route { goals } => {
-                format!("route of {} goals [{}]", goals.len(), goals.iter().map(|g| g.label.as_str()).collect::<Vec<_>>().join(", "))
+                format!(
+                    "route of {} goals [{}]",
+                    goals.len(),
+                    goals
+                        .iter()
+                        .map(|g| g.label.as_str())
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                )
             }
             Command::RiskSettings { settings } => format!(
                 "risk settings gamma={} alpha={} method={} N={}",

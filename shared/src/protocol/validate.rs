@@ -28,10 +28,14 @@ impl Command {
                     return Err(out_of_range("route must hold at least one goal".into()));
                 }
                 if goals.len() > MAX_ROUTE_GOALS {
-                    return Err(out_of_range(format!("route holds {} goals, at most {MAX_ROUTE_GOALS}", goals.len())));
+                    return Err(out_of_range(format!(
+                        "route holds {} goals, at most {MAX_ROUTE_GOALS}",
+                        goals.len()
+                    )));
                 }
                 for (i, g) in goals.iter().enumerate() {
-                    g.validate().map_err(|e| out_of_range(format!("route goal {i}: {e}")))?;
+                    g.validate()
+                        .map_err(|e| out_of_range(format!("route goal {i}: {e}")))?;
                 }
                 Ok(())
             }
@@ -44,9 +48,13 @@ impl Command {
 impl GoalImage {
     pub fn validate(&self) -> Result<(), ProtocolError> {
         if self.label.len() > MAX_LABEL_BYTES {
-            return Err(out_of_range(format!("goal label is {} bytes, at most {MAX_LABEL_BYTES}", self.label.len())));
+            return Err(out_of_range(format!(
+                "goal label is {} bytes, at most {MAX_LABEL_BYTES}",
+                self.label.len()
+            )));
         }
-        let (w, h) = png_size(&self.png).map_err(|e| out_of_range(format!("goal image '{}': {e}", self.label)))?;
+        let (w, h) = png_size(&self.png)
+            .map_err(|e| out_of_range(format!("goal image '{}': {e}", self.label)))?;
         if w == 0 || h == 0 || w > MAX_GOAL_IMAGE_SIDE || h > MAX_GOAL_IMAGE_SIDE {
             return Err(out_of_range(format!(
                 "goal image '{}' is {w}x{h}, sides must be 1..={MAX_GOAL_IMAGE_SIDE}",
@@ -60,11 +68,16 @@ impl GoalImage {
 /// Width and height of a PNG, after checking it decodes as 8-bit RGB or RGBA.
 pub fn png_size(bytes: &[u8]) -> Result<(u32, u32), String> {
     let decoder = png::Decoder::new(std::io::Cursor::new(bytes));
-    let reader = decoder.read_info().map_err(|e| format!("not a PNG image: {e}"))?;
+    let reader = decoder
+        .read_info()
+        .map_err(|e| format!("not a PNG image: {e}"))?;
     let info = reader.info();
     let ok_color = matches!(info.color_type, png::ColorType::Rgb | png::ColorType::Rgba);
     if !ok_color || info.bit_depth != png::BitDepth::Eight {
-        return Err(format!("PNG must be 8-bit RGB or RGBA, got {:?} {:?}", info.color_type, info.bit_depth));
+        return Err(format!(
+            "PNG must be 8-bit RGB or RGBA, got {:?} {:?}",
+            info.color_type, info.bit_depth
+        ));
     }
     Ok((info.width, info.height))
 }
@@ -72,16 +85,28 @@ pub fn png_size(bytes: &[u8]) -> Result<(u32, u32), String> {
 impl RiskSettings {
     pub fn validate(&self) -> Result<(), ProtocolError> {
         if !self.gamma.is_finite() {
-            return Err(out_of_range(format!("gamma must be a finite number, got {}", self.gamma)));
+            return Err(out_of_range(format!(
+                "gamma must be a finite number, got {}",
+                self.gamma
+            )));
         }
         if !(0.0..=MAX_GAMMA).contains(&self.gamma) {
-            return Err(out_of_range(format!("gamma must be in [0, {MAX_GAMMA}], got {}", self.gamma)));
+            return Err(out_of_range(format!(
+                "gamma must be in [0, {MAX_GAMMA}], got {}",
+                self.gamma
+            )));
         }
         if !(self.alpha.is_finite() && self.alpha > 0.0 && self.alpha <= 1.0) {
-            return Err(out_of_range(format!("alpha must be in (0, 1], got {}", self.alpha)));
+            return Err(out_of_range(format!(
+                "alpha must be in (0, 1], got {}",
+                self.alpha
+            )));
         }
         if !(1..=256).contains(&self.samples) {
-            return Err(out_of_range(format!("samples (N) must be in 1..=256, got {}", self.samples)));
+            return Err(out_of_range(format!(
+                "samples (N) must be in 1..=256, got {}",
+                self.samples
+            )));
         }
         self.guidance.validate()
     }
@@ -95,19 +120,31 @@ impl GuidanceSettings {
                 if eta.is_finite() && (0.0..=1.0e6).contains(&eta) {
                     Ok(())
                 } else {
-                    Err(out_of_range(format!("classifier eta must be finite and in [0, 1e6], got {eta}")))
+                    Err(out_of_range(format!(
+                        "classifier eta must be finite and in [0, 1e6], got {eta}"
+                    )))
                 }
             }
-            GuidanceSettings::Projection { t1, t2, a, max_rejections, max_projection_iters } => {
+            GuidanceSettings::Projection {
+                t1,
+                t2,
+                a,
+                max_rejections,
+                max_projection_iters,
+            } => {
                 if t1 > t2 || t2 > DIFFUSION_STEPS {
                     return Err(out_of_range(format!(
                         "projection needs 0 <= t1 <= t2 <= {DIFFUSION_STEPS}, got t1={t1} t2={t2}"
                     )));
                 }
                 if !(a.is_finite() && a > 0.0 && a < 1.0) {
-                    return Err(out_of_range(format!("projection step a must be in (0, 1), got {a}")));
+                    return Err(out_of_range(format!(
+                        "projection step a must be in (0, 1), got {a}"
+                    )));
                 }
-                if !(1..=1000).contains(&max_rejections) || !(1..=1000).contains(&max_projection_iters) {
+                if !(1..=1000).contains(&max_rejections)
+                    || !(1..=1000).contains(&max_projection_iters)
+                {
                     return Err(out_of_range(format!(
                         "projection iteration bounds must be in 1..=1000, got max_rejections={max_rejections} max_projection_iters={max_projection_iters}"
                     )));
@@ -136,10 +173,20 @@ mod tests {
     fn non_finite_gamma_and_bad_alpha_are_named() {
         let mut s = settings();
         s.gamma = f64::NAN;
-        assert!(s.validate().unwrap_err().to_string().contains("gamma must be a finite number"));
+        assert!(
+            s.validate()
+                .unwrap_err()
+                .to_string()
+                .contains("gamma must be a finite number")
+        );
         let mut s = settings();
         s.alpha = 0.0;
-        assert!(s.validate().unwrap_err().to_string().contains("alpha must be in (0, 1]"));
+        assert!(
+            s.validate()
+                .unwrap_err()
+                .to_string()
+                .contains("alpha must be in (0, 1]")
+        );
         s.alpha = 1.5;
         assert!(s.validate().is_err());
         s.alpha = 1.0;
@@ -149,9 +196,21 @@ mod tests {
     #[test]
     fn projection_bounds_are_checked() {
         let mut s = settings();
-        s.guidance = GuidanceSettings::Projection { t1: 7, t2: 3, a: 0.3, max_rejections: 10, max_projection_iters: 10 };
+        s.guidance = GuidanceSettings::Projection {
+            t1: 7,
+            t2: 3,
+            a: 0.3,
+            max_rejections: 10,
+            max_projection_iters: 10,
+        };
         assert!(s.validate().unwrap_err().to_string().contains("t1 <= t2"));
-        s.guidance = GuidanceSettings::Projection { t1: 1, t2: 3, a: 1.0, max_rejections: 10, max_projection_iters: 10 };
+        s.guidance = GuidanceSettings::Projection {
+            t1: 1,
+            t2: 3,
+            a: 1.0,
+            max_rejections: 10,
+            max_projection_iters: 10,
+        };
         assert!(s.validate().is_err());
         s.guidance = GuidanceSettings::Classifier { eta: f64::INFINITY };
         assert!(s.validate().is_err());
@@ -159,7 +218,10 @@ mod tests {
 
     #[test]
     fn goal_image_must_be_png() {
-        let g = GoalImage { label: "g".into(), png: b"not a png".to_vec() };
+        let g = GoalImage {
+            label: "g".into(),
+            png: b"not a png".to_vec(),
+        };
         assert!(g.validate().unwrap_err().to_string().contains("not a PNG"));
     }
 }

@@ -74,7 +74,11 @@ pub struct LinkProfile {
 }
 
 fn probability(name: &str, v: f64) -> Result<(), String> {
-    if v.is_finite() && (0.0..1.0).contains(&v) { Ok(()) } else { Err(format!("{name} must be in [0, 1), got {v}")) }
+    if v.is_finite() && (0.0..1.0).contains(&v) {
+        Ok(())
+    } else {
+        Err(format!("{name} must be in [0, 1), got {v}"))
+    }
 }
 
 impl DirectionSpec {
@@ -107,7 +111,10 @@ impl DirectionSpec {
         probability("duplicate", self.duplicate)?;
         probability("reorder", self.reorder)?;
         if !(self.reorder_max_s.is_finite() && self.reorder_max_s >= 0.0) {
-            return Err(format!("reorder_max_s must be >= 0, got {}", self.reorder_max_s));
+            return Err(format!(
+                "reorder_max_s must be >= 0, got {}",
+                self.reorder_max_s
+            ));
         }
         let plan = self.plan()?;
         if plan.contacts.is_empty() {
@@ -120,9 +127,16 @@ impl DirectionSpec {
 impl LinkProfile {
     pub fn from_toml_named(text: &str, path: &str) -> Result<LinkProfile, ScenarioError> {
         let p: LinkProfile = parse_toml(text, path)?;
-        let invalid = |message: String| ScenarioError::Invalid { path: path.to_string(), message };
-        p.uplink.validate().map_err(|e| invalid(format!("uplink: {e}")))?;
-        p.downlink.validate().map_err(|e| invalid(format!("downlink: {e}")))?;
+        let invalid = |message: String| ScenarioError::Invalid {
+            path: path.to_string(),
+            message,
+        };
+        p.uplink
+            .validate()
+            .map_err(|e| invalid(format!("uplink: {e}")))?;
+        p.downlink
+            .validate()
+            .map_err(|e| invalid(format!("downlink: {e}")))?;
         if p.queue_bundles == 0 || p.queue_bytes == 0 {
             return Err(invalid("queue_bundles and queue_bytes must be > 0".into()));
         }
@@ -131,7 +145,10 @@ impl LinkProfile {
 
     pub fn load(path: &Path) -> Result<LinkProfile, ScenarioError> {
         let p = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Read { path: p.clone(), source })?;
+        let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Read {
+            path: p.clone(),
+            source,
+        })?;
         Self::from_toml_named(&text, &p)
     }
 
@@ -146,7 +163,10 @@ impl LinkProfile {
                 reorder_max_s: d.reorder_max_s,
                 queue_bundles: self.queue_bundles,
                 queue_bytes: self.queue_bytes,
-                seed: self.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15).wrapping_add(salt),
+                seed: self
+                    .seed
+                    .wrapping_mul(0x9E37_79B9_7F4A_7C15)
+                    .wrapping_add(salt),
             })
         };
         Ok((mk(&self.uplink, 1)?, mk(&self.downlink, 2)?))
@@ -180,7 +200,9 @@ periodic = { first_start = 0, period_s = 100, duration_s = 50, count = 3, rate_b
 
     #[test]
     fn bad_probability_is_named() {
-        let e = LinkProfile::from_toml_named(&P.replace("loss = 0.1", "loss = 1.5"), "p.toml").unwrap_err().to_string();
+        let e = LinkProfile::from_toml_named(&P.replace("loss = 0.1", "loss = 1.5"), "p.toml")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("uplink: loss must be in [0, 1)"), "{e}");
     }
 }

@@ -33,13 +33,16 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 pub use link_profile::{DirectionSpec, LinkProfile};
-pub use operations::{GoalSpec, OpsEntry, OpsAction, RiskSpec};
+pub use operations::{GoalSpec, OpsAction, OpsEntry, RiskSpec};
 
 /// Errors loading a scenario or a link profile.
 #[derive(Debug, thiserror::Error)]
 pub enum ScenarioError {
     #[error("cannot read {path}: {source}")]
-    Read { path: String, source: std::io::Error },
+    Read {
+        path: String,
+        source: std::io::Error,
+    },
     #[error("{path}: {message}")]
     Parse { path: String, message: String },
     #[error("{path}: {message}")]
@@ -101,8 +104,14 @@ pub struct LoadedScenario {
     pub dir: PathBuf,
 }
 
-pub(crate) fn parse_toml<T: for<'de> Deserialize<'de>>(text: &str, path: &str) -> Result<T, ScenarioError> {
-    toml::from_str(text).map_err(|e| ScenarioError::Parse { path: path.to_string(), message: e.to_string() })
+pub(crate) fn parse_toml<T: for<'de> Deserialize<'de>>(
+    text: &str,
+    path: &str,
+) -> Result<T, ScenarioError> {
+    toml::from_str(text).map_err(|e| ScenarioError::Parse {
+        path: path.to_string(),
+        message: e.to_string(),
+    })
 }
 
 impl Scenario {
@@ -113,17 +122,30 @@ impl Scenario {
 
     pub fn from_toml_named(text: &str, path: &str) -> Result<Scenario, ScenarioError> {
         let s: Scenario = parse_toml(text, path)?;
-        s.validate().map_err(|message| ScenarioError::Invalid { path: path.to_string(), message })?;
+        s.validate().map_err(|message| ScenarioError::Invalid {
+            path: path.to_string(),
+            message,
+        })?;
         Ok(s)
     }
 
     /// Reads and checks a scenario file.
     pub fn load(path: &Path) -> Result<LoadedScenario, ScenarioError> {
         let p = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Read { path: p.clone(), source })?;
+        let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Read {
+            path: p.clone(),
+            source,
+        })?;
         let scenario = Self::from_toml_named(&text, &p)?;
-        let dir = path.parent().map(Path::to_path_buf).unwrap_or_else(|| PathBuf::from("."));
-        Ok(LoadedScenario { scenario, path: path.to_path_buf(), dir })
+        let dir = path
+            .parent()
+            .map(Path::to_path_buf)
+            .unwrap_or_else(|| PathBuf::from("."));
+        Ok(LoadedScenario {
+            scenario,
+            path: path.to_path_buf(),
+            dir,
+        })
     }
 
     /// Serialises back to TOML.
@@ -136,22 +158,30 @@ impl Scenario {
             return Err("name: must not be empty".into());
         }
         if let Some(c) = &self.clock {
-            crate::clock::MissionClock::new(0, c.mission_start_s, c.time_scale).map_err(|e| format!("clock: {e}"))?;
+            crate::clock::MissionClock::new(0, c.mission_start_s, c.time_scale)
+                .map_err(|e| format!("clock: {e}"))?;
         }
         if let Some(r) = &self.rehearsal
             && !(r.duration_s.is_finite() && r.duration_s > 0.0)
         {
-            return Err(format!("rehearsal.duration_s: must be > 0, got {}", r.duration_s));
+            return Err(format!(
+                "rehearsal.duration_s: must be > 0, got {}",
+                r.duration_s
+            ));
         }
         for (i, op) in self.operations.iter().enumerate() {
-            op.validate().map_err(|e| format!("operations[{i}] (at_s = {}): {e}", op.at_s))?;
+            op.validate()
+                .map_err(|e| format!("operations[{i}] (at_s = {}): {e}", op.at_s))?;
         }
         Ok(())
     }
 
     /// Mission name for key expressions.
     pub fn mission(&self) -> String {
-        self.rehearsal.as_ref().and_then(|r| r.mission.clone()).unwrap_or_else(|| self.name.clone())
+        self.rehearsal
+            .as_ref()
+            .and_then(|r| r.mission.clone())
+            .unwrap_or_else(|| self.name.clone())
     }
 }
 
@@ -159,15 +189,25 @@ impl LoadedScenario {
     /// Resolves a path given in the scenario relative to the scenario's directory.
     pub fn resolve(&self, rel: &str) -> PathBuf {
         let p = Path::new(rel);
-        if p.is_absolute() { p.to_path_buf() } else { self.dir.join(p) }
+        if p.is_absolute() {
+            p.to_path_buf()
+        } else {
+            self.dir.join(p)
+        }
     }
 
     /// Loads the link profile named in `[link]`.
     pub fn link_profile(&self) -> Result<LinkProfile, ScenarioError> {
-        let sec = self.scenario.link.as_ref().ok_or_else(|| ScenarioError::Invalid {
-            path: self.path.display().to_string(),
-            message: "link: a [link] section with `profile = \"...\"` is needed for a rehearsal".into(),
-        })?;
+        let sec = self
+            .scenario
+            .link
+            .as_ref()
+            .ok_or_else(|| ScenarioError::Invalid {
+                path: self.path.display().to_string(),
+                message:
+                    "link: a [link] section with `profile = \"...\"` is needed for a rehearsal"
+                        .into(),
+            })?;
         LinkProfile::load(&self.resolve(&sec.profile))
     }
 }

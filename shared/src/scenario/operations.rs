@@ -134,7 +134,10 @@ impl GoalSpec {
             (Some(_), None) => Ok(()),
             (None, Some(p)) if p.iter().all(|v| v.is_finite()) => Ok(()),
             (None, Some(_)) => Err(format!("goal '{}': pose must be finite", self.label)),
-            _ => Err(format!("goal '{}': give exactly one of `image` or `pose`", self.label)),
+            _ => Err(format!(
+                "goal '{}': give exactly one of `image` or `pose`",
+                self.label
+            )),
         }
     }
 }
@@ -144,15 +147,21 @@ impl RiskSpec {
     pub fn to_settings(&self) -> Result<RiskSettings, String> {
         let d = RiskSettings::default();
         let (dt1, dt2, da, drej, dit) = match d.guidance {
-            GuidanceSettings::Projection { t1, t2, a, max_rejections, max_projection_iters } => {
-                (t1, t2, a, max_rejections, max_projection_iters)
-            }
+            GuidanceSettings::Projection {
+                t1,
+                t2,
+                a,
+                max_rejections,
+                max_projection_iters,
+            } => (t1, t2, a, max_rejections, max_projection_iters),
             _ => (3, 6, 0.3, 20, 30),
         };
         let guidance = match self.method.as_str() {
             "none" | "vanilla" => GuidanceSettings::None,
             "filter" => GuidanceSettings::Filter,
-            "classifier" => GuidanceSettings::Classifier { eta: self.eta.unwrap_or(1.0) },
+            "classifier" => GuidanceSettings::Classifier {
+                eta: self.eta.unwrap_or(1.0),
+            },
             "projection" => GuidanceSettings::Projection {
                 t1: self.t1.unwrap_or(dt1),
                 t2: self.t2.unwrap_or(dt2),
@@ -160,9 +169,18 @@ impl RiskSpec {
                 max_rejections: self.max_rejections.unwrap_or(drej),
                 max_projection_iters: self.max_projection_iters.unwrap_or(dit),
             },
-            other => return Err(format!("method must be none, classifier, filter or projection, got '{other}'")),
+            other => {
+                return Err(format!(
+                    "method must be none, classifier, filter or projection, got '{other}'"
+                ));
+            }
         };
-        let s = RiskSettings { gamma: self.gamma, alpha: self.alpha, guidance, samples: self.samples.unwrap_or(d.samples) };
+        let s = RiskSettings {
+            gamma: self.gamma,
+            alpha: self.alpha,
+            guidance,
+            samples: self.samples.unwrap_or(d.samples),
+        };
         s.validate().map_err(|e| e.to_string())?;
         Ok(s)
     }
@@ -171,12 +189,20 @@ impl RiskSpec {
 impl OpsEntry {
     /// The single action of this entry.
     pub fn action(&self) -> Result<OpsAction<'_>, String> {
-        let n = [self.goal.is_some(), self.route.is_some(), self.risk.is_some(), self.mode.is_some(), self.inject.is_some()]
-            .iter()
-            .filter(|b| **b)
-            .count();
+        let n = [
+            self.goal.is_some(),
+            self.route.is_some(),
+            self.risk.is_some(),
+            self.mode.is_some(),
+            self.inject.is_some(),
+        ]
+        .iter()
+        .filter(|b| **b)
+        .count();
         if n != 1 {
-            return Err(format!("needs exactly one of goal, route, risk, mode, inject; has {n}"));
+            return Err(format!(
+                "needs exactly one of goal, route, risk, mode, inject; has {n}"
+            ));
         }
         if let Some(g) = &self.goal {
             g.validate()?;
@@ -192,7 +218,9 @@ impl OpsEntry {
             return Ok(OpsAction::Route(r));
         }
         if let Some(r) = &self.risk {
-            return Ok(OpsAction::Risk(r.to_settings().map_err(|e| format!("risk: {e}"))?));
+            return Ok(OpsAction::Risk(
+                r.to_settings().map_err(|e| format!("risk: {e}"))?,
+            ));
         }
         if let Some(m) = self.mode {
             return Ok(OpsAction::Mode(m));

@@ -1,0 +1,250 @@
+//! Test harness: starts the real `link` and `rover` binaries on loopback ports of their
+//! own, and a real ground [`Station`] in the test process, so tests talk real Zenoh
+//! through the real link. Every wait is bounded.
+//!
+//! The binaries are looked up next to the test executable's directory
+//! (`target/release/`); build them first (`cargo build --release`, as `scripts/test`
+//! does).
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use ground::station::Station;
+use shared::clock::MissionClock;
+use shared::protocol::MissionKey;
+
+/// Path of a workspace binary (`rover`, `link`, `ground`) built in the same profile.
+pub fn bin(name: &str) -> PathBuf {
+    let exe = std::env::current_exe().expect("test executable path");
+    // target/release/deps/<test> -> target/release/<name>
+    let dir = exe
+        .parent()
+        .and_then(Path::parent)
+        .expect("target directory");
+    let p = dir.join(name);
+    assert!(
+        p.exists(),
+        "binary {} is missing: run `cargo build --release` first",
+        p.display()
+    );
+    p
+}
+
+/// A fresh temporary directory for one test.
+pub fn temp_dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!(
+        "rgd-test-{name}-{}-{}",
+        std::process::id(),
+        shared::clock::unix_ms_now()
+    ));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// Link and rover processes of one test, with a ground station.
+pub struct Mission {
+    pub dir: PathBuf,
+    pub name: String,
+    pub key: MissionKey,
+    pub key_file: PathBuf,
+    pub clock: MissionClock,
+    pub ground_port: u16,
+    pub rover_port: u16,
+    pub link: Option<Child>,
+    pub rover: Option<Child>,
+    pub heartbeat_s: f64,
+}
+
+impl Mission {
+    /// Writes `profile` (link profile TOML), starts the link and the rover.
+    /// Mission time 0 is 1.5 s of wall time after this call.
+    pub fn start(test: &str, profile: &str, time_scale: f64) -> Mission {
+        let dir = temp_dir(test);
+        let key = MissionKey::generate();
+        let key_file = dir.join("mission.key");
+        std::fs::write(&key_file, key.to_hex()).unwrap();
+        std::fs::write(dir.join("link.toml"), profile).unwrap();
+        let clock =
+            MissionClock::starting_in(Duration::from_millis(1500), 0.0, time_scale).unwrap();
+        let mut m = Mission {
+            dir,
+            name: test.replace('_', "-"),
+            key,
+            key_file,
+            clock,
+            ground_port: rover::net::free_local_port().unwrap(),
+            rover_port: rover::net::free_local_port().unwrap(),
+            link: None,
+            rover: None,
+            heartbeat_s: 5.0,
+        };
+        m.start_link();
+        m.start_rover();
+        m
+    }
+
+    fn common(&self) -> Vec<String> {
+        let mut a = vec![
+            "--mission".to_string(),
+            self.name.clone(),
+            "--key-file".into(),
+            self.key_file.display().to_string(),
+        ];
+        a.extend(self.clock.to_args());
+        a
+    }
+
+    fn spawn(&self, name: &str, args: Vec<String>, log: &str) -> Child {
+        let f = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(self.dir.join(log))
+            .unwrap();
+        let f2 = f.try_clone().unwrap();
+        Command::new(bin(name))
+            .args(args)
+            .stdin(Stdio::null())
+            .stdout(f)
+            .stderr(f2)
+            .spawn()
+            .unwrap()
+    }
+
+    pub fn start_link(&mut self) {
+        let mut a = vec![
+            "--profile".to_string(),
+            self.dir.join("link.toml").display().to_string(),
+            "--ground-listen".into(),
+            format!("tcp/127.0.0.1:{}", self.ground_port),
+            "--rover-listen".into(),
+            format!("tcp/127.0.0.1:{}", self.rover_port),
+            "--status-period-ms".into(),
+            "100".into(),
+        ];
+        a.extend(self.common());
+        self.link = Some(self.spawn("link", a, "link.log"));
+    }
+
+    pub fn start_rover(&mut self) {
+        let mut a = vec![
+            "--connect".to_string(),
+            format!("tcp/127.0.0.1:{}", self.rover_port),
+            "--state-dir".into(),
+            self.dir.join("rover-state").display().to_string(),
+            "--heartbeat-s".into(),
+            self.heartbeat_s.to_string(),
+        ];
+        a.extend(self.common());
+        self.rover = Some(self.spawn("rover", a, "rover.log"));
+    }
+
+    /// Kills the rover with SIGKILL (no chance to clean up) and waits for it.
+    pub fn kill_rover(&mut self) {
+        if let Some(mut c) = self.rover.take() {
+            c.kill().unwrap();
+            c.wait().unwrap();
+        }
+    }
+
+    /// Whether the rover process is still running.
+    pub fn rover_alive(&mut self) -> bool {
+        self.rover
+            .as_mut()
+            .is_some_and(|c| matches!(c.try_wait(), Ok(None)))
+    }
+
+    /// A ground station connected to the link's ground side, once the link is heard.
+    pub fn station(&self) -> Station {
+        let session = rover::net::open_session(&rover::net::Endpoints {
+            connect: vec![format!("tcp/127.0.0.1:{}", self.ground_port)],
+            ..Default::default()
+        })
+        .unwrap();
+        let mut st = Station::new(session, &self.name, self.key.clone(), self.clock).unwrap();
+        assert!(
+            wait_for(&mut st, Duration::from_secs(15), |s| s.link_heard()),
+            "link not heard; see {}",
+            self.dir.display()
+        );
+        st
+    }
+
+    /// A session on the rover's network (an intruder, or a local test client).
+    pub fn rover_network_session(&self) -> zenoh::Session {
+        rover::net::open_session(&rover::net::Endpoints {
+            connect: vec![format!("tcp/127.0.0.1:{}", self.rover_port)],
+            ..Default::default()
+        })
+        .unwrap()
+    }
+
+    /// Waits (wall time) until the mission clock reads `t`.
+    pub fn wait_until(&self, st: &mut Station, t: f64) {
+        while self.clock.now() < t {
+            st.poll();
+            std::thread::sleep(Duration::from_millis(2));
+        }
+    }
+}
+
+impl Drop for Mission {
+    fn drop(&mut self) {
+        for c in [self.rover.take(), self.link.take()].into_iter().flatten() {
+            let mut c = c;
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+/// Polls the station until `cond` holds or `timeout` passes; returns whether it held.
+pub fn wait_for(
+    st: &mut Station,
+    timeout: Duration,
+    mut cond: impl FnMut(&Station) -> bool,
+) -> bool {
+    let t0 = Instant::now();
+    while t0.elapsed() < timeout {
+        st.poll();
+        if cond(st) {
+            return true;
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    st.poll();
+    cond(st)
+}
+
+/// A link profile with one window per direction and no impairments.
+pub fn simple_profile(
+    up: (f64, f64),
+    down: (f64, f64),
+    light_time_s: f64,
+    loss: f64,
+    duplicate: f64,
+) -> String {
+    format!(
+        r#"name = "test"
+seed = 99
+queue_bundles = 10000
+queue_bytes = 100000000
+[uplink]
+loss = {loss}
+duplicate = {duplicate}
+contacts = [ {{ start = {}, end = {}, rate_bps = 1000000, light_time_s = {light_time_s} }} ]
+[downlink]
+loss = {loss}
+duplicate = {duplicate}
+contacts = [ {{ start = {}, end = {}, rate_bps = 1000000, light_time_s = {light_time_s} }} ]
+"#,
+        up.0, up.1, down.0, down.1
+    )
+}
+
+/// Command answer status name of record `i` ("accepted", "rejected", ...).
+pub fn status(st: &Station, i: usize) -> Option<String> {
+    st.commands[i].status.clone()
+}

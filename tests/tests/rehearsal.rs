@@ -1,0 +1,54 @@
+//! `ground rehearse` end to end: three processes, the scripted timeline, the report.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::process::Command;
+
+use system_tests::{bin, temp_dir};
+
+#[test]
+fn short_rehearsal_writes_a_report_with_every_command_settled() {
+    let dir = temp_dir("rehearsal");
+    let root = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
+    let scenario = format!("{root}/tests/fixtures/quick-rehearsal.toml");
+    let out = dir.join("run");
+    let o = Command::new(bin("ground"))
+        .args(["rehearse", &scenario, "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "ground rehearse failed:\n{stdout}\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(
+        stdout.contains("rehearsal ends: every command settled"),
+        "{stdout}"
+    );
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    let s = &report["summary"];
+    assert_eq!(s["sent"], 5);
+    assert_eq!(s["accepted"], 3);
+    assert_eq!(s["applied"], 3);
+    assert_eq!(s["rejected"], 2);
+    assert_eq!(s["rejected_as_expected"], 2);
+    assert_eq!(s["unsettled"], 0);
+    let d = s["mean_one_way_delay_s"].as_f64().unwrap();
+    assert!((1.3..2.5).contains(&d), "mean one-way delay {d}");
+    // Every command's stages are in the report.
+    for c in report["commands"].as_array().unwrap() {
+        for stage in ["sent", "custody", "radiated", "received", "answered"] {
+            assert!(
+                c[stage].is_number(),
+                "command {} lacks {stage}: {c}",
+                c["index"]
+            );
+        }
+    }
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(md.contains("| # | seq | command |") && md.contains("bad authentication tag"));
+    assert_eq!(report["rover_final"]["gamma"], 0.35);
+}
