@@ -67,6 +67,12 @@ impl World {
         if let Some(t) = trials {
             trials::validate(t)?;
         }
+        if !rover.start.iter().all(|v| v.is_finite()) {
+            return Err(invalid(
+                "rover.start",
+                format!("must be finite [x, y, yaw], got {:?}", rover.start),
+            ));
+        }
         let safety = SafetyCheck::new(&body, threshold);
         Ok(World {
             terrain,
@@ -495,6 +501,44 @@ mod tests {
         let expected = 3.0 - 0.4 - BodyProfile::carter().footprint_radius_m();
         assert!((c - expected).abs() < 0.02, "{c} vs {expected}");
     }
+
+    /// Determinism golden: a fixed drive through a hazard world ends in exactly this
+    /// state (bits of x, y, yaw, z folded with FNV-1a).
+    #[test]
+    fn sim_digest_golden() {
+        let w = world(
+            "[[hazards]]\nkind = \"rough\"\nregion = [6.0, 2.0, 14.0, 8.0]\namplitude_m = 0.05\nwavelength_m = 0.4\nseed = 3\n\
+             [[hazards]]\nkind = \"slope\"\nat = [18.0, 3.0]\nradius_m = 3.0\nheight_m = 0.4\n",
+            "carter",
+        );
+        let run = || {
+            let mut sim = Sim::new(Arc::clone(&w), Pose2::new(2.0, 5.0, 0.0)).unwrap();
+            for k in 0..80 {
+                let bend = 0.3 * ((k as f32) * 0.2).sin();
+                let wps: Vec<[f32; 2]> = (1..=8)
+                    .map(|i| [i as f32 * 0.3, bend * i as f32 * 0.1])
+                    .collect();
+                sim.step(&wps, 0.25);
+            }
+            let s = *sim.state();
+            let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+            for v in [s.pose.x, s.pose.y, s.pose.yaw, s.z] {
+                for b in v.to_bits().to_le_bytes() {
+                    h ^= u64::from(b);
+                    h = h.wrapping_mul(0x0100_0000_01b3);
+                }
+            }
+            (h, s, sim.failure().cloned())
+        };
+        let (a, s, f) = run();
+        let (b, _, _) = run();
+        assert_eq!(a, b);
+        assert!(f.is_none(), "{f:?}");
+        assert!(s.pose.x > 8.0, "{s:?}");
+        assert_eq!(a, SIM_GOLDEN, "sim digest changed: {a:#018x} ({s:?})");
+    }
+
+    const SIM_GOLDEN: u64 = 0xd570_6df1_af5e_7e0f;
 
     #[test]
     fn camera_sees_the_goal_flag() {

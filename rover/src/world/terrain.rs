@@ -515,6 +515,32 @@ mod tests {
         );
     }
 
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(48))]
+        /// Any spec values give a terrain or a named error, never a panic or a
+        /// non-finite height.
+        #[test]
+        fn arbitrary_specs_never_panic(
+            sx in -5.0f64..12.0, sy in -5.0f64..12.0, res in -0.1f64..0.6,
+            amp in -1.0f64..3.0, wl in -1.0f64..30.0, oct in 0u32..14,
+            pers in -0.5f64..1.5, lac in 0.5f64..4.0, tx in -1.0f64..1.0,
+        ) {
+            let mut s = spec(7);
+            s.size_m = [sx, sy];
+            s.resolution_m = res;
+            s.amplitude_m = amp;
+            s.wavelength_m = wl;
+            s.octaves = oct;
+            s.persistence = pers;
+            s.lacunarity = lac;
+            s.tilt = [tx, 0.0];
+            match Terrain::generate(&s, &[]) {
+                Ok(t) => proptest::prop_assert!(t.heights().iter().all(|h| h.is_finite())),
+                Err(e) => proptest::prop_assert!(e.to_string().starts_with("terrain."), "{}", e),
+            }
+        }
+    }
+
     #[test]
     fn bad_terrain_names_the_field() {
         let mut s = spec(1);
