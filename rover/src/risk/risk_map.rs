@@ -38,6 +38,9 @@ pub struct RiskParams {
     pub alpha: f64,
     /// Cost model (capability, weights, unknown-cell cost).
     pub cost: CostModel,
+    /// Gap filling: an unknown cell with at least this many known 8-neighbours is filled
+    /// from them before the cost is computed (see [`fill_gaps`]). Default 6; 9 disables.
+    pub gap_fill_neighbours: usize,
 }
 
 impl Default for RiskParams {
@@ -45,6 +48,7 @@ impl Default for RiskParams {
         Self {
             alpha: 0.9,
             cost: CostModel::default(),
+            gap_fill_neighbours: 6,
         }
     }
 }
@@ -54,6 +58,12 @@ impl RiskParams {
     pub fn validate(&self) -> Result<(), RiskError> {
         if !(self.alpha > 0.0 && self.alpha <= 1.0) {
             return Err(RiskError::invalid("alpha", "must be in (0, 1]"));
+        }
+        if self.gap_fill_neighbours == 0 {
+            return Err(RiskError::invalid(
+                "gap_fill_neighbours",
+                "must be in 1..=9 (9 disables gap filling)",
+            ));
         }
         self.cost.validate()
     }
@@ -113,6 +123,7 @@ pub struct RiskMap {
     dilated: Vec<f32>,
     disc: Option<DiscSpans>,
     scratch: CostScratch,
+    fill: Vec<(usize, f32, f32)>,
     hmax: Vec<Vec<f32>>,
     row_g: Vec<f32>,
     row_h: Vec<f32>,
@@ -139,6 +150,7 @@ impl RiskMap {
             dilated: Vec::new(),
             disc: None,
             scratch: CostScratch::default(),
+            fill: Vec::new(),
             hmax: Vec::new(),
             row_g: Vec::new(),
             row_h: Vec::new(),
@@ -165,6 +177,13 @@ impl RiskMap {
             self.disc = Some(DiscSpans::new(radius, res));
         }
         map.copy_window(&mut self.height_mean, &mut self.height_var);
+        fill_gaps(
+            n,
+            self.params.gap_fill_neighbours,
+            &mut self.height_mean,
+            &mut self.height_var,
+            &mut self.fill,
+        );
         compute_cost(
             &self.params.cost,
             HeightLayers {
@@ -305,12 +324,13 @@ impl RiskMap {
         ]
     }
 
-    /// Height means of the map window (row-major `ix + n iy`; meaningless where unknown).
+    /// Height means of the map window after gap filling (row-major `ix + n iy`;
+    /// meaningless where unknown).
     pub fn height_mean(&self) -> &[f32] {
         &self.height_mean
     }
 
-    /// Height variances (`+inf` = unknown).
+    /// Height variances after gap filling (`+inf` = unknown).
     pub fn height_var(&self) -> &[f32] {
         &self.height_var
     }
@@ -408,6 +428,59 @@ pub const SMOOTH_CAP: f64 = 1.0e3;
 
 /// Slope of the penalty added by [`RiskMap::dilated_bilinear`] beyond the map, cost per metre.
 pub const OUTSIDE_SLOPE: f64 = 1.0;
+
+/// Interpolation variance added to a filled gap, m^2: (2 cm)^2.
+pub const GAP_FILL_VARIANCE: f32 = 4e-4;
+
+/// Fills isolated gaps of the sensor pattern (cells between rays) so that they do not
+/// read as unknown: an unknown cell with at least `min_known` known 8-neighbours (`j`)
+/// gets mean `mean_j z_j` and variance `max_j v_j + var_j z_j + GAP_FILL_VARIANCE`
+/// (the largest neighbour variance, plus the spread of the neighbour heights, plus an
+/// interpolation term). One pass over the original known mask, so gaps never grow into
+/// unknown regions: a pit or a shadow seen from afar is a block of unknown cells whose
+/// border cells have at most 5 known neighbours, and stays unknown at the default 6.
+pub fn fill_gaps(
+    n: usize,
+    min_known: usize,
+    mean: &mut [f32],
+    var: &mut [f32],
+    fill: &mut Vec<(usize, f32, f32)>,
+) {
+    fill.clear();
+    if min_known > 8 || mean.len() < n * n || var.len() < n * n {
+        return;
+    }
+    for iy in 0..n {
+        for ix in 0..n {
+            let i = ix + n * iy;
+            if var[i].is_finite() {
+                continue;
+            }
+            let (mut k, mut sz, mut szz, mut vmax) = (0usize, 0.0f64, 0.0f64, 0.0f32);
+            for jy in iy.saturating_sub(1)..=(iy + 1).min(n - 1) {
+                for jx in ix.saturating_sub(1)..=(ix + 1).min(n - 1) {
+                    let j = jx + n * jy;
+                    if j != i && var[j].is_finite() {
+                        k += 1;
+                        let z = mean[j] as f64;
+                        sz += z;
+                        szz += z * z;
+                        vmax = vmax.max(var[j]);
+                    }
+                }
+            }
+            if k >= min_known {
+                let m = sz / k as f64;
+                let spread = (szz / k as f64 - m * m).max(0.0);
+                fill.push((i, m as f32, vmax + spread as f32 + GAP_FILL_VARIANCE));
+            }
+        }
+    }
+    for &(i, m, v) in fill.iter() {
+        mean[i] = m;
+        var[i] = v;
+    }
+}
 
 /// `mu + s kappa`, with `s = 0` giving `mu` even when `kappa = inf`; non-finite -> `+inf`.
 fn cvar_of(mu: f64, s: f64, kappa: f64) -> f32 {

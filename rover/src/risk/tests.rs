@@ -415,3 +415,38 @@ fn capability_follows_the_body_profiles() {
     let cl = TrajectoryRisk::new(&rl, Pose2::default(), 0.8).c_risk(&u);
     assert!(cw > 0.0 && cl <= 0.0, "wheeled {cw} legged {cl}");
 }
+
+#[test]
+fn isolated_gaps_are_filled_but_unknown_blocks_stay_unknown() {
+    // Every 7th cell unknown (sensor-pattern gaps) plus a 3 x 3 unknown block.
+    let m = map_from(|x, y| {
+        let gi = (x / 0.1).floor() as i64;
+        let gj = (y / 0.1).floor() as i64;
+        let block = (1.0..1.3).contains(&x) && (1.0..1.3).contains(&y);
+        if block || (gi + 3 * gj).rem_euclid(7) == 0 {
+            None
+        } else {
+            Some(0.0)
+        }
+    });
+    let r = risk(&m);
+    let t = TrajectoryRisk::new(&r, Pose2::default(), 0.5);
+    assert!(
+        t.c_risk(&straight(2.0)) <= 0.0,
+        "{}",
+        t.c_risk(&straight(2.0))
+    );
+    let (bx, by) = r.cell_of(1.15, 1.15).unwrap();
+    assert!(r.height_var()[bx + 100 * by].is_infinite());
+    assert!(r.cvar_at(1.15, 1.15) >= r.unknown_cvar());
+    // Disabled: the gaps stay unknown and the path is unsafe.
+    let r9 = RiskMap::from_elevation(
+        &m,
+        RiskParams {
+            gap_fill_neighbours: 9,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    assert!(TrajectoryRisk::new(&r9, Pose2::default(), 0.5).c_risk(&straight(2.0)) > 0.0);
+}

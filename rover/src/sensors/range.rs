@@ -24,9 +24,12 @@
 //! The range along the ray is perturbed by Gaussian noise of standard deviation
 //! `sigma(r) = sigma0 + sigma2 r^2` (defaults 5 mm and 2 mm/m^2: 7 mm at 1 m, 55 mm at
 //! 5 m), from a caller-supplied seeded generator. The height measurement given to the
-//! map gets variance `sigma(r)^2`: the vertical error is `|sin(elevation)| sigma(r) <=
-//! sigma(r)`, and the horizontal error turns into height error on sloped ground, so the
-//! full range variance is a conservative bound.
+//! map gets variance `sigma_z^2 = sigma(r)^2 (sin^2(e) + cos^2(e) tan^2(noise_slope))`,
+//! `e` the ray elevation: the range error has a vertical part `|sin e| sigma(r)` and a
+//! horizontal part `|cos e| sigma(r)`, which on ground sloped up to `noise_slope`
+//! (default 25 deg, the wheeled rover's tip-over limit: steeper ground is unsafe anyway)
+//! moves the measured height by at most `tan(noise_slope)` times as much. On flat ground
+//! this over-states the actual height error, which is `|sin e| sigma(r)`.
 
 use rand::Rng;
 use rand_distr::StandardNormal;
@@ -80,6 +83,9 @@ pub struct RangeSensorConfig {
     pub sigma0: f64,
     /// Quadratic part of the range noise standard deviation, 1/metre. Default 0.002.
     pub sigma2: f64,
+    /// Steepest ground slope assumed when turning horizontal range error into height
+    /// variance, radians. Default 25 deg.
+    pub noise_slope: f64,
 }
 
 impl Default for RangeSensorConfig {
@@ -96,6 +102,7 @@ impl Default for RangeSensorConfig {
             march_step: 0.05,
             sigma0: 0.005,
             sigma2: 0.002,
+            noise_slope: 25f64.to_radians(),
         }
     }
 }
@@ -141,6 +148,12 @@ impl RangeSensorConfig {
         if !(self.sigma2.is_finite() && self.sigma2 >= 0.0) {
             return bad("sigma2", "must be finite and >= 0");
         }
+        if !(self.noise_slope.is_finite()
+            && self.noise_slope >= 0.0
+            && self.noise_slope < std::f64::consts::FRAC_PI_2)
+        {
+            return bad("noise_slope", "must be in [0, pi/2)");
+        }
         if (self.max_range - self.min_range) / self.ring_spacing > 100_000.0 {
             return bad("ring_spacing", "gives more than 100000 rings");
         }
@@ -148,13 +161,15 @@ impl RangeSensorConfig {
     }
 }
 
-/// One return: the measured point (world frame), its measured range and the noise
-/// standard deviation `sigma(r)` it was drawn with.
+/// One return: the measured point (world frame), its measured range, the range noise
+/// standard deviation `sigma(r)` it was drawn with, and the height standard deviation
+/// `sigma_z` given to the map.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RangePoint {
     pub point: [f64; 3],
     pub range: f64,
     pub sigma: f64,
+    pub sigma_z: f64,
 }
 
 /// One scan: the sensor origin (world frame) and the returns.
@@ -166,13 +181,13 @@ pub struct Scan {
 }
 
 impl Scan {
-    /// The returns as height measurements for [`ElevationMap::fuse`]: variance `sigma^2`.
+    /// The returns as height measurements for [`ElevationMap::fuse`]: variance `sigma_z^2`.
     pub fn measurements(&self) -> impl Iterator<Item = HeightMeasurement> + '_ {
         self.points.iter().map(|p| HeightMeasurement {
             x: p.point[0],
             y: p.point[1],
             z: p.point[2],
-            variance: p.sigma * p.sigma,
+            variance: p.sigma_z * p.sigma_z,
         })
     }
 
@@ -285,11 +300,14 @@ impl RangeSensor {
             return Err(RangeError::NonFinitePose);
         }
         let (sy, cy) = yaw.sin_cos();
+        let t2 = self.cfg.noise_slope.tan().powi(2);
         let mut points = Vec::new();
         for r in &self.rays {
             let d = [cy * r[0] - sy * r[1], sy * r[0] + cy * r[1], r[2]];
             if let Some(range) = self.march(field, origin, d) {
                 let sigma = self.sigma(range);
+                let s2 = d[2] * d[2];
+                let sigma_z = sigma * (s2 + (1.0 - s2) * t2).sqrt();
                 let noise: f64 = rng.sample(StandardNormal);
                 let rm = (range + sigma * noise).max(0.0);
                 points.push(RangePoint {
@@ -300,6 +318,7 @@ impl RangeSensor {
                     ],
                     range: rm,
                     sigma,
+                    sigma_z,
                 });
             }
         }
