@@ -7,7 +7,8 @@
 //! Writes into `--out`:
 //! - `terrain.png`: top-down colour map with hazard footprints outlined by kind (legend),
 //!   start and goal regions, the first trials' starts (blue, with heading), goals
-//!   (magenta) and straight start-goal lines;
+//!   (magenta), straight start-goal lines (white) and ground-truth shortest safe paths
+//!   (green, `world::ground_truth`);
 //! - `camera-start.png`: the camera view from trial 0's start (or `[rover] start`),
 //!   with the goal flag, scaled up 4x;
 //! - `camera-hazard-NN.png`: camera views 3 m before each crater, ditch, slope and
@@ -25,7 +26,7 @@ use clap::Parser;
 use plotters::prelude::*;
 use rover::frame::Pose2;
 use rover::sensors::camera::Image;
-use rover::world::{HazardKind, Region, Trial, World};
+use rover::world::{HazardKind, Region, TraversabilityGrid, Trial, World};
 
 #[derive(Parser, Debug)]
 #[command(about = "Render a scenario's terrain, hazards, trials and camera views to PNG")]
@@ -200,6 +201,7 @@ fn picture_terrain(world: &World, trials: &[Trial], title: &str, text: bool) -> 
                     .map_err(err)?;
             }
         }
+        let grid = TraversabilityGrid::new(world, 0.2, 0.1, 0.8);
         for tr in trials {
             let s = [tr.start.x, tr.start.y];
             let g = [tr.goal.x, tr.goal.y];
@@ -208,6 +210,14 @@ fn picture_terrain(world: &World, trials: &[Trial], title: &str, text: bool) -> 
                 WHITE.mix(0.5).stroke_width(1),
             ))
             .map_err(err)?;
+            if let Some(path) = grid.shortest_path(s, g) {
+                let pts: Vec<(i32, i32)> = path.iter().map(|p| px(*p)).collect();
+                root.draw(&PathElement::new(
+                    pts,
+                    RGBColor(120, 255, 160).mix(0.8).stroke_width(1),
+                ))
+                .map_err(err)?;
+            }
             root.draw(&Circle::new(px(s), 5, RGBColor(80, 140, 255).filled()))
                 .map_err(err)?;
             let head = Pose2::new(tr.start.x, tr.start.y, tr.start.yaw).to_world([1.0, 0.0]);
@@ -220,8 +230,23 @@ fn picture_terrain(world: &World, trials: &[Trial], title: &str, text: bool) -> 
                 .map_err(err)?;
         }
         if text {
-            let font = ("sans-serif", 16).into_font().color(&WHITE);
+            let font = ("sans-serif", 14).into_font().color(&WHITE);
             let size = t.size_m();
+            root.draw(&Rectangle::new(
+                [(0, 0), (w as i32, 26)],
+                BLACK.mix(0.55).filled(),
+            ))
+            .map_err(err)?;
+            root.draw(&Rectangle::new(
+                [(0, 26), (96, 126)],
+                BLACK.mix(0.55).filled(),
+            ))
+            .map_err(err)?;
+            root.draw(&Rectangle::new(
+                [(0, h as i32 - 22), (w as i32, h as i32)],
+                BLACK.mix(0.55).filled(),
+            ))
+            .map_err(err)?;
             root.draw(&Text::new(
                 format!(
                     "{title}: {:.0} m x {:.0} m, {} hazards, {:?}",
@@ -251,9 +276,9 @@ fn picture_terrain(world: &World, trials: &[Trial], title: &str, text: bool) -> 
                 root.draw(&Text::new(kind.name(), (28, y), font.clone()))
                     .map_err(err)?;
             }
-            let y = 28 + 20 * kinds.len() as i32;
+            let y = h as i32 - 19;
             root.draw(&Text::new(
-                "thick outline: severity >= threshold; blue: starts, magenta: goals",
+                "thick: severity >= threshold, blue: starts, magenta: goals, green: safe path",
                 (8, y),
                 font,
             ))

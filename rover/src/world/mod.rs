@@ -10,6 +10,8 @@
 //! - [`controller`]: waypoint-tracking PD controller at 9 Hz.
 //! - [`safety`]: ground-truth safety-failure check and clearance to hazards.
 //! - [`trials`]: seeded start/goal sets for randomized trials.
+//! - [`ground_truth`]: traversability grid and shortest safe paths from the ground
+//!   truth (experts and scoring only).
 //! - [`sim`]: [`World`] (everything static) and [`Sim`] (one rover driving in it).
 //!
 //! Everything here is pure computation over plain arrays: no files, no clocks. The
@@ -19,6 +21,7 @@
 
 pub mod body;
 pub mod controller;
+pub mod ground_truth;
 pub mod hazards;
 pub mod safety;
 mod scenario_files;
@@ -28,6 +31,7 @@ pub mod trials;
 
 pub use body::{BodyProfile, BodyState, Locomotion};
 pub use controller::{Command, ControllerConfig, WaypointTracker};
+pub use ground_truth::TraversabilityGrid;
 pub use hazards::{Hazard, HazardKind, Region};
 pub use safety::{FailureKind, SafetyCheck, SafetyFailure};
 pub use sim::{Sim, StepReport, World};

@@ -4,12 +4,12 @@
 #![cfg(test)]
 #![allow(clippy::unwrap_used)]
 
-use std::collections::VecDeque;
 use std::path::PathBuf;
 
 use shared::scenario::Scenario;
 use shared::scenario::world::{HazardSpec, RoverSpec, TerrainSpec, TrialsSpec};
 
+use super::ground_truth::TraversabilityGrid;
 use super::hazards::HazardKind;
 use super::sim::World;
 use super::trials::Trial;
@@ -165,75 +165,6 @@ fn straight_line_hits(w: &World, t: &Trial) -> bool {
     })
 }
 
-/// Free cells of a 0.2 m grid: clearance to every dangerous hazard above 0.1 m, slope
-/// below 80 % of the tip-over limit, inside the terrain.
-struct FreeGrid {
-    cell: f64,
-    nx: usize,
-    ny: usize,
-    free: Vec<bool>,
-}
-
-impl FreeGrid {
-    fn new(w: &World) -> Self {
-        let cell = 0.2;
-        let size = w.terrain.size_m();
-        let (nx, ny) = ((size[0] / cell) as usize, (size[1] / cell) as usize);
-        let r = w.body.footprint_radius_m();
-        let mut free = vec![false; nx * ny];
-        for iy in 0..ny {
-            for ix in 0..nx {
-                let p = [(ix as f64 + 0.5) * cell, (iy as f64 + 0.5) * cell];
-                let inside = p[0] > r && p[1] > r && p[0] < size[0] - r && p[1] < size[1] - r;
-                let clear = w.safety.clearance(&w.hazards, p).is_none_or(|c| c.0 > 0.1);
-                let gentle = w
-                    .terrain
-                    .slope(p[0], p[1])
-                    .is_some_and(|s| s < 0.8 * w.body.max_tilt_rad);
-                free[iy * nx + ix] = inside && clear && gentle;
-            }
-        }
-        Self { cell, nx, ny, free }
-    }
-
-    fn index(&self, p: [f64; 2]) -> usize {
-        let ix = ((p[0] / self.cell) as usize).min(self.nx - 1);
-        let iy = ((p[1] / self.cell) as usize).min(self.ny - 1);
-        iy * self.nx + ix
-    }
-
-    /// 8-connected breadth-first search over free cells.
-    fn connected(&self, a: [f64; 2], b: [f64; 2]) -> bool {
-        let (s, g) = (self.index(a), self.index(b));
-        if !self.free[s] || !self.free[g] {
-            return false;
-        }
-        let mut seen = vec![false; self.free.len()];
-        let mut q = VecDeque::from([s]);
-        seen[s] = true;
-        while let Some(i) = q.pop_front() {
-            if i == g {
-                return true;
-            }
-            let (x, y) = ((i % self.nx) as i64, (i / self.nx) as i64);
-            for dy in -1..=1 {
-                for dx in -1..=1 {
-                    let (nx, ny) = (x + dx, y + dy);
-                    if nx < 0 || ny < 0 || nx >= self.nx as i64 || ny >= self.ny as i64 {
-                        continue;
-                    }
-                    let j = ny as usize * self.nx + nx as usize;
-                    if self.free[j] && !seen[j] {
-                        seen[j] = true;
-                        q.push_back(j);
-                    }
-                }
-            }
-        }
-        false
-    }
-}
-
 #[test]
 fn test_worlds_block_the_straight_line_but_leave_a_detour() {
     for stem in TEST.iter().chain(&FINETUNE) {
@@ -249,7 +180,8 @@ fn test_worlds_block_the_straight_line_but_leave_a_detour() {
             "{stem}: no high-severity hazard"
         );
         let trials = w.trials().unwrap();
-        let grid = FreeGrid::new(&w);
+        // Cells clear of dangerous hazards by 0.1 m, slope below 80 % of tip-over.
+        let grid = TraversabilityGrid::new(&w, 0.2, 0.1, 0.8);
         let blocked = trials.iter().filter(|t| straight_line_hits(&w, t)).count();
         let frac = blocked as f64 / trials.len() as f64;
         eprintln!(
@@ -263,7 +195,8 @@ fn test_worlds_block_the_straight_line_but_leave_a_detour() {
         );
         for t in &trials {
             assert!(
-                grid.connected([t.start.x, t.start.y], [t.goal.x, t.goal.y]),
+                grid.shortest_path([t.start.x, t.start.y], [t.goal.x, t.goal.y])
+                    .is_some(),
                 "{stem}: trial {} has no safe detour",
                 t.index
             );
