@@ -1,8 +1,9 @@
 //! System 2: physics-based risk of traversal on an egocentric 2.5D elevation map.
 //!
-//! The reference is STEP (Dixit et al., "STEP: Stochastic Traversability Evaluation and
-//! Planning for Risk-Aware Off-road Navigation", 2023), as used by the risk-guided
-//! diffusion paper (its eqs. 3-4):
+//! The reference is STEP (Dixit, Fan, Otsu, Dey, Agha-Mohammadi, Burdick, "STEP:
+//! Stochastic traversability evaluation and planning for risk-aware off-road navigation;
+//! results from the DARPA Subterranean Challenge", arXiv:2303.01614, 2023), as used by the
+//! risk-guided diffusion paper (its eqs. 3-4):
 //! - [`cost`]: per-cell traversability cost as a Gaussian random variable from the map's
 //!   height mean and variance (step, slope, roughness, negative obstacles, unknown cells),
 //!   normalised by a [`RoverCapability`];
