@@ -81,7 +81,7 @@ fn main() -> Result<()> {
         let run = ex.run(&method, args.seed)?;
         let occ = ex.occupancy(&run);
         let path = args.out.join(format!("guidance-1d-{file}.png"));
-        draw(&path, &ex, &run, &occ, &title, args.drawn)
+        draw(&path, &ex, &run, &occ, title, args.drawn)
             .with_context(|| format!("drawing {}", path.display()))?;
         println!(
             "{:<20} unsafe {:5.1}%  left mode {:5.1}%  right mode (safe part) {:5.1}%  -> {}",

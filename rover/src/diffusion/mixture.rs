@@ -247,7 +247,7 @@ impl NoisePredictor for MixturePredictor {
 }
 
 #[cfg(test)]
-#[allow(clippy::unwrap_used)]
+#[allow(clippy::unwrap_used, clippy::needless_range_loop)]
 mod tests {
     use super::*;
     use rand::SeedableRng;

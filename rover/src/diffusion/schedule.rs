@@ -332,7 +332,7 @@ mod tests {
         let c = s.step_coefficients(9);
         // A large eps makes x0 far below -1; the mean then uses x0 = -1.
         let m = c.mean(0.0, 5.0);
-        let want = c.x0_coeff * -1.0;
+        let want = -c.x0_coeff;
         assert!((m - want).abs() < 1e-6);
         // At k = 0 the clean estimate is the output (no noise, x0 coefficient 1).
         let c0 = s.step_coefficients(0);

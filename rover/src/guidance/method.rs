@@ -232,14 +232,8 @@ mod tests {
         assert!(GuidanceMethod::projection_default().validate().is_ok());
         assert!(GuidanceMethod::Classifier { eta: 0.0 }.validate().is_ok());
         for eta in [f32::NAN, f32::INFINITY, -1.0, 2.0e6] {
-            assert_eq!(
-                GuidanceMethod::Classifier { eta }
-                    .validate()
-                    .unwrap_err()
-                    .to_string()
-                    .contains("eta"),
-                true
-            );
+            let e = GuidanceMethod::Classifier { eta }.validate().unwrap_err();
+            assert!(e.to_string().contains("eta"), "{e}");
         }
         let p = |t1, t2, a, r, i| GuidanceMethod::Projection {
             t1,
