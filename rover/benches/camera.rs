@@ -1,4 +1,4 @@
-//! Camera render benchmark: one 96 x 96 (and 64 x 64, 160 x 120) frame of a 40 m x 30 m
+//! Camera render benchmark (and one simulation cycle): one 96 x 96 (and 64 x 64, 160 x 120) frame of a 40 m x 30 m
 //! test-like world (fBm terrain, a crater, a ditch, a rock field, a goal flag), one core.
 //!
 //! Run: `cargo bench -p rover --bench camera`.
@@ -95,4 +95,20 @@ fn render_alloc_96(bencher: divan::Bencher) {
         None => panic!("start off the terrain"),
     };
     bencher.bench_local(|| black_box(w.render(black_box(&state), &[])));
+}
+
+/// One 0.25 s planning cycle of the simulation (25 kinematic substeps with the safety
+/// check and clearance, 3 controller ticks), for comparison with the render cost.
+#[divan::bench]
+fn sim_step_cycle(bencher: divan::Bencher) {
+    let w = std::sync::Arc::new(world());
+    let wps: Vec<[f32; 2]> = (1..=8).map(|i| [i as f32 * 0.3, 0.02 * i as f32]).collect();
+    bencher
+        .with_inputs(|| {
+            match rover::world::Sim::new(std::sync::Arc::clone(&w), Pose2::new(3.0, 15.0, 0.0)) {
+                Ok(s) => s,
+                Err(e) => panic!("bench sim: {e}"),
+            }
+        })
+        .bench_local_values(|mut sim| black_box(sim.step(&wps, 0.25)));
 }
