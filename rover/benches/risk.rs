@@ -6,7 +6,11 @@
 //! - `c_risk_smooth_50x8`: smooth `c_risk` with its gradient for the same 50;
 //! - `first_unsafe_50x8`: the safety filter's truncation index for the same 50;
 //! - `range_scan_and_fuse`: one default range-sensor scan (ray marching through an
-//!   analytic height field) fused into the elevation map.
+//!   analytic height field) fused into the elevation map;
+//! - `range_scan_mars_sim`: the same through the `mars-sim` scenario's terrain, facing
+//!   its ditch from (17.5, 5);
+//! - `perceive_and_update_mars_sim`: one full perception + System 2 cycle there
+//!   (`RangeSensor::perceive` and `RiskMap::update`).
 //!
 //! The scene is synthetic and deterministic (seeded), so the figures are comparable
 //! across runs; docs/risk.md records them.
@@ -21,6 +25,7 @@ use rover::risk::{RiskMap, RiskParams, TrajectoryRisk};
 use rover::sensors::HeightField;
 use rover::sensors::elevation_map::{CellBelief, ElevationMap, ElevationMapConfig};
 use rover::sensors::range::{RangeSensor, RangeSensorConfig};
+use rover::world::World;
 
 fn main() {
     divan::main();
@@ -147,5 +152,42 @@ fn range_scan_and_fuse(bencher: divan::Bencher) {
     bencher.bench_local(|| {
         let scan = sensor.scan(&Scene, Pose2::default(), &mut rng).unwrap();
         scan.fuse_into(&mut map)
+    });
+}
+
+fn mars_sim() -> World {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/mars-sim.toml");
+    World::load(std::path::Path::new(path)).unwrap()
+}
+
+#[divan::bench(sample_count = 20)]
+fn range_scan_mars_sim(bencher: divan::Bencher) {
+    let world = mars_sim();
+    let sensor = RangeSensor::new(RangeSensorConfig::default()).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    let pose = Pose2::new(17.5, 5.0, 0.0);
+    bencher.bench_local(|| {
+        sensor
+            .scan(&world.terrain, pose, &mut rng)
+            .unwrap()
+            .points
+            .len()
+    });
+}
+
+#[divan::bench(sample_count = 20)]
+fn perceive_and_update_mars_sim(bencher: divan::Bencher) {
+    let world = mars_sim();
+    let sensor = RangeSensor::new(RangeSensorConfig::default()).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let pose = Pose2::new(17.5, 5.0, 0.0);
+    let mut map = ElevationMap::new(ElevationMapConfig::default(), pose.x, pose.y).unwrap();
+    let mut risk = RiskMap::new(RiskParams::default()).unwrap();
+    bencher.bench_local(|| {
+        sensor
+            .perceive(&world.terrain, pose, &mut rng, &mut map, 0.25, 0.0, 0.43)
+            .unwrap();
+        risk.update(&map);
+        risk.unknown_cvar()
     });
 }
