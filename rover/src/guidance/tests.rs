@@ -590,3 +590,130 @@ fn one_d_example_shows_the_papers_three_facts() {
     let run = ex.run(&ex.projection(), 2).unwrap();
     assert!(run.final_x.iter().all(|x| !ex.unsafe_interval.contains(*x)));
 }
+
+/// FNV-1a digest of every returned waypoint's bits, per method.
+fn digest(out: &PlanOutput) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for s in &out.samples {
+        for p in &s.waypoints {
+            for v in p {
+                for b in v.to_bits().to_le_bytes() {
+                    h ^= u64::from(b);
+                    h = h.wrapping_mul(0x0100_0000_01b3);
+                }
+            }
+        }
+    }
+    h
+}
+
+/// Determinism golden: a digest of the trajectories of a fixed case for each method.
+/// A change in behaviour (schedule, step, noise order, projection, truncation) changes
+/// it; update the constants only for an intended change and say why in the commit.
+#[test]
+fn determinism_golden() {
+    let c = obstacle_ahead();
+    let mut p = three_modes();
+    let got: Vec<u64> = methods()
+        .iter()
+        .map(|m| digest(&plan(&mut p, &c, m, 8, &mut ChaCha8Rng::seed_from_u64(42)).unwrap()))
+        .collect();
+    println!("golden digests: {got:#018x?}");
+    assert_eq!(got, GOLDEN);
+}
+
+const GOLDEN: [u64; 4] = [
+    0xb507_5cc6_1ca8_4cff,
+    0x8e3b_6184_54ed_0ac3,
+    0xb7d7_400e_ffed_f86d,
+    0xb507_b85c_618c_e15b,
+];
+
+/// The guarantee with the real System 2 ([`crate::risk::TrajectoryRisk`] on elevation
+/// maps with random rocks and pits): every trajectory returned by projection and the
+/// filter is safe whenever the start is.
+#[test]
+fn guarantee_holds_with_the_real_system_2() {
+    use crate::frame::Pose2;
+    use crate::risk::{RiskMap, RiskParams, TrajectoryRisk};
+    use crate::sensors::elevation_map::{CellBelief, ElevationMap, ElevationMapConfig};
+    let mut rng = ChaCha8Rng::seed_from_u64(0x52);
+    let cfg = ElevationMapConfig {
+        cells: 60,
+        ..ElevationMapConfig::default()
+    };
+    let (mut cases, mut skipped, mut projected) = (0usize, 0usize, 0usize);
+    let mut risk = RiskMap::new(RiskParams::default()).unwrap();
+    while cases < 150 {
+        let mut m = ElevationMap::new(cfg, 0.0, 0.0).unwrap();
+        let rocks: Vec<([f64; 2], f64, f64)> = (0..rng.random_range(1..8))
+            .map(|_| {
+                let c = [rng.random_range(-2.8..2.8), rng.random_range(-2.8..2.8)];
+                (c, rng.random_range(0.1..0.6), rng.random_range(-0.4..0.5))
+            })
+            .collect();
+        let unknown = rng.random_bool(0.3);
+        for iy in 0..m.cells() {
+            for ix in 0..m.cells() {
+                let p = m.cell_center(ix, iy);
+                if unknown && rng.random_bool(0.02) {
+                    m.set_cell(ix, iy, None);
+                    continue;
+                }
+                let z = rocks
+                    .iter()
+                    .filter(|(c, r, _)| (p[0] - c[0]).hypot(p[1] - c[1]) <= *r)
+                    .map(|(_, _, h)| *h)
+                    .fold(0.0, |a: f64, h| if h.abs() > a.abs() { h } else { a });
+                m.set_cell(
+                    ix,
+                    iy,
+                    Some(CellBelief {
+                        mean: z as f32,
+                        variance: 2.5e-5,
+                    }),
+                );
+            }
+        }
+        risk.update(&m);
+        let gamma = rng.random_range(0.2..0.9f32);
+        let yaw = rng.random_range(-3.0..3.0);
+        let c = TrajectoryRisk::new(&risk, Pose2::new(0.0, 0.0, yaw), gamma);
+        if !c.start_is_safe() {
+            skipped += 1;
+            continue;
+        }
+        cases += 1;
+        let mut predictor = random_predictor(&mut rng);
+        let seed = rng.random::<u64>();
+        let n = rng.random_range(1..=6);
+        let m = random_projection(&mut rng);
+        let out = plan(
+            &mut predictor,
+            &c,
+            &m,
+            n,
+            &mut ChaCha8Rng::seed_from_u64(seed),
+        )
+        .unwrap();
+        for s in &out.samples {
+            assert!(
+                c.c_risk(&s.waypoints) <= 0.0 && s.safe,
+                "projection {m:?}: {s:?}"
+            );
+        }
+        projected += usize::from(out.stats.unsafe_proposals > 0);
+        let out = plan(
+            &mut predictor,
+            &c,
+            &GuidanceMethod::Filter,
+            n,
+            &mut ChaCha8Rng::seed_from_u64(seed),
+        )
+        .unwrap();
+        for s in &out.samples {
+            assert!(c.c_risk(&s.waypoints) <= 0.0 && s.safe, "filter: {s:?}");
+        }
+    }
+    assert!(projected > 30, "projected {projected}, skipped {skipped}");
+}
