@@ -179,6 +179,8 @@ pub struct Hazard {
 const ROUGH_FADE_M: f64 = 0.5;
 /// Crater rim Gaussian width as a fraction of the crater radius.
 const RIM_WIDTH_FRAC: f64 = 0.3;
+/// Slope-hazard footprint radius as a fraction of the mound radius.
+const SLOPE_FOOTPRINT_FRAC: f64 = 5.0 / 6.0;
 /// Default crater rim height as a fraction of the depth.
 const RIM_HEIGHT_FRAC: f64 = 0.2;
 
@@ -265,13 +267,17 @@ impl Hazard {
     }
 
     /// The hazard's ground-truth footprint (used by the safety check and scoring only):
-    /// rock, crater, slope: disc of the hazard radius; ditch: capsule of half the width;
-    /// rough: its rectangle.
+    /// rock, crater: disc of the hazard radius; slope: disc of 5/6 of its radius (where
+    /// the flank's slope, `sin(pi r / R)` times the maximum, is at least half the
+    /// maximum; the gentle outer skirt is not part of the hazard); ditch: capsule of half
+    /// the width; rough: its rectangle.
     pub fn footprint(&self) -> Region {
         match &self.shape {
-            Shape::Rock { c, radius, .. } | Shape::Slope { c, radius, .. } => {
-                Region::Disc { c: *c, r: *radius }
-            }
+            Shape::Rock { c, radius, .. } => Region::Disc { c: *c, r: *radius },
+            Shape::Slope { c, radius, .. } => Region::Disc {
+                c: *c,
+                r: SLOPE_FOOTPRINT_FRAC * radius,
+            },
             Shape::Crater { c, radius, .. } => Region::Disc { c: *c, r: *radius },
             Shape::Ditch { a, b, width, .. } => Region::Capsule {
                 a: *a,
@@ -289,6 +295,9 @@ impl Hazard {
             Shape::Crater { c, radius, .. } => {
                 let r = radius * (1.0 + 3.0 * RIM_WIDTH_FRAC);
                 [c[0] - r, c[1] - r, c[0] + r, c[1] + r]
+            }
+            Shape::Slope { c, radius, .. } => {
+                [c[0] - radius, c[1] - radius, c[0] + radius, c[1] + radius]
             }
             _ => self.footprint().bounds(),
         }
