@@ -42,7 +42,7 @@ impl HeightField for Scene {
             (3.5, -1.2, 0.4, 0.5),
             (-2.0, 2.0, 0.25, 0.2),
         ] {
-            let d = (x - cx as f64).hypot(y - cy as f64);
+            let d = (x - cx).hypot(y - cy);
             if d < r {
                 z += h * (1.0 - (d / r).powi(2));
             }

@@ -232,10 +232,10 @@ fn render(risk: &RiskMap, pose: Pose2, gammas: &[f32], name: &str, text: bool) -
     let mean = risk.height_mean();
     let known = |i: usize| var[i].is_finite();
     let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
-    for i in 0..n * n {
-        if known(i) {
-            lo = lo.min(mean[i]);
-            hi = hi.max(mean[i]);
+    for (&m, v) in mean.iter().zip(var) {
+        if v.is_finite() {
+            lo = lo.min(m);
+            hi = hi.max(m);
         }
     }
     let span = ((hi - lo) as f64).max(1e-3);
