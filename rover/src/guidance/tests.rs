@@ -717,3 +717,27 @@ fn guarantee_holds_with_the_real_system_2() {
     }
     assert!(projected > 30, "projected {projected}, skipped {skipped}");
 }
+/// The same three facts at the planner's own `T = 10` with its default thresholds
+/// (`t2 = 6`, `t1 = 3`).
+#[test]
+fn one_d_example_facts_hold_at_the_planners_t10() {
+    let ex = Example1d {
+        steps: 10,
+        ..Example1d::default()
+    };
+    let occ = |m: GuidanceMethod| ex.occupancy(&ex.run(&m, 1).unwrap());
+    let vanilla = occ(GuidanceMethod::None);
+    let low = occ(GuidanceMethod::Classifier { eta: 0.2 });
+    let high = occ(GuidanceMethod::Classifier { eta: 10.0 });
+    let proj = occ(GuidanceMethod::projection_default());
+    println!(
+        "T=10: vanilla {vanilla:?}\n      eta 0.2 {low:?}\n      eta 10 {high:?}\n      projection {proj:?}"
+    );
+    assert!(low.unsafe_fraction > 0.02, "{low:?}");
+    assert!(
+        vanilla.right_mode > 0.3 && high.right_mode < 0.03,
+        "{high:?}"
+    );
+    assert_eq!(proj.unsafe_fraction, 0.0);
+    assert!(proj.left_mode > 0.4 && proj.right_mode > 0.15, "{proj:?}");
+}
