@@ -450,3 +450,83 @@ fn isolated_gaps_are_filled_but_unknown_blocks_stay_unknown() {
     .unwrap();
     assert!(TrajectoryRisk::new(&r9, Pose2::default(), 0.5).c_risk(&straight(2.0)) > 0.0);
 }
+
+mod properties {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn any_coord() -> impl Strategy<Value = f32> {
+        prop_oneof![
+            8 => -6.0f32..6.0,
+            1 => any::<f32>(),
+            1 => Just(f32::NAN),
+            1 => prop_oneof![Just(f32::INFINITY), Just(f32::NEG_INFINITY), Just(1e30f32)],
+        ]
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(200))]
+
+        /// Arbitrary input never panics, non-finite input is `+inf`, the smooth version
+        /// returns a finite value or `+inf`, and `first_unsafe` agrees with the trait's
+        /// definition on prefixes.
+        #[test]
+        fn c_risk_is_total_and_consistent(
+            pts in proptest::collection::vec((any_coord(), any_coord()), 0..10),
+            yaw in -4.0f64..4.0,
+            gamma in 0.0f32..2.0,
+        ) {
+            let m = rough_map(5);
+            let r = risk(&m);
+            let t = TrajectoryRisk::new(&r, Pose2::new(0.3, -0.2, yaw), gamma);
+            let u: Vec<[f32; 2]> = pts.iter().map(|&(x, y)| [x, y]).collect();
+            let c = t.c_risk(&u);
+            prop_assert!(!c.is_nan());
+            if u.iter().any(|p| !(p[0].is_finite() && p[1].is_finite())) {
+                prop_assert_eq!(c, f32::INFINITY);
+            }
+            let mut g = vec![[0.0f32; 2]; u.len()];
+            let cs = t.c_risk_smooth(&u, &mut g);
+            prop_assert!(!cs.is_nan());
+            prop_assert!(g.iter().all(|v| v[0].is_finite() && v[1].is_finite()));
+            let by_prefix = (0..u.len()).find(|&i| {
+                let c = t.c_risk(&u[..=i]);
+                c.is_nan() || c > 0.0
+            });
+            prop_assert_eq!(t.first_unsafe(&u), by_prefix);
+        }
+    }
+}
+
+#[test]
+fn risk_maps_are_deterministic() {
+    let sensor = RangeSensor::new(RangeSensorConfig {
+        azimuth_rays: 120,
+        ..Default::default()
+    })
+    .unwrap();
+    let run = || {
+        let mut rng = ChaCha8Rng::seed_from_u64(77);
+        let mut map = ElevationMap::new(ElevationMapConfig::default(), 0.0, 0.0).unwrap();
+        for k in 0..2 {
+            let pose = Pose2::new(0.3 * k as f64, 0.0, 0.1);
+            sensor
+                .perceive(&WallWorld, pose, &mut rng, &mut map, 0.25, 0.3, 0.43)
+                .unwrap();
+        }
+        let r = risk(&map);
+        (r.cvar().to_vec(), r.dilated().to_vec())
+    };
+    let (a, b) = (run(), run());
+    assert_eq!(a.0.len(), 10_000);
+    assert!(
+        a.0.iter()
+            .zip(&b.0)
+            .all(|(x, y)| x.to_bits() == y.to_bits())
+    );
+    assert!(
+        a.1.iter()
+            .zip(&b.1)
+            .all(|(x, y)| x.to_bits() == y.to_bits())
+    );
+}

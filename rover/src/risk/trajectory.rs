@@ -3,7 +3,9 @@
 //!
 //! A trajectory is `N_u` waypoints `p_1..p_N` in the rover frame at planning time; the
 //! segments are `p_0 p_1, ..., p_{N-1} p_N` with `p_0` the origin. Each segment is sampled
-//! at `m = max(1, ceil(L / h))` equal steps, `h = res / 2` ([`RiskMap::sample_spacing`]),
+//! at `m = max(1, ceil(L / h))` equal steps, `h = res / 2` ([`RiskMap::sample_spacing`];
+//! a segment longer than `1.5 n res` has an end outside the map and is `+inf` in the exact
+//! version, and the smooth version caps `m` at `ceil(1.5 n res / h)`),
 //! giving points `q = (1 - t) p_{k-1} + t p_k`, `t = j / m`, `j = 1..=m` (and `j = 0` for
 //! the first segment, i.e. the origin itself), mapped to the world with the planning pose.
 //!
@@ -99,15 +101,37 @@ impl<'a> TrajectoryRisk<'a> {
         ]
     }
 
+    /// Sample steps of a segment, `max(1, ceil(L / h))`, capped at `max_steps` (a segment
+    /// longer than `1.5 n res` cannot have both ends in the map).
     fn steps(&self, a: [f64; 2], b: [f64; 2]) -> usize {
         let len = (b[0] - a[0]).hypot(b[1] - a[1]);
         let h = self.map.sample_spacing();
-        ((len / h).ceil() as usize).max(1)
+        let s = (len / h).ceil();
+        if s.is_finite() && s >= 1.0 {
+            (s as usize).min(self.max_steps())
+        } else {
+            1
+        }
+    }
+
+    /// `ceil(1.5 n res / h)`: more steps than any segment inside the map needs.
+    fn max_steps(&self) -> usize {
+        let span = 1.5 * self.map.cells() as f64 * self.map.resolution();
+        ((span / self.map.sample_spacing()).ceil() as usize).max(1)
+    }
+
+    /// Whether a segment is too long to lie in the map (then it has an end outside).
+    fn too_long(&self, a: [f64; 2], b: [f64; 2]) -> bool {
+        let len = (b[0] - a[0]).hypot(b[1] - a[1]);
+        !(len <= 1.5 * self.map.cells() as f64 * self.map.resolution())
     }
 
     /// Largest dilated CVaR over segment `a -> b` (rover frame), including `a` if
     /// `with_start`; `+inf` if any sample is outside the map or non-finite.
     fn segment_max(&self, a: [f64; 2], b: [f64; 2], with_start: bool) -> f32 {
+        if self.too_long(a, b) {
+            return f32::INFINITY;
+        }
         let m = self.steps(a, b);
         let mut best = f32::NEG_INFINITY;
         let j0 = if with_start { 0 } else { 1 };
