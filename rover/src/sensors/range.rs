@@ -2,9 +2,9 @@
 //! or a depth camera would see the terrain, feeding the egocentric [`ElevationMap`].
 //!
 //! # Geometry
-//! The sensor sits `mount_height` above the ground under the rover, level (the rover's
-//! pitch and roll are not applied; callers with a tilted body can use
-//! [`RangeSensor::scan_from`] with their own origin). Rays:
+//! The sensor sits `mount_height` above the ground under the rover, level in
+//! [`RangeSensor::scan`] and [`RangeSensor::perceive`]; [`RangeSensor::scan_attitude`]
+//! applies a body attitude (yaw, pitch, roll) for callers that have one. Rays:
 //! - azimuths: `azimuth_rays` directions evenly spread over the horizontal field of view
 //!   `fov` centred on the rover heading (`fov = 2 pi`: a full ring);
 //! - elevations: *ground rings* pointing down so that on flat ground they land at ranges
@@ -296,14 +296,37 @@ impl RangeSensor {
         H: HeightField + ?Sized,
         R: Rng + ?Sized,
     {
-        if !(origin.iter().all(|v| v.is_finite()) && yaw.is_finite()) {
+        self.scan_attitude(field, origin, [yaw, 0.0, 0.0], rng)
+    }
+
+    /// Scans from a world origin with the body attitude `[yaw, pitch, roll]` (radians;
+    /// pitch positive nose up, roll positive left side up, as the world's `BodyState`).
+    /// Sensor-frame rays are rotated by `Rz(yaw) Ry(-pitch) Rx(roll)`.
+    pub fn scan_attitude<H, R>(
+        &self,
+        field: &H,
+        origin: [f64; 3],
+        attitude: [f64; 3],
+        rng: &mut R,
+    ) -> Result<Scan, RangeError>
+    where
+        H: HeightField + ?Sized,
+        R: Rng + ?Sized,
+    {
+        if !(origin.iter().all(|v| v.is_finite()) && attitude.iter().all(|v| v.is_finite())) {
             return Err(RangeError::NonFinitePose);
         }
+        let [yaw, pitch, roll] = attitude;
         let (sy, cy) = yaw.sin_cos();
+        let (sp, cp) = (-pitch).sin_cos();
+        let (sr, cr) = roll.sin_cos();
         let t2 = self.cfg.noise_slope.tan().powi(2);
         let mut points = Vec::new();
         for r in &self.rays {
-            let d = [cy * r[0] - sy * r[1], sy * r[0] + cy * r[1], r[2]];
+            // Rx(roll), then Ry(-pitch), then Rz(yaw).
+            let a = [r[0], cr * r[1] - sr * r[2], sr * r[1] + cr * r[2]];
+            let b = [cp * a[0] + sp * a[2], a[1], -sp * a[0] + cp * a[2]];
+            let d = [cy * b[0] - sy * b[1], sy * b[0] + cy * b[1], b[2]];
             if let Some(range) = self.march(field, origin, d) {
                 let sigma = self.sigma(range);
                 let s2 = d[2] * d[2];
@@ -630,6 +653,43 @@ mod tests {
         assert!(map.at(2.0, 0.0).is_some());
         assert!(map.at(6.5, 0.0).is_some());
         assert!(map.known_count() >= before / 2);
+    }
+
+    #[test]
+    fn attitude_tilts_the_rays() {
+        let s = small_sensor();
+        let o = [0.0, 0.0, 0.8];
+        let level = s
+            .scan_attitude(&Flat, o, [0.0; 3], &mut ChaCha8Rng::seed_from_u64(8))
+            .unwrap();
+        let same = s
+            .scan_from(&Flat, o, 0.0, &mut ChaCha8Rng::seed_from_u64(8))
+            .unwrap();
+        assert_eq!(level, same);
+        // Nose up by 10 deg: fewer ground returns ahead (x > 0) than behind.
+        let up = s
+            .scan_attitude(
+                &Flat,
+                o,
+                [0.0, 10f64.to_radians(), 0.0],
+                &mut ChaCha8Rng::seed_from_u64(8),
+            )
+            .unwrap();
+        let ahead = up.points.iter().filter(|p| p.point[0] > 0.5).count();
+        let behind = up.points.iter().filter(|p| p.point[0] < -0.5).count();
+        assert!(ahead * 10 < behind * 9, "ahead {ahead} behind {behind}");
+        // Left side up by 10 deg: fewer returns on the left (y > 0).
+        let rl = s
+            .scan_attitude(
+                &Flat,
+                o,
+                [0.0, 0.0, 10f64.to_radians()],
+                &mut ChaCha8Rng::seed_from_u64(8),
+            )
+            .unwrap();
+        let left = rl.points.iter().filter(|p| p.point[1] > 0.5).count();
+        let right = rl.points.iter().filter(|p| p.point[1] < -0.5).count();
+        assert!(left * 10 < right * 9, "left {left} right {right}");
     }
 
     #[test]
