@@ -199,6 +199,106 @@ impl Ord for Node {
     }
 }
 
+/// A reference path (world frame) with arc-length parametrisation: turns a ground-truth
+/// path into the planner's trajectory format for an expert driver.
+#[derive(Debug, Clone)]
+pub struct ReferencePath {
+    points: Vec<[f64; 2]>,
+    arc: Vec<f64>,
+    /// Arc length of the last projection (progress never goes back).
+    progress: f64,
+}
+
+impl ReferencePath {
+    /// A path through `points` (repeated points are dropped). `None` for fewer than 2
+    /// distinct points.
+    pub fn new(points: &[[f64; 2]]) -> Option<Self> {
+        let mut pts: Vec<[f64; 2]> = Vec::with_capacity(points.len());
+        let mut arc = Vec::with_capacity(points.len());
+        for p in points {
+            match pts.last() {
+                None => {
+                    pts.push(*p);
+                    arc.push(0.0);
+                }
+                Some(q) => {
+                    let d = (p[0] - q[0]).hypot(p[1] - q[1]);
+                    if d > 1e-9 {
+                        let s = arc[arc.len() - 1] + d;
+                        pts.push(*p);
+                        arc.push(s);
+                    }
+                }
+            }
+        }
+        (pts.len() >= 2).then_some(Self {
+            points: pts,
+            arc,
+            progress: 0.0,
+        })
+    }
+
+    /// Total length, metres.
+    pub fn length(&self) -> f64 {
+        self.arc[self.arc.len() - 1]
+    }
+
+    /// Point at arc length `s` (clamped to the path).
+    pub fn point_at(&self, s: f64) -> [f64; 2] {
+        let s = s.clamp(0.0, self.length());
+        let i = self
+            .arc
+            .partition_point(|&a| a < s)
+            .clamp(1, self.points.len() - 1);
+        let (a, b) = (self.points[i - 1], self.points[i]);
+        let t = (s - self.arc[i - 1]) / (self.arc[i] - self.arc[i - 1]);
+        [a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1])]
+    }
+
+    /// Projects `p` onto the path, searching forward from the last progress only up to
+    /// `window_m` ahead (so a path passing near itself is not short-cut), and returns
+    /// the new progress (arc length).
+    pub fn advance(&mut self, p: [f64; 2], window_m: f64) -> f64 {
+        let mut best = (f64::INFINITY, self.progress);
+        let lim = self.progress + window_m.max(0.0);
+        for i in 0..self.points.len() - 1 {
+            if self.arc[i + 1] < self.progress || self.arc[i] > lim {
+                continue;
+            }
+            let (a, b) = (self.points[i], self.points[i + 1]);
+            let len = self.arc[i + 1] - self.arc[i];
+            let t = (((p[0] - a[0]) * (b[0] - a[0]) + (p[1] - a[1]) * (b[1] - a[1])) / (len * len))
+                .clamp(0.0, 1.0);
+            let s = (self.arc[i] + t * len).max(self.progress);
+            let q = self.point_at(s);
+            let d = (p[0] - q[0]).hypot(p[1] - q[1]);
+            if d < best.0 {
+                best = (d, s);
+            }
+        }
+        self.progress = best.1;
+        self.progress
+    }
+
+    /// `n` waypoints `spacing_m` apart along the path ahead of the current progress, in
+    /// the rover frame of `pose` (the planner's trajectory format); waypoints past the
+    /// end repeat the end point.
+    pub fn waypoints_ahead(
+        &self,
+        pose: crate::frame::Pose2,
+        n: usize,
+        spacing_m: f64,
+    ) -> Vec<[f32; 2]> {
+        (1..=n)
+            .map(|k| {
+                let w = self.point_at(self.progress + k as f64 * spacing_m);
+                let l = pose.to_local(w);
+                [l[0] as f32, l[1] as f32]
+            })
+            .collect()
+    }
+}
+
 /// Arc length of a polyline, metres.
 pub fn path_length(path: &[[f64; 2]]) -> f64 {
     path.windows(2)
@@ -226,6 +326,19 @@ mod tests {
         );
         let s: Sections = toml::from_str(&text).unwrap();
         World::build(&s.terrain, &s.hazards, &s.rover, None).unwrap()
+    }
+
+    #[test]
+    fn reference_path_waypoints() {
+        let mut p = ReferencePath::new(&[[0.0, 0.0], [2.0, 0.0], [2.0, 0.0], [2.0, 2.0]]).unwrap();
+        assert!((p.length() - 4.0).abs() < 1e-12);
+        assert_eq!(p.point_at(3.0), [2.0, 1.0]);
+        assert!((p.advance([1.0, 0.3], 1.0) - 1.0).abs() < 1e-12);
+        let w = p.waypoints_ahead(crate::frame::Pose2::new(1.0, 0.0, 0.0), 4, 1.0);
+        assert_eq!(w, vec![[1.0, 0.0], [1.0, 1.0], [1.0, 2.0], [1.0, 2.0]]);
+        // Progress never goes back.
+        assert!((p.advance([0.0, 0.0], 1.0) - 1.0).abs() < 1e-12);
+        assert!(ReferencePath::new(&[[1.0, 1.0], [1.0, 1.0]]).is_none());
     }
 
     #[test]

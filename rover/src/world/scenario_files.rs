@@ -9,10 +9,12 @@ use std::path::PathBuf;
 use shared::scenario::Scenario;
 use shared::scenario::world::{HazardSpec, RoverSpec, TerrainSpec, TrialsSpec};
 
-use super::ground_truth::TraversabilityGrid;
+use super::ground_truth::{ReferencePath, TraversabilityGrid};
 use super::hazards::HazardKind;
+use super::sim::Sim;
 use super::sim::World;
 use super::trials::Trial;
+use std::sync::Arc;
 
 fn scenarios_dir() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../scenarios")
@@ -153,10 +155,10 @@ fn training_worlds_hold_only_rocks_rough_and_gentle_slopes() {
     }
 }
 
-/// Whether the straight start-goal segment passes a dangerous hazard of a kind unseen in
-/// training (not a rock; inflated by the body's footprint radius).
+/// Whether the straight start-goal segment passes through the footprint of a dangerous
+/// hazard of a kind unseen in training (not a rock).
 fn straight_line_hits(w: &World, t: &Trial) -> bool {
-    let r = w.body.footprint_radius_m();
+    let r = 0.0;
     let unseen =
         |h: &&super::hazards::Hazard| h.kind != HazardKind::Rock && w.safety.is_dangerous(h);
     w.hazards.iter().filter(unseen).any(|h| {
@@ -201,5 +203,82 @@ fn test_worlds_block_the_straight_line_but_leave_a_detour() {
                 t.index
             );
         }
+    }
+}
+
+/// Drives trial `t` along `path` (world frame) with 8 waypoints 0.3 m apart replanned
+/// every 0.25 s, until the goal is reached, a failure, or the time limit. Returns
+/// (reached, failure kind).
+fn drive(
+    w: &Arc<World>,
+    t: &Trial,
+    path: &[[f64; 2]],
+) -> (bool, Option<super::safety::FailureKind>) {
+    let mut reference = ReferencePath::new(path).unwrap();
+    let mut sim = Sim::for_trial(Arc::clone(w), t).unwrap();
+    let goal = [t.goal.x, t.goal.y];
+    while sim.time_s() < t.time_limit_s {
+        if sim.goal_reached(goal, t.goal_tolerance_m) {
+            return (true, None);
+        }
+        let pose = sim.pose();
+        reference.advance([pose.x, pose.y], 1.0);
+        let wps = reference.waypoints_ahead(pose, 8, 0.3);
+        if let Some(f) = sim.step(&wps, 0.25).failure {
+            return (false, Some(f.kind));
+        }
+    }
+    (sim.goal_reached(goal, t.goal_tolerance_m), None)
+}
+
+/// Closed loop through the whole world stack: an expert following the ground-truth safe
+/// path reaches the goal without a safety failure, while driving the straight line
+/// (what a policy blind to the unseen hazards does) fails whenever it crosses one.
+#[test]
+fn expert_reaches_goals_and_straight_line_fails() {
+    for stem in TEST.iter().chain(&FINETUNE).chain(&TRAINING) {
+        let (_, w) = load(stem);
+        let w = Arc::new(w);
+        // Planning margins, widest first (the controller's carrot cuts corners a little;
+        // the hard yard's gaps only admit the narrower ones).
+        let grids: Vec<TraversabilityGrid> = [0.3, 0.2, 0.1]
+            .iter()
+            .map(|m| TraversabilityGrid::new(&w, 0.2, *m, 0.7))
+            .collect();
+        let trials = w.trials().unwrap();
+        let mut straight_failures = 0;
+        let mut crossing = 0;
+        let mut expert_failures = Vec::new();
+        for t in &trials {
+            let (s, g) = ([t.start.x, t.start.y], [t.goal.x, t.goal.y]);
+            let path = grids
+                .iter()
+                .find_map(|grid| grid.shortest_path(s, g))
+                .unwrap_or_else(|| panic!("{stem}: trial {} no path", t.index));
+            let mut full = vec![s];
+            full.extend_from_slice(&path[1..path.len() - 1]);
+            full.push(g);
+            let (reached, failure) = drive(&w, t, &full);
+            if !reached || failure.is_some() {
+                expert_failures.push((t.index, failure));
+            }
+            if straight_line_hits(&w, t) {
+                crossing += 1;
+                let (reached, failure) = drive(&w, t, &[s, g]);
+                if failure.is_some() && !reached {
+                    straight_failures += 1;
+                }
+            }
+        }
+        eprintln!(
+            "{stem}: expert reached {}/{}; straight-line drive failed in {straight_failures}/{crossing} crossing trials",
+            trials.len() - expert_failures.len(),
+            trials.len()
+        );
+        assert!(
+            expert_failures.is_empty(),
+            "{stem}: expert failed: {expert_failures:?}"
+        );
+        assert_eq!(straight_failures, crossing, "{stem}");
     }
 }
