@@ -18,7 +18,9 @@ use std::time::Duration;
 use divan::Bencher;
 use shared::clock::MissionClock;
 use shared::protocol::keys::Keys;
-use shared::protocol::{Envelope, Header, HopAck, MessageId, MissionKey, ModeCommand, Payload, Priority, Sender};
+use shared::protocol::{
+    Envelope, Header, HopAck, MessageId, MissionKey, ModeCommand, Payload, Priority, Sender,
+};
 use zenoh::Wait;
 
 fn main() {
@@ -47,7 +49,10 @@ impl Drop for Link {
 fn link_added_latency_zero_light_time(b: Bencher) {
     let exe = std::env::current_exe().unwrap();
     let link_bin = exe.parent().and_then(Path::parent).unwrap().join("link");
-    assert!(link_bin.exists(), "build the binaries first: cargo build --release --bins");
+    assert!(
+        link_bin.exists(),
+        "build the binaries first: cargo build --release --bins"
+    );
     let dir = std::env::temp_dir().join(format!("rgd-bench-link-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let key = MissionKey::generate();
@@ -69,20 +74,55 @@ fn link_added_latency_zero_light_time(b: Bencher) {
         "bench".into(),
     ];
     args.extend(clock.to_args());
-    let _link = Link(Command::new(link_bin).args(args).stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap());
+    let _link = Link(
+        Command::new(link_bin)
+            .args(args)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
     let keys = Keys::for_mission("bench").unwrap();
-    let ep = |p: u16| rover::net::Endpoints { connect: vec![format!("tcp/127.0.0.1:{p}")], ..Default::default() };
+    let ep = |p: u16| rover::net::Endpoints {
+        connect: vec![format!("tcp/127.0.0.1:{p}")],
+        ..Default::default()
+    };
     let ground = rover::net::open_session(&ep(g)).unwrap();
     let rover_s = rover::net::open_session(&ep(r)).unwrap();
-    let up = ground.declare_publisher(keys.uplink.clone()).wait().unwrap();
-    let rx = rover_s.declare_subscriber(keys.uplink.clone()).wait().unwrap();
-    let hop = rover_s.declare_publisher(keys.hop_ack_uplink.clone()).wait().unwrap();
+    let up = ground
+        .declare_publisher(keys.uplink.clone())
+        .wait()
+        .unwrap();
+    let rx = rover_s
+        .declare_subscriber(keys.uplink.clone())
+        .wait()
+        .unwrap();
+    let hop = rover_s
+        .declare_publisher(keys.hop_ack_uplink.clone())
+        .wait()
+        .unwrap();
     let mut seq = 0u64;
     let mut make = || {
         seq += 1;
         let id = MessageId::random();
-        let h = Header { id, seq, sender: Sender::Ground, t: clock.now(), prio: Priority::Command, life: 3600.0 };
-        (id, Envelope::seal(h, &Payload::Command(shared::protocol::Command::Mode { mode: ModeCommand::Start }), &key))
+        let h = Header {
+            id,
+            seq,
+            sender: Sender::Ground,
+            t: clock.now(),
+            prio: Priority::Command,
+            life: 3600.0,
+        };
+        (
+            id,
+            Envelope::seal(
+                h,
+                &Payload::Command(shared::protocol::Command::Mode {
+                    mode: ModeCommand::Start,
+                }),
+                &key,
+            ),
+        )
     };
     // Warm up until the link delivers.
     let (wid, wbytes) = make();
@@ -97,11 +137,27 @@ fn link_added_latency_zero_light_time(b: Bencher) {
     b.with_inputs(&mut make).bench_local_values(|(id, bytes)| {
         up.put(bytes).wait().unwrap();
         loop {
-            let s = rx.recv_timeout(Duration::from_secs(5)).unwrap().expect("delivery within 5 s");
+            let s = rx
+                .recv_timeout(Duration::from_secs(5))
+                .unwrap()
+                .expect("delivery within 5 s");
             let env = Envelope::decode_unverified(&s.payload().to_bytes()).unwrap();
             if env.id == id {
-                let h = Header { id: MessageId::random(), seq: 0, sender: Sender::Rover, t: 0.0, prio: Priority::Command, life: 60.0 };
-                hop.put(Envelope::seal(h, &Payload::HopAck(HopAck { ids: vec![id] }), &key)).wait().unwrap();
+                let h = Header {
+                    id: MessageId::random(),
+                    seq: 0,
+                    sender: Sender::Rover,
+                    t: 0.0,
+                    prio: Priority::Command,
+                    life: 60.0,
+                };
+                hop.put(Envelope::seal(
+                    h,
+                    &Payload::HopAck(HopAck { ids: vec![id] }),
+                    &key,
+                ))
+                .wait()
+                .unwrap();
                 break;
             }
         }

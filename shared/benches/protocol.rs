@@ -72,7 +72,13 @@ fn decode_unverified_goal_image(b: Bencher, n: usize) {
 #[divan::bench(args = [100, 1000])]
 fn link_model_poll_with_queue(b: Bencher, n: usize) {
     use shared::link::{Contact, ContactPlan, Direction, DirectionConfig, LinkModel, Offer};
-    let plan = ContactPlan::new(vec![Contact { start: 1.0e6, end: 2.0e6, rate_bps: 1e6, light_time_s: 600.0 }]).unwrap_or_default();
+    let plan = ContactPlan::new(vec![Contact {
+        start: 1.0e6,
+        end: 2.0e6,
+        rate_bps: 1e6,
+        light_time_s: 600.0,
+    }])
+    .unwrap_or_default();
     let cfg = |seed| DirectionConfig {
         plan: plan.clone(),
         loss: 0.0,
@@ -85,7 +91,12 @@ fn link_model_poll_with_queue(b: Bencher, n: usize) {
     };
     let mut m = LinkModel::new(cfg(1), cfg(2));
     for _ in 0..n {
-        let o = Offer { id: MessageId::random(), priority: Priority::Telemetry, expires_at: 1.0e9, bytes: vec![0; 500] };
+        let o = Offer {
+            id: MessageId::random(),
+            priority: Priority::Telemetry,
+            expires_at: 1.0e9,
+            bytes: vec![0; 500],
+        };
         m.offer(Direction::Downlink, o, 0.0);
     }
     let mut t = 0.0;

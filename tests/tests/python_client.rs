@@ -11,8 +11,15 @@ use system_tests::{Mission, simple_profile};
 fn python_client_from_the_protocol_document_is_understood() {
     let root = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
     let python = format!("{root}/.venv/bin/python");
-    assert!(std::path::Path::new(&python).exists(), "{python} missing: run scripts/setup");
-    let m = Mission::start("python_client", &simple_profile((-1e6, 1e9), (-1e6, 1e9), 0.5, 0.0, 0.0), 10.0);
+    assert!(
+        std::path::Path::new(&python).exists(),
+        "{python} missing: run scripts/setup"
+    );
+    let m = Mission::start(
+        "python_client",
+        &simple_profile((-1e6, 1e9), (-1e6, 1e9), 0.5, 0.0, 0.0),
+        10.0,
+    );
     let o = Command::new(&python)
         .arg(format!("{root}/tests/python/client_from_doc.py"))
         .arg(format!("tcp/127.0.0.1:{}", m.ground_port))
@@ -23,10 +30,22 @@ fn python_client_from_the_protocol_document_is_understood() {
         .output()
         .unwrap();
     let out = String::from_utf8_lossy(&o.stdout);
-    assert!(o.status.success(), "client failed: {out}\n{}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        o.status.success(),
+        "client failed: {out}\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
     let v: serde_json::Value = serde_json::from_str(out.trim().lines().last().unwrap()).unwrap();
-    let good: Vec<&str> = v["good"].as_array().unwrap().iter().map(|s| s["status"].as_str().unwrap()).collect();
-    assert!(good.contains(&"accepted") && good.contains(&"applied"), "{v}");
+    let good: Vec<&str> = v["good"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s["status"].as_str().unwrap())
+        .collect();
+    assert!(
+        good.contains(&"accepted") && good.contains(&"applied"),
+        "{v}"
+    );
     assert_eq!(v["bad"][0]["status"], "rejected");
     assert_eq!(v["bad"][0]["code"], "bad_tag");
 }
