@@ -741,3 +741,53 @@ fn one_d_example_facts_hold_at_the_planners_t10() {
     assert_eq!(proj.unsafe_fraction, 0.0);
     assert!(proj.left_mode > 0.4 && proj.right_mode > 0.15, "{proj:?}");
 }
+
+mod settings {
+    use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(128))]
+
+        /// Any projection setting is either refused by `validate()` or gives a plan whose
+        /// work is within the documented bound and whose samples are safe.
+        #[test]
+        fn projection_settings_are_refused_or_bounded(
+            t1 in 0usize..12_000,
+            t2 in 0usize..12_000,
+            a_bits in any::<u32>(),
+            a_plain in 0.0f32..1.5,
+            use_bits in any::<bool>(),
+            r in 0u32..3_000,
+            i in 0u32..3_000,
+            seed in any::<u64>(),
+        ) {
+            let a = if use_bits { f32::from_bits(a_bits) } else { a_plain };
+            let m = GuidanceMethod::Projection { t1, t2, a, max_rejections: r, max_projection_iters: i };
+            let valid = m.validate().is_ok();
+            prop_assert_eq!(
+                valid,
+                a.is_finite() && a > 0.0 && a <= 1.0 && t1 <= t2 && t2 <= 10_000 && i >= 1
+            );
+            let c = obstacle_ahead();
+            let mut p = three_modes();
+            let out = plan(&mut p, &c, &m, 2, &mut ChaCha8Rng::seed_from_u64(seed));
+            if valid {
+                let out = out.unwrap();
+                prop_assert!(out.samples.iter().all(|s| s.safe && c.c_risk(&s.waypoints) <= 0.0));
+                let bound = 1 + 2 * 10 * (1 + r as usize + 2 * i as usize);
+                prop_assert!(out.stats.risk_evaluations <= bound);
+            } else {
+                prop_assert!(matches!(out, Err(PlanError::Config(_))));
+            }
+        }
+
+        /// Any classifier weight is refused unless finite and in [0, 1e6].
+        #[test]
+        fn classifier_eta_is_refused_unless_finite(bits in any::<u32>()) {
+            let eta = f32::from_bits(bits);
+            let ok = GuidanceMethod::Classifier { eta }.validate().is_ok();
+            prop_assert_eq!(ok, eta.is_finite() && (0.0..=1.0e6).contains(&eta));
+        }
+    }
+}
