@@ -496,6 +496,7 @@ fn max_progress_selection_beats_first_sample() {
     let mut p = three_modes();
     for m in [GuidanceMethod::projection_default(), GuidanceMethod::Filter] {
         let (mut first, mut best, mut first_stub, mut best_stub) = (0.0f32, 0.0f32, 0usize, 0usize);
+        let (mut first_safe, mut first_safe_stub) = (0.0f32, 0usize);
         let seeds = 100;
         for seed in 0..seeds {
             let out = plan(&mut p, &c, &m, 8, &mut ChaCha8Rng::seed_from_u64(seed)).unwrap();
@@ -507,15 +508,20 @@ fn max_progress_selection_beats_first_sample() {
             let f = fwd(select(&out, SelectionRule::FirstSample));
             let b = fwd(select(&out, SelectionRule::MaxProgress));
             assert!(out.samples[select(&out, SelectionRule::MaxProgress).unwrap()].safe);
+            let fs = fwd(select(&out, SelectionRule::FirstSafe));
+            first_safe += fs;
+            first_safe_stub += usize::from(fs < 0.9);
             first += f;
             best += b;
             first_stub += usize::from(f < 0.9);
             best_stub += usize::from(b < 0.9);
         }
         let (first, best) = (first / seeds as f32, best / seeds as f32);
+        let first_safe = first_safe / seeds as f32;
         println!(
-            "selection {}: mean forward progress first_sample {first:.3} m, max_progress {best:.3} m; \
-             stopped before the obstacle (< 0.9 m) {first_stub}/{seeds} vs {best_stub}/{seeds}",
+            "selection {}: mean forward progress first_sample {first:.3} m, first_safe \
+             {first_safe:.3} m, max_progress {best:.3} m; stopped before the obstacle (< 0.9 m) \
+             {first_stub}/{seeds}, {first_safe_stub}/{seeds}, {best_stub}/{seeds}",
             m.name()
         );
         assert!(best > first + 0.5, "{}: {best} vs {first}", m.name());
