@@ -215,7 +215,7 @@ pub fn run(cfg: LinkConfig, stop: Arc<AtomicBool>) -> anyhow::Result<LinkStatus>
         }
         if last_status.elapsed() >= cfg.status_period {
             last_status = Instant::now();
-            let st = Payload::LinkStatus(model.status(now));
+            let st = Payload::LinkStatus(Box::new(model.status(now)));
             let bytes = seal(&st, now);
             let _ = ground.status.put(bytes.clone()).wait();
             let _ = rover.status.put(bytes).wait();

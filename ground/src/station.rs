@@ -394,7 +394,7 @@ impl Station {
             if let Ok(o) = Envelope::open(&bytes, &self.key)
                 && let Payload::LinkStatus(st) = o.payload
             {
-                self.heard.link_status = Some(st);
+                self.heard.link_status = Some(*st);
             }
         }
         while let Ok(Some(s)) = self.downlink.try_recv() {

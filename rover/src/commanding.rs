@@ -240,6 +240,7 @@ impl CommandGate {
         self.journal.append(&Record::SeqReserve { next_seq })
     }
 
+    #[allow(clippy::too_many_arguments)]
     fn reject(
         &mut self,
         now: f64,

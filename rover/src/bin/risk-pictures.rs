@@ -21,8 +21,9 @@ use clap::Parser;
 use plotters::prelude::*;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
+use rover::constraint::RiskConstraint;
 use rover::frame::Pose2;
-use rover::risk::{CostModel, RiskMap, RiskParams, RoverCapability};
+use rover::risk::{CostModel, RiskMap, RiskParams, RoverCapability, TrajectoryRisk};
 use rover::sensors::HeightField;
 use rover::sensors::camera::Image;
 use rover::sensors::elevation_map::{ElevationMap, ElevationMapConfig};
@@ -152,6 +153,19 @@ fn main() -> Result<()> {
     let path = args.out.join("risk-maps.png");
     write_png(&path, &img)?;
     summary(&risk, &args.gammas);
+    // Largest dilated CVaR along straight 8-waypoint trajectories (c_risk + gamma).
+    for (label, yaw) in [("ahead", 0.0f32), ("left", 1.5708), ("back", 3.1416)] {
+        for len in [1.2f32, 2.4] {
+            let u: Vec<[f32; 2]> = (1..=8)
+                .map(|k| {
+                    let d = len * k as f32 / 8.0;
+                    [d * yaw.cos(), d * yaw.sin()]
+                })
+                .collect();
+            let c = TrajectoryRisk::new(&risk, pose, 0.0).c_risk(&u);
+            println!("straight {label} {len} m: max dilated CVaR {c:.3}");
+        }
+    }
     println!("wrote {}", path.display());
     Ok(())
 }

@@ -101,6 +101,13 @@ pub enum GuidanceConfigError {
     },
 }
 
+impl Default for GuidanceMethod {
+    /// The paper's method: [`GuidanceMethod::projection_default`].
+    fn default() -> Self {
+        Self::projection_default()
+    }
+}
+
 impl GuidanceMethod {
     /// Projection with the documented defaults (`t1 = 3`, `t2 = 6`, `a = 0.3`,
     /// 20 rejections, 30 projection iterations).

@@ -4,6 +4,7 @@ use std::time::{Duration, Instant};
 
 use rand::Rng;
 use rand_distr::{Distribution, StandardNormal};
+use serde::Serialize;
 use thiserror::Error;
 
 use super::method::{GuidanceConfigError, GuidanceMethod};
@@ -34,8 +35,9 @@ pub enum PlanError {
     },
 }
 
-/// One returned trajectory.
-#[derive(Debug, Clone, PartialEq)]
+/// One returned trajectory (serialisable for telemetry; a non-finite `c_risk` becomes
+/// `null` in JSON).
+#[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Sample {
     /// Waypoints in the rover frame at planning time (metres). `H` of them, except for
     /// the filter, which returns the safe prefix (at least one waypoint; a trajectory
@@ -53,7 +55,7 @@ pub struct Sample {
 }
 
 /// The result of one planning call.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct PlanOutput {
     /// The `N` trajectories, in sampling order.
     pub samples: Vec<Sample>,

@@ -429,8 +429,9 @@ pub const SMOOTH_CAP: f64 = 1.0e3;
 /// Slope of the penalty added by [`RiskMap::dilated_bilinear`] beyond the map, cost per metre.
 pub const OUTSIDE_SLOPE: f64 = 1.0;
 
-/// Interpolation variance added to a filled gap, m^2: (2 cm)^2.
-pub const GAP_FILL_VARIANCE: f32 = 4e-4;
+/// Interpolation variance added to a filled gap, m^2: (5 mm)^2 (the spread of the
+/// neighbour heights is added separately, so slopes and edges raise it further).
+pub const GAP_FILL_VARIANCE: f32 = 2.5e-5;
 
 /// Fills isolated gaps of the sensor pattern (cells between rays) so that they do not
 /// read as unknown: an unknown cell with at least `min_known` known 8-neighbours (`j`)

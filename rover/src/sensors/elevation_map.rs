@@ -442,6 +442,43 @@ impl ElevationMap {
         }
     }
 
+    /// Like [`ElevationMap::fuse_footprint`] but only for cells that are still unknown:
+    /// a prior for the ground the sensor cannot see, which never overrides what it has
+    /// measured (a single height for the whole footprint would flatten sloped ground).
+    pub fn prior_footprint(&mut self, x: f64, y: f64, radius: f64, height: f64, variance: f64) {
+        if !(x.is_finite()
+            && y.is_finite()
+            && radius.is_finite()
+            && radius >= 0.0
+            && height.is_finite()
+            && variance.is_finite())
+        {
+            return;
+        }
+        let r = self.cfg.resolution;
+        let k = (radius / r).ceil() as i64 + 1;
+        let g = self.world_cell(x, y);
+        for dj in -k..=k {
+            for di in -k..=k {
+                let cx = (g[0] + di) as f64 * r + 0.5 * r;
+                let cy = (g[1] + dj) as f64 * r + 0.5 * r;
+                if (cx - x).hypot(cy - y) <= radius
+                    && let Some((ix, iy)) = self.cell_of(cx, cy)
+                    && !self.is_known(ix, iy)
+                {
+                    self.set_cell(
+                        ix,
+                        iy,
+                        Some(CellBelief {
+                            mean: height as f32,
+                            variance: variance as f32,
+                        }),
+                    );
+                }
+            }
+        }
+    }
+
     /// Copies the window into contiguous row-major layers (`index = ix + n iy`): heights
     /// and variances (`+inf` = unknown). The buffers are resized to `n * n`.
     pub fn copy_window(&self, mean: &mut Vec<f32>, var: &mut Vec<f32>) {
@@ -623,5 +660,16 @@ mod tests {
         assert!(m.at(0.0, 0.0).is_some());
         assert!(m.at(0.2, 0.0).is_some());
         assert!(m.at(0.5, 0.0).is_none());
+        // The prior variant leaves measured cells alone.
+        let mut m = map();
+        m.fuse(&HeightMeasurement {
+            x: 0.15,
+            y: 0.05,
+            z: 0.07,
+            variance: 1e-4,
+        });
+        m.prior_footprint(0.0, 0.0, 0.3, 0.0, 4e-4);
+        assert!((m.at(0.15, 0.05).unwrap().mean - 0.07).abs() < 1e-6);
+        assert!((m.at(0.05, 0.05).unwrap().variance - 4e-4).abs() < 1e-9);
     }
 }

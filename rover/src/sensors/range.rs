@@ -354,10 +354,11 @@ impl RangeSensor {
 
     /// One perception cycle into `map`: process noise for `dt_s` seconds and
     /// `travelled_m` metres driven since the last cycle ([`ElevationMap::predict`]),
-    /// recentre the map on the rover, scan from `pose` and fuse the returns, then fuse the
-    /// ground under the rover (cells within `footprint_radius`, which the sensor cannot
-    /// see) at the ground height the scan started from, with variance
-    /// [`FOOTPRINT_PRIOR_VARIANCE`]. Returns the number of returns fused.
+    /// recentre the map on the rover, scan from `pose` and fuse the returns, then give the
+    /// still-unknown cells under the rover (within `footprint_radius`; the sensor cannot
+    /// see them) the ground height the scan started from, with variance
+    /// [`FOOTPRINT_PRIOR_VARIANCE`] ([`ElevationMap::prior_footprint`]). Returns the
+    /// number of returns fused.
     #[allow(clippy::too_many_arguments)]
     pub fn perceive<H, R>(
         &self,
@@ -377,7 +378,7 @@ impl RangeSensor {
         map.predict(dt_s, travelled_m);
         map.recenter(pose.x, pose.y);
         let fused = scan.fuse_into(map);
-        map.fuse_footprint(
+        map.prior_footprint(
             pose.x,
             pose.y,
             footprint_radius,

@@ -465,11 +465,7 @@ impl LinkModel {
             d.enqueue(id, true);
         }
         // 4. Transmissions that can start by now, highest priority first.
-        loop {
-            let Some(next) = self.next_transmission(dir) else {
-                break;
-            };
-            let (id, start, rate, light_time) = next;
+        while let Some((id, start, rate, light_time)) = self.next_transmission(dir) {
             if start > now {
                 break;
             }
@@ -585,7 +581,7 @@ impl LinkModel {
         let mut best: Option<f64> = None;
         let mut consider = |t: f64| best = Some(best.map_or(t, |b: f64| b.min(t)));
         for (i, d) in self.dirs.iter().enumerate() {
-            if let Some(((t, _), _)) = d.arrivals.first_key_value().map(|(k, v)| (k, v)) {
+            if let Some(((t, _), _)) = d.arrivals.first_key_value() {
                 consider(t.0);
             }
             if let Some(((t, _), _)) = d.acks.first_key_value() {

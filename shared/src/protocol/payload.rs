@@ -48,7 +48,7 @@ pub enum Payload {
     Event(Event),
     CameraFrame(CameraFrame),
     RiskMap(RiskMapImage),
-    LinkStatus(LinkStatus),
+    LinkStatus(Box<LinkStatus>),
     LinkReport(LinkReport),
     HopAck(HopAck),
 }
@@ -108,7 +108,7 @@ impl Payload {
             PayloadKind::Event => Payload::Event(decode(kind, body)?),
             PayloadKind::CameraFrame => Payload::CameraFrame(decode(kind, body)?),
             PayloadKind::RiskMap => Payload::RiskMap(decode(kind, body)?),
-            PayloadKind::LinkStatus => Payload::LinkStatus(decode(kind, body)?),
+            PayloadKind::LinkStatus => Payload::LinkStatus(Box::new(decode(kind, body)?)),
             PayloadKind::LinkReport => Payload::LinkReport(decode(kind, body)?),
             PayloadKind::HopAck => Payload::HopAck(decode(kind, body)?),
         })
