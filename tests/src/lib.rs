@@ -56,6 +56,8 @@ pub struct Mission {
     pub link: Option<Child>,
     pub rover: Option<Child>,
     pub heartbeat_s: f64,
+    /// When set, the rover gets this Zenoh configuration file instead of `--connect`.
+    pub rover_zenoh_config: Option<PathBuf>,
 }
 
 impl Mission {
@@ -80,6 +82,7 @@ impl Mission {
             link: None,
             rover: None,
             heartbeat_s: 5.0,
+            rover_zenoh_config: None,
         };
         m.start_link();
         m.start_rover();
@@ -129,14 +132,17 @@ impl Mission {
     }
 
     pub fn start_rover(&mut self) {
+        let endpoint = match &self.rover_zenoh_config {
+            Some(p) => vec!["--zenoh-config".to_string(), p.display().to_string()],
+            None => vec!["--connect".to_string(), format!("tcp/127.0.0.1:{}", self.rover_port)],
+        };
         let mut a = vec![
-            "--connect".to_string(),
-            format!("tcp/127.0.0.1:{}", self.rover_port),
-            "--state-dir".into(),
+            "--state-dir".to_string(),
             self.dir.join("rover-state").display().to_string(),
             "--heartbeat-s".into(),
             self.heartbeat_s.to_string(),
         ];
+        a.extend(endpoint);
         a.extend(self.common());
         self.rover = Some(self.spawn("rover", a, "rover.log"));
     }
