@@ -52,6 +52,16 @@ fn every_scenario_with_a_world_builds() {
                     trials.len() as u32,
                     s.trials.as_ref().map_or(0, |t| t.count)
                 );
+                // The rehearsal start is on the terrain and safe.
+                let start = w.start;
+                let sim = Sim::new(Arc::new(w), start)
+                    .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+                assert!(
+                    sim.failure().is_none(),
+                    "{}: unsafe start {:?}",
+                    path.display(),
+                    sim.failure()
+                );
                 n += 1;
             }
         }
