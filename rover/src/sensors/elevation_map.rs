@@ -118,6 +118,10 @@ impl ElevationMapConfig {
     }
 }
 
+/// Width of the ring of measured cells around the footprint that
+/// [`ElevationMap::prior_footprint`] fits its plane to, metres.
+pub const PRIOR_RING: f64 = 0.3;
+
 /// One height measurement in the world frame: position (m), height (m), variance (m^2).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct HeightMeasurement {
@@ -442,40 +446,92 @@ impl ElevationMap {
         }
     }
 
-    /// Like [`ElevationMap::fuse_footprint`] but only for cells that are still unknown:
-    /// a prior for the ground the sensor cannot see, which never overrides what it has
-    /// measured (a single height for the whole footprint would flatten sloped ground).
+    /// A prior for the still-unknown cells under the rover (within `radius` of `(x, y)`),
+    /// which the range sensor cannot see; measured cells are never overridden.
+    ///
+    /// The prior is the least-squares plane through the known cells within
+    /// `radius + PRIOR_RING` of `(x, y)` (the ground the sensor sees around the rover),
+    /// if there are at least 6 of them spread in both axes: each unknown footprint cell
+    /// gets the plane's height at its centre and variance `variance + RSS / (W - 3)` (the
+    /// fit's residual variance). Otherwise every unknown footprint cell gets `height` and
+    /// `variance`. A plane, not one height, so that sloped ground is not flattened into a
+    /// step at the footprint's edge.
     pub fn prior_footprint(&mut self, x: f64, y: f64, radius: f64, height: f64, variance: f64) {
         if !(x.is_finite()
             && y.is_finite()
             && radius.is_finite()
             && radius >= 0.0
             && height.is_finite()
-            && variance.is_finite())
+            && variance.is_finite()
+            && variance >= 0.0)
         {
             return;
         }
         let r = self.cfg.resolution;
-        let k = (radius / r).ceil() as i64 + 1;
+        let outer = radius + PRIOR_RING;
+        let k = (outer / r).ceil() as i64 + 1;
         let g = self.world_cell(x, y);
+        // Plane fit z = a + b dx + c dy over known cells within `outer`.
+        let mut s = [0.0f64; 9]; // w, x, y, xx, yy, xy, z, xz, yz
+        let mut szz = 0.0;
+        let mut targets = Vec::new();
         for dj in -k..=k {
             for di in -k..=k {
                 let cx = (g[0] + di) as f64 * r + 0.5 * r;
                 let cy = (g[1] + dj) as f64 * r + 0.5 * r;
-                if (cx - x).hypot(cy - y) <= radius
-                    && let Some((ix, iy)) = self.cell_of(cx, cy)
-                    && !self.is_known(ix, iy)
-                {
-                    self.set_cell(
-                        ix,
-                        iy,
-                        Some(CellBelief {
-                            mean: height as f32,
-                            variance: variance as f32,
-                        }),
-                    );
+                let d = (cx - x).hypot(cy - y);
+                let Some((ix, iy)) = self.cell_of(cx, cy) else {
+                    continue;
+                };
+                match self.cell(ix, iy) {
+                    Some(b) if d <= outer => {
+                        let (u, v, z) = (cx - x, cy - y, b.mean as f64);
+                        for (acc, e) in
+                            s.iter_mut()
+                                .zip([1.0, u, v, u * u, v * v, u * v, z, u * z, v * z])
+                        {
+                            *acc += e;
+                        }
+                        szz += z * z;
+                    }
+                    None if d <= radius => targets.push((ix, iy, cx - x, cy - y)),
+                    _ => {}
                 }
             }
+        }
+        let w = s[0];
+        let plane = if w >= 6.0 {
+            let (mx, my, mz) = (s[1] / w, s[2] / w, s[6] / w);
+            let sxx = s[3] - w * mx * mx;
+            let syy = s[4] - w * my * my;
+            let sxy = s[5] - w * mx * my;
+            let sxz = s[7] - w * mx * mz;
+            let syz = s[8] - w * my * mz;
+            let det = sxx * syy - sxy * sxy;
+            if sxx > 0.0 && syy > 0.0 && det > 1e-6 * sxx * syy {
+                let b = (syy * sxz - sxy * syz) / det;
+                let c = (sxx * syz - sxy * sxz) / det;
+                let rss = (szz - w * mz * mz - b * sxz - c * syz).max(0.0);
+                Some((mx, my, mz, b, c, rss / (w - 3.0)))
+            } else {
+                None
+            }
+        } else {
+            None
+        };
+        for (ix, iy, u, v) in targets {
+            let (z, var) = match plane {
+                Some((mx, my, mz, b, c, rv)) => (mz + b * (u - mx) + c * (v - my), variance + rv),
+                None => (height, variance),
+            };
+            self.set_cell(
+                ix,
+                iy,
+                Some(CellBelief {
+                    mean: z as f32,
+                    variance: var as f32,
+                }),
+            );
         }
     }
 
@@ -671,5 +727,26 @@ mod tests {
         m.prior_footprint(0.0, 0.0, 0.3, 0.0, 4e-4);
         assert!((m.at(0.15, 0.05).unwrap().mean - 0.07).abs() < 1e-6);
         assert!((m.at(0.05, 0.05).unwrap().variance - 4e-4).abs() < 1e-9);
+        // With measured ground around the footprint, the prior follows its plane.
+        let mut m = map();
+        for iy in 0..100 {
+            for ix in 0..100 {
+                let c = m.cell_center(ix, iy);
+                let d = c[0].hypot(c[1]);
+                if d > 0.35 && d < 0.7 {
+                    m.fuse(&HeightMeasurement {
+                        x: c[0],
+                        y: c[1],
+                        z: 1.0 + 0.2 * c[0] - 0.1 * c[1],
+                        variance: 1e-6,
+                    });
+                }
+            }
+        }
+        m.prior_footprint(0.0, 0.0, 0.35, 5.0, 2.5e-5);
+        let b = m.at(0.25, -0.15).unwrap();
+        let want = 1.0 + 0.2 * 0.25 + 0.1 * 0.15;
+        assert!((b.mean as f64 - want).abs() < 1e-3, "{b:?} vs {want}");
+        assert!(b.variance < 3e-5);
     }
 }

@@ -39,9 +39,9 @@ use super::HeightField;
 use super::elevation_map::{ElevationMap, HeightMeasurement};
 use crate::frame::Pose2;
 
-/// Variance of the proprioceptive ground prior under the rover in
-/// [`RangeSensor::perceive`], m^2: (2 cm)^2.
-pub const FOOTPRINT_PRIOR_VARIANCE: f64 = 4e-4;
+/// Variance of the ground prior under the rover in [`RangeSensor::perceive`] (added to
+/// the residual variance of the plane it is extrapolated from), m^2: (5 mm)^2.
+pub const FOOTPRINT_PRIOR_VARIANCE: f64 = 2.5e-5;
 
 /// Errors of the range sensor.
 #[derive(Debug, Error, PartialEq)]
@@ -356,7 +356,8 @@ impl RangeSensor {
     /// `travelled_m` metres driven since the last cycle ([`ElevationMap::predict`]),
     /// recentre the map on the rover, scan from `pose` and fuse the returns, then give the
     /// still-unknown cells under the rover (within `footprint_radius`; the sensor cannot
-    /// see them) the ground height the scan started from, with variance
+    /// see them) a prior: the plane of the measured ground around the footprint, or the
+    /// ground height the scan started from if too little is measured, with variance
     /// [`FOOTPRINT_PRIOR_VARIANCE`] ([`ElevationMap::prior_footprint`]). Returns the
     /// number of returns fused.
     #[allow(clippy::too_many_arguments)]
