@@ -154,7 +154,11 @@ fn main() -> Result<()> {
     write_png(&path, &img)?;
     summary(&risk, &args.gammas);
     // Largest dilated CVaR along straight 8-waypoint trajectories (c_risk + gamma).
-    for (label, yaw) in [("ahead", 0.0f32), ("left", 1.5708), ("back", 3.1416)] {
+    for (label, yaw) in [
+        ("ahead", 0.0f32),
+        ("left", std::f32::consts::FRAC_PI_2),
+        ("back", std::f32::consts::PI),
+    ] {
         for len in [1.2f32, 2.4] {
             let u: Vec<[f32; 2]> = (1..=8)
                 .map(|k| {

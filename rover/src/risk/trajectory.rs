@@ -123,7 +123,8 @@ impl<'a> TrajectoryRisk<'a> {
     /// Whether a segment is too long to lie in the map (then it has an end outside).
     fn too_long(&self, a: [f64; 2], b: [f64; 2]) -> bool {
         let len = (b[0] - a[0]).hypot(b[1] - a[1]);
-        !(len <= 1.5 * self.map.cells() as f64 * self.map.resolution())
+        let span = 1.5 * self.map.cells() as f64 * self.map.resolution();
+        len.is_nan() || len > span
     }
 
     /// Largest dilated CVaR over segment `a -> b` (rover frame), including `a` if
