@@ -299,6 +299,7 @@ pub fn run(opts: &RehearseOptions) -> anyhow::Result<(Report, PathBuf)> {
         ..Default::default()
     })?;
     let mut st = Station::new(session, &mission, key, clock)?;
+    st.record_to(&run_dir.join("recording.mcap"))?;
     let wall0 = Instant::now();
     // Wait for the link's first status before the timeline starts.
     while !st.link_heard() {
@@ -407,6 +408,11 @@ pub fn run(opts: &RehearseOptions) -> anyhow::Result<(Report, PathBuf)> {
         serde_json::to_string_pretty(&report)?,
     )?;
     std::fs::write(run_dir.join("report.md"), report_markdown(&report))?;
+    let n = st.finish_recording()?;
+    println!(
+        "recording: {} ({n} messages)",
+        run_dir.join("recording.mcap").display()
+    );
     st.close();
     println!("report: {}", run_dir.join("report.md").display());
     Ok((report, run_dir))

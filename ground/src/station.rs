@@ -115,8 +115,8 @@ pub struct Station {
     by_id: HashMap<MessageId, usize>,
     seen_downlink: HashSet<MessageId>,
     pub heard: Heard,
-    /// Every envelope sent and received, for recordings: (mission time, key, bytes).
-    pub wire_log: Vec<(f64, String, Vec<u8>)>,
+    /// MCAP recording of everything sent and received, when enabled.
+    recorder: Option<crate::recording::Recorder>,
     last_sent: Option<(u64, Vec<u8>)>,
 }
 
@@ -168,9 +168,26 @@ impl Station {
             by_id: HashMap::new(),
             seen_downlink: HashSet::new(),
             heard: Heard::default(),
-            wire_log: Vec::new(),
+            recorder: None,
             last_sent: None,
         })
+    }
+
+    /// Records everything sent and received from now on into an MCAP file.
+    pub fn record_to(
+        &mut self,
+        path: &std::path::Path,
+    ) -> Result<(), crate::recording::RecordingError> {
+        self.recorder = Some(crate::recording::Recorder::create(path)?);
+        Ok(())
+    }
+
+    /// Closes the recording (writes its summary); returns the number of messages.
+    pub fn finish_recording(&mut self) -> Result<u64, crate::recording::RecordingError> {
+        match self.recorder.take() {
+            Some(r) => r.finish(),
+            None => Ok(0),
+        }
     }
 
     pub fn keys(&self) -> &Keys {
@@ -195,8 +212,9 @@ impl Station {
         if let Err(e) = self.uplink.put(bytes.clone()).wait() {
             tracing::warn!("uplink publish failed (will retry): {e}");
         }
-        self.wire_log
-            .push((now, self.keys.uplink.clone(), bytes.clone()));
+        if let Some(r) = &mut self.recorder {
+            r.sent(&bytes);
+        }
         self.offers.sent(id, bytes, self.clock.wall_span(life));
         let index = self.commands.len();
         self.commands.push(CommandRecord {
@@ -358,8 +376,9 @@ impl Station {
         while let Ok(Some(s)) = self.reports.try_recv() {
             let bytes = s.payload().to_bytes().to_vec();
             let now = self.clock.now();
-            self.wire_log
-                .push((now, self.keys.link_report.clone(), bytes.clone()));
+            if let Some(r) = &mut self.recorder {
+                r.link_report(&bytes);
+            }
             let Ok(o) = Envelope::open(&bytes, &self.key) else {
                 continue;
             };
@@ -394,6 +413,9 @@ impl Station {
             if let Ok(o) = Envelope::open(&bytes, &self.key)
                 && let Payload::LinkStatus(st) = o.payload
             {
+                if let Some(r) = &mut self.recorder {
+                    r.link_status(o.envelope.t, &st);
+                }
                 self.heard.link_status = Some(*st);
             }
         }
@@ -438,7 +460,9 @@ impl Station {
         self.heard
             .arrivals
             .push((now, o.envelope.kind, o.envelope.t, o.envelope.prio));
-        self.wire_log.push((now, self.keys.downlink.clone(), bytes));
+        if let Some(r) = &mut self.recorder {
+            r.received(&bytes, &o);
+        }
         match o.payload {
             Payload::Ack(a) => {
                 self.heard.acks.push(a.clone());

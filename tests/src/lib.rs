@@ -134,7 +134,10 @@ impl Mission {
     pub fn start_rover(&mut self) {
         let endpoint = match &self.rover_zenoh_config {
             Some(p) => vec!["--zenoh-config".to_string(), p.display().to_string()],
-            None => vec!["--connect".to_string(), format!("tcp/127.0.0.1:{}", self.rover_port)],
+            None => vec![
+                "--connect".to_string(),
+                format!("tcp/127.0.0.1:{}", self.rover_port),
+            ],
         };
         let mut a = vec![
             "--state-dir".to_string(),

@@ -51,4 +51,28 @@ fn short_rehearsal_writes_a_report_with_every_command_settled() {
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
     assert!(md.contains("| # | seq | command |") && md.contains("bad authentication tag"));
     assert_eq!(report["rover_final"]["gamma"], 0.35);
+    // The MCAP recording, read back by the Python `mcap` library: every message decodes.
+    let python = format!("{root}/.venv/bin/python");
+    let o = Command::new(&python)
+        .arg(format!("{root}/tests/python/check_mcap.py"))
+        .arg(out.join("recording.mcap"))
+        .output()
+        .unwrap();
+    assert!(
+        o.status.success(),
+        "MCAP check failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(
+        v["channels"]["/rover/pose"]["schema"],
+        "foxglove.PoseInFrame"
+    );
+    assert_eq!(v["channels"]["/events"]["schema"], "foxglove.Log");
+    assert_eq!(
+        v["counts"]["/wire/uplink"], 5,
+        "every command sent is recorded: {v}"
+    );
+    assert!(v["envelope_kinds"]["ack"].as_u64().unwrap() >= 5, "{v}");
+    assert!(v["counts"]["/rover/pose"].as_u64().unwrap() >= 1, "{v}");
 }

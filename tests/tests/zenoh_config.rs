@@ -11,7 +11,11 @@ use system_tests::{Mission, bin, simple_profile, temp_dir, wait_for};
 
 #[test]
 fn rover_runs_from_a_zenoh_config_file() {
-    let mut m = Mission::start("zenoh_config", &simple_profile((-1e6, 1e9), (-1e6, 1e9), 0.5, 0.0, 0.0), 10.0);
+    let mut m = Mission::start(
+        "zenoh_config",
+        &simple_profile((-1e6, 1e9), (-1e6, 1e9), 0.5, 0.0, 0.0),
+        10.0,
+    );
     // Restart the rover with a JSON5 configuration file naming the link's rover side.
     m.kill_rover();
     let cfg = m.dir.join("rover-zenoh.json5");
@@ -26,8 +30,19 @@ fn rover_runs_from_a_zenoh_config_file() {
     m.rover_zenoh_config = Some(cfg);
     m.start_rover();
     let mut st = m.station();
-    let i = st.send_command(Cmd::Mode { mode: ModeCommand::Start }, 3600.0);
-    assert!(wait_for(&mut st, Duration::from_secs(15), |s| s.commands[i].applied.is_some()), "see {}", m.dir.display());
+    let i = st.send_command(
+        Cmd::Mode {
+            mode: ModeCommand::Start,
+        },
+        3600.0,
+    );
+    assert!(
+        wait_for(&mut st, Duration::from_secs(15), |s| s.commands[i]
+            .applied
+            .is_some()),
+        "see {}",
+        m.dir.display()
+    );
 }
 
 #[test]
@@ -48,5 +63,8 @@ fn bad_zenoh_config_file_is_a_clear_error() {
         .unwrap();
     assert!(!o.status.success());
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(err.contains("zenoh configuration") && err.contains("z.json5"), "{err}");
+    assert!(
+        err.contains("zenoh configuration") && err.contains("z.json5"),
+        "{err}"
+    );
 }

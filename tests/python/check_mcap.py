@@ -1,0 +1,58 @@
+"""Reads a rehearsal's MCAP recording with the `mcap` library and checks it.
+
+Every channel has the expected encoding and schema, and every message decodes: CBOR
+envelopes on /wire/* (with the envelope keys of docs/protocol.md), JSON with the
+Foxglove well-known schema fields elsewhere. Prints a JSON summary.
+
+usage: check_mcap.py FILE
+"""
+import json
+import sys
+
+import cbor2
+from mcap.reader import make_reader
+
+ENVELOPE_KEYS = {"v", "id", "seq", "sender", "t", "prio", "life", "kind", "body", "tag"}
+REQUIRED = {
+    "foxglove.PoseInFrame": {"timestamp", "frame_id", "pose"},
+    "foxglove.Log": {"timestamp", "level", "message", "name"},
+    "foxglove.CompressedImage": {"timestamp", "frame_id", "data", "format"},
+    "foxglove.Grid": {"timestamp", "frame_id", "pose", "column_count", "cell_size", "row_stride", "cell_stride", "fields", "data"},
+    "rgd.LinkStatus": {"mission_t", "uplink", "downlink"},
+}
+
+
+def main():
+    counts = {}
+    kinds = {}
+    with open(sys.argv[1], "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        channels = {c.topic: c for c in summary.channels.values()}
+        schemas = {s.id: s for s in summary.schemas.values()}
+        for schema, channel, message in reader.iter_messages():
+            topic = channel.topic
+            counts[topic] = counts.get(topic, 0) + 1
+            if channel.message_encoding == "cbor":
+                env = cbor2.loads(message.data)
+                assert set(env) == ENVELOPE_KEYS, (topic, set(env))
+                cbor2.loads(env["body"])
+                kinds[env["kind"]] = kinds.get(env["kind"], 0) + 1
+            elif channel.message_encoding == "json":
+                assert schema is not None and schema.encoding == "jsonschema", topic
+                json.loads(schema.data)
+                msg = json.loads(message.data)
+                missing = REQUIRED[schema.name] - set(msg)
+                assert not missing, (topic, missing)
+            else:
+                raise AssertionError(f"unexpected encoding {channel.message_encoding} on {topic}")
+    print(json.dumps({
+        "channels": {t: {"encoding": c.message_encoding, "schema": schemas[c.schema_id].name if c.schema_id else None}
+                     for t, c in channels.items()},
+        "counts": counts,
+        "envelope_kinds": kinds,
+    }))
+
+
+if __name__ == "__main__":
+    main()
