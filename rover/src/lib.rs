@@ -14,10 +14,12 @@
 pub mod commanding;
 pub mod constraint;
 pub mod diffusion;
+pub mod expert;
 pub mod frame;
 pub mod guidance;
 pub mod journal;
 pub mod net;
+pub mod policy;
 pub mod process;
 pub mod risk;
 pub mod sensors;
