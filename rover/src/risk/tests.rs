@@ -498,6 +498,9 @@ mod properties {
     }
 }
 
+/// Digest of `risk_maps_are_deterministic`'s maps (x86_64 Linux, this commit's model).
+const GOLDEN_DIGEST: u64 = 0x4509_3122_e107_c205;
+
 #[test]
 fn risk_maps_are_deterministic() {
     let sensor = RangeSensor::new(RangeSensorConfig {
@@ -518,6 +521,22 @@ fn risk_maps_are_deterministic() {
         (r.cvar().to_vec(), r.dilated().to_vec())
     };
     let (a, b) = (run(), run());
+    // Golden digest (FNV-1a over the CVaR map rounded to 1e-4): a change in the sensor,
+    // the fusion, the cost model or the dilation shows here. Update it deliberately.
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for v in a.0.iter().chain(&a.1) {
+        let q = if v.is_finite() {
+            (*v as f64 * 1e4).round() as i64
+        } else {
+            i64::MAX
+        };
+        for byte in q.to_le_bytes() {
+            h ^= byte as u64;
+            h = h.wrapping_mul(0x0000_0100_0000_01b3);
+        }
+    }
+    eprintln!("risk map digest {h:#018x}");
+    assert_eq!(h, GOLDEN_DIGEST, "risk map digest changed: {h:#018x}");
     assert_eq!(a.0.len(), 10_000);
     assert!(
         a.0.iter()
