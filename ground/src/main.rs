@@ -32,12 +32,7 @@ enum Sub {
 }
 
 fn main() {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()),
-        )
-        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
-        .init();
+    rover::logging::init("warn");
     let args = Args::parse();
     let result = match args.command {
         Sub::Rehearse {

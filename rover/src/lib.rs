@@ -18,6 +18,7 @@ pub mod expert;
 pub mod frame;
 pub mod guidance;
 pub mod journal;
+pub mod logging;
 pub mod net;
 pub mod policy;
 pub mod process;

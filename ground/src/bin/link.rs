@@ -56,13 +56,7 @@ struct Args {
 }
 
 fn main() {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| "info,zenoh=warn".into()),
-        )
-        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
-        .init();
+    rover::logging::init("info,zenoh=warn");
     if let Err(e) = real_main(Args::parse()) {
         eprintln!("link: error: {e:#}");
         std::process::exit(1);
