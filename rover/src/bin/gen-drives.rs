@@ -54,7 +54,10 @@ fn main() -> Result<()> {
     for path in &args.scenarios {
         let w = World::load(path).with_context(|| format!("loading {}", path.display()))?;
         if w.trials.is_none() {
-            bail!("{}: no [trials] section (start/goal regions needed)", path.display());
+            bail!(
+                "{}: no [trials] section (start/goal regions needed)",
+                path.display()
+            );
         }
         let expert = Expert::new(&w, ExpertConfig::default());
         worlds.push((Arc::new(w), expert));

@@ -120,15 +120,29 @@ pub fn write_drive(
         })?;
         let t = drive.frames.len();
         let s = MODEL_IMAGE_SIZE as usize;
-        let images: Vec<u8> = drive.frames.iter().flat_map(|f| f.rgb.iter().copied()).collect();
+        let images: Vec<u8> = drive
+            .frames
+            .iter()
+            .flat_map(|f| f.rgb.iter().copied())
+            .collect();
         npy::write(&dir.join("images.npy"), &[t, s, s, 3], &images)?;
         let poses: Vec<f32> = drive.poses.iter().flatten().copied().collect();
         npy::write(&dir.join("poses.npy"), &[t, 3], &poses)?;
-        let wps: Vec<f32> = drive.waypoints.iter().flatten().flatten().copied().collect();
+        let wps: Vec<f32> = drive
+            .waypoints
+            .iter()
+            .flatten()
+            .flatten()
+            .copied()
+            .collect();
         npy::write(&dir.join("waypoints.npy"), &[t, HORIZON, 2], &wps)?;
         let cmds: Vec<f32> = drive.commands.iter().flatten().copied().collect();
         npy::write(&dir.join("commands.npy"), &[t, 2], &cmds)?;
-        npy::write(&dir.join("goal_image.npy"), &[s, s, 3], &drive.goal_image.rgb)?;
+        npy::write(
+            &dir.join("goal_image.npy"),
+            &[s, s, 3],
+            &drive.goal_image.rgb,
+        )?;
     }
     Ok(DriveEntry {
         index,

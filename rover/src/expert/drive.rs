@@ -156,12 +156,13 @@ pub fn run_drive(
         return Ok(None);
     };
     let flag = world.goal_flag(spec.goal);
-    let goal_state = world
-        .settle(spec.goal_image_pose)
-        .ok_or(crate::world::WorldError::OffTerrain {
-            x: spec.goal_image_pose.x,
-            y: spec.goal_image_pose.y,
-        })?;
+    let goal_state =
+        world
+            .settle(spec.goal_image_pose)
+            .ok_or(crate::world::WorldError::OffTerrain {
+                x: spec.goal_image_pose.x,
+                y: spec.goal_image_pose.y,
+            })?;
     let goal_image = model_frame(&world.render(&goal_state, &[flag]));
     let mut sim = Sim::new(Arc::clone(world), spec.start)?;
     sim.set_flags(vec![flag]);
@@ -193,9 +194,10 @@ pub fn run_drive(
             .push([pose.x as f32, pose.y as f32, pose.yaw as f32]);
         drive.waypoints.push(label);
         let report = sim.step(&wps, CYCLE_S);
-        drive
-            .commands
-            .push([report.last_command.v as f32, report.last_command.omega as f32]);
+        drive.commands.push([
+            report.last_command.v as f32,
+            report.last_command.omega as f32,
+        ]);
         if let Some(f) = report.failure {
             drive.failure = Some(f.to_string());
             break;

@@ -83,7 +83,12 @@ impl Expert {
         let grids = cfg
             .margins_m
             .iter()
-            .map(|&m| (m, TraversabilityGrid::new(world, cfg.cell_m, m, cfg.slope_frac)))
+            .map(|&m| {
+                (
+                    m,
+                    TraversabilityGrid::new(world, cfg.cell_m, m, cfg.slope_frac),
+                )
+            })
             .collect();
         Self { cfg, grids }
     }
@@ -169,7 +174,11 @@ pub fn segment_free(grid: &TraversabilityGrid, a: [f64; 2], b: [f64; 2]) -> bool
 }
 
 /// Line-of-sight shortcuts then Chaikin rounds (see the module docs).
-pub fn smooth(grid: &TraversabilityGrid, pts: &[[f64; 2]], chaikin_iterations: usize) -> Vec<[f64; 2]> {
+pub fn smooth(
+    grid: &TraversabilityGrid,
+    pts: &[[f64; 2]],
+    chaikin_iterations: usize,
+) -> Vec<[f64; 2]> {
     if pts.len() < 3 {
         return pts.to_vec();
     }

@@ -47,7 +47,10 @@ fn a_drive_reaches_its_goal_and_records_consistent_arrays() {
     assert!(d.reached && d.failure.is_none(), "{:?}", d.failure);
     let t = d.frames.len();
     assert!(t > 20);
-    assert_eq!((d.poses.len(), d.waypoints.len(), d.commands.len()), (t, t, t));
+    assert_eq!(
+        (d.poses.len(), d.waypoints.len(), d.commands.len()),
+        (t, t, t)
+    );
     assert!(d.frames.iter().all(|f| f.width == 64 && f.height == 64));
     // Labels: 8 waypoints ~0.3 m apart, mostly ahead of the rover.
     let mean_x: f32 = d.waypoints.iter().map(|w| w[HORIZON - 1][0]).sum::<f32>() / t as f32;

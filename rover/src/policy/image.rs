@@ -55,8 +55,8 @@ pub fn resize_area(img: &Image, width: u32, height: u32) -> Image {
             let mut acc = [0f32; 3];
             for (k, wk) in w.iter().enumerate() {
                 let i = (y * iw + first + k) * 3;
-                for c in 0..3 {
-                    acc[c] += wk * f32::from(img.rgb[i + c]);
+                for (a, &v) in acc.iter_mut().zip(&img.rgb[i..i + 3]) {
+                    *a += wk * f32::from(v);
                 }
             }
             let o = (y * width as usize + ox) * 3;
@@ -68,13 +68,13 @@ pub fn resize_area(img: &Image, width: u32, height: u32) -> Image {
             let mut acc = [0f32; 3];
             for (k, wk) in w.iter().enumerate() {
                 let i = ((first + k) * width as usize + ox) * 3;
-                for c in 0..3 {
-                    acc[c] += wk * tmp[i + c];
+                for (a, &v) in acc.iter_mut().zip(&tmp[i..i + 3]) {
+                    *a += wk * v;
                 }
             }
             let o = (oy * width as usize + ox) * 3;
-            for c in 0..3 {
-                out.rgb[o + c] = acc[c].round().clamp(0.0, 255.0) as u8;
+            for (px, a) in out.rgb[o..o + 3].iter_mut().zip(acc) {
+                *px = a.round().clamp(0.0, 255.0) as u8;
             }
         }
     }
@@ -100,15 +100,32 @@ mod tests {
             }
         }
         let out = resize_area(&img, 64, 64);
-        assert_eq!((out.width, out.height, out.rgb.len()), (64, 64, 64 * 64 * 3));
+        assert_eq!(
+            (out.width, out.height, out.rgb.len()),
+            (64, 64, 64 * 64 * 3)
+        );
         // A constant channel stays constant.
         assert!(out.rgb.chunks_exact(3).all(|p| p[0] == 200));
         // The mean of a ramp is preserved (up to rounding).
-        let mean_in: f64 = img.rgb.chunks_exact(3).map(|p| f64::from(p[1])).sum::<f64>() / 9216.0;
-        let mean_out: f64 = out.rgb.chunks_exact(3).map(|p| f64::from(p[1])).sum::<f64>() / 4096.0;
+        let mean_in: f64 = img
+            .rgb
+            .chunks_exact(3)
+            .map(|p| f64::from(p[1]))
+            .sum::<f64>()
+            / 9216.0;
+        let mean_out: f64 = out
+            .rgb
+            .chunks_exact(3)
+            .map(|p| f64::from(p[1]))
+            .sum::<f64>()
+            / 4096.0;
         assert!((mean_in - mean_out).abs() < 0.6, "{mean_in} vs {mean_out}");
         // Alternating rows 0/100 with 1.5 rows per output: outputs are 33 or 67.
-        assert!(out.rgb.chunks_exact(3).all(|p| p[2] == 33 || p[2] == 67 || p[2] == 50));
+        assert!(
+            out.rgb
+                .chunks_exact(3)
+                .all(|p| p[2] == 33 || p[2] == 67 || p[2] == 50)
+        );
         // Same size is the identity.
         assert_eq!(resize_area(&img, 96, 96), img);
     }

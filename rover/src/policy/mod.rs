@@ -1,5 +1,41 @@
-//! System 1 policy over ONNX Runtime.
+//! System 1: the NoMaD-style diffusion policy, run through ONNX Runtime (ort).
 //!
 //! - [`image`]: the model's input frames (area resampling to 64 x 64).
+//! - [`runtime`]: finding the ONNX Runtime library of the PyPI wheel and the process's
+//!   single ort environment.
+//! - [`model`]: [`Policy`] (encoder, distance head) and [`OnnxNoisePredictor`], the
+//!   noise predictor behind [`crate::diffusion::NoisePredictor`].
+//!
+//! Models, their card and how they were trained: `rover/models/MODEL_CARD.md`,
+//! `rover/training/README.md`.
 
 pub mod image;
+pub mod model;
+pub mod runtime;
+
+pub use model::{ModelConfig, ModelMeta, OnnxModel, OnnxNoisePredictor, Policy};
+
+use thiserror::Error;
+
+/// Errors of the policy.
+#[derive(Debug, Clone, Error)]
+pub enum PolicyError {
+    /// The ONNX Runtime library is missing or unusable (the message says how to fix it).
+    #[error("ONNX Runtime: {0}")]
+    Runtime(String),
+    /// A model file is missing or cannot be loaded.
+    #[error("model {path}: {reason}")]
+    Load { path: String, reason: String },
+    /// `model.json` is missing, malformed or disagrees with the sampler.
+    #[error("model description {path}: {reason}")]
+    Meta { path: String, reason: String },
+    /// A model run failed.
+    #[error("running {model}: {reason}")]
+    Run { model: String, reason: String },
+    /// Inputs of the wrong size.
+    #[error("shape: {0}")]
+    Shape(String),
+}
+
+#[cfg(test)]
+mod tests;
