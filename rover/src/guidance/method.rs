@@ -180,10 +180,59 @@ impl GuidanceMethod {
     }
 }
 
+/// The planner's form of the guidance settings commanded over the wire
+/// ([`shared::protocol::GuidanceSettings`], checked by the command gate); converted and
+/// checked again against the planner's own bounds.
+impl TryFrom<&shared::protocol::GuidanceSettings> for GuidanceMethod {
+    type Error = GuidanceConfigError;
+
+    fn try_from(g: &shared::protocol::GuidanceSettings) -> Result<Self, Self::Error> {
+        use shared::protocol::GuidanceSettings as G;
+        let m = match *g {
+            G::None => GuidanceMethod::None,
+            G::Filter => GuidanceMethod::Filter,
+            G::Classifier { eta } => GuidanceMethod::Classifier { eta: eta as f32 },
+            G::Projection {
+                t1,
+                t2,
+                a,
+                max_rejections,
+                max_projection_iters,
+            } => GuidanceMethod::Projection {
+                t1: t1 as usize,
+                t2: t2 as usize,
+                a: a as f32,
+                max_rejections,
+                max_projection_iters,
+            },
+        };
+        m.validate()?;
+        Ok(m)
+    }
+}
+
 #[cfg(test)]
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn wire_settings_convert_to_the_planner_method() {
+        let wire = shared::protocol::RiskSettings::default().guidance;
+        let m = GuidanceMethod::try_from(&wire).unwrap();
+        assert_eq!(
+            m,
+            GuidanceMethod::Projection {
+                t1: 3,
+                t2: 6,
+                a: 0.3,
+                max_rejections: 20,
+                max_projection_iters: 30
+            }
+        );
+        let bad = shared::protocol::GuidanceSettings::Classifier { eta: f64::NAN };
+        assert!(GuidanceMethod::try_from(&bad).is_err());
+    }
 
     #[test]
     fn parses_every_method_with_defaults() {
