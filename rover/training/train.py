@@ -676,6 +676,90 @@ def curve(args):
     print("wrote", args.out)
 
 
+@torch.no_grad()
+def evaluate(args):
+    """Held-out figures of an exported checkpoint, more frames than the per-epoch validation."""
+    torch.set_num_threads(2)
+    ck = torch.load(args.checkpoint, map_location="cpu", weights_only=False)
+    model = Policy()
+    model.load_state_dict(ck["ema"])
+    model.eval()
+    data = Drives(args.data)
+    res = {"data": data.summary(), "data_dirs": args.data}
+    res.update(validate(model, data, args.seed, n_loss=args.frames, n_wp=args.frames, samples=8))
+    # per-waypoint best-of-8 error (the sample with the smallest ADE), goal-conditioned
+    rng = np.random.default_rng(args.seed + 5)
+    gen = torch.Generator().manual_seed(args.seed + 5)
+    idx = data.val_idx
+    sel = rng.choice(idx, size=min(args.frames, len(idx)), replace=False)
+    per = []
+    for i in range(0, len(sel), 128):
+        b = sel[i : i + 128]
+        obs, goal, mask, act, dist = data.batch(b, np.random.default_rng(args.seed + i), deploy_goal_prob=1.0, mask_prob=0.0)
+        z = model.encoder(obs, goal, mask).repeat_interleave(8, 0)
+        u = ddpm_sample(lambda x, k: model.noise(x, k, z), len(b) * 8, gen)
+        wp = torch.cumsum(u * CONFIG["scale_m"], dim=1).reshape(len(b), 8, CONFIG["horizon"], 2)
+        true = data.waypoints[torch.from_numpy(b)].unsqueeze(1)
+        err = (wp - true).norm(dim=-1)  # (B, 8, H)
+        best = err.mean(-1).argmin(1)
+        per.append(err[torch.arange(len(b)), best].numpy())
+    per = np.concatenate(per)
+    res["best_of_8_error_by_waypoint_m"] = [float(v) for v in per.mean(0)]
+    res["expert_spacing_m"] = 0.3
+    print(json.dumps(res, indent=1))
+    if args.out:
+        Path(args.out).write_text(json.dumps(res, indent=1))
+
+
+@torch.no_grad()
+def figures(args):
+    """Held-out frames: current camera frame, goal image, 8 sampled trajectories vs the expert."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    torch.set_num_threads(2)
+    ck = torch.load(args.checkpoint, map_location="cpu", weights_only=False)
+    model = Policy()
+    model.load_state_dict(ck["ema"])
+    model.eval()
+    data = Drives(args.data)
+    rng = np.random.default_rng(args.seed)
+    gen = torch.Generator().manual_seed(args.seed)
+    sel = rng.choice(data.val_idx, size=args.count, replace=False)
+    obs, goal, mask, act, dist = data.batch(sel, np.random.default_rng(args.seed), deploy_goal_prob=1.0, mask_prob=0.0)
+    rows = []
+    for m in (0.0, 1.0):
+        z = model.encoder(obs, goal, torch.full((len(sel),), m)).repeat_interleave(8, 0)
+        u = ddpm_sample(lambda x, k: model.noise(x, k, z), len(sel) * 8, gen)
+        rows.append(torch.cumsum(u * CONFIG["scale_m"], dim=1).reshape(len(sel), 8, CONFIG["horizon"], 2).numpy())
+    true = data.waypoints[torch.from_numpy(sel)].numpy()
+    fig, axes = plt.subplots(3, args.count, figsize=(2.6 * args.count, 8))
+    for j in range(args.count):
+        axes[0, j].imshow(obs[j, -1].permute(1, 2, 0).numpy().astype(np.uint8))
+        axes[0, j].set_title(data.names[data.drive_of[sel[j]]].split("/")[-1] + f" t={data.local[sel[j]]}", fontsize=7)
+        axes[0, j].axis("off")
+        axes[1, j].imshow(goal[j].permute(1, 2, 0).numpy().astype(np.uint8))
+        axes[1, j].set_title("goal image", fontsize=7)
+        axes[1, j].axis("off")
+        a = axes[2, j]
+        for s in range(8):
+            a.plot(-rows[0][j, s, :, 1], rows[0][j, s, :, 0], "-", color="tab:blue", alpha=0.6, lw=1)
+            a.plot(-rows[1][j, s, :, 1], rows[1][j, s, :, 0], "-", color="tab:orange", alpha=0.4, lw=1)
+        a.plot(-true[j, :, 1], true[j, :, 0], "k.-", lw=1.5, ms=4)
+        a.plot([0], [0], "k^")
+        a.set_xlim(-1.5, 1.5)
+        a.set_ylim(-0.2, 2.8)
+        a.set_aspect("equal")
+        a.grid(alpha=0.3)
+        a.tick_params(labelsize=6)
+    axes[2, 0].set_ylabel("forward (m); blue: goal, orange: masked, black: expert", fontsize=7)
+    fig.tight_layout()
+    fig.savefig(args.out, dpi=80)
+    print("wrote", args.out)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -700,8 +784,20 @@ def main():
     c.add_argument("--runs", nargs="+", required=True, help="history.json files")
     c.add_argument("--labels", nargs="+", required=True)
     c.add_argument("--out", required=True)
+    v = sub.add_parser("evaluate")
+    v.add_argument("--checkpoint", required=True)
+    v.add_argument("--data", nargs="+", required=True)
+    v.add_argument("--frames", type=int, default=1024)
+    v.add_argument("--seed", type=int, default=123)
+    v.add_argument("--out")
+    f = sub.add_parser("figures")
+    f.add_argument("--checkpoint", required=True)
+    f.add_argument("--data", nargs="+", required=True)
+    f.add_argument("--count", type=int, default=6)
+    f.add_argument("--seed", type=int, default=5)
+    f.add_argument("--out", required=True)
     a = ap.parse_args()
-    {"train": train, "export": export, "curve": curve}[a.cmd](a)
+    {"train": train, "export": export, "curve": curve, "evaluate": evaluate, "figures": figures}[a.cmd](a)
 
 
 if __name__ == "__main__":
