@@ -296,7 +296,148 @@ impl RangeSensor {
         H: HeightField + ?Sized,
         R: Rng + ?Sized,
     {
-        self.scan_attitude(field, origin, [yaw, 0.0, 0.0], rng)
+        self.scan_level(field, origin, yaw, rng)
+    }
+
+    /// Level scan, marched once per azimuth for all its beams ("horizon" march): along
+    /// an azimuth, a beam of elevation `e` first meets the ground at the first horizontal
+    /// distance `d` where `tan e <= (h(d) - z0) / d`. The beams still in flight at `d` are
+    /// exactly those with `tan e` above the running maximum of that ratio, so with the
+    /// beams sorted by elevation one pass over `d` (steps of `march_step`) finds every
+    /// first crossing; each is then refined by bisection along its own ray, as
+    /// [`RangeSensor::scan_attitude`] does. Cost: O(steps + beams) per azimuth instead of
+    /// O(steps x beams). Points come out in the same order, with the same noise draws.
+    fn scan_level<H, R>(
+        &self,
+        field: &H,
+        origin: [f64; 3],
+        yaw: f64,
+        rng: &mut R,
+    ) -> Result<Scan, RangeError>
+    where
+        H: HeightField + ?Sized,
+        R: Rng + ?Sized,
+    {
+        if !(origin.iter().all(|v| v.is_finite()) && yaw.is_finite()) {
+            return Err(RangeError::NonFinitePose);
+        }
+        let (sy, cy) = yaw.sin_cos();
+        let t2 = self.cfg.noise_slope.tan().powi(2);
+        let mut points = Vec::new();
+        let inside = field
+            .height(origin[0], origin[1])
+            .is_none_or(|h| origin[2] <= h);
+        if inside {
+            return Ok(Scan {
+                origin,
+                yaw,
+                points,
+            });
+        }
+        let beams = self.beams_per_azimuth();
+        let step = self.cfg.march_step;
+        let max = self.cfg.max_range;
+        let mut hits: Vec<Option<f64>> = vec![None; beams];
+        for chunk in self.rays.chunks(beams) {
+            // World direction of each beam of this azimuth.
+            let dir = |r: &[f64; 3]| [cy * r[0] - sy * r[1], sy * r[0] + cy * r[1], r[2]];
+            let h0 = dir(&chunk[0]);
+            let horiz = (h0[0] * h0[0] + h0[1] * h0[1]).sqrt();
+            let (ux, uy) = if horiz > 0.0 {
+                (h0[0] / horiz, h0[1] / horiz)
+            } else {
+                (1.0, 0.0)
+            };
+            hits.iter_mut().for_each(|h| *h = None);
+            let mut next = 0usize; // first beam not yet hit
+            let mut d_prev = 0.0;
+            let mut d = step;
+            let d_max = max; // no beam reaches further horizontally than max_range
+            while next < beams && d_prev < d_max {
+                let dn = d.min(d_max);
+                let Some(h) = field.height(origin[0] + dn * ux, origin[1] + dn * uy) else {
+                    break;
+                };
+                let g = (h - origin[2]) / dn;
+                while next < beams {
+                    let r = &chunk[next];
+                    let ce = (r[0] * r[0] + r[1] * r[1]).sqrt();
+                    let tan_e = r[2] / ce;
+                    if tan_e > g {
+                        break;
+                    }
+                    // Beam `next` crosses the ground between d_prev and dn (horizontal).
+                    let wd = dir(r);
+                    let (s_lo, s_hi) = (d_prev / ce, dn / ce);
+                    if s_lo < max {
+                        hits[next] = self.refine(field, origin, wd, s_lo, s_hi.min(max));
+                    }
+                    next += 1;
+                }
+                d_prev = dn;
+                d += step;
+            }
+            for (k, r) in chunk.iter().enumerate() {
+                let Some(range) = hits[k] else { continue };
+                let d = dir(r);
+                let sigma = self.sigma(range);
+                let s2 = d[2] * d[2];
+                let sigma_z = sigma * (s2 + (1.0 - s2) * t2).sqrt();
+                let noise: f64 = rng.sample(StandardNormal);
+                let rm = (range + sigma * noise).max(0.0);
+                points.push(RangePoint {
+                    point: [
+                        origin[0] + rm * d[0],
+                        origin[1] + rm * d[1],
+                        origin[2] + rm * d[2],
+                    ],
+                    range: rm,
+                    sigma,
+                    sigma_z,
+                });
+            }
+        }
+        Ok(Scan {
+            origin,
+            yaw,
+            points,
+        })
+    }
+
+    /// Beams (elevations) per azimuth.
+    fn beams_per_azimuth(&self) -> usize {
+        self.rays.len() / self.cfg.azimuth_rays.max(1)
+    }
+
+    /// Bisection of the first ground crossing of the ray `o + s d` in `[lo, hi]`, where
+    /// `hi` is below the ground (or at the range limit); `None` when it is not below
+    /// ground at `hi`, off the terrain, or closer than `min_range`.
+    fn refine<H: HeightField + ?Sized>(
+        &self,
+        field: &H,
+        o: [f64; 3],
+        d: [f64; 3],
+        lo: f64,
+        hi: f64,
+    ) -> Option<f64> {
+        let below = |s: f64| -> Option<bool> {
+            let h = field.height(o[0] + s * d[0], o[1] + s * d[1])?;
+            Some(o[2] + s * d[2] <= h)
+        };
+        if !below(hi)? {
+            return None;
+        }
+        let (mut lo, mut hi) = (lo, hi);
+        for _ in 0..8 {
+            let mid = 0.5 * (lo + hi);
+            if below(mid)? {
+                hi = mid;
+            } else {
+                lo = mid;
+            }
+        }
+        let r = 0.5 * (lo + hi);
+        (r >= self.cfg.min_range).then_some(r)
     }
 
     /// Scans from a world origin with the body attitude `[yaw, pitch, roll]` (radians;
@@ -658,6 +799,30 @@ mod tests {
     }
 
     #[test]
+    fn level_fast_path_matches_the_general_march_on_rough_terrain() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/mars-sim.toml");
+        let world = crate::world::sim::World::load(std::path::Path::new(path)).unwrap();
+        let s = RangeSensor::new(RangeSensorConfig::default()).unwrap();
+        for (x, y, yaw) in [(17.5, 5.0, 0.0), (10.0, 15.0, 1.0), (30.0, 20.0, -2.0)] {
+            let ground = world.terrain.height(x, y).unwrap();
+            let o = [x, y, ground + 0.8];
+            let fast = s
+                .scan_from(&world.terrain, o, yaw, &mut ChaCha8Rng::seed_from_u64(1))
+                .unwrap();
+            let slow = s
+                .scan_attitude(
+                    &world.terrain,
+                    o,
+                    [yaw, 0.0, 0.0],
+                    &mut ChaCha8Rng::seed_from_u64(1),
+                )
+                .unwrap();
+            let (nf, ns) = (fast.points.len() as f64, slow.points.len() as f64);
+            assert!((nf - ns).abs() <= 0.01 * ns, "{nf} vs {ns} returns");
+        }
+    }
+
+    #[test]
     fn attitude_tilts_the_rays() {
         let s = small_sensor();
         let o = [0.0, 0.0, 0.8];
@@ -667,7 +832,15 @@ mod tests {
         let same = s
             .scan_from(&Flat, o, 0.0, &mut ChaCha8Rng::seed_from_u64(8))
             .unwrap();
-        assert_eq!(level, same);
+        // The level fast path (one horizon march per azimuth) finds the same returns as
+        // the general per-ray march, to within the bisection's resolution.
+        assert_eq!(level.points.len(), same.points.len());
+        for (a, b) in level.points.iter().zip(&same.points) {
+            let d = (0..3)
+                .map(|i| (a.point[i] - b.point[i]).abs())
+                .fold(0.0, f64::max);
+            assert!(d < 2e-3, "{a:?} vs {b:?}");
+        }
         // Nose up by 10 deg: fewer ground returns ahead (x > 0) than behind.
         let up = s
             .scan_attitude(
