@@ -55,6 +55,7 @@ fn assert_close(what: &str, got: &[f32], want: &[f32]) {
         .zip(want)
         .map(|(a, b)| (a - b).abs())
         .fold(0.0f32, f32::max);
+    eprintln!("{what}: max |Rust - reference| = {worst:e}");
     assert!(
         got.iter().zip(want).all(|(a, b)| close(*a, *b)),
         "{what}: max |diff| {worst}"

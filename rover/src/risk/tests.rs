@@ -499,7 +499,7 @@ mod properties {
 }
 
 /// Digest of `risk_maps_are_deterministic`'s maps (x86_64 Linux, this commit's model).
-const GOLDEN_DIGEST: u64 = 0xca0d_6ee3_a7bc_f47c; // after the one-pass level scan (20:20 UTC, 2026-12-12)
+const GOLDEN_DIGEST: u64 = 0xca0d_6ee3_a7bc_f47c; // after the one-pass level scan (2026-12-12)
 
 #[test]
 fn risk_maps_are_deterministic() {
