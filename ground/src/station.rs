@@ -162,7 +162,9 @@ impl Station {
             downlink,
             reports,
             status,
-            next_seq: 1,
+            // Sequence numbers start at the Unix time in ms, so that a restarted ground
+            // continues above the numbers it used before without keeping state.
+            next_seq: shared::clock::unix_ms_now().max(1) as u64,
             offers: PendingOffers::new(Duration::from_millis(500)),
             commands: Vec::new(),
             by_id: HashMap::new(),

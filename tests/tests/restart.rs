@@ -74,4 +74,24 @@ fn killed_rover_restarts_with_its_accepted_commands() {
         .applied
         .is_some()));
     assert_eq!(st.commands[i].status.as_deref(), Some("accepted"));
+    // A restarted ground (a new station, no state kept) is not mistaken for a replay.
+    st.close();
+    std::thread::sleep(Duration::from_millis(5));
+    let mut st2 = m.station();
+    let j = st2.send_command(
+        Command::Mode {
+            mode: ModeCommand::Resume,
+        },
+        3600.0,
+    );
+    assert!(wait_for(&mut st2, Duration::from_secs(15), |s| s.commands
+        [j]
+        .status
+        .is_some()));
+    assert_eq!(
+        st2.commands[j].status.as_deref(),
+        Some("accepted"),
+        "{:?}",
+        st2.commands[j].reason
+    );
 }
