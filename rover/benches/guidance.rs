@@ -10,7 +10,11 @@
 //!
 //! `cargo bench -p rover --bench guidance`
 //!
-//! The ONNX System 1 is not part of this benchmark yet (the model does not exist yet).
+//! Then the same with the shipped ONNX System 1 (`rover/models/base` through ort, one
+//! intra-op thread), conditioned on a real camera context and goal image rendered in
+//! `mars-sim`, on the System 2 map: sampling alone, and encoder + sampling (a whole
+//! planning call of a cycle); ratio projection / vanilla printed. Targets (issue): N = 50
+//! full call at most 25 ms, projection at most 1.3x vanilla.
 
 use std::time::{Duration, Instant};
 
@@ -302,8 +306,79 @@ fn summary() {
     }
 }
 
+/// The shipped ONNX model on the System 2 map: median of `reps` planning calls per
+/// method for N = 8 and 50, sampling alone and with the cycle's encoder call.
+fn onnx_summary(reps: usize) {
+    use rover::policy::Policy;
+    use rover::world::sim::World;
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut policy =
+        Policy::load(&root.join("models/base")).unwrap_or_else(|e| panic!("policy: {e}"));
+    let world = World::load(&root.join("../scenarios/mars-sim.toml"))
+        .unwrap_or_else(|e| panic!("world: {e}"));
+    let trial = world.trial(0).unwrap_or_else(|e| panic!("trial: {e}"));
+    let state = world
+        .settle(trial.start)
+        .unwrap_or_else(|| panic!("start off the terrain"));
+    let flag = world.goal_flag([trial.goal.x, trial.goal.y]);
+    let frame = world.render(&state, &[flag]);
+    let goal = world
+        .goal_image(&trial)
+        .unwrap_or_else(|e| panic!("goal image: {e}"));
+    let context = vec![frame; policy.meta().config.context];
+    let real = system2_map();
+    let real = TrajectoryRisk::new(&real, Pose2::default(), GAMMA);
+    println!(
+        "ONNX System 1 ({}), System 2 map, K = {}, one thread, median of {reps} calls",
+        policy.meta().name,
+        policy.meta().config.steps
+    );
+    println!(
+        "{:>3} {:<11} {:>12} {:>18} {:>9}",
+        "N", "method", "sampling_ms", "encode+sampling_ms", "safe"
+    );
+    for n in [8usize, 50] {
+        let mut vanilla = f64::NAN;
+        for (mname, m) in methods() {
+            let mut rng = ChaCha8Rng::seed_from_u64(3);
+            let (mut ts, mut tf, mut safe) = (Vec::new(), Vec::new(), 0.0f64);
+            for _ in 0..reps {
+                let t0 = Instant::now();
+                let z = policy
+                    .encode(&context, Some(&goal))
+                    .unwrap_or_else(|e| panic!("encode: {e}"));
+                let np = policy.noise_predictor();
+                np.set_latent(&z).unwrap_or_else(|e| panic!("latent: {e}"));
+                let t1 = Instant::now();
+                let out = plan(np, &real, &m, n, &mut rng).unwrap_or_else(|e| panic!("plan: {e}"));
+                let t2 = Instant::now();
+                ts.push((t2 - t1).as_secs_f64() * 1e3);
+                tf.push((t2 - t0).as_secs_f64() * 1e3);
+                safe += f64::from(out.stats.safe_fraction_after);
+            }
+            ts.sort_by(f64::total_cmp);
+            tf.sort_by(f64::total_cmp);
+            let (s_ms, f_ms) = (ts[reps / 2], tf[reps / 2]);
+            if mname == "none" {
+                vanilla = s_ms;
+            }
+            println!(
+                "{n:>3} {mname:<11} {s_ms:>12.2} {f_ms:>18.2} {:>9.3}",
+                safe / reps as f64
+            );
+            if mname == "projection" {
+                println!(
+                    "{n:>3} ratio projection/vanilla (sampling) = {:.2}",
+                    s_ms / vanilla
+                );
+            }
+        }
+    }
+}
+
 fn main() {
     summary();
+    onnx_summary(30);
     divan::main();
 }
 
