@@ -692,7 +692,7 @@ def evaluate(args):
     gen = torch.Generator().manual_seed(args.seed + 5)
     idx = data.val_idx
     sel = rng.choice(idx, size=min(args.frames, len(idx)), replace=False)
-    per = []
+    per, rows = [], []
     for i in range(0, len(sel), 128):
         b = sel[i : i + 128]
         obs, goal, mask, act, dist = data.batch(b, np.random.default_rng(args.seed + i), deploy_goal_prob=1.0, mask_prob=0.0)
@@ -703,8 +703,30 @@ def evaluate(args):
         err = (wp - true).norm(dim=-1)  # (B, 8, H)
         best = err.mean(-1).argmin(1)
         per.append(err[torch.arange(len(b)), best].numpy())
+        ade = err.mean(-1)
+        straight = torch.stack([torch.arange(1, CONFIG["horizon"] + 1) * 0.3, torch.zeros(CONFIG["horizon"])], -1)
+        rows.append(
+            np.stack(
+                [
+                    ade.min(1).values.numpy(),
+                    ade.mean(1).numpy(),
+                    (true[:, 0] - straight).norm(dim=-1).mean(-1).numpy(),
+                    true[:, 0, -1, 1].abs().numpy(),
+                ],
+                -1,
+            )
+        )
     per = np.concatenate(per)
+    rows = np.concatenate(rows)
     res["best_of_8_error_by_waypoint_m"] = [float(v) for v in per.mean(0)]
+    # Against the straight-ahead baseline (8 waypoints 0.3 m apart straight ahead), on all
+    # frames and on the turning ones (|y| of the expert's last waypoint > 0.3 m).
+    turn = rows[:, 3] > 0.3
+    for name, m in [("all", np.ones(len(rows), bool)), ("turning", turn)]:
+        res[f"frames_{name}"] = int(m.sum())
+        res[f"best_of_8_ade_m_{name}"] = float(rows[m, 0].mean()) if m.any() else None
+        res[f"single_sample_ade_m_{name}"] = float(rows[m, 1].mean()) if m.any() else None
+        res[f"straight_ahead_ade_m_{name}"] = float(rows[m, 2].mean()) if m.any() else None
     res["expert_spacing_m"] = 0.3
     print(json.dumps(res, indent=1))
     if args.out:
