@@ -4,7 +4,8 @@
 Subcommands (see rover/training/README.md for the full recipe):
 
   train   train (or continue training) a model on drive directories written by gen-drives
-  export  ONNX export of a checkpoint (encoder, noise predictor, distance head) + fixtures
+  export  ONNX export of a checkpoint (encoder, noise predictor, distance head) + fixtures,
+          then optimize_onnx.py's rewrite of noise_pred.onnx (unless --no-optimize)
   curve   training-curve picture of one or more runs
 
 Everything is seeded; CPU only; torch.set_num_threads(2).
@@ -642,6 +643,14 @@ def export(args):
     print(json.dumps({k: meta[k] for k in ["macs_per_sample", "params", "torch_vs_onnxruntime_latent_max_abs"]}, indent=1))
     for n_ in files:
         print(n_, os.path.getsize(out / f"{n_}.onnx"), "bytes")
+    if not args.no_optimize:
+        # The rover ships the rewritten noise predictor (same function, ~6x faster in ONNX
+        # Runtime on one thread): optimize_onnx.py checks it against the graph just exported
+        # on the fixtures and random inputs (<= 1e-5 abs) and notes it in model.json.
+        sys.path.insert(0, str(Path(__file__).resolve().parent))
+        from optimize_onnx import optimize_dir
+
+        optimize_dir(out)
 
 
 def curve(args):
@@ -802,6 +811,7 @@ def main():
     e.add_argument("--checkpoint", required=True)
     e.add_argument("--out", required=True)
     e.add_argument("--data", nargs="*", help="drive directories for real fixture frames")
+    e.add_argument("--no-optimize", action="store_true", help="keep the plain torch.onnx noise_pred.onnx (skip optimize_onnx.py)")
     c = sub.add_parser("curve")
     c.add_argument("--runs", nargs="+", required=True, help="history.json files")
     c.add_argument("--labels", nargs="+", required=True)
