@@ -125,6 +125,25 @@ impl Recorder {
         self.write(channel, unix_ns, &bytes);
     }
 
+    /// Writes the mission clock as metadata `rgd.clock` (epoch_unix_ms, mission_start_s,
+    /// time_scale), so a replay maps log times to mission time exactly.
+    pub fn write_clock(&mut self, clock: &shared::clock::MissionClock) {
+        let mut m = BTreeMap::new();
+        m.insert("epoch_unix_ms".to_string(), clock.epoch_unix_ms.to_string());
+        m.insert(
+            "mission_start_s".to_string(),
+            format!("{}", clock.mission_start_s),
+        );
+        m.insert("time_scale".to_string(), format!("{}", clock.time_scale));
+        let md = mcap::records::Metadata {
+            name: "rgd.clock".into(),
+            metadata: m,
+        };
+        if let Err(e) = self.writer.write_metadata(&md) {
+            tracing::warn!("recording {}: {e}", self.path);
+        }
+    }
+
     /// Records an envelope sent on the uplink.
     pub fn sent(&mut self, bytes: &[u8]) {
         let ns = now_ns();

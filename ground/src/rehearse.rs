@@ -81,7 +81,8 @@ pub struct EventLine {
     pub detail: String,
 }
 
-struct Children(Vec<(String, Child)>);
+/// The link and rover processes of a rehearsal; stopped (TERM, then KILL) when dropped.
+pub struct Children(pub Vec<(String, Child)>);
 
 impl Drop for Children {
     fn drop(&mut self) {
@@ -186,8 +187,50 @@ fn progress(clock: &MissionClock, msg: &str) {
     let _ = std::io::stdout().flush();
 }
 
+/// A timeline entry: (at, lifetime, command, injection).
+pub type Action = (
+    f64,
+    f64,
+    Option<Cmd>,
+    Option<shared::scenario::operations::Injection>,
+);
+
+/// A rehearsal whose link and rover are up and whose station hears the link.
+pub struct Started {
+    pub children: Children,
+    pub station: Station,
+    pub clock: MissionClock,
+    pub run_dir: PathBuf,
+    pub mission: String,
+    pub scenario: Scenario,
+    pub actions: Vec<Action>,
+    pub time_scale: f64,
+    pub duration: f64,
+    pub wall0: Instant,
+    pub world: Option<rover::world::sim::World>,
+    pub ground_endpoint: String,
+}
+
+/// What `ground gui --run DIR` needs to join a running rehearsal (`run.json`).
+#[derive(Debug, Clone, Serialize, serde::Deserialize)]
+pub struct RunInfo {
+    pub mission: String,
+    /// The link's ground-side endpoint.
+    pub ground_endpoint: String,
+    pub clock: MissionClock,
+    pub key_file: PathBuf,
+    pub scenario: PathBuf,
+}
+
 /// Runs a rehearsal and returns the report (also written to the run directory).
 pub fn run(opts: &RehearseOptions) -> anyhow::Result<(Report, PathBuf)> {
+    let mut r = start(opts)?;
+    let ended_because = run_timeline(&mut r, opts)?;
+    finish(r, ended_because)
+}
+
+/// Starts the link and the rover and connects the station; waits for the link.
+pub fn start(opts: &RehearseOptions) -> anyhow::Result<Started> {
     let sc = Scenario::load(&opts.scenario)?;
     let profile = sc.link_profile()?;
     let s = &sc.scenario;
@@ -283,6 +326,11 @@ pub fn run(opts: &RehearseOptions) -> anyhow::Result<(Report, PathBuf)> {
         "--start-pose".into(),
         format!("{},{},{}", start[0], start[1], start[2]),
     ];
+    if world.is_some() {
+        // The rover drives the scenario's world with its autonomy.
+        rover_args.push("--scenario".into());
+        rover_args.push(opts.scenario.display().to_string());
+    }
     rover_args.extend(common);
     let mut children = Children(Vec::new());
     children.0.push((
@@ -300,6 +348,29 @@ pub fn run(opts: &RehearseOptions) -> anyhow::Result<(Report, PathBuf)> {
     })?;
     let mut st = Station::new(session, &mission, key, clock)?;
     st.record_to(&run_dir.join("recording.mcap"))?;
+    let terrain = world.as_ref().map(|w| crate::rrd::TerrainImage {
+        nx: w.terrain.nx(),
+        ny: w.terrain.ny(),
+        resolution: w.terrain.resolution(),
+        rgb: w.terrain.colors(),
+    });
+    st.record_rrd_to(crate::rrd::RrdRecorder::create(
+        &run_dir.join("recording.rrd"),
+        terrain,
+    )?);
+    let ground_endpoint = format!("tcp/127.0.0.1:{g_port}");
+    let info = RunInfo {
+        mission: mission.clone(),
+        ground_endpoint: ground_endpoint.clone(),
+        clock,
+        key_file: key_file.clone(),
+        scenario: opts.scenario.clone(),
+    };
+    std::fs::write(
+        run_dir.join("run.json"),
+        serde_json::to_string_pretty(&info)?,
+    )
+    .context("writing run.json")?;
     let wall0 = Instant::now();
     // Wait for the link's first status before the timeline starts.
     while !st.link_heard() {
@@ -320,7 +391,32 @@ pub fn run(opts: &RehearseOptions) -> anyhow::Result<(Report, PathBuf)> {
         }
         std::thread::sleep(Duration::from_millis(20));
     }
-    progress(&clock, "link is up; running the operations timeline");
+    progress(&clock, "link is up");
+    Ok(Started {
+        children,
+        station: st,
+        clock,
+        run_dir,
+        mission,
+        scenario: s.clone(),
+        actions,
+        time_scale,
+        duration,
+        wall0,
+        world,
+        ground_endpoint,
+    })
+}
+
+/// Runs the scripted operations timeline; returns why it ended.
+pub fn run_timeline(r: &mut Started, opts: &RehearseOptions) -> anyhow::Result<String> {
+    let clock = r.clock;
+    let duration = r.duration;
+    let run_dir = r.run_dir.clone();
+    let actions = &r.actions;
+    let st = &mut r.station;
+    let children = &mut r.children;
+    progress(&clock, "running the operations timeline");
     let mut next = 0usize;
     let mut reported: Vec<String> = Vec::new();
     let ended_because;
@@ -373,7 +469,12 @@ pub fn run(opts: &RehearseOptions) -> anyhow::Result<(Report, PathBuf)> {
             break;
         }
         let all_sent = next == actions.len();
-        if !opts.full_duration && all_sent && st.commands.iter().all(CommandRecord::settled) {
+        let autonomy_done = r.world.is_none() || autonomy_at_rest(&st.heard);
+        if !opts.full_duration
+            && all_sent
+            && autonomy_done
+            && st.commands.iter().all(CommandRecord::settled)
+        {
             // One more heartbeat of telemetry, then stop.
             let hb_wait = clock.wall_span(15.0).min(Duration::from_secs(5));
             let until = Instant::now() + hb_wait;
@@ -381,13 +482,84 @@ pub fn run(opts: &RehearseOptions) -> anyhow::Result<(Report, PathBuf)> {
                 st.poll();
                 std::thread::sleep(Duration::from_millis(10));
             }
-            ended_because = "every command settled".into();
+            ended_because = if r.world.is_some() {
+                "every command settled and the rover is at rest".into()
+            } else {
+                "every command settled".into()
+            };
             break;
         }
         std::thread::sleep(Duration::from_millis(5));
     }
+    Ok(ended_because)
+}
+
+/// The rover has stopped driving since the last command took effect: its latest
+/// telemetry, generated after the last `command_applied` event, shows a mode other
+/// than driving (route complete, safe-stopped, paused).
+fn autonomy_at_rest(heard: &crate::station::Heard) -> bool {
+    use shared::protocol::{EventKind, PayloadKind, RoverMode};
+    let applied_t = heard
+        .events
+        .iter()
+        .filter(|(_, e)| e.kind == EventKind::CommandApplied)
+        .map(|(t, _)| *t)
+        .fold(f64::NEG_INFINITY, f64::max);
+    let tel_t = heard
+        .arrivals
+        .iter()
+        .rev()
+        .find(|a| a.1 == PayloadKind::Telemetry)
+        .map(|a| a.2);
+    match (tel_t, heard.telemetry.last()) {
+        (Some(t), Some(tel)) => t > applied_t && tel.mode != RoverMode::Driving,
+        _ => false,
+    }
+}
+
+/// Stops the processes, writes the report and closes the recordings.
+pub fn finish(r: Started, ended_because: String) -> anyhow::Result<(Report, PathBuf)> {
+    let Started {
+        children,
+        mut station,
+        clock,
+        run_dir,
+        mission,
+        scenario,
+        time_scale,
+        wall0,
+        ..
+    } = r;
+    let (report, dir) = finish_station(
+        &mut station,
+        children,
+        &clock,
+        &run_dir,
+        &mission,
+        &scenario,
+        time_scale,
+        wall0,
+        ended_because,
+    )?;
+    station.close();
+    Ok((report, dir))
+}
+
+/// Stops the processes, writes the report and closes the station's recordings.
+#[allow(clippy::too_many_arguments)]
+pub fn finish_station(
+    st: &mut Station,
+    children: Children,
+    clock: &MissionClock,
+    run_dir: &Path,
+    mission: &str,
+    s: &Scenario,
+    time_scale: f64,
+    wall0: Instant,
+    ended_because: String,
+) -> anyhow::Result<(Report, PathBuf)> {
     let t_end = clock.now();
-    progress(&clock, &format!("rehearsal ends: {ended_because}"));
+    progress(clock, &format!("rehearsal ends: {ended_because}"));
     drop(children);
     let link_final: Option<LinkStatus> = std::fs::read_to_string(run_dir.join("link-status.json"))
         .ok()
@@ -395,12 +567,12 @@ pub fn run(opts: &RehearseOptions) -> anyhow::Result<(Report, PathBuf)> {
         .or_else(|| st.heard.link_status.clone());
     let report = build_report(
         s,
-        &mission,
+        mission,
         time_scale,
         t_end,
         wall0.elapsed().as_secs_f64(),
         ended_because,
-        &st,
+        st,
         link_final,
     );
     std::fs::write(
@@ -413,9 +585,13 @@ pub fn run(opts: &RehearseOptions) -> anyhow::Result<(Report, PathBuf)> {
         "recording: {} ({n} messages)",
         run_dir.join("recording.mcap").display()
     );
-    st.close();
+    let n = st.finish_rrd()?;
+    println!(
+        "rerun recording: {} ({n} messages)",
+        run_dir.join("recording.rrd").display()
+    );
     println!("report: {}", run_dir.join("report.md").display());
-    Ok((report, run_dir))
+    Ok((report, run_dir.to_path_buf()))
 }
 
 #[allow(clippy::too_many_arguments)]

@@ -48,6 +48,54 @@ pub struct CommandRecord {
 }
 
 impl CommandRecord {
+    /// Applies a link report about this command's bundle, heard at mission time `now`.
+    pub fn on_link_event(&mut self, now: f64, event: &BundleEvent) {
+        match event {
+            BundleEvent::CustodyAccepted => {
+                self.custody.get_or_insert(now);
+            }
+            BundleEvent::Radiated { attempt, eta } => {
+                self.radiated.get_or_insert(now);
+                self.eta = Some(*eta);
+                self.attempts = *attempt;
+            }
+            BundleEvent::Delivered { .. } => {}
+            BundleEvent::Refused { reason } => {
+                self.link_outcome = Some("refused".into());
+                self.link_detail = Some(reason.clone());
+            }
+            BundleEvent::Expired => self.link_outcome = Some("expired".into()),
+            BundleEvent::Unconfirmed => self.link_outcome = Some("unconfirmed".into()),
+        }
+    }
+
+    /// Applies the rover's answer to this command, heard at mission time `now`.
+    pub fn on_answer(&mut self, now: f64, a: &shared::protocol::CommandAck) {
+        match &a.status {
+            AckStatus::Accepted => {
+                self.status = Some("accepted".into());
+                self.received = Some(a.t);
+                self.answered = Some(now);
+            }
+            AckStatus::Rejected { code, reason } => {
+                self.status = Some("rejected".into());
+                self.rejection_code = Some(code.clone());
+                self.reason = Some(reason.clone());
+                self.received = Some(a.t);
+                self.answered = Some(now);
+            }
+            AckStatus::Duplicate { original } => {
+                if self.status.is_none() {
+                    self.status = Some(original.clone());
+                }
+            }
+            AckStatus::Applied => self.applied = Some(a.t),
+        }
+        if let Some(r) = self.received {
+            self.one_way_delay_s = Some(r - self.sent);
+        }
+    }
+
     /// No further stage is expected.
     pub fn settled(&self) -> bool {
         match self.status.as_deref() {
@@ -96,6 +144,10 @@ pub struct Heard {
     pub downlink_bundles: u64,
     pub downlink_duplicates: u64,
     pub rejected_downlink: u64,
+    /// When `Some`, every distinct downlink envelope is also kept here with its ground
+    /// receive time (the console drains it each frame; camera frames and risk maps are
+    /// only kept here).
+    pub tap: Option<Vec<(f64, shared::protocol::Opened)>>,
 }
 
 /// The ground station.
@@ -117,6 +169,8 @@ pub struct Station {
     pub heard: Heard,
     /// MCAP recording of everything sent and received, when enabled.
     recorder: Option<crate::recording::Recorder>,
+    /// rerun recording (.rrd) of map, track, trajectories, risk map and camera.
+    rrd: Option<crate::rrd::RrdRecorder>,
     last_sent: Option<(u64, Vec<u8>)>,
 }
 
@@ -171,6 +225,7 @@ impl Station {
             seen_downlink: HashSet::new(),
             heard: Heard::default(),
             recorder: None,
+            rrd: None,
             last_sent: None,
         })
     }
@@ -180,8 +235,23 @@ impl Station {
         &mut self,
         path: &std::path::Path,
     ) -> Result<(), crate::recording::RecordingError> {
-        self.recorder = Some(crate::recording::Recorder::create(path)?);
+        let mut r = crate::recording::Recorder::create(path)?;
+        r.write_clock(&self.clock);
+        self.recorder = Some(r);
         Ok(())
+    }
+
+    /// Also records map, track, trajectories, risk map and camera into a rerun `.rrd`.
+    pub fn record_rrd_to(&mut self, rrd: crate::rrd::RrdRecorder) {
+        self.rrd = Some(rrd);
+    }
+
+    /// Closes the rerun recording; returns the number of entities logged.
+    pub fn finish_rrd(&mut self) -> anyhow::Result<u64> {
+        match self.rrd.take() {
+            Some(r) => r.finish(),
+            None => Ok(0),
+        }
     }
 
     /// Closes the recording (writes its summary); returns the number of messages.
@@ -391,24 +461,7 @@ impl Station {
             let Some(&i) = self.by_id.get(&r.bundle_id) else {
                 continue;
             };
-            let c = &mut self.commands[i];
-            match &r.event {
-                BundleEvent::CustodyAccepted => {
-                    c.custody.get_or_insert(now);
-                }
-                BundleEvent::Radiated { attempt, eta } => {
-                    c.radiated.get_or_insert(now);
-                    c.eta = Some(*eta);
-                    c.attempts = *attempt;
-                }
-                BundleEvent::Delivered { .. } => {}
-                BundleEvent::Refused { reason } => {
-                    c.link_outcome = Some("refused".into());
-                    c.link_detail = Some(reason.clone());
-                }
-                BundleEvent::Expired => c.link_outcome = Some("expired".into()),
-                BundleEvent::Unconfirmed => c.link_outcome = Some("unconfirmed".into()),
-            }
+            self.commands[i].on_link_event(now, &r.event);
         }
         while let Ok(Some(s)) = self.status.try_recv() {
             let bytes = s.payload().to_bytes();
@@ -417,6 +470,15 @@ impl Station {
             {
                 if let Some(r) = &mut self.recorder {
                     r.link_status(o.envelope.t, &st);
+                }
+                if let Some(tap) = &mut self.heard.tap {
+                    tap.push((
+                        self.clock.now(),
+                        shared::protocol::Opened {
+                            envelope: o.envelope.clone(),
+                            payload: Payload::LinkStatus(st.clone()),
+                        },
+                    ));
                 }
                 self.heard.link_status = Some(*st);
             }
@@ -465,6 +527,12 @@ impl Station {
         if let Some(r) = &mut self.recorder {
             r.received(&bytes, &o);
         }
+        if let Some(r) = &mut self.rrd {
+            r.received(now, &o);
+        }
+        if let Some(tap) = &mut self.heard.tap {
+            tap.push((now, o.clone()));
+        }
         match o.payload {
             Payload::Ack(a) => {
                 self.heard.acks.push(a.clone());
@@ -472,30 +540,7 @@ impl Station {
                     tracing::info!("answer to an unknown command: {:?}", a.status);
                     return;
                 };
-                let c = &mut self.commands[i];
-                match a.status {
-                    AckStatus::Accepted => {
-                        c.status = Some("accepted".into());
-                        c.received = Some(a.t);
-                        c.answered = Some(now);
-                    }
-                    AckStatus::Rejected { code, reason } => {
-                        c.status = Some("rejected".into());
-                        c.rejection_code = Some(code);
-                        c.reason = Some(reason);
-                        c.received = Some(a.t);
-                        c.answered = Some(now);
-                    }
-                    AckStatus::Duplicate { original } => {
-                        if c.status.is_none() {
-                            c.status = Some(original);
-                        }
-                    }
-                    AckStatus::Applied => c.applied = Some(a.t),
-                }
-                if let Some(r) = c.received {
-                    c.one_way_delay_s = Some(r - c.sent);
-                }
+                self.commands[i].on_answer(now, &a);
             }
             Payload::Telemetry(t) => self.heard.telemetry.push(*t),
             Payload::Event(e) => self.heard.events.push((o.envelope.t, e)),

@@ -75,4 +75,45 @@ fn short_rehearsal_writes_a_report_with_every_command_settled() {
     );
     assert!(v["envelope_kinds"]["ack"].as_u64().unwrap() >= 5, "{v}");
     assert!(v["counts"]["/rover/pose"].as_u64().unwrap() >= 1, "{v}");
+    // The rerun recording, checked by `rerun rrd verify` of the PyPI rerun-sdk (same minor
+    // version as the Rust SDK).
+    let rrd = out.join("recording.rrd");
+    assert!(
+        std::fs::metadata(&rrd).unwrap().len() > 1000,
+        "the .rrd is (nearly) empty"
+    );
+    let o = Command::new(format!("{root}/.venv/bin/rerun"))
+        .args(["rrd", "verify"])
+        .arg(&rrd)
+        .env("RERUN_ANALYTICS", "0")
+        .output()
+        .unwrap();
+    assert!(
+        o.status.success(),
+        "rerun rrd verify failed:\n{}\n{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    // And it holds the map, the track and the events.
+    let o = Command::new(format!("{root}/.venv/bin/rerun"))
+        .args(["rrd", "stats"])
+        .arg(&rrd)
+        .env("RERUN_ANALYTICS", "0")
+        .output()
+        .unwrap();
+    let stats = format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(o.status.success(), "rerun rrd stats failed: {stats}");
+    // run.json lets a console join the rehearsal while it runs.
+    let info: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("run.json")).unwrap()).unwrap();
+    assert!(
+        info["ground_endpoint"]
+            .as_str()
+            .unwrap()
+            .starts_with("tcp/127.0.0.1:")
+    );
 }

@@ -1,0 +1,938 @@
+//! The console's state model: what has been heard, what the operator is editing, and the
+//! derived views the panels draw (safe-set preview, ETAs, staleness, downsampled series).
+//! No drawing here, so all of it is unit-tested without a window.
+
+use shared::protocol::{
+    CameraFrame, Command, GoalImage, GuidanceSettings, LinkStatus, Opened, Payload, RiskMapImage,
+    RiskSettings, Telemetry,
+};
+
+use crate::station::CommandRecord;
+
+/// One telemetry message, reduced to what tracks and plots need.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct TelemetrySample {
+    /// Generation time on the rover (mission seconds).
+    pub t: f64,
+    /// Ground receive time (mission seconds).
+    pub rx: f64,
+    pub x: f32,
+    pub y: f32,
+    pub speed: f32,
+    pub c_risk: f32,
+    pub max_cvar: f32,
+    pub safe_fraction: f32,
+    pub compute_ms: f32,
+}
+
+impl TelemetrySample {
+    pub fn of(t: f64, rx: f64, tel: &Telemetry) -> Self {
+        let r = tel.risk.clone().unwrap_or_default();
+        Self {
+            t,
+            rx,
+            x: tel.pose.x as f32,
+            y: tel.pose.y as f32,
+            speed: tel.velocity[0],
+            c_risk: r.executed_c_risk,
+            max_cvar: r.max_cvar,
+            safe_fraction: r.safe_fraction,
+            compute_ms: tel.compute.total_ms,
+        }
+    }
+}
+
+/// Which series a plot shows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Series {
+    /// c_risk of the executed trajectory (<= 0 safe).
+    CRisk,
+    MaxCvar,
+    SafeFraction,
+    Speed,
+    ComputeMs,
+}
+
+impl Series {
+    pub fn value(self, s: &TelemetrySample) -> f32 {
+        match self {
+            Series::CRisk => s.c_risk,
+            Series::MaxCvar => s.max_cvar,
+            Series::SafeFraction => s.safe_fraction,
+            Series::Speed => s.speed,
+            Series::ComputeMs => s.compute_ms,
+        }
+    }
+}
+
+/// A downlinked risk map, decoded (CVaR per cell, NaN where unknown).
+#[derive(Debug, Clone, PartialEq)]
+pub struct RiskGrid {
+    pub t: f64,
+    pub rx: f64,
+    pub cycle: u64,
+    pub origin: [f64; 2],
+    pub resolution: f64,
+    pub width: usize,
+    pub height: usize,
+    pub alpha: f32,
+    pub cvar: Vec<f32>,
+}
+
+/// How a cell's membership of the safe set changes from the rover's gamma to the previewed one.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CellChange {
+    Unknown,
+    SafeBoth,
+    UnsafeBoth,
+    /// Unsafe now, safe with the previewed gamma.
+    BecomesSafe,
+    /// Safe now, unsafe with the previewed gamma.
+    BecomesUnsafe,
+}
+
+/// Cell counts of a safe set.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct SafeCounts {
+    pub safe: usize,
+    pub unsafe_: usize,
+    pub unknown: usize,
+}
+
+impl SafeCounts {
+    /// Fraction of known cells that are safe.
+    pub fn safe_fraction(&self) -> f64 {
+        let k = self.safe + self.unsafe_;
+        if k == 0 {
+            0.0
+        } else {
+            self.safe as f64 / k as f64
+        }
+    }
+}
+
+impl RiskGrid {
+    pub fn from_image(t: f64, rx: f64, m: &RiskMapImage) -> Result<Self, String> {
+        let (w, h) = (m.width as usize, m.height as usize);
+        if w == 0 || h == 0 || w.saturating_mul(h) != m.cvar_q.len() {
+            return Err(format!(
+                "risk map of cycle {}: {}x{} cells but {} values",
+                m.cycle,
+                m.width,
+                m.height,
+                m.cvar_q.len()
+            ));
+        }
+        if !(m.resolution.is_finite() && m.resolution > 0.0) {
+            return Err(format!(
+                "risk map of cycle {}: resolution {}",
+                m.cycle, m.resolution
+            ));
+        }
+        let cvar = m
+            .cvar_q
+            .iter()
+            .map(|&q| {
+                if q == 255 {
+                    f32::NAN
+                } else {
+                    q as f32 / 254.0 * m.cvar_max
+                }
+            })
+            .collect();
+        Ok(Self {
+            t,
+            rx,
+            cycle: m.cycle,
+            origin: m.origin,
+            resolution: m.resolution,
+            width: w,
+            height: h,
+            alpha: m.alpha,
+            cvar,
+        })
+    }
+
+    /// Safe set for `gamma`: cells with CVaR <= gamma.
+    pub fn counts(&self, gamma: f64) -> SafeCounts {
+        let mut c = SafeCounts::default();
+        for &v in &self.cvar {
+            if v.is_nan() {
+                c.unknown += 1;
+            } else if v as f64 <= gamma {
+                c.safe += 1;
+            } else {
+                c.unsafe_ += 1;
+            }
+        }
+        c
+    }
+
+    pub fn change(&self, i: usize, gamma_now: f64, gamma_new: f64) -> CellChange {
+        let v = self.cvar.get(i).copied().unwrap_or(f32::NAN);
+        if v.is_nan() {
+            return CellChange::Unknown;
+        }
+        let v = v as f64;
+        match (v <= gamma_now, v <= gamma_new) {
+            (true, true) => CellChange::SafeBoth,
+            (false, false) => CellChange::UnsafeBoth,
+            (false, true) => CellChange::BecomesSafe,
+            (true, false) => CellChange::BecomesUnsafe,
+        }
+    }
+
+    /// RGBA pixels of the preview, row 0 at the highest y (image order).
+    pub fn preview_rgba(&self, gamma_now: f64, gamma_new: f64) -> Vec<u8> {
+        let mut out = vec![0u8; self.width * self.height * 4];
+        for j in 0..self.height {
+            let row = self.height - 1 - j;
+            for i in 0..self.width {
+                let px = match self.change(j * self.width + i, gamma_now, gamma_new) {
+                    CellChange::Unknown => [0, 0, 0, 0],
+                    CellChange::SafeBoth => [40, 200, 80, 90],
+                    CellChange::UnsafeBoth => [230, 40, 30, 140],
+                    CellChange::BecomesSafe => [40, 220, 240, 200],
+                    CellChange::BecomesUnsafe => [255, 150, 0, 220],
+                };
+                let k = (row * self.width + i) * 4;
+                out[k..k + 4].copy_from_slice(&px);
+            }
+        }
+        out
+    }
+
+    /// World bounds [x0, y0, x1, y1] of the map's cells.
+    pub fn bounds(&self) -> [f64; 4] {
+        let h = self.resolution / 2.0;
+        [
+            self.origin[0] - h,
+            self.origin[1] - h,
+            self.origin[0] - h + self.width as f64 * self.resolution,
+            self.origin[1] - h + self.height as f64 * self.resolution,
+        ]
+    }
+}
+
+/// A goal image in the library.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GoalEntry {
+    pub label: String,
+    pub png: Vec<u8>,
+    /// Where the goal is, when known (goals rendered from the scenario's world).
+    pub pose: Option<[f64; 2]>,
+    /// Where it came from (file or scenario).
+    pub source: String,
+}
+
+impl GoalEntry {
+    pub fn image(&self) -> GoalImage {
+        GoalImage {
+            label: self.label.clone(),
+            png: self.png.clone(),
+        }
+    }
+}
+
+/// Terrain colours for the map view (row 0 at the highest y, RGBA).
+#[derive(Debug, Clone, PartialEq)]
+pub struct TerrainView {
+    pub width: usize,
+    pub height: usize,
+    /// World size covered, metres (from (0, 0)).
+    pub size_m: [f64; 2],
+    pub rgba: Vec<u8>,
+}
+
+impl TerrainView {
+    /// From `nx` x `ny` terrain cells (row 0 at the lowest y) spaced `res` apart,
+    /// downsampled so that no side exceeds `max_side` pixels.
+    pub fn from_cells(nx: usize, ny: usize, res: f64, rgb: &[[u8; 3]], max_side: usize) -> Self {
+        let step = nx.max(ny).div_ceil(max_side.max(1)).max(1);
+        let w = nx.div_ceil(step).max(1);
+        let h = ny.div_ceil(step).max(1);
+        let mut rgba = Vec::with_capacity(w * h * 4);
+        for r in 0..h {
+            let j = ((h - 1 - r) * step).min(ny.saturating_sub(1));
+            for c in 0..w {
+                let i = (c * step).min(nx.saturating_sub(1));
+                let px = rgb.get(j * nx + i).copied().unwrap_or([0, 0, 0]);
+                rgba.extend_from_slice(&[px[0], px[1], px[2], 255]);
+            }
+        }
+        Self {
+            width: w,
+            height: h,
+            size_m: [(nx - 1).max(1) as f64 * res, (ny - 1).max(1) as f64 * res],
+            rgba,
+        }
+    }
+}
+
+/// A line of the event log.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LogLine {
+    /// Mission time.
+    pub t: f64,
+    /// "rover" (an event), "console" (the operator's actions), "error".
+    pub source: &'static str,
+    pub text: String,
+}
+
+/// The latest camera frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CameraView {
+    pub t: f64,
+    pub rx: f64,
+    pub frame: CameraFrame,
+}
+
+/// Guidance methods in the form.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Method {
+    None,
+    Classifier,
+    Filter,
+    Projection,
+}
+
+impl Method {
+    pub const ALL: [Method; 4] = [
+        Method::None,
+        Method::Classifier,
+        Method::Filter,
+        Method::Projection,
+    ];
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::None => "none (vanilla)",
+            Method::Classifier => "classifier",
+            Method::Filter => "filter",
+            Method::Projection => "projection",
+        }
+    }
+}
+
+/// The risk settings form, as typed (text fields, parsed on send).
+#[derive(Debug, Clone, PartialEq)]
+pub struct RiskForm {
+    pub gamma: String,
+    pub alpha: String,
+    pub samples: String,
+    pub method: Method,
+    pub eta: String,
+    pub t1: String,
+    pub t2: String,
+    pub a: String,
+    pub max_rejections: String,
+    pub max_projection_iters: String,
+}
+
+impl RiskForm {
+    pub fn from_settings(s: &RiskSettings) -> Self {
+        let mut f = Self {
+            gamma: format!("{}", s.gamma),
+            alpha: format!("{}", s.alpha),
+            samples: format!("{}", s.samples),
+            method: Method::Projection,
+            eta: "1.0".into(),
+            t1: "3".into(),
+            t2: "6".into(),
+            a: "0.3".into(),
+            max_rejections: "20".into(),
+            max_projection_iters: "30".into(),
+        };
+        match &s.guidance {
+            GuidanceSettings::None => f.method = Method::None,
+            GuidanceSettings::Filter => f.method = Method::Filter,
+            GuidanceSettings::Classifier { eta } => {
+                f.method = Method::Classifier;
+                f.eta = format!("{eta}");
+            }
+            GuidanceSettings::Projection {
+                t1,
+                t2,
+                a,
+                max_rejections,
+                max_projection_iters,
+            } => {
+                f.method = Method::Projection;
+                f.t1 = t1.to_string();
+                f.t2 = t2.to_string();
+                f.a = format!("{a}");
+                f.max_rejections = max_rejections.to_string();
+                f.max_projection_iters = max_projection_iters.to_string();
+            }
+        }
+        f
+    }
+
+    /// The gamma being typed, when it is a number (drives the preview).
+    pub fn preview_gamma(&self) -> Option<f64> {
+        self.gamma
+            .trim()
+            .parse::<f64>()
+            .ok()
+            .filter(|g| g.is_finite())
+    }
+
+    /// Parses and range-checks the form; the error names the field.
+    pub fn parse(&self) -> Result<RiskSettings, String> {
+        fn num(name: &str, v: &str) -> Result<f64, String> {
+            let x: f64 = v
+                .trim()
+                .parse()
+                .map_err(|_| format!("{name}: '{}' is not a number", v.trim()))?;
+            if !x.is_finite() {
+                return Err(format!(
+                    "{name}: must be a finite number, got '{}'",
+                    v.trim()
+                ));
+            }
+            Ok(x)
+        }
+        fn int(name: &str, v: &str) -> Result<u32, String> {
+            v.trim().parse().map_err(|_| {
+                format!(
+                    "{name}: '{}' is not a whole number in 0..={}",
+                    v.trim(),
+                    u32::MAX
+                )
+            })
+        }
+        let guidance = match self.method {
+            Method::None => GuidanceSettings::None,
+            Method::Filter => GuidanceSettings::Filter,
+            Method::Classifier => GuidanceSettings::Classifier {
+                eta: num("eta", &self.eta)?,
+            },
+            Method::Projection => GuidanceSettings::Projection {
+                t1: int("t1", &self.t1)?,
+                t2: int("t2", &self.t2)?,
+                a: num("a", &self.a)?,
+                max_rejections: int("max rejections", &self.max_rejections)?,
+                max_projection_iters: int("max projection iterations", &self.max_projection_iters)?,
+            },
+        };
+        let s = RiskSettings {
+            gamma: num("gamma", &self.gamma)?,
+            alpha: num("alpha", &self.alpha)?,
+            guidance,
+            samples: int("samples (N)", &self.samples)?,
+        };
+        s.validate().map_err(|e| e.to_string())?;
+        Ok(s)
+    }
+}
+
+/// When a command is expected at the rover, as the queue shows it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Eta {
+    /// The rover has it (its receive time).
+    Arrived(f64),
+    /// Radiated: the link's expected arrival.
+    Link(f64),
+    /// Not radiated yet: estimated from the uplink's light time and next contact.
+    Estimate(f64),
+    /// Settled without arriving, or nothing known about the link.
+    None,
+}
+
+/// Map view state (pan and zoom).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MapView {
+    /// Metres per point.
+    pub zoom: Option<f32>,
+    /// World point at the centre of the view.
+    pub centre: Option<[f64; 2]>,
+    pub show_samples: bool,
+    pub show_risk: bool,
+}
+
+impl Default for MapView {
+    fn default() -> Self {
+        Self {
+            zoom: None,
+            centre: None,
+            show_samples: true,
+            show_risk: true,
+        }
+    }
+}
+
+/// Everything the console knows and shows.
+#[derive(Debug, Clone, Default)]
+pub struct ConsoleState {
+    /// Mission time now (set by the backend every frame).
+    pub now: f64,
+    pub telemetry: Vec<TelemetrySample>,
+    /// The last telemetry, whole: (generation time, receive time, telemetry).
+    pub latest: Option<(f64, f64, Box<Telemetry>)>,
+    pub risk: Option<RiskGrid>,
+    pub camera: Option<CameraView>,
+    /// (receive time, status).
+    pub link: Option<(f64, LinkStatus)>,
+    pub log: Vec<LogLine>,
+    pub commands: Vec<CommandRecord>,
+    pub goals: Vec<GoalEntry>,
+    pub selected_goal: Option<usize>,
+    /// Goals of the route being built, in order (indices into `goals`).
+    pub route: Vec<usize>,
+    pub form: RiskForm,
+    pub terrain: Option<TerrainView>,
+    /// The last operator action's outcome: (is an error, text).
+    pub status: Option<(bool, String)>,
+    /// Plots show the last this many mission seconds (None: everything).
+    pub plot_window_s: Option<f64>,
+    pub map: MapView,
+    pub problems: u64,
+}
+
+impl Default for RiskForm {
+    fn default() -> Self {
+        Self::from_settings(&RiskSettings::default())
+    }
+}
+
+impl ConsoleState {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Takes in one distinct downlink envelope received at mission time `rx`.
+    pub fn ingest(&mut self, rx: f64, o: &Opened) {
+        let t = o.envelope.t;
+        match &o.payload {
+            Payload::Telemetry(tel) => self.ingest_telemetry(t, rx, tel),
+            Payload::Event(e) => self.log.push(LogLine {
+                t,
+                source: "rover",
+                text: format!("{:?}: {}", e.kind, e.detail),
+            }),
+            Payload::CameraFrame(f) => {
+                self.camera = Some(CameraView {
+                    t,
+                    rx,
+                    frame: f.clone(),
+                })
+            }
+            Payload::RiskMap(m) => match RiskGrid::from_image(t, rx, m) {
+                Ok(g) => self.risk = Some(g),
+                Err(e) => {
+                    self.problems += 1;
+                    self.note_error(rx, e)
+                }
+            },
+            Payload::LinkStatus(st) => self.link = Some((rx, (**st).clone())),
+            _ => {}
+        }
+    }
+
+    pub fn ingest_telemetry(&mut self, t: f64, rx: f64, tel: &Telemetry) {
+        self.telemetry.push(TelemetrySample::of(t, rx, tel));
+        self.latest = Some((t, rx, Box::new(tel.clone())));
+    }
+
+    pub fn set_link(&mut self, rx: f64, st: LinkStatus) {
+        self.link = Some((rx, st));
+    }
+
+    pub fn note(&mut self, text: impl Into<String>) {
+        let text = text.into();
+        self.log.push(LogLine {
+            t: self.now,
+            source: "console",
+            text: text.clone(),
+        });
+        self.status = Some((false, text));
+    }
+
+    pub fn note_error(&mut self, t: f64, text: impl Into<String>) {
+        let text = text.into();
+        self.log.push(LogLine {
+            t,
+            source: "error",
+            text: text.clone(),
+        });
+        self.status = Some((true, text));
+    }
+
+    /// The rover's gamma, from its last telemetry (the default before any).
+    pub fn rover_gamma(&self) -> f64 {
+        self.latest
+            .as_ref()
+            .map(|(_, _, t)| t.settings.gamma)
+            .unwrap_or(RiskSettings::default().gamma)
+    }
+
+    /// Age of a value generated (or received) at mission time `t`.
+    pub fn age(&self, t: f64) -> f64 {
+        (self.now - t).max(0.0)
+    }
+
+    /// When command `c` is (or was) expected at the rover.
+    pub fn eta(&self, c: &CommandRecord) -> Eta {
+        if let Some(r) = c.received {
+            return Eta::Arrived(r);
+        }
+        if c.status.is_some()
+            || matches!(
+                c.link_outcome.as_deref(),
+                Some("expired" | "refused" | "unconfirmed")
+            )
+        {
+            return Eta::None;
+        }
+        if let Some(e) = c.eta {
+            return Eta::Link(e);
+        }
+        let Some((_, st)) = &self.link else {
+            return Eta::None;
+        };
+        let up = &st.uplink;
+        let start = if up.in_contact {
+            self.now
+        } else {
+            match up.next_contact {
+                Some([s, _]) => s.max(self.now),
+                None => return Eta::None,
+            }
+        };
+        Eta::Estimate(start + up.light_time_s)
+    }
+
+    /// The track, at most `max` points (evenly thinned, with the last point).
+    pub fn track(&self, max: usize) -> Vec<[f32; 2]> {
+        let pts: Vec<[f32; 2]> = if self.telemetry.len() <= max {
+            self.telemetry.iter().map(|s| [s.x, s.y]).collect()
+        } else {
+            let stride = self.telemetry.len().div_ceil(max.max(2) - 1);
+            let mut v: Vec<[f32; 2]> = self
+                .telemetry
+                .iter()
+                .step_by(stride)
+                .map(|s| [s.x, s.y])
+                .collect();
+            if let Some(l) = self.telemetry.last() {
+                v.push([l.x, l.y]);
+            }
+            v
+        };
+        pts
+    }
+
+    /// A series over the plot window, reduced to at most `buckets` (min, max) pairs of
+    /// (time, value) points: what a plot `buckets` pixels wide can show.
+    pub fn series(&self, s: Series, buckets: usize) -> Vec<[f64; 2]> {
+        let first = match (self.plot_window_s, self.telemetry.last()) {
+            (Some(w), Some(l)) => {
+                let t0 = l.t - w;
+                self.telemetry.partition_point(|x| x.t < t0)
+            }
+            _ => 0,
+        };
+        let data = &self.telemetry[first..];
+        let buckets = buckets.max(1);
+        if data.len() <= 2 * buckets {
+            return data.iter().map(|x| [x.t, s.value(x) as f64]).collect();
+        }
+        let per = data.len().div_ceil(buckets);
+        let mut out = Vec::with_capacity(2 * buckets);
+        for chunk in data.chunks(per) {
+            let (mut lo, mut hi) = (&chunk[0], &chunk[0]);
+            for x in chunk {
+                if s.value(x) < s.value(lo) {
+                    lo = x;
+                }
+                if s.value(x) > s.value(hi) {
+                    hi = x;
+                }
+            }
+            let (a, b) = if lo.t <= hi.t { (lo, hi) } else { (hi, lo) };
+            out.push([a.t, s.value(a) as f64]);
+            out.push([b.t, s.value(b) as f64]);
+        }
+        out
+    }
+
+    /// The goal command for the selected goal.
+    pub fn goal_command(&self) -> Result<Command, String> {
+        let i = self
+            .selected_goal
+            .ok_or("pick a goal image in the library first")?;
+        let g = self
+            .goals
+            .get(i)
+            .ok_or_else(|| format!("goal {i} is not in the library"))?;
+        let c = Command::Goal { goal: g.image() };
+        c.validate().map_err(|e| e.to_string())?;
+        Ok(c)
+    }
+
+    /// The route command for the goals added to the route, in order.
+    pub fn route_command(&self) -> Result<Command, String> {
+        if self.route.is_empty() {
+            return Err("the route is empty: add goals with '+ route'".into());
+        }
+        let goals = self
+            .route
+            .iter()
+            .map(|&i| {
+                self.goals
+                    .get(i)
+                    .map(GoalEntry::image)
+                    .ok_or_else(|| format!("goal {i} is not in the library"))
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        let c = Command::Route { goals };
+        c.validate().map_err(|e| e.to_string())?;
+        Ok(c)
+    }
+
+    pub fn risk_command(&self) -> Result<Command, String> {
+        let settings = self.form.parse()?;
+        Ok(Command::RiskSettings { settings })
+    }
+
+    /// World bounds the map should show: terrain, else everything heard.
+    pub fn map_bounds(&self) -> [f64; 4] {
+        if let Some(t) = &self.terrain {
+            return [0.0, 0.0, t.size_m[0], t.size_m[1]];
+        }
+        let mut b = [f64::MAX, f64::MAX, f64::MIN, f64::MIN];
+        let mut grow = |x: f64, y: f64| {
+            b[0] = b[0].min(x);
+            b[1] = b[1].min(y);
+            b[2] = b[2].max(x);
+            b[3] = b[3].max(y);
+        };
+        for s in &self.telemetry {
+            grow(s.x as f64, s.y as f64);
+        }
+        if let Some(r) = &self.risk {
+            let rb = r.bounds();
+            grow(rb[0], rb[1]);
+            grow(rb[2], rb[3]);
+        }
+        for g in &self.goals {
+            if let Some(p) = g.pose {
+                grow(p[0], p[1]);
+            }
+        }
+        if b[0] > b[2] {
+            return [-10.0, -10.0, 10.0, 10.0];
+        }
+        [b[0] - 2.0, b[1] - 2.0, b[2] + 2.0, b[3] + 2.0]
+    }
+}
+
+/// "12.3 s", "4.2 min", "1.5 h".
+pub fn format_span(s: f64) -> String {
+    let a = s.abs();
+    if a < 120.0 {
+        format!("{s:.1} s")
+    } else if a < 7200.0 {
+        format!("{:.1} min", s / 60.0)
+    } else {
+        format!("{:.1} h", s / 3600.0)
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use shared::protocol::{
+        ComputeTimes, ContactWindowInfo, DirectionStatus, Health, LinkCounters, Pose, QueueDepth,
+        RiskSummary, RoverMode,
+    };
+
+    pub fn telemetry(cycle: u64, x: f64, speed: f32) -> Telemetry {
+        Telemetry {
+            cycle,
+            mode: RoverMode::Driving,
+            pose: Pose {
+                x,
+                y: 1.0,
+                ..Default::default()
+            },
+            velocity: [speed, 0.0],
+            executed: vec![[x as f32, 1.0], [x as f32 + 1.0, 1.0]],
+            samples: vec![],
+            guidance: None,
+            risk: Some(RiskSummary {
+                executed_c_risk: -0.1,
+                ..Default::default()
+            }),
+            compute: ComputeTimes {
+                total_ms: 12.0,
+                ..Default::default()
+            },
+            health: Health::default(),
+            goal: None,
+            settings: RiskSettings::default(),
+        }
+    }
+
+    fn dir(in_contact: bool, next: Option<[f64; 2]>, lt: f64) -> DirectionStatus {
+        DirectionStatus {
+            direction: "uplink".into(),
+            in_contact,
+            light_time_s: lt,
+            rate_bps: 1000.0,
+            next_contact: next,
+            contacts: vec![ContactWindowInfo {
+                start: 100.0,
+                end: 200.0,
+                rate_bps: 1000.0,
+                light_time_s: lt,
+            }],
+            queue: [QueueDepth::default(); 4],
+            awaiting_ack: 0,
+            counters: LinkCounters::default(),
+        }
+    }
+
+    #[test]
+    fn preview_classifies_cells_between_two_gammas() {
+        let m = RiskMapImage {
+            cycle: 1,
+            origin: [0.0, 0.0],
+            resolution: 0.1,
+            width: 4,
+            height: 1,
+            alpha: 0.9,
+            // CVaR 0, 0.5, 1.0 and unknown (cvar_max = 1).
+            cvar_q: vec![0, 127, 254, 255],
+            cvar_max: 1.0,
+        };
+        let g = RiskGrid::from_image(0.0, 0.0, &m).unwrap();
+        assert_eq!(
+            g.counts(0.4),
+            SafeCounts {
+                safe: 1,
+                unsafe_: 2,
+                unknown: 1
+            }
+        );
+        assert_eq!(g.counts(0.6).safe, 2);
+        assert_eq!(g.change(1, 0.4, 0.6), CellChange::BecomesSafe);
+        assert_eq!(g.change(1, 0.6, 0.4), CellChange::BecomesUnsafe);
+        assert_eq!(g.change(0, 0.4, 0.6), CellChange::SafeBoth);
+        assert_eq!(g.change(2, 0.4, 0.6), CellChange::UnsafeBoth);
+        assert_eq!(g.change(3, 0.4, 0.6), CellChange::Unknown);
+        let px = g.preview_rgba(0.4, 0.6);
+        assert_eq!(px.len(), 16);
+        assert_eq!(&px[4..8], &[40, 220, 240, 200]);
+        // A map whose sizes do not match is refused with a reason.
+        let mut bad = m.clone();
+        bad.width = 5;
+        assert!(
+            RiskGrid::from_image(0.0, 0.0, &bad)
+                .unwrap_err()
+                .contains("5x1")
+        );
+    }
+
+    #[test]
+    fn form_errors_name_the_field() {
+        let mut f = RiskForm::default();
+        assert!(f.parse().is_ok());
+        f.gamma = "abc".into();
+        assert_eq!(f.parse().unwrap_err(), "gamma: 'abc' is not a number");
+        assert_eq!(f.preview_gamma(), None);
+        f.gamma = "-1".into();
+        assert!(f.parse().unwrap_err().contains("gamma must be in"));
+        f.gamma = "0.3".into();
+        f.alpha = "1.5".into();
+        assert!(f.parse().unwrap_err().contains("alpha"));
+        f.alpha = "0.9".into();
+        f.method = Method::Projection;
+        f.t1 = "x".into();
+        assert!(f.parse().unwrap_err().starts_with("t1:"));
+        f.method = Method::Filter;
+        let s = f.parse().unwrap();
+        assert_eq!(s.guidance, GuidanceSettings::Filter);
+        assert_eq!(s.gamma, 0.3);
+    }
+
+    #[test]
+    fn eta_comes_from_the_link_or_the_light_time() {
+        let mut st = ConsoleState::new();
+        st.now = 50.0;
+        let mut c = CommandRecord {
+            sent: 49.0,
+            ..Default::default()
+        };
+        assert_eq!(st.eta(&c), Eta::None);
+        // Out of contact: next contact start + light time.
+        st.set_link(
+            50.0,
+            LinkStatus {
+                uplink: dir(false, Some([100.0, 200.0]), 480.0),
+                downlink: dir(false, Some([100.0, 200.0]), 480.0),
+            },
+        );
+        assert_eq!(st.eta(&c), Eta::Estimate(580.0));
+        // In contact: now + light time.
+        st.link.as_mut().unwrap().1.uplink.in_contact = true;
+        assert_eq!(st.eta(&c), Eta::Estimate(530.0));
+        c.eta = Some(531.0);
+        assert_eq!(st.eta(&c), Eta::Link(531.0));
+        c.received = Some(530.5);
+        assert_eq!(st.eta(&c), Eta::Arrived(530.5));
+        let rejected = CommandRecord {
+            status: Some("rejected".into()),
+            ..Default::default()
+        };
+        assert_eq!(st.eta(&rejected), Eta::None);
+    }
+
+    #[test]
+    fn an_hour_of_telemetry_is_downsampled_for_drawing() {
+        let mut st = ConsoleState::new();
+        for i in 0..14_400u64 {
+            let tel = telemetry(i, i as f64 * 0.01, if i == 7000 { 9.0 } else { 0.2 });
+            st.ingest_telemetry(i as f64 * 0.25, i as f64 * 0.25 + 480.0, &tel);
+        }
+        let tr = st.track(1000);
+        assert!(tr.len() <= 1001, "{}", tr.len());
+        assert_eq!(tr.last().unwrap()[0], 143.99);
+        let s = st.series(Series::Speed, 300);
+        assert!(s.len() <= 600, "{}", s.len());
+        // The one spike survives the reduction.
+        assert!(s.iter().any(|p| p[1] == 9.0));
+        st.plot_window_s = Some(60.0);
+        let w = st.series(Series::Speed, 1000);
+        assert_eq!(w.len(), 241);
+        assert_eq!(format_span(30.0), "30.0 s");
+        assert_eq!(format_span(600.0), "10.0 min");
+    }
+
+    #[test]
+    fn goal_and_route_commands_need_a_choice() {
+        let mut st = ConsoleState::new();
+        assert!(st.goal_command().unwrap_err().contains("pick a goal"));
+        assert!(st.route_command().unwrap_err().contains("route is empty"));
+        st.goals.push(GoalEntry {
+            label: "not-a-png".into(),
+            png: vec![1, 2, 3],
+            pose: None,
+            source: "test".into(),
+        });
+        st.selected_goal = Some(0);
+        assert!(st.goal_command().unwrap_err().contains("not a PNG"));
+    }
+
+    #[test]
+    fn terrain_view_flips_rows_and_downsamples() {
+        let rgb: Vec<[u8; 3]> = (0..(5 * 3)).map(|k| [k as u8, 0, 0]).collect();
+        let t = TerrainView::from_cells(5, 3, 0.5, &rgb, 100);
+        assert_eq!((t.width, t.height), (5, 3));
+        // Image row 0 is terrain row 2 (highest y).
+        assert_eq!(t.rgba[0], 10);
+        assert_eq!(t.size_m, [2.0, 1.0]);
+        let small = TerrainView::from_cells(5, 3, 0.5, &rgb, 2);
+        assert!(small.width <= 2 && small.height <= 2);
+    }
+}
