@@ -14,6 +14,7 @@
 pub mod commanding;
 pub mod constraint;
 pub mod diffusion;
+pub mod evaluation;
 pub mod executive;
 pub mod expert;
 pub mod frame;
