@@ -3,7 +3,8 @@
 //! set), camera frames, scalar plots and events. Written with the rerun SDK's file sink
 //! (`RecordingStreamBuilder::save`); open it with `rerun FILE.rrd`.
 //!
-//! Entities (timeline `mission_time`, the rover's generation time of each message):
+//! Entities (timeline `mission_time`, the rover's generation time of each message, and
+//! `ground_receive_time`; times before mission time 0 are logged at 0):
 //!
 //! | entity              | archetype        | content                                        |
 //! |---------------------|------------------|------------------------------------------------|
@@ -102,9 +103,12 @@ impl RrdRecorder {
 
     /// Logs what a distinct downlink envelope carries (received at mission time `rx`).
     pub fn received(&mut self, rx: f64, o: &Opened) {
-        let t = o.envelope.t;
-        self.rec.set_duration_secs("mission_time", t);
-        self.rec.set_duration_secs("ground_receive_time", rx);
+        // rerun durations cannot be negative: what the rover sends before mission time 0
+        // (while a rehearsal starts) is logged at 0.
+        self.rec
+            .set_duration_secs("mission_time", o.envelope.t.max(0.0));
+        self.rec
+            .set_duration_secs("ground_receive_time", rx.max(0.0));
         match &o.payload {
             Payload::Telemetry(tel) => {
                 let p = [tel.pose.x as f32, tel.pose.y as f32];

@@ -184,12 +184,13 @@ fn pick_a_goal_set_gamma_send_and_see_both_in_the_queue_with_eta() {
     // (now 50 s + 480 s light time, uplink in contact).
     assert!(h.query_by_label("goal 'flag'").is_some());
     assert!(
-        h.query_by_label_contains("risk settings gamma=0.6")
-            .is_some()
+        h.query_by_label("risk settings gamma=0.6 alpha=0.9 method=projection N=50")
+            .is_some(),
+        "the queue row of the risk settings"
     );
     assert_eq!(h.query_all_by_label("queued at link").count(), 2);
     assert_eq!(
-        h.query_all_by_label_contains("ETA ~t = 530.0 (in 480.0 s)")
+        h.query_all_by_label_contains("ETA ~t = 530.0 (in 8.0 min)")
             .count(),
         2
     );
@@ -246,9 +247,11 @@ fn bad_settings_are_refused_with_the_field_named_and_nothing_is_sent() {
     h.get_by_label("Send risk settings").click();
     h.run();
     assert!(sent.lock().unwrap().is_empty());
-    assert!(
-        h.query_by_label_contains("not sent: gamma: 'abc' is not a number")
-            .is_some()
+    // In the status line and in the event log.
+    assert_eq!(
+        h.query_all_by_label_contains("not sent: gamma: 'abc' is not a number")
+            .count(),
+        2
     );
     set_field(&mut h, "gamma", "0.3");
     set_field(&mut h, "alpha", "2");
@@ -256,15 +259,17 @@ fn bad_settings_are_refused_with_the_field_named_and_nothing_is_sent() {
     h.run();
     assert!(sent.lock().unwrap().is_empty());
     assert!(
-        h.query_by_label_contains("alpha must be in (0, 1]")
-            .is_some()
+        h.query_all_by_label_contains("alpha must be in (0, 1]")
+            .count()
+            >= 1
     );
     // Sending a goal without picking one says so.
     h.get_by_label("Send goal").click();
     h.run();
     assert!(
-        h.query_by_label_contains("pick a goal image in the library first")
-            .is_some()
+        h.query_all_by_label_contains("pick a goal image in the library first")
+            .count()
+            >= 1
     );
 }
 

@@ -123,10 +123,11 @@ impl ConsoleApp {
             .default_size(250.0)
             .resizable(true)
             .show(ui, |ui| {
-                ui.columns(2, |cols| {
-                    self.command_queue(&mut cols[0]);
-                    self.plots(&mut cols[1]);
-                });
+                egui::Panel::right("plots_panel")
+                    .default_size(380.0)
+                    .resizable(true)
+                    .show(ui, |ui| self.plots(ui));
+                egui::CentralPanel::default().show(ui, |ui| self.command_queue(ui));
             });
         egui::CentralPanel::default().show(ui, |ui| self.map_view(ui));
     }
@@ -512,7 +513,7 @@ impl ConsoleApp {
             return;
         }
         let now = self.state.now;
-        egui::ScrollArea::vertical()
+        egui::ScrollArea::both()
             .id_salt("queue")
             .stick_to_bottom(true)
             .show(ui, |ui| {
@@ -616,7 +617,7 @@ impl ConsoleApp {
         let to = |q: &[f64; 2]| {
             Pos2::new(
                 rect.left() + ((q[0] - t0) / (t1 - t0)) as f32 * rect.width(),
-                rect.bottom() - 2.0 - ((q[1] - lo) / (hi - lo)) as f32 * (rect.height() - 16.0),
+                rect.bottom() - 14.0 - ((q[1] - lo) / (hi - lo)) as f32 * (rect.height() - 30.0),
             )
         };
         let line: Vec<Pos2> = pts.iter().map(to).collect();

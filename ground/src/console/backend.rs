@@ -118,7 +118,7 @@ impl Backend for LiveBackend {
 
 enum ItemKind {
     Down(Box<Opened>),
-    Up(CommandRecord),
+    Up(Box<CommandRecord>),
     Report(shared::protocol::LinkReport),
 }
 
@@ -159,10 +159,20 @@ impl ReplayBackend {
     pub fn from_bytes(buf: &[u8], name: &str) -> anyhow::Result<Self> {
         // The mission clock: metadata written by the ground, else fitted to link status.
         let mut clock: Option<MissionClock> = None;
-        let reader = mcap::read::LinearReader::new(buf)
+        // A recording cut short (the ground was killed) has no summary and no end magic:
+        // read what is there and say so.
+        let opts = mcap::read::Options::IgnoreEndMagic.into();
+        let reader = mcap::read::LinearReader::new_with_options(buf, opts)
             .map_err(|e| anyhow::anyhow!("{name} is not an MCAP file: {e}"))?;
+        let mut truncated = None;
         for rec in reader {
-            let rec = rec.map_err(|e| anyhow::anyhow!("{name}: damaged MCAP record: {e}"))?;
+            let rec = match rec {
+                Ok(r) => r,
+                Err(e) => {
+                    truncated = Some(e.to_string());
+                    break;
+                }
+            };
             if let mcap::records::Record::Metadata(m) = rec
                 && m.name == "rgd.clock"
             {
@@ -182,12 +192,19 @@ impl ReplayBackend {
                 );
             }
         }
-        let stream = mcap::MessageStream::new(buf)
+        let stream = mcap::MessageStream::new_with_options(buf, opts)
             .map_err(|e| anyhow::anyhow!("{name} is not an MCAP file: {e}"))?;
         let mut raw: Vec<(u64, &'static str, Vec<u8>)> = Vec::new();
         let mut fit: Vec<(f64, f64)> = Vec::new();
         for m in stream {
-            let m = m.map_err(|e| anyhow::anyhow!("{name}: damaged MCAP message: {e}"))?;
+            let m = match m {
+                Ok(m) => m,
+                Err(e) if !raw.is_empty() => {
+                    truncated.get_or_insert(e.to_string());
+                    break;
+                }
+                Err(e) => bail!("{name}: damaged MCAP file: {e}"),
+            };
             let kind = if topic_is(&m, "/wire/uplink") {
                 "up"
             } else if topic_is(&m, "/wire/downlink") {
@@ -206,7 +223,7 @@ impl ReplayBackend {
             };
             raw.push((m.log_time, kind, m.data.into_owned()));
         }
-        let clock_source;
+        let mut clock_source;
         let to_mission: Box<dyn Fn(u64) -> f64> = match clock {
             Some(c) => {
                 clock_source = "mission clock from the recording's metadata".to_string();
@@ -230,6 +247,10 @@ impl ReplayBackend {
                 )
             }
         };
+        if let Some(e) = &truncated {
+            tracing::warn!("{name} ends early ({e}); replaying what it holds");
+            clock_source += "; the recording ends early (damaged or cut short)";
+        }
         let mut items = Vec::new();
         let mut bad = 0usize;
         for (ns, kind, data) in raw {
@@ -270,13 +291,13 @@ impl ReplayBackend {
                     };
                     items.push(Item {
                         t,
-                        kind: ItemKind::Up(CommandRecord {
+                        kind: ItemKind::Up(Box::new(CommandRecord {
                             id: env.id.hex(),
                             seq: env.seq,
                             description,
                             sent: env.t,
                             ..Default::default()
-                        }),
+                        })),
                     });
                 }
                 "report" => match payload {
@@ -349,11 +370,7 @@ impl ReplayBackend {
                     if let Payload::Telemetry(tel) = &o.payload
                         && Some(k) != last_tel
                     {
-                        st.telemetry.push(super::state::TelemetrySample::of(
-                            o.envelope.t,
-                            it.t,
-                            tel,
-                        ));
+                        st.push_sample(super::state::TelemetrySample::of(o.envelope.t, it.t, tel));
                         continue;
                     }
                     if let Payload::Ack(a) = &o.payload
@@ -364,7 +381,7 @@ impl ReplayBackend {
                     st.ingest(it.t, o);
                 }
                 ItemKind::Up(c) => {
-                    let mut c = c.clone();
+                    let mut c = (**c).clone();
                     c.index = self.commands.len();
                     self.by_id.insert(c.id.clone(), c.index);
                     self.commands.push(c);

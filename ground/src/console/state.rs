@@ -529,8 +529,23 @@ impl ConsoleState {
     }
 
     pub fn ingest_telemetry(&mut self, t: f64, rx: f64, tel: &Telemetry) {
-        self.telemetry.push(TelemetrySample::of(t, rx, tel));
-        self.latest = Some((t, rx, Box::new(tel.clone())));
+        self.push_sample(TelemetrySample::of(t, rx, tel));
+        let newer = self.latest.as_ref().is_none_or(|(lt, _, _)| t >= *lt);
+        if newer {
+            self.latest = Some((t, rx, Box::new(tel.clone())));
+        }
+    }
+
+    /// Adds a telemetry sample, keeping the series ordered by generation time (the link
+    /// may reorder and retransmit).
+    pub fn push_sample(&mut self, s: TelemetrySample) {
+        match self.telemetry.last() {
+            Some(l) if s.t < l.t => {
+                let k = self.telemetry.partition_point(|x| x.t <= s.t);
+                self.telemetry.insert(k, s);
+            }
+            _ => self.telemetry.push(s),
+        }
     }
 
     pub fn set_link(&mut self, rx: f64, st: LinkStatus) {
@@ -907,6 +922,23 @@ mod tests {
         assert_eq!(w.len(), 241);
         assert_eq!(format_span(30.0), "30.0 s");
         assert_eq!(format_span(600.0), "10.0 min");
+    }
+
+    #[test]
+    fn late_telemetry_is_kept_in_time_order() {
+        let mut st = ConsoleState::new();
+        st.ingest_telemetry(2.0, 10.0, &telemetry(2, 2.0, 0.1));
+        st.ingest_telemetry(1.0, 11.0, &telemetry(1, 1.0, 0.1));
+        st.ingest_telemetry(3.0, 12.0, &telemetry(3, 3.0, 0.1));
+        let t: Vec<f64> = st.telemetry.iter().map(|s| s.t).collect();
+        assert_eq!(t, [1.0, 2.0, 3.0]);
+        assert_eq!(st.latest.as_ref().unwrap().2.cycle, 3);
+        st.ingest_telemetry(2.5, 13.0, &telemetry(9, 2.5, 0.1));
+        assert_eq!(
+            st.latest.as_ref().unwrap().2.cycle,
+            3,
+            "a late message is not the latest"
+        );
     }
 
     #[test]
