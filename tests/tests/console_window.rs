@@ -147,20 +147,31 @@ fn console_window_shows_the_terrain_and_its_panels() {
         "map area: only {close}/{total} pixels look like the terrain ({})",
         out.display()
     );
-    // Panels around the map are not terrain: the left panel (goal library) and the
-    // bottom panel (queue, plots) are drawn in the UI's own colours.
-    let mut left_terrain = 0;
-    for y in (100..h - 300).step_by(10) {
-        for x in (5..200).step_by(10) {
-            if palette.iter().any(|&c| near(px(&img, w, x, y), c, 6)) {
-                left_terrain += 1;
+    // Panels around the map are drawn in the UI's own neutral greys, not terrain: the
+    // risk settings in the left panel (below the goal thumbnails) and the command queue.
+    let grey_share = |x0: u32, x1: u32, y0: u32, y1: u32| {
+        let (mut grey, mut n) = (0, 0);
+        for y in (y0..y1).step_by(5) {
+            for x in (x0..x1).step_by(5) {
+                let p = px(&img, w, x, y);
+                let spread = p.iter().max().unwrap() - p.iter().min().unwrap();
+                n += 1;
+                if spread <= 6 {
+                    grey += 1;
+                }
             }
         }
-    }
+        grey as f64 / n as f64
+    };
+    let left = grey_share(5, 250, 260, 560);
+    assert!(left > 0.9, "left panel: only {left:.2} of it is UI grey");
+    let bottom = grey_share(360, 900, h - 120, h - 5);
     assert!(
-        left_terrain < 20,
-        "the left panel looks like terrain ({left_terrain} pixels)"
+        bottom > 0.9,
+        "queue panel: only {bottom:.2} of it is UI grey"
     );
+    let map = grey_share(cx - 80, cx + 80, cy - 60, cy + 60);
+    assert!(map < 0.1, "map: {map:.2} of it is grey, not terrain");
     // Keep it for people to look at.
     eprintln!("screenshot: {}", out.display());
 }

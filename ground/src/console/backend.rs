@@ -203,7 +203,7 @@ impl ReplayBackend {
                     truncated.get_or_insert(e.to_string());
                     break;
                 }
-                Err(e) => bail!("{name}: damaged MCAP file: {e}"),
+                Err(e) => bail!("{name} is not an MCAP file (or is damaged from the start): {e}"),
             };
             let kind = if topic_is(&m, "/wire/uplink") {
                 "up"
