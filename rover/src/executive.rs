@@ -13,6 +13,7 @@ use std::time::Instant;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
+use crate::constraint::RiskConstraint;
 use crate::frame::Pose2;
 use crate::guidance::{GuidanceMethod, PlanStats, SelectionRule, plan, select};
 use crate::policy::Policy;
@@ -52,6 +53,16 @@ pub struct ExecutiveConfig {
     pub arrival_steps: f32,
     /// ... for this many consecutive cycles.
     pub arrival_cycles: u32,
+    /// Recovery from a dead end: after `stuck_cycles` consecutive cycles whose executed
+    /// trajectory ends less than `stuck_length_m` from the rover, sample the next
+    /// `explore_cycles` cycles in exploration mode (goal masked: NoMaD's undirected
+    /// mode, whose samples spread wider) and execute the safe sample that ends furthest
+    /// away. `stuck_cycles = 0` disables it.
+    pub stuck_cycles: u32,
+    pub stuck_length_m: f32,
+    pub explore_cycles: u32,
+    /// Of the exploration cycles, the first ones turn on the spot instead.
+    pub turn_cycles: u32,
     pub seed: u64,
 }
 
@@ -65,6 +76,10 @@ impl Default for ExecutiveConfig {
             selection: SelectionRule::MaxProgress,
             arrival_steps: 2.0,
             arrival_cycles: 2,
+            stuck_cycles: 8,
+            stuck_length_m: 0.3,
+            explore_cycles: 16,
+            turn_cycles: 6,
             seed: 1,
         }
     }
@@ -80,6 +95,13 @@ pub struct CycleReport {
     /// The distance head's estimate to the goal, steps.
     pub distance: Option<f32>,
     pub arrived: bool,
+    /// `c_risk` of the executed trajectory on this cycle's map (`<= 0` safe; `+inf`
+    /// when the rover stands still because nothing was safe).
+    pub executed_c_risk: f32,
+    /// Pose the cycle planned from (the executed trajectory is in its frame).
+    pub pose: Pose2,
+    /// The cycle sampled in exploration mode to leave a dead end.
+    pub exploring: bool,
     /// Why the rover stays put (no safe trajectory), if it does.
     pub safe_stop: Option<String>,
     pub sense_ms: f32,
@@ -98,6 +120,9 @@ pub struct Executive {
     context: VecDeque<Image>,
     rng: ChaCha8Rng,
     near: u32,
+    stuck: u32,
+    exploring: u32,
+    turn_left: bool,
     last_pose: Option<Pose2>,
     footprint: f64,
 }
@@ -133,9 +158,53 @@ impl Executive {
             context: VecDeque::new(),
             rng,
             near: 0,
+            stuck: 0,
+            exploring: 0,
+            turn_left: true,
             last_pose: None,
             footprint,
         })
+    }
+
+    /// Takes the operator's risk settings (gamma, alpha, method and its parameters, N);
+    /// they hold from the next cycle. A setting the planner cannot use is an error and
+    /// changes nothing.
+    pub fn set_settings(
+        &mut self,
+        settings: &shared::protocol::RiskSettings,
+    ) -> Result<(), ExecutiveError> {
+        let method = GuidanceMethod::try_from(&settings.guidance)
+            .map_err(|e| ExecutiveError::Setup(e.to_string()))?;
+        let gamma = settings.gamma as f32;
+        if !gamma.is_finite() {
+            return Err(ExecutiveError::Setup(format!(
+                "gamma must be finite, got {}",
+                settings.gamma
+            )));
+        }
+        if settings.samples == 0 {
+            return Err(ExecutiveError::Setup("N must be at least 1".into()));
+        }
+        if (settings.alpha - self.cfg.alpha).abs() > 0.0 {
+            let mut params = *self.risk.params();
+            params.alpha = settings.alpha;
+            self.risk = RiskMap::new(params).map_err(|e| ExecutiveError::Setup(e.to_string()))?;
+            self.cfg.alpha = settings.alpha;
+        }
+        self.cfg.method = method;
+        self.cfg.gamma = gamma;
+        self.cfg.samples = settings.samples as usize;
+        Ok(())
+    }
+
+    /// The risk map of the last cycle.
+    pub fn risk_map(&self) -> &RiskMap {
+        &self.risk
+    }
+
+    /// Forgets the camera context and the arrival count (a new goal, or after a stop).
+    pub fn reset_goal(&mut self) {
+        self.near = 0;
     }
 
     /// One control cycle at `pose` with the latest camera frame; `environment` is what
@@ -181,6 +250,13 @@ impl Executive {
             Some(_) => self.policy.distance(&z)?.first().copied(),
             None => None,
         };
+        let exploring = self.exploring > 0 && goal.is_some();
+        let z = if exploring {
+            self.exploring -= 1;
+            self.policy.encode(&ctx, None)?
+        } else {
+            z
+        };
         let t3 = Instant::now();
         let constraint = TrajectoryRisk::new(&self.risk, pose, self.cfg.gamma);
         let np = self.policy.noise_predictor();
@@ -194,26 +270,62 @@ impl Executive {
         )
         .map_err(|e| ExecutiveError::Plan(e.to_string()))?;
         let t4 = Instant::now();
-        let chosen = select(&out, self.cfg.selection);
-        let (executed, safe_stop) = match chosen {
-            Some(i)
-                if out.samples[i].safe
-                    || matches!(
-                        self.cfg.method,
-                        GuidanceMethod::None | GuidanceMethod::Classifier { .. }
-                    ) =>
-            {
+        // The baselines without a guarantee execute what NoMaD executes (the first
+        // sample, safe or not); filter and projection choose among their safe samples.
+        let unguarded = matches!(
+            self.cfg.method,
+            GuidanceMethod::None | GuidanceMethod::Classifier { .. }
+        );
+        let rule = if unguarded {
+            SelectionRule::FirstSample
+        } else {
+            self.cfg.selection
+        };
+        let chosen = if exploring && !unguarded {
+            furthest_safe(&out)
+        } else {
+            select(&out, rule)
+        };
+        // Recovery, first part: turn on the spot towards the side with more safe
+        // ground (when that turn is itself safe), so the camera and the policy see
+        // another way; then exploration-mode samples.
+        let turning = exploring
+            && !unguarded
+            && self.exploring + 1 > self.cfg.explore_cycles.saturating_sub(self.cfg.turn_cycles);
+        if turning && self.exploring + 1 == self.cfg.explore_cycles {
+            self.turn_left = safe_side_is_left(&self.risk, pose, self.cfg.gamma);
+        }
+        let turn = [[0.05f32, if self.turn_left { 0.5 } else { -0.5 }]];
+        let turn_risk = if turning {
+            constraint.c_risk(&turn)
+        } else {
+            f32::INFINITY
+        };
+        let (executed, safe_stop, executed_c_risk) = match chosen {
+            _ if turning && crate::guidance::is_safe(turn_risk) => (turn.to_vec(), None, turn_risk),
+            Some(i) if out.samples[i].safe || unguarded => {
                 let s = &out.samples[i];
                 let stop = s
                     .stationary
                     .then(|| "every sample ended at the stationary fallback".to_string());
-                (s.waypoints.clone(), stop)
+                (s.waypoints.clone(), stop, s.c_risk)
             }
             _ => (
                 vec![[0.0, 0.0]],
                 Some("no safe trajectory among the samples".to_string()),
+                f32::INFINITY,
             ),
         };
+        let reach = executed.last().map_or(0.0, |e| e[0].hypot(e[1]));
+        if self.cfg.stuck_cycles > 0 && !exploring && reach < self.cfg.stuck_length_m {
+            self.stuck += 1;
+            if self.stuck >= self.cfg.stuck_cycles {
+                self.stuck = 0;
+                self.exploring = self.cfg.explore_cycles;
+            }
+        } else if reach >= self.cfg.stuck_length_m {
+            self.stuck = 0;
+        }
         if distance.is_some_and(|d| d <= self.cfg.arrival_steps) {
             self.near += 1;
         } else {
@@ -226,6 +338,9 @@ impl Executive {
             stats: out.stats,
             distance,
             arrived: goal.is_some() && self.near >= self.cfg.arrival_cycles,
+            executed_c_risk,
+            pose,
+            exploring,
             safe_stop,
             sense_ms: ms(t0, t1),
             risk_ms: ms(t1, t2),
@@ -233,6 +348,41 @@ impl Executive {
             sample_ms: ms(t3, t4),
         })
     }
+}
+
+/// Whether the left half-disc (up to 3 m) around the rover holds at least as many safe
+/// points of the dilated risk map as the right one.
+fn safe_side_is_left(risk: &RiskMap, pose: Pose2, gamma: f32) -> bool {
+    let mut left = 0i32;
+    let mut right = 0i32;
+    for k in 1..=6 {
+        let r = 0.5 * f64::from(k);
+        for j in 1..=8 {
+            let a = f64::from(j) * std::f64::consts::FRAC_PI_2 / 8.0;
+            for (side, count) in [(1.0, &mut left), (-1.0, &mut right)] {
+                let p = pose.to_world([r * a.cos(), side * r * a.sin()]);
+                if risk.dilated_at(p[0], p[1]) <= gamma {
+                    *count += 1;
+                }
+            }
+        }
+    }
+    left >= right
+}
+
+/// The safe sample whose last waypoint is furthest from the rover (exploration).
+fn furthest_safe(out: &crate::guidance::PlanOutput) -> Option<usize> {
+    let mut best: Option<(usize, f32)> = None;
+    for (i, s) in out.samples.iter().enumerate() {
+        let Some(e) = s.waypoints.last() else {
+            continue;
+        };
+        let d = e[0].hypot(e[1]);
+        if s.safe && d.is_finite() && best.is_none_or(|(_, b)| d > b) {
+            best = Some((i, d));
+        }
+    }
+    best.map(|(i, _)| i)
 }
 
 /// How a trial ended, by the simulator's ground truth.
@@ -269,13 +419,14 @@ pub fn run_trial(
         cycles += 1;
         let rep = exec.cycle(&world.terrain, sim.pose(), sim.camera_image(), Some(&goal))?;
         tracing::debug!(
-            "cycle {cycles}: pose ({:.2}, {:.2}, {:.2}) distance {:?} executed {:?} safe stop {:?}",
+            "cycle {cycles}: pose ({:.2}, {:.2}, {:.2}) distance {:?} executed {:?} safe stop {:?} exploring {}",
             sim.pose().x,
             sim.pose().y,
             sim.pose().yaw,
             rep.distance,
             rep.executed.last(),
-            rep.safe_stop
+            rep.safe_stop,
+            rep.exploring
         );
         if rep.arrived {
             declared = true;
