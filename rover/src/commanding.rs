@@ -25,7 +25,7 @@ use shared::protocol::{
     ModeCommand, Payload, ProtocolError, RiskSettings, RoverMode, Sender,
 };
 
-use crate::journal::{Journal, JournalError, Record};
+use crate::journal::{AutonomyChange, Journal, JournalError, Record};
 
 /// Width of the anti-replay window, sequence numbers.
 pub const REPLAY_WINDOW: u64 = 1024;
@@ -140,6 +140,21 @@ impl CommandState {
         }
     }
 
+    /// Applies a change the autonomy made by itself.
+    pub fn apply_autonomy(&mut self, change: &AutonomyChange) {
+        match change {
+            AutonomyChange::SubgoalReached { route_index } => {
+                if *route_index == self.route_index && self.route_index < self.route.len() {
+                    self.route_index += 1;
+                    if self.route_index >= self.route.len() {
+                        self.mode = RoverMode::Idle;
+                    }
+                }
+            }
+            AutonomyChange::SafeStopped { .. } => self.mode = RoverMode::SafeStopped,
+        }
+    }
+
     /// The current subgoal, if any.
     pub fn current_goal(&self) -> Option<&GoalImage> {
         self.route.get(self.route_index)
@@ -188,8 +203,9 @@ impl CommandGate {
             rejected: 0,
             seq_floor: 1,
         };
+        // Replay in journal order: a command takes effect at its `applied` record, an
+        // autonomy change at its own, so the state is the one the rover had.
         let mut accepted: Vec<(MessageId, Command)> = Vec::new();
-        let mut applied = std::collections::HashSet::new();
         for (index, r) in records.iter().enumerate() {
             match r {
                 Record::Accepted { envelope, .. } => {
@@ -215,18 +231,16 @@ impl CommandGate {
                     }
                 }
                 Record::Applied { id, .. } => {
-                    applied.insert(*id);
+                    if let Some(k) = accepted.iter().position(|(a, _)| a == id) {
+                        let (_, c) = accepted.remove(k);
+                        g.state.apply(&c);
+                    }
                 }
                 Record::SeqReserve { next_seq } => g.seq_floor = g.seq_floor.max(*next_seq),
+                Record::Autonomy { change, .. } => g.state.apply_autonomy(change),
             }
         }
-        for (id, c) in accepted {
-            if applied.contains(&id) {
-                g.state.apply(&c);
-            } else {
-                g.pending.push((id, c));
-            }
-        }
+        g.pending = accepted;
         Ok(g)
     }
 
@@ -413,6 +427,20 @@ impl CommandGate {
 
     pub fn pending(&self) -> usize {
         self.pending.len()
+    }
+
+    /// Journals and applies a change the autonomy made (subgoal reached, safe stop).
+    pub fn record_autonomy(
+        &mut self,
+        change: AutonomyChange,
+        now: f64,
+    ) -> Result<(), JournalError> {
+        self.journal.append(&Record::Autonomy {
+            t: now,
+            change: change.clone(),
+        })?;
+        self.state.apply_autonomy(&change);
+        Ok(())
     }
 }
 

@@ -62,6 +62,19 @@ pub enum Record {
     Applied { t: f64, id: MessageId },
     /// The rover's own downlink sequence numbers up to `next_seq` may have been used.
     SeqReserve { next_seq: u64 },
+    /// The autonomy changed the accepted state by itself (a subgoal reached, a safe
+    /// stop), so that a restarted rover resumes where it was.
+    Autonomy { t: f64, change: AutonomyChange },
+}
+
+/// A state change the autonomy makes without a command.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "c", rename_all = "snake_case")]
+pub enum AutonomyChange {
+    /// Subgoal `route_index` of the current route was reached.
+    SubgoalReached { route_index: usize },
+    /// The autonomy stopped itself (no safe trajectory for too long).
+    SafeStopped { reason: String },
 }
 
 /// The open journal.

@@ -11,6 +11,7 @@
 //! On top: the command handling, journal and telemetry of the rover process
 //! ([`commanding`], [`journal`]).
 
+pub mod autonomy;
 pub mod commanding;
 pub mod constraint;
 pub mod diffusion;

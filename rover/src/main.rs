@@ -5,6 +5,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use clap::Parser;
+use rover::autonomy::AutonomyConfig;
 use rover::net::Endpoints;
 use rover::process::{RoverConfig, run};
 use shared::clock::MissionClock;
@@ -47,9 +48,29 @@ struct Args {
     /// Heartbeat telemetry period, mission seconds.
     #[arg(long, default_value_t = 10.0)]
     heartbeat_s: f64,
-    /// Start pose x,y,yaw reported in telemetry.
-    #[arg(long, value_delimiter = ',', default_value = "0,0,0")]
-    start_pose: Vec<f64>,
+    /// Start pose x,y,yaw (default: the scenario's `[rover] start`, else 0,0,0).
+    #[arg(long, value_delimiter = ',')]
+    start_pose: Option<Vec<f64>>,
+    /// Scenario whose world the simulated rover drives in; without it the rover only
+    /// handles commands and sends heartbeats.
+    #[arg(long)]
+    scenario: Option<PathBuf>,
+    /// System 1 model directory (default: rover/models/base next to the sources or the
+    /// executable, or $RGD_MODEL_DIR).
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Telemetry period while driving, mission seconds.
+    #[arg(long, default_value_t = 1.0)]
+    telemetry_period_s: f64,
+    /// Camera frame and risk map period while driving, mission seconds.
+    #[arg(long, default_value_t = 10.0)]
+    bulk_period_s: f64,
+    /// Sampled trajectories per telemetry message (of the N planned).
+    #[arg(long, default_value_t = 8)]
+    downlinked_samples: usize,
+    /// Seed of the rover's sensor noise and sampling.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
 }
 
 fn main() {
@@ -68,12 +89,41 @@ fn real_main(a: Args) -> anyhow::Result<()> {
     if !(a.heartbeat_s.is_finite() && a.heartbeat_s > 0.0) {
         anyhow::bail!("--heartbeat-s must be > 0, got {}", a.heartbeat_s);
     }
-    let start_pose: [f64; 3] = a.start_pose.as_slice().try_into().map_err(|_| {
-        anyhow::anyhow!(
-            "--start-pose needs x,y,yaw, got {} numbers",
-            a.start_pose.len()
-        )
-    })?;
+    for (name, v) in [
+        ("--telemetry-period-s", a.telemetry_period_s),
+        ("--bulk-period-s", a.bulk_period_s),
+    ] {
+        if !(v.is_finite() && v > 0.0) {
+            anyhow::bail!("{name} must be > 0, got {v}");
+        }
+    }
+    let start_pose: Option<[f64; 3]> =
+        match &a.start_pose {
+            Some(p) => Some(p.as_slice().try_into().map_err(|_| {
+                anyhow::anyhow!("--start-pose needs x,y,yaw, got {} numbers", p.len())
+            })?),
+            None => None,
+        };
+    let autonomy = match &a.scenario {
+        Some(s) => {
+            if (a.cycle_hz - 4.0).abs() > 1e-9 {
+                anyhow::bail!(
+                    "--cycle-hz must be 4 with --scenario (the executive plans at 4 Hz), got {}",
+                    a.cycle_hz
+                );
+            }
+            let model = match &a.model {
+                Some(m) => m.clone(),
+                None => rover::policy::default_model_dir()?,
+            };
+            let mut cfg = AutonomyConfig::new(s.clone(), model);
+            cfg.start = start_pose;
+            cfg.downlinked_samples = a.downlinked_samples;
+            cfg.seed = a.seed;
+            Some(cfg)
+        }
+        None => None,
+    };
     let epoch = a.clock_epoch_ms.unwrap_or_else(shared::clock::unix_ms_now);
     let clock = MissionClock::new(epoch, a.mission_start, a.time_scale)?;
     let stop = Arc::new(AtomicBool::new(false));
@@ -92,7 +142,10 @@ fn real_main(a: Args) -> anyhow::Result<()> {
             clock,
             cycle_hz: a.cycle_hz,
             heartbeat_s: a.heartbeat_s,
-            start_pose,
+            start_pose: start_pose.unwrap_or([0.0, 0.0, 0.0]),
+            autonomy,
+            telemetry_period_s: a.telemetry_period_s,
+            bulk_period_s: a.bulk_period_s,
         },
         stop,
     )

@@ -1,5 +1,12 @@
-//! The rover process: Zenoh I/O around the [`CommandGate`], heartbeat telemetry, and
-//! the control-cycle clock the autonomy plugs into.
+//! The rover process: Zenoh I/O around the [`CommandGate`], the control-cycle clock,
+//! and (with a scenario) the [`Autonomy`]: the simulated rover driven by the executive.
+//!
+//! Downlink rates (mission time): telemetry every `telemetry_period_s` while driving
+//! and every `heartbeat_s` otherwise, a camera frame and a risk map every
+//! `bulk_period_s` while driving; events and command answers as they happen. Every
+//! message goes to the link, which takes custody, stores it through outages and sends
+//! it by priority (answers, events, telemetry, bulk) within the contact's data rate,
+//! evicting bulk data first when its queue is full.
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -16,6 +23,7 @@ use shared::protocol::{
 };
 use zenoh::Wait;
 
+use crate::autonomy::{Autonomy, AutonomyConfig};
 use crate::commanding::{CommandGate, Reply};
 use crate::net::{Endpoints, PendingOffers, open_session};
 
@@ -38,8 +46,14 @@ pub struct RoverConfig {
     pub cycle_hz: f64,
     /// Heartbeat telemetry period, mission seconds.
     pub heartbeat_s: f64,
-    /// Start pose reported until the autonomy drives (x, y, yaw).
+    /// Start pose reported when there is no autonomy (x, y, yaw).
     pub start_pose: [f64; 3],
+    /// The simulated rover and its autonomy; `None`: commands and heartbeats only.
+    pub autonomy: Option<AutonomyConfig>,
+    /// Telemetry period while driving, mission seconds.
+    pub telemetry_period_s: f64,
+    /// Camera frame and risk map period while driving, mission seconds.
+    pub bulk_period_s: f64,
 }
 
 /// Publishes envelopes on the downlink and re-offers them until the link takes custody.
@@ -101,6 +115,26 @@ pub fn run(cfg: RoverConfig, stop: Arc<AtomicBool>) -> anyhow::Result<()> {
         gate.rejected,
         gate.pending()
     );
+    let mut autonomy = match &cfg.autonomy {
+        Some(a) => {
+            let t0 = Instant::now();
+            let mut a = a.clone();
+            a.world_state = Some(cfg.state_dir.join("sim-pose.json"));
+            let au = Autonomy::new(a.clone())?;
+            let p = au.pose();
+            tracing::info!(
+                "autonomy ready in {:.1} s: world {}, model {}, start ({:.2}, {:.2}, {:.2})",
+                t0.elapsed().as_secs_f64(),
+                a.scenario.display(),
+                a.model.display(),
+                p.x,
+                p.y,
+                p.yaw
+            );
+            Some(au)
+        }
+        None => None,
+    };
     let session = open_session(&cfg.endpoints)?;
     let uplink = session
         .declare_subscriber(keys.uplink.clone())
@@ -147,6 +181,8 @@ pub fn run(cfg: RoverConfig, stop: Arc<AtomicBool>) -> anyhow::Result<()> {
     let period = 1.0 / cfg.cycle_hz;
     let mut next_cycle = cfg.clock.now();
     let mut next_heartbeat = cfg.clock.now();
+    let mut next_telemetry = cfg.clock.now();
+    let mut next_bulk = cfg.clock.now();
     let mut cycle: u64 = 0;
     let mut overruns: u64 = 0;
     while !stop.load(Ordering::Relaxed) {
@@ -200,39 +236,70 @@ pub fn run(cfg: RoverConfig, stop: Arc<AtomicBool>) -> anyhow::Result<()> {
         for r in gate.apply_pending(now)? {
             send_reply(&mut down, &mut gate, r)?;
         }
-        if now >= next_heartbeat {
+        let mut planned = false;
+        if let Some(au) = autonomy.as_mut() {
+            let out = au.cycle(&gate.state);
+            planned = out.planned;
+            for c in out.changes {
+                gate.record_autonomy(c, now)
+                    .context("journaling an autonomy state change")?;
+            }
+            for e in out.events {
+                tracing::info!("{:?}: {}", e.kind, e.detail);
+                down.send(
+                    &mut gate,
+                    &Payload::Event(e),
+                    Priority::Event,
+                    EVENT_LIFETIME_S,
+                )?;
+            }
+        }
+        let due_tel = if planned {
+            now >= next_telemetry
+        } else {
+            now >= next_heartbeat
+        };
+        if due_tel {
             next_heartbeat = now + cfg.heartbeat_s;
+            next_telemetry = now + cfg.telemetry_period_s;
+            let health = Health {
+                uptime_s: started.elapsed().as_secs_f64(),
+                journal_records: gate.journal_records(),
+                accepted: gate.accepted,
+                rejected: gate.rejected,
+                overruns,
+                downlink_backlog: down.offers.len() as u32,
+            };
             let st = &gate.state;
-            let tel = Telemetry {
-                cycle,
-                mode: st.mode,
-                pose: Pose {
-                    x: cfg.start_pose[0],
-                    y: cfg.start_pose[1],
-                    yaw: cfg.start_pose[2],
-                    ..Pose::default()
+            let tel = match &autonomy {
+                Some(au) => Telemetry {
+                    health,
+                    ..au.telemetry(st, cycle)
                 },
-                velocity: [0.0, 0.0],
-                executed: Vec::new(),
-                samples: Vec::new(),
-                guidance: None,
-                risk: None,
-                compute: ComputeTimes::default(),
-                health: Health {
-                    uptime_s: started.elapsed().as_secs_f64(),
-                    journal_records: gate.journal_records(),
-                    accepted: gate.accepted,
-                    rejected: gate.rejected,
-                    overruns,
-                    downlink_backlog: down.offers.len() as u32,
+                None => Telemetry {
+                    cycle,
+                    mode: st.mode,
+                    pose: Pose {
+                        x: cfg.start_pose[0],
+                        y: cfg.start_pose[1],
+                        yaw: cfg.start_pose[2],
+                        ..Pose::default()
+                    },
+                    velocity: [0.0, 0.0],
+                    executed: Vec::new(),
+                    samples: Vec::new(),
+                    guidance: None,
+                    risk: None,
+                    compute: ComputeTimes::default(),
+                    health,
+                    goal: st.current_goal().map(|g| GoalProgress {
+                        index: st.route_index as u32,
+                        count: st.route.len() as u32,
+                        label: g.label.clone(),
+                        predicted_distance: None,
+                    }),
+                    settings: st.settings.clone(),
                 },
-                goal: st.current_goal().map(|g| GoalProgress {
-                    index: st.route_index as u32,
-                    count: st.route.len() as u32,
-                    label: g.label.clone(),
-                    predicted_distance: None,
-                }),
-                settings: st.settings.clone(),
             };
             down.send(
                 &mut gate,
@@ -240,6 +307,28 @@ pub fn run(cfg: RoverConfig, stop: Arc<AtomicBool>) -> anyhow::Result<()> {
                 Priority::Telemetry,
                 TELEMETRY_LIFETIME_S,
             )?;
+        }
+        if planned
+            && now >= next_bulk
+            && let Some(au) = &autonomy
+        {
+            next_bulk = now + cfg.bulk_period_s;
+            if let Some(img) = au.risk_image(cycle) {
+                down.send(
+                    &mut gate,
+                    &Payload::RiskMap(img),
+                    Priority::Bulk,
+                    TELEMETRY_LIFETIME_S,
+                )?;
+            }
+            if let Some(frame) = au.camera_frame(cycle) {
+                down.send(
+                    &mut gate,
+                    &Payload::CameraFrame(frame),
+                    Priority::Bulk,
+                    TELEMETRY_LIFETIME_S,
+                )?;
+            }
         }
     }
     tracing::info!("rover stopping");

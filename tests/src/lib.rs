@@ -58,12 +58,24 @@ pub struct Mission {
     pub heartbeat_s: f64,
     /// When set, the rover gets this Zenoh configuration file instead of `--connect`.
     pub rover_zenoh_config: Option<PathBuf>,
+    /// Further rover arguments (e.g. `--scenario` for the autonomy).
+    pub rover_args: Vec<String>,
 }
 
 impl Mission {
     /// Writes `profile` (link profile TOML), starts the link and the rover.
     /// Mission time 0 is 1.5 s of wall time after this call.
     pub fn start(test: &str, profile: &str, time_scale: f64) -> Mission {
+        Self::start_with(test, profile, time_scale, Vec::new())
+    }
+
+    /// As [`Mission::start`], with further rover arguments.
+    pub fn start_with(
+        test: &str,
+        profile: &str,
+        time_scale: f64,
+        rover_args: Vec<String>,
+    ) -> Mission {
         let dir = temp_dir(test);
         let key = MissionKey::generate();
         let key_file = dir.join("mission.key");
@@ -83,6 +95,7 @@ impl Mission {
             rover: None,
             heartbeat_s: 5.0,
             rover_zenoh_config: None,
+            rover_args,
         };
         m.start_link();
         m.start_rover();
@@ -146,6 +159,7 @@ impl Mission {
             self.heartbeat_s.to_string(),
         ];
         a.extend(endpoint);
+        a.extend(self.rover_args.iter().cloned());
         a.extend(self.common());
         self.rover = Some(self.spawn("rover", a, "rover.log"));
     }

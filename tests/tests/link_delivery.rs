@@ -107,6 +107,16 @@ fn outage_holds_commands_until_the_next_contact_and_commands_go_before_telemetry
         "order: {:?}",
         queued.iter().map(|a| (a.1, a.3)).collect::<Vec<_>>()
     );
+    // The telemetry stored through the outage comes down in the order it was made.
+    let gen_times: Vec<f64> = queued
+        .iter()
+        .filter(|a| a.1 == PayloadKind::Telemetry)
+        .map(|a| a.2)
+        .collect();
+    assert!(
+        gen_times.windows(2).all(|w| w[0] < w[1]),
+        "telemetry out of order: {gen_times:?}"
+    );
 }
 
 #[test]

@@ -37,5 +37,26 @@ pub enum PolicyError {
     Shape(String),
 }
 
+/// The shipped base model's directory: `$RGD_MODEL_DIR` when set, else
+/// `rover/models/base` of the source tree this binary was built from, else
+/// `rover/models/base` under the working directory.
+pub fn default_model_dir() -> Result<std::path::PathBuf, PolicyError> {
+    if let Some(d) = std::env::var_os("RGD_MODEL_DIR") {
+        return Ok(d.into());
+    }
+    let candidates = [
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/base"),
+        std::path::PathBuf::from("rover/models/base"),
+    ];
+    candidates
+        .iter()
+        .find(|c| c.join("model.json").is_file())
+        .cloned()
+        .ok_or_else(|| PolicyError::Load {
+            path: candidates[0].display().to_string(),
+            reason: "no shipped model found; pass --model DIR or set RGD_MODEL_DIR".into(),
+        })
+}
+
 #[cfg(test)]
 mod tests;

@@ -111,6 +111,51 @@ impl Image {
         }
         Ok(buf)
     }
+
+    /// Decodes an 8-bit RGB or RGBA PNG (alpha dropped), e.g. a commanded goal image.
+    /// Sides above 1024 pixels are refused (the protocol's limit).
+    pub fn decode_png(bytes: &[u8]) -> Result<Image, String> {
+        let dec = png::Decoder::new(std::io::Cursor::new(bytes));
+        let mut reader = dec
+            .read_info()
+            .map_err(|e| format!("not a PNG image: {e}"))?;
+        let (w, h, color, depth) = {
+            let i = reader.info();
+            (i.width, i.height, i.color_type, i.bit_depth)
+        };
+        if w == 0 || h == 0 || w > 1024 || h > 1024 {
+            return Err(format!("PNG is {w}x{h}; sides must be 1..=1024"));
+        }
+        if depth != png::BitDepth::Eight {
+            return Err(format!("PNG bit depth {depth:?}; 8-bit expected"));
+        }
+        let channels = match color {
+            png::ColorType::Rgb => 3,
+            png::ColorType::Rgba => 4,
+            c => return Err(format!("PNG colour type {c:?}; RGB or RGBA expected")),
+        };
+        let size = w as usize * h as usize * channels;
+        let mut buf = vec![0u8; reader.output_buffer_size().unwrap_or(size).max(size)];
+        let info = reader
+            .next_frame(&mut buf)
+            .map_err(|e| format!("PNG does not decode: {e}"))?;
+        let data = buf
+            .get(..info.buffer_size())
+            .filter(|d| d.len() == size)
+            .ok_or_else(|| format!("PNG {w}x{h} decoded to {} bytes", info.buffer_size()))?;
+        let rgb = if channels == 3 {
+            data.to_vec()
+        } else {
+            data.chunks_exact(4)
+                .flat_map(|c| [c[0], c[1], c[2]])
+                .collect()
+        };
+        Ok(Image {
+            width: w,
+            height: h,
+            rgb,
+        })
+    }
 }
 
 /// Camera intrinsics and render settings.

@@ -1,0 +1,117 @@
+//! The rover process with its autonomy (a simulated world, System 1 through ONNX
+//! Runtime, System 2, guided sampling) behind the real link, commanded over Zenoh.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use shared::protocol::{Command, EventKind, GoalImage, ModeCommand, RoverMode};
+use system_tests::{Mission, simple_profile, wait_for};
+
+fn fixture(name: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("fixtures")
+        .join(name)
+}
+
+/// The goal image of trial 0 of a fixture world (rendered from the goal pose, flag in view).
+fn goal_of(world: &str) -> GoalImage {
+    let w = rover::world::sim::World::load(&fixture(world)).unwrap();
+    let trial = w.trial(0).unwrap();
+    let img = w.goal_image(&trial).unwrap();
+    GoalImage {
+        label: "flag".into(),
+        png: img.encode_png().unwrap(),
+    }
+}
+
+fn rover_args(world: &str) -> Vec<String> {
+    vec![
+        "--scenario".into(),
+        fixture(world).display().to_string(),
+        "--telemetry-period-s".into(),
+        "0.5".into(),
+    ]
+}
+
+fn moved(st: &ground::station::Station, from: [f64; 2]) -> f64 {
+    st.heard
+        .telemetry
+        .last()
+        .map_or(0.0, |t| (t.pose.x - from[0]).hypot(t.pose.y - from[1]))
+}
+
+#[test]
+fn restarted_rover_resumes_its_journaled_goal_where_it_stood() {
+    let mut m = Mission::start_with(
+        "autonomy_restart",
+        &simple_profile((0.0, 1e9), (0.0, 1e9), 0.2, 0.0, 0.0),
+        2.0,
+        rover_args("drive-open.toml"),
+    );
+    let mut st = m.station();
+    let g = st.send_command(
+        Command::Goal {
+            goal: goal_of("drive-open.toml"),
+        },
+        3600.0,
+    );
+    let s = st.send_command(
+        Command::Mode {
+            mode: ModeCommand::Start,
+        },
+        3600.0,
+    );
+    assert!(
+        wait_for(&mut st, Duration::from_secs(60), |s2| s2.commands[g]
+            .applied
+            .is_some()
+            && s2.commands[s].applied.is_some()),
+        "goal and start never applied; see {}",
+        m.dir.display()
+    );
+    // It drives: the pose moves at least 1 m from the start (2, 6).
+    assert!(
+        wait_for(&mut st, Duration::from_secs(60), |s2| moved(s2, [2.0, 6.0])
+            > 1.0),
+        "the rover did not drive; last telemetry {:?}",
+        st.heard.telemetry.last().map(|t| (t.mode, t.pose))
+    );
+    let before = st.heard.telemetry.last().unwrap().pose;
+    m.kill_rover();
+    let n_before = st.heard.telemetry.len();
+    m.start_rover();
+    // After the restart: telemetry from the new process (uptime restarts), with the
+    // journaled goal, still driving, from where it stood (not from the start).
+    assert!(
+        wait_for(&mut st, Duration::from_secs(60), |s2| s2.heard.telemetry
+            [n_before.min(s2.heard.telemetry.len())..]
+            .iter()
+            .any(|t| t.health.uptime_s < 30.0 && !t.executed.is_empty())),
+        "no planning telemetry after the restart; see {}",
+        m.dir.display()
+    );
+    let t = st.heard.telemetry[n_before..]
+        .iter()
+        .find(|t| !t.executed.is_empty())
+        .unwrap();
+    assert_eq!(t.mode, RoverMode::Driving);
+    assert_eq!(t.goal.as_ref().map(|g| g.label.as_str()), Some("flag"));
+    let jump = (t.pose.x - before.x).hypot(t.pose.y - before.y);
+    assert!(
+        jump < 1.0,
+        "restarted at ({:.2}, {:.2}), it stood at ({:.2}, {:.2})",
+        t.pose.x,
+        t.pose.y,
+        before.x,
+        before.y
+    );
+    assert!(
+        st.heard
+            .events
+            .iter()
+            .any(|(_, e)| e.kind == EventKind::Started && e.detail.contains("restarted")),
+        "no restart event"
+    );
+}
