@@ -115,7 +115,26 @@ impl Autonomy {
             (None, Some(s)) => Pose2::new(s[0], s[1], s[2]),
             (None, None) => world.start,
         };
-        let sim = Sim::new(world.clone(), start).map_err(|e| scen(format!("{e:#}")))?;
+        let mut sim = Sim::new(world.clone(), start).map_err(|e| scen(format!("{e:#}")))?;
+        // The survey flags of the scenario's goals stand in the world (the goal images
+        // show them), so the camera sees them too.
+        let loaded =
+            shared::scenario::Scenario::load(&cfg.scenario).map_err(|e| scen(e.to_string()))?;
+        let mut flags = Vec::new();
+        for op in &loaded.scenario.operations {
+            let goals: Vec<&shared::scenario::operations::GoalSpec> = match op.action() {
+                Ok(shared::scenario::operations::OpsAction::Goal(g)) => vec![g],
+                Ok(shared::scenario::operations::OpsAction::Route(r)) => r.iter().collect(),
+                _ => Vec::new(),
+            };
+            flags.extend(
+                goals
+                    .iter()
+                    .filter_map(|g| g.flag)
+                    .map(|f| world.goal_flag(f)),
+            );
+        }
+        sim.set_flags(flags);
         let policy = load_policy(&cfg.model)?;
         let exec = Executive::new(
             policy,

@@ -24,7 +24,7 @@ fn short_rehearsal_writes_a_report_with_every_command_settled() {
         String::from_utf8_lossy(&o.stderr)
     );
     assert!(
-        stdout.contains("rehearsal ends: every command settled"),
+        stdout.contains("rehearsal ends: every command settled and the rover is at rest"),
         "{stdout}"
     );
     let report: serde_json::Value =
@@ -50,7 +50,11 @@ fn short_rehearsal_writes_a_report_with_every_command_settled() {
     }
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
     assert!(md.contains("| # | seq | command |") && md.contains("bad authentication tag"));
-    assert_eq!(report["rover_final"]["gamma"], 0.35);
+    assert_eq!(report["rover_final"]["gamma"], 0.6);
+    // The rover drove to its goal by itself (its own arrival decision), without a
+    // ground-truth safety failure.
+    assert_eq!(s["goals_reached"], 1, "{}", report["events"]);
+    assert_eq!(s["safety_failures"], 0);
     // The MCAP recording, read back by the Python `mcap` library: every message decodes.
     let python = format!("{root}/.venv/bin/python");
     let o = Command::new(&python)
