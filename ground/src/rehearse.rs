@@ -580,6 +580,12 @@ pub fn finish_station(
         serde_json::to_string_pretty(&report)?,
     )?;
     std::fs::write(run_dir.join("report.md"), report_markdown(&report))?;
+    if s.terrain.is_some() && s.rover.is_some() {
+        match traverse_picture(s, st, run_dir) {
+            Ok(p) => println!("traverse: {}", p.display()),
+            Err(e) => eprintln!("ground: no traverse picture: {e:#}"),
+        }
+    }
     let n = st.finish_recording()?;
     println!(
         "recording: {} ({n} messages)",
@@ -592,6 +598,66 @@ pub fn finish_station(
     );
     println!("report: {}", run_dir.join("report.md").display());
     Ok((report, run_dir.to_path_buf()))
+}
+
+/// `traverse.png`: the world, the rover's track from its telemetry, the scenario's
+/// goals (filled once the rover reported them reached), a cross where the simulator
+/// saw a safety failure.
+fn traverse_picture(s: &Scenario, st: &Station, run_dir: &Path) -> anyhow::Result<PathBuf> {
+    use shared::protocol::EventKind;
+    let world = rover::world::sim::World::from_scenario(s).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let track: Vec<[f64; 2]> = st
+        .heard
+        .telemetry
+        .iter()
+        .map(|t| [t.pose.x, t.pose.y])
+        .collect();
+    let reached = st
+        .heard
+        .events
+        .iter()
+        .filter(|(_, e)| e.kind == EventKind::GoalReached)
+        .count();
+    let mut goals = Vec::new();
+    for op in &s.operations {
+        let specs: Vec<&shared::scenario::GoalSpec> = match op.action() {
+            Ok(OpsAction::Goal(g)) => vec![g],
+            Ok(OpsAction::Route(r)) => r.iter().collect(),
+            _ => Vec::new(),
+        };
+        for g in specs {
+            if let Some(p) = g.flag.or(g.pose.map(|p| [p[0], p[1]])) {
+                goals.push(p);
+            }
+        }
+    }
+    let goals: Vec<([f64; 2], bool)> = goals
+        .into_iter()
+        .enumerate()
+        .map(|(i, g)| (g, i < reached))
+        .collect();
+    let failure = st
+        .heard
+        .events
+        .iter()
+        .any(|(_, e)| e.kind == EventKind::SimSafetyFailure)
+        .then(|| track.last().copied())
+        .flatten();
+    let caption = vec![
+        format!(
+            "{}: rover track from {} telemetry messages (blue), goals (magenta, filled = reached: {reached})",
+            s.name,
+            track.len()
+        ),
+        "thick red: dangerous hazards; red cross: simulator safety failure".to_string(),
+    ];
+    rover::world::picture::register_font().map_err(|e| anyhow::anyhow!(e))?;
+    let img = rover::world::picture::traverse(&world, &track, &goals, failure, &caption)
+        .map_err(|e| anyhow::anyhow!(e))?;
+    let path = run_dir.join("traverse.png");
+    let png = img.encode_png().map_err(|e| anyhow::anyhow!("{e}"))?;
+    std::fs::write(&path, png).with_context(|| format!("writing {}", path.display()))?;
+    Ok(path)
 }
 
 #[allow(clippy::too_many_arguments)]

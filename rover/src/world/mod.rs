@@ -23,6 +23,7 @@ pub mod body;
 pub mod controller;
 pub mod ground_truth;
 pub mod hazards;
+pub mod picture;
 pub mod safety;
 mod scenario_files;
 pub mod sim;
