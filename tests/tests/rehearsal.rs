@@ -55,6 +55,11 @@ fn short_rehearsal_writes_a_report_with_every_command_settled() {
     // ground-truth safety failure.
     assert_eq!(s["goals_reached"], 1, "{}", report["events"]);
     assert_eq!(s["safety_failures"], 0);
+    // The traverse picture is a real PNG of the world's size class.
+    let png = std::fs::read(out.join("traverse.png")).unwrap();
+    let dec = png::Decoder::new(std::io::Cursor::new(png));
+    let info = dec.read_info().unwrap();
+    assert!(info.info().width >= 400 && info.info().height >= 300);
     // The MCAP recording, read back by the Python `mcap` library: every message decodes.
     let python = format!("{root}/.venv/bin/python");
     let o = Command::new(&python)
