@@ -126,10 +126,17 @@ fn real_main(a: Args) -> anyhow::Result<()> {
         opts.samples
     );
     let mut report = evaluation::run(&opts, &worlds, Some(&a.out.join("trials.jsonl")))?;
-    report.command = std::env::args()
-        .map(|s| if s.contains(' ') { format!("'{s}'") } else { s })
-        .collect::<Vec<_>>()
-        .join(" ");
+    report.command =
+        std::iter::once("cargo run --release -p rover --bin rover-eval --".to_string())
+            .chain(std::env::args().skip(1).map(|s| {
+                if s.is_empty() || s.contains([' ', '\'', '"']) {
+                    format!("'{}'", s.replace('\'', "'\\''"))
+                } else {
+                    s
+                }
+            }))
+            .collect::<Vec<_>>()
+            .join(" ");
     let files = evaluation::write_outputs(&report, &worlds, &a.out)?;
     println!("{}", evaluation::markdown(&report));
     for f in files {
