@@ -51,8 +51,12 @@ pub struct ExecutiveConfig {
     pub selection: SelectionRule,
     /// Arrival: the distance head's estimate (steps) at or below this ...
     pub arrival_steps: f32,
-    /// ... for this many consecutive cycles.
+    /// ... for this many consecutive cycles; or, once the estimate came within
+    /// `pass_steps`, it has grown by `pass_rise_steps` for as many cycles (the rover
+    /// passed its closest approach to the goal).
     pub arrival_cycles: u32,
+    pub pass_steps: f32,
+    pub pass_rise_steps: f32,
     /// Recovery from a dead end: after `stuck_cycles` consecutive cycles whose executed
     /// trajectory ends less than `stuck_length_m` from the rover, sample the next
     /// `explore_cycles` cycles in exploration mode (goal masked: NoMaD's undirected
@@ -76,6 +80,8 @@ impl Default for ExecutiveConfig {
             selection: SelectionRule::MaxProgress,
             arrival_steps: 2.0,
             arrival_cycles: 2,
+            pass_steps: 4.0,
+            pass_rise_steps: 3.0,
             stuck_cycles: 8,
             stuck_length_m: 0.3,
             explore_cycles: 16,
@@ -120,6 +126,8 @@ pub struct Executive {
     context: VecDeque<Image>,
     rng: ChaCha8Rng,
     near: u32,
+    closest: f32,
+    receding: u32,
     stuck: u32,
     exploring: u32,
     turn_left: bool,
@@ -158,6 +166,8 @@ impl Executive {
             context: VecDeque::new(),
             rng,
             near: 0,
+            closest: f32::INFINITY,
+            receding: 0,
             stuck: 0,
             exploring: 0,
             turn_left: true,
@@ -205,6 +215,8 @@ impl Executive {
     /// Forgets the camera context and the arrival count (a new goal, or after a stop).
     pub fn reset_goal(&mut self) {
         self.near = 0;
+        self.closest = f32::INFINITY;
+        self.receding = 0;
     }
 
     /// One control cycle at `pose` with the latest camera frame; `environment` is what
@@ -326,6 +338,16 @@ impl Executive {
         } else if reach >= self.cfg.stuck_length_m {
             self.stuck = 0;
         }
+        // Passing the goal: the estimate came within `pass_steps` and has since grown
+        // by `pass_rise_steps` (the rover drove by the goal without seeing the goal view).
+        if let Some(d) = distance.filter(|d| d.is_finite()) {
+            self.closest = self.closest.min(d);
+            if self.closest <= self.cfg.pass_steps && d >= self.closest + self.cfg.pass_rise_steps {
+                self.receding += 1;
+            } else {
+                self.receding = 0;
+            }
+        }
         if distance.is_some_and(|d| d <= self.cfg.arrival_steps) {
             self.near += 1;
         } else {
@@ -337,7 +359,9 @@ impl Executive {
             samples: out.samples.iter().map(|s| s.waypoints.clone()).collect(),
             stats: out.stats,
             distance,
-            arrived: goal.is_some() && self.near >= self.cfg.arrival_cycles,
+            arrived: goal.is_some()
+                && (self.near >= self.cfg.arrival_cycles
+                    || self.receding >= self.cfg.arrival_cycles),
             executed_c_risk,
             pose,
             exploring,
