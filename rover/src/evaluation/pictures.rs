@@ -10,31 +10,21 @@
 //!   with Wilson 95 % intervals.
 
 use std::path::{Path, PathBuf};
-use std::sync::OnceLock;
 
 use plotters::prelude::*;
 
 use super::{Cell, Report, ScenarioRun, Sweep};
 use crate::sensors::camera::Image;
-use crate::world::Region;
+use crate::world::picture::{MapCanvas, draw_hazards};
 
 /// Font registered as "sans-serif".
-pub const FONT_PATH: &str = "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf";
+pub use crate::world::picture::FONT_PATH;
 const TERRAIN_PX: f64 = 900.0;
 
 type PicResult<T> = Result<T, String>;
 
 fn font() -> PicResult<()> {
-    static OK: OnceLock<Result<(), String>> = OnceLock::new();
-    OK.get_or_init(|| {
-        let bytes = std::fs::read(FONT_PATH).map_err(|e| {
-            format!("{FONT_PATH}: {e} (Debian/Ubuntu: apt-get install fonts-dejavu-core)")
-        })?;
-        let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
-        plotters::style::register_font("sans-serif", FontStyle::Normal, bytes)
-            .map_err(|_| format!("{FONT_PATH} is not a usable font"))
-    })
-    .clone()
+    crate::world::picture::register_font()
 }
 
 fn err<E: std::fmt::Debug>(e: E) -> String {
@@ -88,73 +78,17 @@ pub fn write_all(report: &Report, worlds: &[ScenarioRun], out: &Path) -> PicResu
 /// Top-down terrain with the drives of the table methods.
 pub fn trajectories(report: &Report, w: &ScenarioRun) -> PicResult<Image> {
     let world = &w.world;
-    let t = &world.terrain;
-    let scale = (TERRAIN_PX / t.nx().max(t.ny()) as f64).floor().max(1.0);
-    let (w_px, h_px) = (
-        (t.nx() as f64 * scale) as u32,
-        (t.ny() as f64 * scale) as u32,
-    );
     let legend_h = 24 * (report.table_arms().len() as u32 + 2) + 8;
-    let mut img = Image::new(w_px, h_px + legend_h);
-    let k = scale as usize;
-    for row in 0..h_px as usize {
-        let iy = t.ny() - 1 - row / k;
-        for col in 0..w_px as usize {
-            img.set_pixel(col as u32, row as u32, t.colors()[iy * t.nx() + col / k]);
-        }
-    }
-    for row in h_px..h_px + legend_h {
-        for col in 0..w_px {
-            img.set_pixel(col, row, [255, 255, 255]);
-        }
-    }
-    let px = |p: [f64; 2]| -> (i32, i32) {
-        let c = p[0] / t.resolution() * scale + 0.5 * scale;
-        let r = (t.ny() as f64 - 0.5 - p[1] / t.resolution()) * scale;
-        (c as i32, r as i32)
-    };
-    let m = scale / t.resolution();
+    let mut canvas = MapCanvas::new(world, TERRAIN_PX, legend_h);
+    let (w_px, h_total) = canvas.size();
+    let h_px = canvas.map_h;
+    let m = canvas.px_per_m();
+    let map = canvas.mapper();
+    let px = move |p: [f64; 2]| map.px(p);
     {
         let root =
-            BitMapBackend::with_buffer(&mut img.rgb, (w_px, h_px + legend_h)).into_drawing_area();
-        for hz in &world.hazards {
-            let dangerous = world.safety.is_dangerous(hz);
-            let style = ShapeStyle {
-                color: if dangerous {
-                    RGBColor(200, 0, 0).to_rgba()
-                } else {
-                    RGBColor(90, 60, 40).to_rgba()
-                },
-                filled: false,
-                stroke_width: if dangerous { 3 } else { 1 },
-            };
-            match hz.footprint() {
-                Region::Disc { c, r } => {
-                    root.draw(&Circle::new(px(c), (r * m).max(1.0) as i32, style))
-                        .map_err(err)?;
-                }
-                Region::Rect(q) => {
-                    root.draw(&Rectangle::new([px([q[0], q[3]]), px([q[2], q[1]])], style))
-                        .map_err(err)?;
-                }
-                Region::Capsule { a, b, r } => {
-                    let ang = (b[1] - a[1]).atan2(b[0] - a[0]);
-                    let mut pts = Vec::new();
-                    for (c, off) in [(b, 0.0), (a, std::f64::consts::PI)] {
-                        for i in 0..=16 {
-                            let th = ang + std::f64::consts::FRAC_PI_2
-                                - off
-                                - i as f64 / 16.0 * std::f64::consts::PI;
-                            pts.push(px([c[0] + r * th.cos(), c[1] + r * th.sin()]));
-                        }
-                    }
-                    if let Some(&f) = pts.first() {
-                        pts.push(f);
-                    }
-                    root.draw(&PathElement::new(pts, style)).map_err(err)?;
-                }
-            }
-        }
+            BitMapBackend::with_buffer(&mut canvas.img.rgb, (w_px, h_total)).into_drawing_area();
+        draw_hazards(&root, &px, m, world)?;
         let shown: Vec<_> = w.trials.iter().take(report.draw_trials).collect();
         for plan in &shown {
             let tr = &plan.trial;
@@ -234,7 +168,7 @@ pub fn trajectories(report: &Report, w: &ScenarioRun) -> PicResult<Image> {
         }
         root.present().map_err(err)?;
     }
-    Ok(img)
+    Ok(canvas.img)
 }
 
 /// GS and SF bars with Wilson intervals for one scenario.

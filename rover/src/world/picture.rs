@@ -73,9 +73,16 @@ impl MapCanvas {
 
     /// Pixel of a world point (metres).
     pub fn px(&self, p: [f64; 2]) -> (i32, i32) {
-        let c = p[0] / self.res * self.scale + 0.5 * self.scale;
-        let r = (self.ny as f64 - 0.5 - p[1] / self.res) * self.scale;
-        (c as i32, r as i32)
+        self.mapper().px(p)
+    }
+
+    /// The world-to-pixel mapping alone (to use while the image is borrowed).
+    pub fn mapper(&self) -> PxMap {
+        PxMap {
+            scale: self.scale,
+            ny: self.ny as f64,
+            res: self.res,
+        }
     }
 
     /// Pixels per metre.
@@ -86,6 +93,22 @@ impl MapCanvas {
     /// Size in pixels.
     pub fn size(&self) -> (u32, u32) {
         (self.img.width, self.img.height)
+    }
+}
+
+/// World metres to picture pixels of a [`MapCanvas`].
+#[derive(Debug, Clone, Copy)]
+pub struct PxMap {
+    scale: f64,
+    ny: f64,
+    res: f64,
+}
+
+impl PxMap {
+    pub fn px(&self, p: [f64; 2]) -> (i32, i32) {
+        let c = p[0] / self.res * self.scale + 0.5 * self.scale;
+        let r = (self.ny - 0.5 - p[1] / self.res) * self.scale;
+        (c as i32, r as i32)
     }
 }
 
@@ -162,12 +185,8 @@ pub fn traverse(
     let pts: Vec<(i32, i32)> = track.iter().map(|p| canvas.px(*p)).collect();
     let goal_px: Vec<((i32, i32), bool)> = goals.iter().map(|(g, r)| (canvas.px(*g), *r)).collect();
     let fail_px = failure.map(|f| canvas.px(f));
-    let (scale, res, ny) = (canvas.scale, canvas.res, canvas.ny as f64);
-    let to_px = move |p: [f64; 2]| -> (i32, i32) {
-        let c = p[0] / res * scale + 0.5 * scale;
-        let r = (ny - 0.5 - p[1] / res) * scale;
-        (c as i32, r as i32)
-    };
+    let map = canvas.mapper();
+    let to_px = move |p: [f64; 2]| map.px(p);
     {
         let root = BitMapBackend::with_buffer(&mut canvas.img.rgb, size).into_drawing_area();
         let err = |e: DrawingAreaErrorKind<_>| format!("{e:?}");
