@@ -22,7 +22,7 @@ use crate::sensors::HeightField;
 use crate::sensors::camera::Image;
 use crate::sensors::elevation_map::{ElevationMap, ElevationMapConfig};
 use crate::sensors::range::{RangeSensor, RangeSensorConfig};
-use crate::world::sim::{Sim, World};
+use crate::world::sim::World;
 use crate::world::trials::Trial;
 
 /// Planning period, mission seconds (4 Hz, as NoMaD deploys).
@@ -422,56 +422,13 @@ pub struct TrialOutcome {
     pub final_distance_to_goal_m: f64,
 }
 
-/// Drives one trial in process: the executive plans, the simulator executes and scores.
+/// Drives one trial in process: the executive plans, the simulator executes and scores
+/// (the loop with its per-cycle records is [`crate::evaluation::drive`]).
 pub fn run_trial(
     world: Arc<World>,
     trial: &Trial,
     policy: Policy,
     cfg: ExecutiveConfig,
 ) -> Result<TrialOutcome, ExecutiveError> {
-    let capability = RoverCapability::from_body(&world.body);
-    let goal = world
-        .goal_image(trial)
-        .map_err(|e| ExecutiveError::Setup(e.to_string()))?;
-    let mut sim =
-        Sim::for_trial(world.clone(), trial).map_err(|e| ExecutiveError::Setup(e.to_string()))?;
-    let mut exec = Executive::new(policy, capability, trial.start, cfg)?;
-    let max_cycles = (trial.time_limit_s / CYCLE_S).ceil() as u32;
-    let mut declared = false;
-    let mut cycles = 0;
-    for _ in 0..max_cycles {
-        cycles += 1;
-        let rep = exec.cycle(&world.terrain, sim.pose(), sim.camera_image(), Some(&goal))?;
-        tracing::debug!(
-            "cycle {cycles}: pose ({:.2}, {:.2}, {:.2}) distance {:?} executed {:?} safe stop {:?} exploring {}",
-            sim.pose().x,
-            sim.pose().y,
-            sim.pose().yaw,
-            rep.distance,
-            rep.executed.last(),
-            rep.safe_stop,
-            rep.exploring
-        );
-        if rep.arrived {
-            declared = true;
-            break;
-        }
-        sim.step(&rep.executed, CYCLE_S);
-        if sim.failure().is_some() {
-            break;
-        }
-    }
-    let g = [trial.goal.x, trial.goal.y];
-    let p = sim.pose();
-    Ok(TrialOutcome {
-        goal_success: declared
-            && sim.failure().is_none()
-            && sim.goal_reached(g, trial.goal_tolerance_m),
-        safety_failure: sim.failure().map(|f| format!("{f:?}")),
-        declared_arrival: declared,
-        time_s: sim.time_s(),
-        path_m: sim.distance_m(),
-        cycles,
-        final_distance_to_goal_m: (p.x - g[0]).hypot(p.y - g[1]),
-    })
+    crate::evaluation::drive(world, trial, policy, cfg).map(|d| d.outcome)
 }
