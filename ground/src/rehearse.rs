@@ -606,12 +606,15 @@ pub fn finish_station(
 fn traverse_picture(s: &Scenario, st: &Station, run_dir: &Path) -> anyhow::Result<PathBuf> {
     use shared::protocol::EventKind;
     let world = rover::world::sim::World::from_scenario(s).map_err(|e| anyhow::anyhow!("{e}"))?;
-    let track: Vec<[f64; 2]> = st
+    // In the rover's cycle order: the link may deliver out of order.
+    let mut by_cycle: Vec<(u64, [f64; 2])> = st
         .heard
         .telemetry
         .iter()
-        .map(|t| [t.pose.x, t.pose.y])
+        .map(|t| (t.cycle, [t.pose.x, t.pose.y]))
         .collect();
+    by_cycle.sort_by_key(|c| c.0);
+    let track: Vec<[f64; 2]> = by_cycle.into_iter().map(|c| c.1).collect();
     let reached = st
         .heard
         .events
