@@ -218,3 +218,32 @@ fn replay_of_a_rehearsal_recording_opens_in_a_window() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("is not an MCAP file"), "{err}");
 }
+
+#[test]
+fn rehearse_gui_opens_the_console_on_the_live_rehearsal() {
+    let dir = temp_dir("console-live");
+    let run = dir.join("run");
+    let out = dir.join("live.png");
+    let (w, h, _) = screenshot(
+        &[
+            "rehearse",
+            "tests/fixtures/quick-rehearsal.toml",
+            "--gui",
+            "--out",
+            run.to_str().unwrap(),
+        ],
+        &out,
+    );
+    assert_eq!((w, h), (W, H));
+    // Closing the console ends the rehearsal: link and rover stopped, report and
+    // recordings written, with the console (not the script) as the operator.
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("report.json")).unwrap()).unwrap();
+    let why = report["ended_because"].as_str().unwrap_or_default();
+    assert!(why.contains("operator closed the console"), "{why}");
+    assert_eq!(
+        report["summary"]["sent"], 0,
+        "the script must not run under --gui"
+    );
+    assert!(run.join("recording.mcap").is_file() && run.join("recording.rrd").is_file());
+}
