@@ -89,7 +89,14 @@ impl CommandRecord {
                     self.status = Some(original.clone());
                 }
             }
-            AckStatus::Applied => self.applied = Some(a.t),
+            AckStatus::Applied => {
+                // Only an accepted command is applied: the "accepted" answer may still be
+                // on its way (lost and retransmitted, or reordered behind this one).
+                if self.status.is_none() {
+                    self.status = Some("accepted".into());
+                }
+                self.applied = Some(a.t);
+            }
         }
         if let Some(r) = self.received {
             self.one_way_delay_s = Some(r - self.sent);

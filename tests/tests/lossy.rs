@@ -39,7 +39,13 @@ fn lossy_duplicating_link_applies_each_command_once() {
     assert!(
         st.commands
             .iter()
-            .all(|c| c.status.as_deref() == Some("accepted"))
+            .all(|c| c.status.as_deref() == Some("accepted")),
+        "answers: {:?}; acks heard: {:?}",
+        st.commands
+            .iter()
+            .map(|c| (c.seq, c.status.clone(), c.reason.clone()))
+            .collect::<Vec<_>>(),
+        st.heard.acks.iter().map(|a| &a.status).collect::<Vec<_>>()
     );
     // The wire really was lossy and duplicating, and the link repaired it.
     assert!(wait_for(&mut st, Duration::from_secs(10), |s| s
