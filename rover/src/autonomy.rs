@@ -10,7 +10,6 @@
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use sha2::{Digest, Sha256};
 use shared::protocol::{
     CameraFrame, ComputeTimes, Event, EventKind, GoalImage, GoalProgress, GuidanceStats, Pose,
     RiskMapImage, RiskSummary, RoverMode, Telemetry,
@@ -74,7 +73,8 @@ pub struct Autonomy {
     world: Arc<World>,
     sim: Sim,
     exec: Executive,
-    goal: Option<(String, Image)>,
+    /// The current goal: its PNG as commanded and the decoded image.
+    goal: Option<(Vec<u8>, Image)>,
     no_safe: u32,
     failed: bool,
     last: Option<CycleReport>,
@@ -100,7 +100,10 @@ impl Autonomy {
             path: cfg.scenario.display().to_string(),
             reason,
         };
-        let world = Arc::new(World::load(&cfg.scenario).map_err(|e| scen(format!("{e:#}")))?);
+        let loaded =
+            shared::scenario::Scenario::load(&cfg.scenario).map_err(|e| scen(e.to_string()))?;
+        let world =
+            Arc::new(World::from_scenario(&loaded.scenario).map_err(|e| scen(format!("{e:#}")))?);
         let kept = cfg.world_state.as_deref().and_then(read_pose);
         let start = match (kept, cfg.start) {
             (Some(p), _) => {
@@ -118,8 +121,6 @@ impl Autonomy {
         let mut sim = Sim::new(world.clone(), start).map_err(|e| scen(format!("{e:#}")))?;
         // The survey flags of the scenario's goals stand in the world (the goal images
         // show them), so the camera sees them too.
-        let loaded =
-            shared::scenario::Scenario::load(&cfg.scenario).map_err(|e| scen(e.to_string()))?;
         let mut flags = Vec::new();
         for op in &loaded.scenario.operations {
             let goals: Vec<&shared::scenario::operations::GoalSpec> = match op.action() {
@@ -449,15 +450,14 @@ impl Autonomy {
     }
 
     fn goal_image(&mut self, g: &GoalImage) -> Result<Image, String> {
-        let key = format!("{}:{}", g.label, hex::encode(&Sha256::digest(&g.png)[..8]));
-        if let Some((k, img)) = &self.goal
-            && *k == key
+        if let Some((png, img)) = &self.goal
+            && *png == g.png
         {
             return Ok(img.clone());
         }
         let img = Image::decode_png(&g.png)?;
         self.exec.reset_goal();
-        self.goal = Some((key, img.clone()));
+        self.goal = Some((g.png.clone(), img.clone()));
         Ok(img)
     }
 }

@@ -891,6 +891,23 @@ impl Report {
     }
 }
 
+/// Appends ` SF | GS |` of `arm` for every scenario of the report (`-` where absent).
+fn push_sf_gs(row: &mut String, report: &Report, arm: &Arm) {
+    for sc in &report.scenarios {
+        match report.cell(arm, sc) {
+            Some(c) => {
+                let _ = write!(
+                    row,
+                    " {} | {} |",
+                    fmt_pct_ci(c.sf, c.n),
+                    fmt_pct_ci(c.gs, c.n)
+                );
+            }
+            None => row.push_str(" - | - |"),
+        }
+    }
+}
+
 fn fmt_pct_ci(k: u32, n: u32) -> String {
     let (lo, hi) = wilson(k, n);
     format!("{:.1} [{:.1}, {:.1}]", pct(k, n), 100.0 * lo, 100.0 * hi)
@@ -934,19 +951,7 @@ pub fn markdown(report: &Report) -> String {
     let _ = writeln!(s, "{header}\n{rule}");
     for arm in &arms {
         let mut row = format!("| {} |", arm.paper_label());
-        for sc in &report.scenarios {
-            match report.cell(arm, sc) {
-                Some(c) => {
-                    let _ = write!(
-                        row,
-                        " {} | {} |",
-                        fmt_pct_ci(c.sf, c.n),
-                        fmt_pct_ci(c.gs, c.n)
-                    );
-                }
-                None => row.push_str(" - | - |"),
-            }
-        }
+        push_sf_gs(&mut row, report, arm);
         let _ = writeln!(s, "{row}");
     }
     let _ = writeln!(s, "\n### Details per cell\n");
@@ -1014,19 +1019,7 @@ pub fn markdown(report: &Report) -> String {
         let _ = writeln!(s, "{header}\n{rule}");
         for (v, arm) in report.sweep_arms(sw) {
             let mut row = format!("| {v} |");
-            for sc in &report.scenarios {
-                match report.cell(arm, sc) {
-                    Some(c) => {
-                        let _ = write!(
-                            row,
-                            " {} | {} |",
-                            fmt_pct_ci(c.sf, c.n),
-                            fmt_pct_ci(c.gs, c.n)
-                        );
-                    }
-                    None => row.push_str(" - | - |"),
-                }
-            }
+            push_sf_gs(&mut row, report, arm);
             let _ = writeln!(s, "{row}");
         }
     }

@@ -195,7 +195,7 @@ impl Executive {
         if settings.samples == 0 {
             return Err(ExecutiveError::Setup("N must be at least 1".into()));
         }
-        if (settings.alpha - self.cfg.alpha).abs() > 0.0 {
+        if settings.alpha != self.cfg.alpha {
             let mut params = *self.risk.params();
             params.alpha = settings.alpha;
             self.risk = RiskMap::new(params).map_err(|e| ExecutiveError::Setup(e.to_string()))?;
