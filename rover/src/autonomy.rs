@@ -76,6 +76,7 @@ pub struct Autonomy {
     /// The current goal: its PNG as commanded and the decoded image.
     goal: Option<(Vec<u8>, Image)>,
     no_safe: u32,
+    escaping: bool,
     failed: bool,
     last: Option<CycleReport>,
     last_settings: Option<shared::protocol::RiskSettings>,
@@ -153,6 +154,7 @@ impl Autonomy {
             exec,
             goal: None,
             no_safe: 0,
+            escaping: false,
             failed: false,
             last: None,
             last_settings: None,
@@ -248,6 +250,18 @@ impl Autonomy {
             self.last = Some(rep);
             return out;
         }
+        match rep.escape_gamma {
+            Some(g) if !self.escaping => out.events.push(event(
+                EventKind::Warning,
+                format!(
+                    "the map now puts the rover's own footprint above gamma {:.2} (risk {g:.2}); \
+                     escaping: moving only where it is no riskier than standing",
+                    self.exec.cfg.gamma
+                ),
+            )),
+            _ => {}
+        }
+        self.escaping = rep.escape_gamma.is_some();
         if let Some(reason) = &rep.safe_stop {
             self.no_safe += 1;
             if self.no_safe == 1 {

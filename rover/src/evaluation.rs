@@ -324,6 +324,9 @@ pub struct EvalOptions {
     /// Trajectories per method drawn on each scenario's picture.
     pub draw_trials: usize,
     pub progress: bool,
+    /// Keep the trials already in the output's `trials.jsonl` (same arm, scenario, trial
+    /// and seed) and run only the missing ones, appending to it.
+    pub resume: bool,
 }
 
 impl EvalOptions {
@@ -585,11 +588,12 @@ pub fn drive(
     })
 }
 
-/// One row of `trials.csv`.
-#[derive(Debug, Clone, serde::Serialize)]
+/// One row of `trials.csv` (and one line of `trials.jsonl`, which also has the poses).
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct TrialRecord {
     pub arm: String,
-    pub method: &'static str,
+    pub method: String,
     pub gamma: f32,
     pub eta: f32,
     pub scenario: String,
@@ -604,7 +608,7 @@ pub struct TrialRecord {
     pub time_to_goal_s: Option<f64>,
     pub path_m: f64,
     pub shortest_m: f64,
-    pub shortest_from: &'static str,
+    pub shortest_from: String,
     pub spl: f64,
     pub min_clearance_m: Option<f64>,
     pub final_distance_m: f64,
@@ -620,7 +624,7 @@ pub struct TrialRecord {
     pub risk_ms: f64,
     pub encode_ms: f64,
     pub sample_ms: f64,
-    #[serde(skip)]
+    /// The rover's positions (for the trajectory pictures).
     pub poses: Vec<[f32; 2]>,
 }
 
@@ -635,7 +639,7 @@ impl TrialRecord {
         };
         TrialRecord {
             arm: arm.label(),
-            method: arm.kind.name(),
+            method: arm.kind.name().to_string(),
             gamma: arm.gamma,
             eta: arm.eta,
             scenario: scenario.to_string(),
@@ -649,7 +653,7 @@ impl TrialRecord {
             time_to_goal_s: o.goal_success.then_some(o.time_s),
             path_m: o.path_m,
             shortest_m: plan.shortest_m,
-            shortest_from: plan.shortest_from,
+            shortest_from: plan.shortest_from.to_string(),
             spl,
             min_clearance_m: d.min_clearance_m,
             final_distance_m: o.final_distance_to_goal_m,
@@ -1300,21 +1304,48 @@ pub fn run(opts: &EvalOptions, scenarios: &[ScenarioRun], jsonl: Option<&Path>) 
             })?;
         }
     }
+    let previous = match jsonl {
+        Some(p) if opts.resume => read_jsonl(p)?,
+        _ => Vec::new(),
+    };
     // Jobs ordered trial-major, so a run cut short has every cell partly filled.
     let mut jobs = Vec::new();
+    let mut kept = Vec::new();
     for t in 0..opts.trials as usize {
-        for (si, _) in scenarios.iter().enumerate() {
-            for (ai, _) in arms.iter().enumerate() {
-                jobs.push((ai, si, t));
+        for (si, sc) in scenarios.iter().enumerate() {
+            for (ai, arm) in arms.iter().enumerate() {
+                let index = sc.trials[t].trial.index;
+                let seed = trial_seed(opts.seed, index);
+                let label = arm.label();
+                match previous.iter().position(|r| {
+                    r.arm == label && r.scenario == sc.name && r.trial == index && r.seed == seed
+                }) {
+                    Some(i) => kept.push(previous[i].clone()),
+                    None => jobs.push((ai, si, t)),
+                }
             }
         }
+    }
+    if opts.resume && opts.progress {
+        eprintln!(
+            "rover-eval: resuming: {} trials already done, {} to run",
+            kept.len(),
+            jobs.len()
+        );
     }
     let progress = Progress::new(jobs.len(), opts.progress);
     let sink = match jsonl {
         Some(p) => Some(Mutex::new(
             p.parent()
                 .map_or(Ok(()), std::fs::create_dir_all)
-                .and_then(|()| std::fs::File::create(p))
+                .and_then(|()| {
+                    std::fs::OpenOptions::new()
+                        .create(true)
+                        .append(opts.resume)
+                        .write(true)
+                        .truncate(!opts.resume)
+                        .open(p)
+                })
                 .map_err(|e| EvalError::Output {
                     path: p.display().to_string(),
                     reason: e.to_string(),
@@ -1365,6 +1396,8 @@ pub fn run(opts: &EvalOptions, scenarios: &[ScenarioRun], jsonl: Option<&Path>) 
             })
             .collect::<Result<Vec<_>>>()
     })?;
+    let mut records = records;
+    records.extend(kept);
     let mut report = Report::new(arms, names, records);
     report.sweeps = opts.sweeps.clone();
     report.methods = opts.methods.clone();
@@ -1374,6 +1407,52 @@ pub fn run(opts: &EvalOptions, scenarios: &[ScenarioRun], jsonl: Option<&Path>) 
     report.draw_trials = opts.draw_trials;
     report.peak_rss_kib = peak_rss_kib();
     Ok(report)
+}
+
+/// The trial records of a `trials.jsonl` to resume from; a missing file has none. A last
+/// line cut short (the run was killed while writing it) is removed from the file with a
+/// warning, so the records appended next start on a line of their own; any other line
+/// that is not a trial record is an error naming it.
+pub fn read_jsonl(path: &Path) -> Result<Vec<TrialRecord>> {
+    let text = match std::fs::read_to_string(path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
+        Err(e) => {
+            return Err(EvalError::Output {
+                path: path.display().to_string(),
+                reason: format!("cannot read it to resume: {e}"),
+            });
+        }
+    };
+    let lines: Vec<&str> = text.lines().collect();
+    let mut out = Vec::new();
+    for (i, line) in lines.iter().enumerate() {
+        if line.trim().is_empty() {
+            continue;
+        }
+        match serde_json::from_str::<TrialRecord>(line) {
+            Ok(r) => out.push(r),
+            Err(e) if i + 1 == lines.len() && !text.ends_with('\n') => {
+                tracing::warn!(
+                    "{}: removing the unfinished last line {} ({e}); that trial runs again",
+                    path.display(),
+                    i + 1
+                );
+                let keep = text.rfind('\n').map_or(0, |k| k + 1);
+                std::fs::write(path, &text[..keep]).map_err(|e| EvalError::Output {
+                    path: path.display().to_string(),
+                    reason: format!("cannot remove its unfinished last line: {e}"),
+                })?;
+            }
+            Err(e) => {
+                return Err(EvalError::Output {
+                    path: path.display().to_string(),
+                    reason: format!("line {} is not a trial record: {e}", i + 1),
+                });
+            }
+        }
+    }
+    Ok(out)
 }
 
 fn write_file(path: &Path, text: &str) -> Result<()> {

@@ -67,6 +67,13 @@ pub struct ExecutiveConfig {
     pub explore_cycles: u32,
     /// Of the exploration cycles, the first ones turn on the spot instead.
     pub turn_cycles: u32,
+    /// Escape: when the map has changed under the rover so that its own footprint is
+    /// above gamma (standing still is not in the safe set, the premise of Algorithm 1's
+    /// guarantee), the cycle plans with the tolerance raised to the risk where the rover
+    /// stands, i.e. it may move only where it is no riskier than standing there, as long
+    /// as that risk is at most this ceiling (dilated CVaR). Above it the rover stands
+    /// still. `0` disables escaping.
+    pub escape_ceiling: f32,
     pub seed: u64,
 }
 
@@ -78,7 +85,7 @@ impl Default for ExecutiveConfig {
             alpha: 0.9,
             samples: 50,
             selection: SelectionRule::MaxProgress,
-            arrival_steps: 2.0,
+            arrival_steps: 1.0,
             arrival_cycles: 2,
             pass_steps: 4.0,
             pass_rise_steps: 3.0,
@@ -86,6 +93,7 @@ impl Default for ExecutiveConfig {
             stuck_length_m: 0.3,
             explore_cycles: 16,
             turn_cycles: 6,
+            escape_ceiling: 0.9,
             seed: 1,
         }
     }
@@ -108,6 +116,9 @@ pub struct CycleReport {
     pub pose: Pose2,
     /// The cycle sampled in exploration mode to leave a dead end.
     pub exploring: bool,
+    /// The tolerance this cycle planned with when the rover's own footprint was above
+    /// gamma (escape, see [`ExecutiveConfig::escape_ceiling`]); `None` normally.
+    pub escape_gamma: Option<f32>,
     /// Why the rover stays put (no safe trajectory), if it does.
     pub safe_stop: Option<String>,
     pub sense_ms: f32,
@@ -270,7 +281,13 @@ impl Executive {
             z
         };
         let t3 = Instant::now();
-        let constraint = TrajectoryRisk::new(&self.risk, pose, self.cfg.gamma);
+        let here = TrajectoryRisk::new(&self.risk, pose, self.cfg.gamma).c_risk(&[[0.0, 0.0]]);
+        let escape_gamma = (!crate::guidance::is_safe(here)
+            && here.is_finite()
+            && here + self.cfg.gamma <= self.cfg.escape_ceiling)
+            .then_some(here + self.cfg.gamma);
+        let constraint =
+            TrajectoryRisk::new(&self.risk, pose, escape_gamma.unwrap_or(self.cfg.gamma));
         let np = self.policy.noise_predictor();
         np.set_latent(&z)?;
         let out = plan(
@@ -305,11 +322,17 @@ impl Executive {
             && !unguarded
             && self.exploring + 1 > self.cfg.explore_cycles.saturating_sub(self.cfg.turn_cycles);
         if turning && self.exploring + 1 == self.cfg.explore_cycles {
-            self.turn_left = safe_side_is_left(&self.risk, pose, self.cfg.gamma);
+            self.turn_left =
+                safe_side_is_left(&self.risk, pose, escape_gamma.unwrap_or(self.cfg.gamma));
         }
+        // The turn's waypoint lies 84 degrees off the heading, beyond the tracker's
+        // turn-in-place threshold (1 rad), so the body turns on the spot for the whole
+        // cycle: a rotation of the (disc) footprint sweeps no new ground, so the turn is
+        // exactly as risky as standing still (it is not checked as the 0.5 m translation
+        // its waypoint would be, which in a pocket between hazards is always unsafe).
         let turn = [[0.05f32, if self.turn_left { 0.5 } else { -0.5 }]];
         let turn_risk = if turning {
-            constraint.c_risk(&turn)
+            constraint.c_risk(&[[0.0, 0.0]])
         } else {
             f32::INFINITY
         };
@@ -365,6 +388,7 @@ impl Executive {
             executed_c_risk,
             pose,
             exploring,
+            escape_gamma,
             safe_stop,
             sense_ms: ms(t0, t1),
             risk_ms: ms(t1, t2),

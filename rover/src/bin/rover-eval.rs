@@ -69,6 +69,10 @@ struct Args {
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
+    /// Keep the trials already in OUT/trials.jsonl (a run that was stopped, or fewer
+    /// trials before) and run only the missing ones; the outputs cover all of them.
+    #[arg(long)]
+    resume: bool,
 }
 
 fn main() {
@@ -112,6 +116,7 @@ fn real_main(a: Args) -> anyhow::Result<()> {
         out: a.out.clone(),
         draw_trials: a.draw_trials,
         progress: !a.quiet,
+        resume: a.resume,
     };
     let worlds = evaluation::prepare(&opts)?;
     std::fs::create_dir_all(&a.out)?;

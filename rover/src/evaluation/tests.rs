@@ -91,7 +91,7 @@ fn a_bad_scenario_file_is_a_clear_error() {
 fn record(arm: &Arm, scenario: &str, trial: u32, gs: bool, sf: bool) -> TrialRecord {
     TrialRecord {
         arm: arm.label(),
-        method: arm.kind.name(),
+        method: arm.kind.name().to_string(),
         gamma: arm.gamma,
         eta: arm.eta,
         scenario: scenario.into(),
@@ -109,7 +109,7 @@ fn record(arm: &Arm, scenario: &str, trial: u32, gs: bool, sf: bool) -> TrialRec
         time_to_goal_s: gs.then_some(40.0),
         path_m: 22.0,
         shortest_m: 20.0,
-        shortest_from: "astar",
+        shortest_from: "astar".into(),
         spl: if gs { 20.0 / 22.0 } else { 0.0 },
         min_clearance_m: Some(if sf { -0.2 } else { 0.5 }),
         final_distance_m: if gs { 0.5 } else { 9.0 },
@@ -281,6 +281,7 @@ fn options(scenarios: Vec<PathBuf>, out: PathBuf) -> EvalOptions {
         out,
         draw_trials: 2,
         progress: false,
+        resume: false,
     }
 }
 
@@ -366,4 +367,44 @@ fn a_tiny_evaluation_writes_its_files() {
     assert_eq!(jl.lines().count(), 4);
     let sw = std::fs::read_to_string(out.join("sweep-gamma.csv")).unwrap();
     assert_eq!(sw.lines().count(), 3, "{sw}");
+}
+
+#[test]
+fn a_resumed_evaluation_runs_only_the_missing_trials() {
+    let dir = temp_dir("resume");
+    let path = dir.join("eval-small.toml");
+    std::fs::write(&path, SMALL_WORLD).unwrap();
+    let out = dir.join("out");
+    let jsonl = out.join("trials.jsonl");
+    let mut o = options(vec![path], out.clone());
+    o.trials = 1;
+    let worlds = prepare(&o).unwrap();
+    let first = run(&o, &worlds, Some(&jsonl)).unwrap();
+    assert_eq!(first.records.len(), 1);
+    // A run killed while writing leaves an unfinished last line: ignored on resume.
+    let mut text = std::fs::read_to_string(&jsonl).unwrap();
+    text.push_str("{\"arm\":\"projec");
+    std::fs::write(&jsonl, &text).unwrap();
+    o.trials = 2;
+    o.resume = true;
+    let worlds = prepare(&o).unwrap();
+    let second = run(&o, &worlds, Some(&jsonl)).unwrap();
+    assert_eq!(second.records.len(), 2, "one kept, one run");
+    let kept = second.records.iter().find(|r| r.trial == first.records[0].trial).unwrap();
+    assert_eq!(kept.wall_s, first.records[0].wall_s, "the first trial was not run again");
+    assert_eq!(kept.poses, first.records[0].poses, "its poses came back for the pictures");
+    let lines: Vec<String> = std::fs::read_to_string(&jsonl)
+        .unwrap()
+        .lines()
+        .filter(|l| serde_json::from_str::<TrialRecord>(l).is_ok())
+        .map(str::to_string)
+        .collect();
+    assert_eq!(lines.len(), 2, "the new trial was appended");
+    // Everything done: nothing runs, same records.
+    let third = run(&o, &worlds, Some(&jsonl)).unwrap();
+    assert_eq!(third.records.len(), 2);
+    // A line in the middle that is not a record is an error naming it.
+    std::fs::write(&jsonl, format!("not json\n{}\n", lines[0])).unwrap();
+    let e = run(&o, &worlds, Some(&jsonl)).unwrap_err().to_string();
+    assert!(e.contains("line 1 is not a trial record"), "{e}");
 }

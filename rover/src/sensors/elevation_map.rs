@@ -32,8 +32,12 @@
 //!
 //! # Process noise
 //! [`ElevationMap::predict`] models pose drift: `v <- v + q_time dt + q_motion d` for
-//! every known cell (`dt` seconds elapsed, `d` metres driven). A cell whose variance
-//! exceeds `max_variance` becomes unknown again (forgotten).
+//! every known cell (`dt` seconds elapsed, `d` metres driven) while the rover moves. A
+//! rover at rest does not drift (a zero-velocity update holds its pose), so a cycle with
+//! `d = 0` adds nothing: otherwise the cells the sensor cannot see from where the rover
+//! stands (beside and behind it) would grow riskier by waiting, until its own spot left
+//! the safe set and it could never move again. A cell whose variance exceeds
+//! `max_variance` becomes unknown again (forgotten).
 
 use thiserror::Error;
 
@@ -354,9 +358,9 @@ impl ElevationMap {
         self.origin = new;
     }
 
-    /// Process noise: `v <- v + q_time dt + q_motion travelled` for known cells; cells
-    /// whose variance exceeds `max_variance` become unknown. Negative or non-finite
-    /// inputs count as 0.
+    /// Process noise: `v <- v + q_time dt + q_motion travelled` for known cells while
+    /// the rover moves (`travelled > 0`; at rest nothing is added); cells whose variance
+    /// exceeds `max_variance` become unknown. Negative or non-finite inputs count as 0.
     pub fn predict(&mut self, dt_s: f64, travelled_m: f64) {
         let dt = if dt_s.is_finite() { dt_s.max(0.0) } else { 0.0 };
         let d = if travelled_m.is_finite() {
@@ -364,6 +368,9 @@ impl ElevationMap {
         } else {
             0.0
         };
+        if d <= 0.0 {
+            return;
+        }
         let q = (self.cfg.q_time * dt + self.cfg.q_motion * d) as f32;
         let vmax = self.cfg.max_variance as f32;
         for (v, m) in self.var.iter_mut().zip(self.mean.iter_mut()) {
@@ -705,6 +712,9 @@ mod tests {
         m.predict(1.0, 2.0);
         let v = m.at(0.0, 0.0).unwrap().variance as f64;
         assert!((v - (1e-3 + 1e-5 + 2e-4)).abs() < 1e-7, "{v}");
+        // At rest (nothing driven) time adds no drift.
+        m.predict(1000.0, 0.0);
+        assert_eq!(m.at(0.0, 0.0).unwrap().variance as f64, v);
         m.predict(0.0, 5000.0);
         assert_eq!(m.at(0.0, 0.0), None);
     }
