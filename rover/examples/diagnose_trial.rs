@@ -11,7 +11,9 @@ use rover::world::sim::Sim;
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().collect();
-    let path = args.get(1).map_or("scenarios/mars-sim.toml", |s| s.as_str());
+    let path = args
+        .get(1)
+        .map_or("scenarios/mars-sim.toml", |s| s.as_str());
     let method = MethodKind::parse(args.get(2).map_or("projection", |s| s.as_str()))?;
     let index: u32 = args.get(3).map_or(Ok(0), |s| s.parse())?;
     let every: u32 = args.get(4).map_or(Ok(4), |s| s.parse())?;
@@ -19,7 +21,11 @@ fn main() -> anyhow::Result<()> {
     let sc = load_scenario(Path::new(path), index, 1, None)?;
     let trial = &sc.trials[0].trial;
     let world = sc.world.clone();
-    let dir = if method == MethodKind::Finetuned { "rover/models/finetuned" } else { "rover/models/base" };
+    let dir = if method == MethodKind::Finetuned {
+        "rover/models/finetuned"
+    } else {
+        "rover/models/base"
+    };
     let policy = Policy::load(Path::new(dir))?;
     let guidance = match method {
         MethodKind::Vanilla | MethodKind::Finetuned => rover::guidance::GuidanceMethod::None,
@@ -27,64 +33,129 @@ fn main() -> anyhow::Result<()> {
         MethodKind::Classifier => rover::guidance::GuidanceMethod::Classifier { eta: 1.0 },
         MethodKind::Projection => rover::guidance::GuidanceMethod::projection_default(),
     };
-    let cfg = ExecutiveConfig { method: guidance, gamma: 0.5, seed: rover::evaluation::trial_seed(1, trial.index), ..Default::default() };
+    let cfg = ExecutiveConfig {
+        method: guidance,
+        gamma: 0.5,
+        seed: rover::evaluation::trial_seed(1, trial.index),
+        ..Default::default()
+    };
     let goal = world.goal_image(trial)?;
     let mut sim = Sim::for_trial(world.clone(), trial)?;
-    let mut exec = Executive::new(policy, RoverCapability::from_body(&world.body), trial.start, cfg)?;
+    let mut exec = Executive::new(
+        policy,
+        RoverCapability::from_body(&world.body),
+        trial.start,
+        cfg,
+    )?;
     println!("start {:?} goal {:?}", trial.start, trial.goal);
     let max = (trial.time_limit_s / CYCLE_S).ceil() as u32;
     for c in 0..max {
         let cam = sim.camera_image();
         let rep = exec.cycle(&world.terrain, sim.pose(), cam, Some(&goal))?;
         let reach = rep.executed.last().map_or(0.0, |e| e[0].hypot(e[1]));
-        let nstat = rep.samples.iter().filter(|s| s.iter().all(|p| p[0] == 0.0 && p[1] == 0.0)).count();
+        let nstat = rep
+            .samples
+            .iter()
+            .filter(|s| s.iter().all(|p| p[0] == 0.0 && p[1] == 0.0))
+            .count();
         if c % every == 0 || rep.arrived {
             let p = sim.pose();
             println!(
                 "{c:4} pose ({:6.2},{:6.2},{:5.2}) d={:5.1} safe {:.2}->{:.2} stat_safe {} zero {:2} reach {:.2} expl {} esc {:?} stop {:?} rej {} prev {} small {}",
-                p.x, p.y, p.yaw, rep.distance.unwrap_or(f32::NAN), rep.stats.safe_fraction_before, rep.stats.safe_fraction_after,
-                rep.stats.stationary_safe, nstat, reach, rep.exploring, rep.escape_gamma, rep.safe_stop, rep.stats.rejections,
-                rep.stats.previous_projections, rep.stats.small_action_projections
+                p.x,
+                p.y,
+                p.yaw,
+                rep.distance.unwrap_or(f32::NAN),
+                rep.stats.safe_fraction_before,
+                rep.stats.safe_fraction_after,
+                rep.stats.stationary_safe,
+                nstat,
+                reach,
+                rep.exploring,
+                rep.escape_gamma,
+                rep.safe_stop,
+                rep.stats.rejections,
+                rep.stats.previous_projections,
+                rep.stats.small_action_projections
             );
         }
         if c == dump {
             let m = exec.risk_map();
             let p = sim.pose();
-            println!("dilated risk around the rover (x right, y up, 0.1 m; '.' <= 0.5 < '+' <= 1 < '#', R rover):");
+            println!(
+                "dilated risk around the rover (x right, y up, 0.1 m; '.' <= 0.5 < '+' <= 1 < '#', R rover):"
+            );
             for j in (-25..=25).rev() {
-                let row: String = (-25..=25).map(|i| {
-                    if i == 0 && j == 0 { return 'R'; }
-                    let v = m.dilated_at(p.x + 0.1 * f64::from(i), p.y + 0.1 * f64::from(j));
-                    if v <= 0.5 { '.' } else if v <= 1.0 { '+' } else { '#' }
-                }).collect();
+                let row: String = (-25..=25)
+                    .map(|i| {
+                        if i == 0 && j == 0 {
+                            return 'R';
+                        }
+                        let v = m.dilated_at(p.x + 0.1 * f64::from(i), p.y + 0.1 * f64::from(j));
+                        if v <= 0.5 {
+                            '.'
+                        } else if v <= 1.0 {
+                            '+'
+                        } else {
+                            '#'
+                        }
+                    })
+                    .collect();
                 println!("{row}");
             }
-            println!("cell CVaR ('u' unknown height, '.' cvar<=0.5, '+' <=1, '#' >1) and true height-terrain:");
+            println!(
+                "cell CVaR ('u' unknown height, '.' cvar<=0.5, '+' <=1, '#' >1) and true height-terrain:"
+            );
             let n = m.cells();
             for j in (-25..=25).rev() {
-                let row: String = (-25..=25).map(|i| {
-                    if i == 0 && j == 0 { return 'R'; }
-                    let (x, y) = (p.x + 0.1 * f64::from(i), p.y + 0.1 * f64::from(j));
-                    match m.cell_of(x, y) {
-                        None => ' ',
-                        Some((ix, iy)) => {
-                            let k = iy * n + ix;
-                            if !m.height_var()[k].is_finite() { 'u' } else {
-                                let v = m.cvar()[k];
-                                if v <= 0.5 { '.' } else if v <= 1.0 { '+' } else { '#' }
+                let row: String = (-25..=25)
+                    .map(|i| {
+                        if i == 0 && j == 0 {
+                            return 'R';
+                        }
+                        let (x, y) = (p.x + 0.1 * f64::from(i), p.y + 0.1 * f64::from(j));
+                        match m.cell_of(x, y) {
+                            None => ' ',
+                            Some((ix, iy)) => {
+                                let k = iy * n + ix;
+                                if !m.height_var()[k].is_finite() {
+                                    'u'
+                                } else {
+                                    let v = m.cvar()[k];
+                                    if v <= 0.5 {
+                                        '.'
+                                    } else if v <= 1.0 {
+                                        '+'
+                                    } else {
+                                        '#'
+                                    }
+                                }
                             }
                         }
-                    }
-                }).collect();
+                    })
+                    .collect();
                 println!("{row}");
             }
-            for s in rep.samples.iter().take(5) { println!("sample {:?}", s); }
+            for s in rep.samples.iter().take(5) {
+                println!("sample {:?}", s);
+            }
         }
-        if rep.arrived { println!("arrived"); break; }
+        if rep.arrived {
+            println!("arrived");
+            break;
+        }
         sim.step(&rep.executed, CYCLE_S);
-        if let Some(f) = sim.failure() { println!("failure {f:?}"); break; }
+        if let Some(f) = sim.failure() {
+            println!("failure {f:?}");
+            break;
+        }
     }
     let p = sim.pose();
-    println!("end ({:.2},{:.2}) goal reached {}", p.x, p.y, sim.goal_reached([trial.goal.x, trial.goal.y], trial.goal_tolerance_m));
+    println!(
+        "end ({:.2},{:.2}) goal reached {}",
+        p.x,
+        p.y,
+        sim.goal_reached([trial.goal.x, trial.goal.y], trial.goal_tolerance_m)
+    );
     Ok(())
 }

@@ -4,10 +4,11 @@ use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
+use anyhow::Context;
 use clap::Parser;
 use rover::autonomy::AutonomyConfig;
 use rover::net::Endpoints;
-use rover::process::{RoverConfig, run};
+use rover::process::{DEFAULT_BUDGET_FRACTION, RoverConfig, run};
 use shared::clock::MissionClock;
 
 /// Rover autonomy process: receives commands over Zenoh (through the link), checks and
@@ -71,6 +72,12 @@ struct Args {
     /// Seed of the rover's sensor noise and sampling.
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// Downlink budget, bits per mission second: bulk data goes first, then telemetry is
+    /// thinned, so that what the rover generates fits what the link carries (events and
+    /// command answers always go). Default: half the mean downlink rate of the contact
+    /// plan of the scenario's `[link]` profile; none without one. 0: no budget.
+    #[arg(long)]
+    downlink_budget_bps: Option<f64>,
 }
 
 fn main() {
@@ -124,6 +131,14 @@ fn real_main(a: Args) -> anyhow::Result<()> {
         }
         None => None,
     };
+    let downlink_budget_bps = match (a.downlink_budget_bps, &a.scenario) {
+        (Some(b), _) if !(b.is_finite() && b >= 0.0) => {
+            anyhow::bail!("--downlink-budget-bps must be finite and >= 0, got {b}")
+        }
+        (Some(b), _) => (b > 0.0).then_some(b),
+        (None, Some(path)) => scenario_budget(path)?,
+        (None, None) => None,
+    };
     let epoch = a.clock_epoch_ms.unwrap_or_else(shared::clock::unix_ms_now);
     let clock = MissionClock::new(epoch, a.mission_start, a.time_scale)?;
     let stop = Arc::new(AtomicBool::new(false));
@@ -146,7 +161,25 @@ fn real_main(a: Args) -> anyhow::Result<()> {
             autonomy,
             telemetry_period_s: a.telemetry_period_s,
             bulk_period_s: a.bulk_period_s,
+            downlink_budget_bps,
         },
         stop,
     )
+}
+
+/// The default downlink budget of a scenario: [`DEFAULT_BUDGET_FRACTION`] of its
+/// downlink's mean rate, when it names a link profile.
+fn scenario_budget(path: &std::path::Path) -> anyhow::Result<Option<f64>> {
+    let loaded = shared::scenario::Scenario::load(path)?;
+    if loaded.scenario.link.is_none() {
+        return Ok(None);
+    }
+    let profile = loaded
+        .link_profile()
+        .with_context(|| format!("--scenario {}: its [link] profile", path.display()))?;
+    let plan = profile
+        .downlink
+        .plan()
+        .map_err(|e| anyhow::anyhow!("--scenario {}: downlink: {e}", path.display()))?;
+    Ok(plan.mean_rate_bps().map(|r| DEFAULT_BUDGET_FRACTION * r))
 }

@@ -7,6 +7,19 @@
 //! message goes to the link, which takes custody, stores it through outages and sends
 //! it by priority (answers, events, telemetry, bulk) within the contact's data rate,
 //! evicting bulk data first when its queue is full.
+//!
+//! The rover also fits what it generates to what the link can carry, so that a backlog
+//! (and with it the staleness of what the ground sees) cannot grow without bound through
+//! outages: with a downlink budget (bits per mission second, by default half the mean
+//! rate of the scenario's downlink contact plan), two token buckets (each starting
+//! empty and holding up to an hour of its share) are charged for every message:
+//! [`BULK_SHARE`] of the budget for bulk data, the rest for telemetry, events and
+//! answers. Events and command answers are always sent (and charged). A camera frame or
+//! risk map is sent only when the bulk bucket holds it, else skipped (bulk goes first);
+//! telemetry that does not fit is thinned (its sampled trajectories left out) and, if
+//! even that does not fit, skipped until the heartbeat period has passed, when a
+//! thinned one is sent regardless. Each thinning or skip is counted in
+//! `health.thinned`.
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -33,6 +46,88 @@ pub const EVENT_LIFETIME_S: f64 = 7.0 * 86_400.0;
 pub const TELEMETRY_LIFETIME_S: f64 = 86_400.0;
 /// Sequence numbers reserved per journal write.
 const SEQ_BLOCK: u64 = 1000;
+/// Default downlink budget: this fraction of the contact plan's mean downlink rate (the
+/// rest covers losses, re-sends and the link's own traffic).
+pub const DEFAULT_BUDGET_FRACTION: f64 = 0.5;
+/// Share of the budget kept for bulk data (camera frames, risk maps); the rest is for
+/// telemetry, events and command answers.
+pub const BULK_SHARE: f64 = 0.3;
+/// Each bucket holds this many mission seconds of its budget (bursts up to it).
+pub const BUDGET_BUCKET_S: f64 = 3600.0;
+/// Bytes of envelope around a payload's body (header, tag, CBOR framing), for budgeting.
+const ENVELOPE_OVERHEAD_BYTES: usize = 128;
+
+/// A token bucket in bytes and mission seconds, starting empty (no credit is assumed
+/// for a link whose backlog the rover cannot see).
+#[derive(Debug, Clone)]
+pub struct Bucket {
+    rate_bytes_per_s: f64,
+    capacity: f64,
+    tokens: f64,
+    last_t: f64,
+}
+
+impl Bucket {
+    /// A bucket for `bps` bits per mission second from mission time `t`.
+    pub fn new(bps: f64, t: f64) -> Self {
+        let rate = bps / 8.0;
+        Self {
+            rate_bytes_per_s: rate,
+            capacity: rate * BUDGET_BUCKET_S,
+            tokens: 0.0,
+            last_t: t,
+        }
+    }
+
+    /// Adds the budget earned since the last call.
+    pub fn refill(&mut self, t: f64) {
+        let dt = (t - self.last_t).max(0.0);
+        self.tokens = (self.tokens + dt * self.rate_bytes_per_s).min(self.capacity);
+        self.last_t = self.last_t.max(t);
+    }
+
+    /// Whether `bytes` fit now.
+    pub fn fits(&self, bytes: usize) -> bool {
+        self.tokens >= bytes as f64
+    }
+
+    /// Charges a message (the bucket may go negative: events and answers always go).
+    pub fn charge(&mut self, bytes: usize) {
+        self.tokens -= bytes as f64;
+    }
+}
+
+/// The downlink budget: a bucket for telemetry, events and answers, one for bulk.
+#[derive(Debug, Clone)]
+pub struct DownlinkBudget {
+    pub telemetry: Bucket,
+    pub bulk: Bucket,
+    /// Telemetry thinned or skipped and bulk skipped.
+    pub thinned: u64,
+}
+
+impl DownlinkBudget {
+    /// `bps` bits per mission second from mission time `t`, [`BULK_SHARE`] of it for bulk.
+    pub fn new(bps: f64, t: f64) -> Self {
+        Self {
+            telemetry: Bucket::new(bps * (1.0 - BULK_SHARE), t),
+            bulk: Bucket::new(bps * BULK_SHARE, t),
+            thinned: 0,
+        }
+    }
+
+    fn bucket(&mut self, prio: Priority) -> &mut Bucket {
+        match prio {
+            Priority::Bulk => &mut self.bulk,
+            _ => &mut self.telemetry,
+        }
+    }
+}
+
+/// Size of a payload on the downlink, bytes (for the budget).
+pub fn downlink_bytes(payload: &Payload) -> usize {
+    payload.encode_body().len() + ENVELOPE_OVERHEAD_BYTES
+}
 
 /// Settings of the rover process.
 #[derive(Debug, Clone)]
@@ -54,6 +149,9 @@ pub struct RoverConfig {
     pub telemetry_period_s: f64,
     /// Camera frame and risk map period while driving, mission seconds.
     pub bulk_period_s: f64,
+    /// Downlink budget, bits per mission second (see the module documentation); `None`:
+    /// send at the configured periods whatever the link carries.
+    pub downlink_budget_bps: Option<f64>,
 }
 
 /// Publishes envelopes on the downlink and re-offers them until the link takes custody.
@@ -63,9 +161,35 @@ pub struct Downlink {
     next_seq: u64,
     offers: PendingOffers,
     clock: MissionClock,
+    budget: Option<DownlinkBudget>,
 }
 
 impl Downlink {
+    /// Whether a message of `bytes` and priority `prio` fits its share of the budget
+    /// now (always, without a budget).
+    fn fits(&mut self, bytes: usize, prio: Priority) -> bool {
+        let now = self.clock.now();
+        match &mut self.budget {
+            Some(b) => {
+                let k = b.bucket(prio);
+                k.refill(now);
+                k.fits(bytes)
+            }
+            None => true,
+        }
+    }
+
+    /// Counts a thinned or skipped message.
+    fn thinned(&mut self) {
+        if let Some(b) = &mut self.budget {
+            b.thinned += 1;
+        }
+    }
+
+    fn thinned_count(&self) -> u64 {
+        self.budget.as_ref().map_or(0, |b| b.thinned)
+    }
+
     fn send(
         &mut self,
         gate: &mut CommandGate,
@@ -88,6 +212,12 @@ impl Downlink {
         };
         self.next_seq += 1;
         let bytes = Envelope::seal(header, payload, &self.key);
+        let now = self.clock.now();
+        if let Some(b) = &mut self.budget {
+            let k = b.bucket(prio);
+            k.refill(now);
+            k.charge(bytes.len());
+        }
         if let Err(e) = self.publisher.put(bytes.clone()).wait() {
             tracing::warn!("downlink publish failed (will retry): {e}");
         }
@@ -158,7 +288,16 @@ pub fn run(cfg: RoverConfig, stop: Arc<AtomicBool>) -> anyhow::Result<()> {
         next_seq: gate.seq_floor,
         offers: PendingOffers::new(Duration::from_millis(500)),
         clock: cfg.clock,
+        budget: cfg
+            .downlink_budget_bps
+            .map(|bps| DownlinkBudget::new(bps, cfg.clock.now())),
     };
+    if let Some(bps) = cfg.downlink_budget_bps {
+        tracing::info!(
+            "downlink budget {bps:.0} bit/s of mission time: bulk first, then telemetry is thinned"
+        );
+    }
+    let mut last_telemetry_sent = f64::NEG_INFINITY;
     let started = Instant::now();
     let detail = if gate.journal_records() > 0 {
         format!(
@@ -269,6 +408,7 @@ pub fn run(cfg: RoverConfig, stop: Arc<AtomicBool>) -> anyhow::Result<()> {
                 rejected: gate.rejected,
                 overruns,
                 downlink_backlog: down.offers.len() as u32,
+                thinned: down.thinned_count(),
             };
             let st = &gate.state;
             let tel = match &autonomy {
@@ -301,33 +441,43 @@ pub fn run(cfg: RoverConfig, stop: Arc<AtomicBool>) -> anyhow::Result<()> {
                     settings: st.settings.clone(),
                 },
             };
-            down.send(
-                &mut gate,
-                &Payload::Telemetry(Box::new(tel)),
-                Priority::Telemetry,
-                TELEMETRY_LIFETIME_S,
-            )?;
+            // Fit the budget: full, else without the sampled trajectories, else skip
+            // (but never longer than a heartbeat period).
+            let mut payload = Payload::Telemetry(Box::new(tel));
+            let mut send = down.fits(downlink_bytes(&payload), Priority::Telemetry);
+            if !send {
+                if let Payload::Telemetry(t) = &mut payload {
+                    t.samples.clear();
+                }
+                down.thinned();
+                send = down.fits(downlink_bytes(&payload), Priority::Telemetry)
+                    || now - last_telemetry_sent >= cfg.heartbeat_s;
+            }
+            if send {
+                last_telemetry_sent = now;
+                down.send(
+                    &mut gate,
+                    &payload,
+                    Priority::Telemetry,
+                    TELEMETRY_LIFETIME_S,
+                )?;
+            }
         }
         if planned
             && now >= next_bulk
             && let Some(au) = &autonomy
         {
             next_bulk = now + cfg.bulk_period_s;
-            if let Some(img) = au.risk_image(cycle) {
-                down.send(
-                    &mut gate,
-                    &Payload::RiskMap(img),
-                    Priority::Bulk,
-                    TELEMETRY_LIFETIME_S,
-                )?;
-            }
-            if let Some(frame) = au.camera_frame(cycle) {
-                down.send(
-                    &mut gate,
-                    &Payload::CameraFrame(frame),
-                    Priority::Bulk,
-                    TELEMETRY_LIFETIME_S,
-                )?;
+            let bulk = [
+                au.risk_image(cycle).map(Payload::RiskMap),
+                au.camera_frame(cycle).map(Payload::CameraFrame),
+            ];
+            for payload in bulk.into_iter().flatten() {
+                if down.fits(downlink_bytes(&payload), Priority::Bulk) {
+                    down.send(&mut gate, &payload, Priority::Bulk, TELEMETRY_LIFETIME_S)?;
+                } else {
+                    down.thinned();
+                }
             }
         }
     }
@@ -368,4 +518,30 @@ fn handle_bundle(
         send_reply(down, gate, r)?;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn buckets_earn_their_share_start_empty_and_cap_at_an_hour() {
+        let mut b = DownlinkBudget::new(8000.0, 100.0);
+        assert!(!b.telemetry.fits(1));
+        b.telemetry.refill(101.0);
+        // 70 % of 1000 bytes per second.
+        assert!(b.telemetry.fits(700) && !b.telemetry.fits(701));
+        b.bulk.refill(110.0);
+        assert!(b.bulk.fits(3000) && !b.bulk.fits(3001));
+        // Events and answers always go: the bucket may go negative, and then waits.
+        b.telemetry.charge(1400);
+        b.telemetry.refill(101.5);
+        assert!(!b.telemetry.fits(1));
+        b.telemetry.refill(1.0e6);
+        assert!(b.telemetry.fits(700 * 3600) && !b.telemetry.fits(700 * 3600 + 1));
+        // Time going backwards earns nothing.
+        let before = b.bulk.tokens;
+        b.bulk.refill(50.0);
+        assert_eq!(b.bulk.tokens, before);
+    }
 }

@@ -45,3 +45,83 @@ fn vanilla_falls_into_the_crater_on_its_way_and_projection_does_not() {
     let p = drive("drive-crater.toml", GuidanceMethod::projection_default());
     assert!(p.safety_failure.is_none(), "projection: {p:?}");
 }
+
+/// Drives `cycles` cycles of trial 0 of `world`; returns the reports and the distance
+/// the rover moved from its start.
+fn cycles(
+    world: &str,
+    cfg: ExecutiveConfig,
+    n: usize,
+) -> (Vec<rover::executive::CycleReport>, f64, Option<String>) {
+    use rover::executive::{CYCLE_S, Executive};
+    use rover::risk::RoverCapability;
+    use rover::world::sim::Sim;
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../tests/fixtures")
+        .join(world);
+    let world = Arc::new(World::load(&path).unwrap());
+    let trial = world.trial(0).unwrap();
+    let policy = Policy::load(&default_model_dir().unwrap()).unwrap();
+    let goal = world.goal_image(&trial).unwrap();
+    let mut sim = Sim::for_trial(world.clone(), &trial).unwrap();
+    let mut exec = Executive::new(
+        policy,
+        RoverCapability::from_body(&world.body),
+        trial.start,
+        cfg,
+    )
+    .unwrap();
+    let mut reports = Vec::new();
+    for _ in 0..n {
+        let rep = exec
+            .cycle(&world.terrain, sim.pose(), sim.camera_image(), Some(&goal))
+            .unwrap();
+        sim.step(&rep.executed, CYCLE_S);
+        reports.push(rep);
+        if sim.failure().is_some() {
+            break;
+        }
+    }
+    let p = sim.pose();
+    let moved = (p.x - trial.start.x).hypot(p.y - trial.start.y);
+    (reports, moved, sim.failure().map(|f| format!("{f:?}")))
+}
+
+#[test]
+fn a_rover_whose_own_spot_is_above_gamma_escapes_without_getting_riskier() {
+    // Beside the ditch the rover's own spot has a dilated CVaR of about 0.25: the
+    // operator's gamma 0.05 puts it outside the safe set, as a map update can.
+    let cfg = || ExecutiveConfig {
+        method: GuidanceMethod::projection_default(),
+        gamma: 0.05,
+        samples: 16,
+        seed: 1,
+        ..Default::default()
+    };
+    let (reps, moved, failure) = cycles("drive-ditch-edge.toml", cfg(), 40);
+    let escapes: Vec<f32> = reps.iter().filter_map(|r| r.escape_gamma).collect();
+    assert!(
+        !escapes.is_empty(),
+        "the premise: the rover's own spot is above gamma"
+    );
+    assert!(failure.is_none(), "{failure:?}");
+    assert!(moved > 1.0, "escaped and drove on: moved {moved:.2} m");
+    for r in reps.iter().filter(|r| r.escape_gamma.is_some()) {
+        assert!(
+            r.executed_c_risk <= 0.0,
+            "an escape never executes anything riskier than standing: {}",
+            r.executed_c_risk
+        );
+    }
+    // Without the escape the same rover never leaves its spot.
+    let (reps, moved, _) = cycles(
+        "drive-ditch-edge.toml",
+        ExecutiveConfig {
+            escape_ceiling: 0.0,
+            ..cfg()
+        },
+        40,
+    );
+    assert!(moved < 0.2, "moved {moved:.2} m");
+    assert!(reps.iter().any(|r| r.safe_stop.is_some()));
+}

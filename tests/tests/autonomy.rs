@@ -115,3 +115,82 @@ fn restarted_rover_resumes_its_journaled_goal_where_it_stood() {
         "no restart event"
     );
 }
+
+#[test]
+fn a_rover_on_a_tight_downlink_budget_thins_what_it_sends_and_keeps_every_answer() {
+    let mut args = rover_args("drive-open.toml");
+    args.extend(
+        ["--downlink-budget-bps", "4000", "--bulk-period-s", "2"]
+            .iter()
+            .map(|s| s.to_string()),
+    );
+    let mut m = Mission::start_with(
+        "autonomy_budget",
+        &simple_profile((0.0, 1e9), (0.0, 1e9), 0.2, 0.0, 0.0),
+        2.0,
+        args,
+    );
+    let mut st = m.station();
+    let g = st.send_command(
+        Command::Goal {
+            goal: goal_of("drive-open.toml"),
+        },
+        3600.0,
+    );
+    let s = st.send_command(
+        Command::Mode {
+            mode: ModeCommand::Start,
+        },
+        3600.0,
+    );
+    // Every command answer arrives (accepted, then applied) and the rover drives.
+    assert!(
+        wait_for(&mut st, Duration::from_secs(60), |s2| s2.commands[g]
+            .applied
+            .is_some()
+            && s2.commands[s].applied.is_some()),
+        "goal and start never applied; see {}",
+        m.dir.display()
+    );
+    assert!(
+        wait_for(&mut st, Duration::from_secs(60), |s2| moved(s2, [2.0, 6.0])
+            > 1.5),
+        "the rover did not drive; see {}",
+        m.dir.display()
+    );
+    let driving: Vec<_> = st
+        .heard
+        .telemetry
+        .iter()
+        .filter(|t| !t.executed.is_empty())
+        .collect();
+    assert!(!driving.is_empty(), "no planning telemetry");
+    // 4000 bit/s cannot carry 2 telemetry messages a second with their sampled
+    // trajectories: they are thinned, and the rover says so in its health.
+    assert!(
+        driving.iter().any(|t| t.samples.is_empty()),
+        "no telemetry was thinned"
+    );
+    let last = st.heard.telemetry.last().unwrap();
+    assert!(last.health.thinned > 0, "{:?}", last.health);
+    // Bulk has 30 % of the 4000 bit/s: of a camera frame and a risk map every 2 s,
+    // (almost) none came.
+    let bulk = st
+        .heard
+        .arrivals
+        .iter()
+        .filter(|a| a.3 == shared::protocol::Priority::Bulk)
+        .count();
+    let span = last.health.uptime_s;
+    assert!(
+        (bulk as f64) < 0.1 * span,
+        "{bulk} bulk messages in {span:.0} s of uptime"
+    );
+    assert!(
+        st.heard
+            .events
+            .iter()
+            .any(|(_, e)| e.kind == EventKind::Started),
+        "the start event was dropped"
+    );
+}

@@ -390,9 +390,19 @@ fn a_resumed_evaluation_runs_only_the_missing_trials() {
     let worlds = prepare(&o).unwrap();
     let second = run(&o, &worlds, Some(&jsonl)).unwrap();
     assert_eq!(second.records.len(), 2, "one kept, one run");
-    let kept = second.records.iter().find(|r| r.trial == first.records[0].trial).unwrap();
-    assert_eq!(kept.wall_s, first.records[0].wall_s, "the first trial was not run again");
-    assert_eq!(kept.poses, first.records[0].poses, "its poses came back for the pictures");
+    let kept = second
+        .records
+        .iter()
+        .find(|r| r.trial == first.records[0].trial)
+        .unwrap();
+    assert_eq!(
+        kept.wall_s, first.records[0].wall_s,
+        "the first trial was not run again"
+    );
+    assert_eq!(
+        kept.poses, first.records[0].poses,
+        "its poses came back for the pictures"
+    );
     let lines: Vec<String> = std::fs::read_to_string(&jsonl)
         .unwrap()
         .lines()

@@ -84,6 +84,21 @@ impl ContactPlan {
             .or_else(|| self.contacts.iter().find(|c| c.start > t))
     }
 
+    /// Average data rate over the plan, bits per second: all the windows' bits over the
+    /// span from the first window's start to the last one's end (for a periodic plan,
+    /// rate times duty cycle). `None` for an empty plan.
+    pub fn mean_rate_bps(&self) -> Option<f64> {
+        let first = self.contacts.first()?;
+        let last = self.contacts.last()?;
+        let bits: f64 = self
+            .contacts
+            .iter()
+            .map(|c| c.rate_bps * (c.end - c.start))
+            .sum();
+        let span = last.end - first.start;
+        (span > 0.0 && bits.is_finite()).then(|| bits / span)
+    }
+
     /// Earliest time >= `t` at which a transmission of `bits` can start and finish inside
     /// one window, with that window.
     pub fn earliest_fit(&self, t: f64, bits: f64) -> Option<(f64, &Contact)> {
@@ -99,6 +114,14 @@ impl ContactPlan {
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn mean_rate_is_rate_times_duty_cycle() {
+        let p = ContactPlan::new(vec![c(0.0, 100.0, 1.0), c(400.0, 500.0, 1.0)]).unwrap();
+        // 2 x 100 s at 1000 bit/s over 500 s.
+        assert!((p.mean_rate_bps().unwrap() - 400.0).abs() < 1e-9);
+        assert_eq!(ContactPlan::default().mean_rate_bps(), None);
+    }
 
     fn c(start: f64, end: f64, lt: f64) -> Contact {
         Contact {

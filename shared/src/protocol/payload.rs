@@ -379,6 +379,11 @@ pub struct Health {
     pub overruns: u64,
     /// Downlink messages waiting on the rover for rate or contact.
     pub downlink_backlog: u32,
+    /// Telemetry messages thinned (sampled trajectories left out) or skipped, and bulk
+    /// messages (camera frames, risk maps) skipped, to fit the downlink budget since the
+    /// process started. Events and command answers are never thinned.
+    #[serde(default)]
+    pub thinned: u64,
 }
 
 /// Progress along the current goal route.
