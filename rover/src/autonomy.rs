@@ -24,6 +24,9 @@ use crate::risk::RoverCapability;
 use crate::sensors::camera::Image;
 use crate::world::sim::{Sim, World};
 
+/// Escape warnings are at least this many cycles apart (a minute at 4 Hz).
+pub const ESCAPE_WARNING_CYCLES: u32 = 240;
+
 /// Settings of the autonomy in the rover process.
 #[derive(Debug, Clone)]
 pub struct AutonomyConfig {
@@ -76,7 +79,10 @@ pub struct Autonomy {
     /// The current goal: its PNG as commanded and the decoded image.
     goal: Option<(Vec<u8>, Image)>,
     no_safe: u32,
-    escaping: bool,
+    /// Cycles since the last escape warning (`None`: never warned), and escape cycles
+    /// since then.
+    escape_warned: Option<u32>,
+    escapes: u32,
     failed: bool,
     last: Option<CycleReport>,
     last_settings: Option<shared::protocol::RiskSettings>,
@@ -154,7 +160,8 @@ impl Autonomy {
             exec,
             goal: None,
             no_safe: 0,
-            escaping: false,
+            escape_warned: None,
+            escapes: 0,
             failed: false,
             last: None,
             last_settings: None,
@@ -250,18 +257,28 @@ impl Autonomy {
             self.last = Some(rep);
             return out;
         }
-        match rep.escape_gamma {
-            Some(g) if !self.escaping => out.events.push(event(
-                EventKind::Warning,
-                format!(
-                    "the map now puts the rover's own footprint above gamma {:.2} (risk {g:.2}); \
-                     escaping: moving only where it is no riskier than standing",
-                    self.exec.cfg.gamma
-                ),
-            )),
-            _ => {}
+        // Escapes: a warning at the first one and then at most one a minute, with the
+        // number of escape cycles since the last warning (events are never dropped, so
+        // they must not flood the downlink).
+        if let Some(c) = self.escape_warned.as_mut() {
+            *c = c.saturating_add(1);
         }
-        self.escaping = rep.escape_gamma.is_some();
+        if let Some(g) = rep.escape_gamma {
+            self.escapes += 1;
+            if self.escape_warned.is_none_or(|c| c >= ESCAPE_WARNING_CYCLES) {
+                out.events.push(event(
+                    EventKind::Warning,
+                    format!(
+                        "the map puts the rover's own footprint above gamma {:.2} (risk {g:.2}); \
+                         escaping: moving only where it is no riskier than standing \
+                         ({} escape cycle(s) since the last such warning)",
+                        self.exec.cfg.gamma, self.escapes
+                    ),
+                ));
+                self.escape_warned = Some(0);
+                self.escapes = 0;
+            }
+        }
         if let Some(reason) = &rep.safe_stop {
             self.no_safe += 1;
             if self.no_safe == 1 {
