@@ -265,7 +265,10 @@ impl Autonomy {
         }
         if let Some(g) = rep.escape_gamma {
             self.escapes += 1;
-            if self.escape_warned.is_none_or(|c| c >= ESCAPE_WARNING_CYCLES) {
+            if self
+                .escape_warned
+                .is_none_or(|c| c >= ESCAPE_WARNING_CYCLES)
+            {
                 out.events.push(event(
                     EventKind::Warning,
                     format!(

@@ -124,7 +124,7 @@ fn a_rover_on_a_tight_downlink_budget_thins_what_it_sends_and_keeps_every_answer
             .iter()
             .map(|s| s.to_string()),
     );
-    let mut m = Mission::start_with(
+    let m = Mission::start_with(
         "autonomy_budget",
         &simple_profile((0.0, 1e9), (0.0, 1e9), 0.2, 0.0, 0.0),
         2.0,
