@@ -157,6 +157,7 @@ pub fn run(cfg: LinkConfig, stop: Arc<AtomicBool>) -> anyhow::Result<LinkStatus>
                         let offer = Offer {
                             id: env.id,
                             priority: env.prio,
+                            created: env.t,
                             expires_at: env.expires_at(),
                             bytes,
                         };

@@ -109,9 +109,13 @@ pub fn free_local_port() -> std::io::Result<u16> {
 pub struct PendingOffers {
     retry: Duration,
     pending: HashMap<MessageId, Pending>,
+    next_order: u64,
 }
 
 struct Pending {
+    /// Order of the first offer: retries go out in it, so that what waited for the link
+    /// (before it was up, or while it refused) reaches it in the order it was made.
+    order: u64,
     bytes: Vec<u8>,
     last_sent: Instant,
     expires_wall: Instant,
@@ -122,15 +126,18 @@ impl PendingOffers {
         Self {
             retry,
             pending: HashMap::new(),
+            next_order: 0,
         }
     }
 
     /// Remembers a just-published offer. `lifetime_wall` bounds the retries.
     pub fn sent(&mut self, id: MessageId, bytes: Vec<u8>, lifetime_wall: Duration) {
         let now = Instant::now();
+        self.next_order += 1;
         self.pending.insert(
             id,
             Pending {
+                order: self.next_order,
                 bytes,
                 last_sent: now,
                 expires_wall: now + lifetime_wall,
@@ -154,10 +161,11 @@ impl PendingOffers {
         for (id, p) in self.pending.iter_mut() {
             if now.duration_since(p.last_sent) >= self.retry {
                 p.last_sent = now;
-                out.push((*id, p.bytes.clone()));
+                out.push((p.order, *id, p.bytes.clone()));
             }
         }
-        out
+        out.sort_unstable_by_key(|o| o.0);
+        out.into_iter().map(|(_, id, b)| (id, b)).collect()
     }
 
     pub fn len(&self) -> usize {
@@ -166,5 +174,21 @@ impl PendingOffers {
 
     pub fn is_empty(&self) -> bool {
         self.pending.is_empty()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn retries_go_out_in_the_order_of_the_first_offers() {
+        let mut o = PendingOffers::new(Duration::ZERO);
+        let ids: Vec<MessageId> = (0..50).map(|_| MessageId::random()).collect();
+        for (k, id) in ids.iter().enumerate() {
+            o.sent(*id, vec![k as u8], Duration::from_secs(60));
+        }
+        let due: Vec<MessageId> = o.due().into_iter().map(|(id, _)| id).collect();
+        assert_eq!(due, ids);
     }
 }

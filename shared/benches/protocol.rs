@@ -94,6 +94,7 @@ fn link_model_poll_with_queue(b: Bencher, n: usize) {
         let o = Offer {
             id: MessageId::random(),
             priority: Priority::Telemetry,
+            created: 0.0,
             expires_at: 1.0e9,
             bytes: vec![0; 500],
         };

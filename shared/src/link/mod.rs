@@ -10,7 +10,8 @@
 //! - **contacts**: transmission only inside contact windows, at the window's data rate
 //!   (a bundle of `b` bytes occupies the transmitter for `8 b / rate` seconds), highest
 //!   priority first (commands before events before telemetry before bulk), oldest first
-//!   within a priority;
+//!   within a priority by the sender's creation time (the envelope's `t`), so a bundle
+//!   offered again after its first offer was lost keeps its place;
 //! - **light time**: a radiated bundle arrives one light time (of the window it was sent
 //!   in) after its transmission ends;
 //! - **impairments**, seeded: loss, duplication and reordering (extra delay) per

@@ -68,6 +68,10 @@ pub struct DirectionConfig {
 pub struct Offer {
     pub id: MessageId,
     pub priority: Priority,
+    /// Mission time the sender made the bundle: within a priority the queue is in this
+    /// order (oldest first), so a bundle whose first offer was lost and came again later
+    /// still goes before the ones made after it.
+    pub created: f64,
     /// Mission time after which the bundle must not be delivered.
     pub expires_at: f64,
     /// The encoded envelope, forwarded unchanged.
@@ -178,19 +182,35 @@ impl DirectionState {
     }
 
     fn enqueue(&mut self, id: MessageId, front: bool) {
-        if let Some(c) = self.custody.get_mut(&id)
-            && !c.queued
-        {
-            c.queued = true;
-            let p = c.offer.priority.index();
-            self.queued_bytes += c.offer.bytes.len();
-            self.queued_count += 1;
-            if front {
-                self.queues[p].push_front(id);
-            } else {
-                self.queues[p].push_back(id);
-            }
+        let Some(c) = self.custody.get_mut(&id) else {
+            return;
+        };
+        if c.queued {
+            return;
         }
+        c.queued = true;
+        let p = c.offer.priority.index();
+        let created = c.offer.created;
+        self.queued_bytes += c.offer.bytes.len();
+        self.queued_count += 1;
+        if front {
+            self.queues[p].push_front(id);
+            return;
+        }
+        // Oldest first by creation: a new bundle is usually the newest, so scan from the
+        // back.
+        let custody = &self.custody;
+        let made = |x: &MessageId| {
+            custody
+                .get(x)
+                .map_or(f64::NEG_INFINITY, |c| c.offer.created)
+        };
+        let q = &self.queues[p];
+        let mut pos = q.len();
+        while pos > 0 && made(&q[pos - 1]) > created {
+            pos -= 1;
+        }
+        self.queues[p].insert(pos, id);
     }
 
     fn finish(&mut self, id: MessageId, event: BundleEvent) {
@@ -661,6 +681,7 @@ mod tests {
         Offer {
             id: MessageId::random(),
             priority: prio,
+            created: 0.0,
             expires_at: expires,
             bytes: vec![0u8; 100],
         }
@@ -689,6 +710,29 @@ mod tests {
                 _ => None,
             })
             .collect()
+    }
+
+    #[test]
+    fn within_a_priority_the_oldest_made_goes_first() {
+        let down = plan(&[(100.0, 200.0, 1.0)]);
+        let mut m = LinkModel::new(cfg(down.clone(), 0.0, 0.0, 1), cfg(down, 0.0, 0.0, 2));
+        // Offered during the outage out of the order they were made in (a first offer
+        // was lost and the sender offered it again later).
+        let mut ids = Vec::new();
+        for created in [5.0, 7.0, 3.0, 9.0, 1.0] {
+            let o = Offer {
+                created,
+                ..offer(Priority::Telemetry, 1e6)
+            };
+            ids.push((created, o.id));
+            m.offer(Direction::Downlink, o, 10.0);
+        }
+        let d: Vec<MessageId> = deliveries(&run(&mut m, 300.0, 0.5))
+            .into_iter()
+            .map(|(_, id)| id)
+            .collect();
+        ids.sort_by(|a, b| a.0.total_cmp(&b.0));
+        assert_eq!(d, ids.iter().map(|x| x.1).collect::<Vec<_>>());
     }
 
     #[test]
