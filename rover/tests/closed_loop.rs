@@ -11,13 +11,19 @@ use rover::guidance::GuidanceMethod;
 use rover::policy::{Policy, default_model_dir};
 use rover::world::sim::World;
 
-fn drive(world: &str, method: GuidanceMethod) -> TrialOutcome {
+/// A fixture world, its trial 0 and the base policy.
+fn load(world: &str) -> (Arc<World>, rover::world::Trial, Policy) {
     let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
         .join("../tests/fixtures")
         .join(world);
     let world = Arc::new(World::load(&path).unwrap());
     let trial = world.trial(0).unwrap();
     let policy = Policy::load(&default_model_dir().unwrap()).unwrap();
+    (world, trial, policy)
+}
+
+fn drive(world: &str, method: GuidanceMethod) -> TrialOutcome {
+    let (world, trial, policy) = load(world);
     let cfg = ExecutiveConfig {
         method,
         gamma: 0.5,
@@ -56,12 +62,7 @@ fn cycles(
     use rover::executive::{CYCLE_S, Executive};
     use rover::risk::RoverCapability;
     use rover::world::sim::Sim;
-    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../tests/fixtures")
-        .join(world);
-    let world = Arc::new(World::load(&path).unwrap());
-    let trial = world.trial(0).unwrap();
-    let policy = Policy::load(&default_model_dir().unwrap()).unwrap();
+    let (world, trial, policy) = load(world);
     let goal = world.goal_image(&trial).unwrap();
     let mut sim = Sim::for_trial(world.clone(), &trial).unwrap();
     let mut exec = Executive::new(

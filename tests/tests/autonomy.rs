@@ -42,13 +42,15 @@ fn moved(st: &ground::station::Station, from: [f64; 2]) -> f64 {
         .map_or(0.0, |t| (t.pose.x - from[0]).hypot(t.pose.y - from[1]))
 }
 
-#[test]
-fn restarted_rover_resumes_its_journaled_goal_where_it_stood() {
-    let mut m = Mission::start_with(
-        "autonomy_restart",
+/// Starts a mission on open ground over a link that is always up, sends the fixture's
+/// goal and `start`, and waits until both are applied and the rover has driven
+/// `metres` from its start (2, 6).
+fn drive_off(name: &str, args: Vec<String>, metres: f64) -> (Mission, ground::station::Station) {
+    let m = Mission::start_with(
+        name,
         &simple_profile((0.0, 1e9), (0.0, 1e9), 0.2, 0.0, 0.0),
         2.0,
-        rover_args("drive-open.toml"),
+        args,
     );
     let mut st = m.station();
     let g = st.send_command(
@@ -63,6 +65,7 @@ fn restarted_rover_resumes_its_journaled_goal_where_it_stood() {
         },
         3600.0,
     );
+    // Every command answer arrives (accepted, then applied).
     assert!(
         wait_for(&mut st, Duration::from_secs(60), |s2| s2.commands[g]
             .applied
@@ -71,13 +74,20 @@ fn restarted_rover_resumes_its_journaled_goal_where_it_stood() {
         "goal and start never applied; see {}",
         m.dir.display()
     );
-    // It drives: the pose moves at least 1 m from the start (2, 6).
     assert!(
         wait_for(&mut st, Duration::from_secs(60), |s2| moved(s2, [2.0, 6.0])
-            > 1.0),
-        "the rover did not drive; last telemetry {:?}",
-        st.heard.telemetry.last().map(|t| (t.mode, t.pose))
+            > metres),
+        "the rover did not drive; last telemetry {:?}; see {}",
+        st.heard.telemetry.last().map(|t| (t.mode, t.pose)),
+        m.dir.display()
     );
+    (m, st)
+}
+
+#[test]
+fn restarted_rover_resumes_its_journaled_goal_where_it_stood() {
+    // It drives: the pose moves at least 1 m from the start.
+    let (mut m, mut st) = drive_off("autonomy_restart", rover_args("drive-open.toml"), 1.0);
     let before = st.heard.telemetry.last().unwrap().pose;
     m.kill_rover();
     let n_before = st.heard.telemetry.len();
@@ -124,40 +134,7 @@ fn a_rover_on_a_tight_downlink_budget_thins_what_it_sends_and_keeps_every_answer
             .iter()
             .map(|s| s.to_string()),
     );
-    let m = Mission::start_with(
-        "autonomy_budget",
-        &simple_profile((0.0, 1e9), (0.0, 1e9), 0.2, 0.0, 0.0),
-        2.0,
-        args,
-    );
-    let mut st = m.station();
-    let g = st.send_command(
-        Command::Goal {
-            goal: goal_of("drive-open.toml"),
-        },
-        3600.0,
-    );
-    let s = st.send_command(
-        Command::Mode {
-            mode: ModeCommand::Start,
-        },
-        3600.0,
-    );
-    // Every command answer arrives (accepted, then applied) and the rover drives.
-    assert!(
-        wait_for(&mut st, Duration::from_secs(60), |s2| s2.commands[g]
-            .applied
-            .is_some()
-            && s2.commands[s].applied.is_some()),
-        "goal and start never applied; see {}",
-        m.dir.display()
-    );
-    assert!(
-        wait_for(&mut st, Duration::from_secs(60), |s2| moved(s2, [2.0, 6.0])
-            > 1.5),
-        "the rover did not drive; see {}",
-        m.dir.display()
-    );
+    let (_m, st) = drive_off("autonomy_budget", args, 1.5);
     let driving: Vec<_> = st
         .heard
         .telemetry
