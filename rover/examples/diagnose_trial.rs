@@ -82,60 +82,26 @@ fn main() -> anyhow::Result<()> {
         if c == dump {
             let m = exec.risk_map();
             let p = sim.pose();
+            let level = |v: f32| {
+                if v <= 0.5 {
+                    '.'
+                } else if v <= 1.0 {
+                    '+'
+                } else {
+                    '#'
+                }
+            };
+            let n = m.cells();
             println!(
                 "dilated risk around the rover (x right, y up, 0.1 m; '.' <= 0.5 < '+' <= 1 < '#', R rover):"
             );
-            for j in (-25..=25).rev() {
-                let row: String = (-25..=25)
-                    .map(|i| {
-                        if i == 0 && j == 0 {
-                            return 'R';
-                        }
-                        let v = m.dilated_at(p.x + 0.1 * f64::from(i), p.y + 0.1 * f64::from(j));
-                        if v <= 0.5 {
-                            '.'
-                        } else if v <= 1.0 {
-                            '+'
-                        } else {
-                            '#'
-                        }
-                    })
-                    .collect();
-                println!("{row}");
-            }
-            println!(
-                "cell CVaR ('u' unknown height, '.' cvar<=0.5, '+' <=1, '#' >1) and true height-terrain:"
-            );
-            let n = m.cells();
-            for j in (-25..=25).rev() {
-                let row: String = (-25..=25)
-                    .map(|i| {
-                        if i == 0 && j == 0 {
-                            return 'R';
-                        }
-                        let (x, y) = (p.x + 0.1 * f64::from(i), p.y + 0.1 * f64::from(j));
-                        match m.cell_of(x, y) {
-                            None => ' ',
-                            Some((ix, iy)) => {
-                                let k = iy * n + ix;
-                                if !m.height_var()[k].is_finite() {
-                                    'u'
-                                } else {
-                                    let v = m.cvar()[k];
-                                    if v <= 0.5 {
-                                        '.'
-                                    } else if v <= 1.0 {
-                                        '+'
-                                    } else {
-                                        '#'
-                                    }
-                                }
-                            }
-                        }
-                    })
-                    .collect();
-                println!("{row}");
-            }
+            grid(p, |x, y| level(m.dilated_at(x, y)));
+            println!("cell CVaR ('u' unknown height, same levels):");
+            grid(p, |x, y| match m.cell_of(x, y) {
+                None => ' ',
+                Some((ix, iy)) if !m.height_var()[iy * n + ix].is_finite() => 'u',
+                Some((ix, iy)) => level(m.cvar()[iy * n + ix]),
+            });
             for s in rep.samples.iter().take(5) {
                 println!("sample {:?}", s);
             }
@@ -158,4 +124,20 @@ fn main() -> anyhow::Result<()> {
         sim.goal_reached([trial.goal.x, trial.goal.y], trial.goal_tolerance_m)
     );
     Ok(())
+}
+
+/// Prints a 5 m x 5 m grid around the rover at 0.1 m, one character per point.
+fn grid(p: rover::frame::Pose2, f: impl Fn(f64, f64) -> char) {
+    for j in (-25..=25).rev() {
+        let row: String = (-25..=25)
+            .map(|i| {
+                if i == 0 && j == 0 {
+                    'R'
+                } else {
+                    f(p.x + 0.1 * f64::from(i), p.y + 0.1 * f64::from(j))
+                }
+            })
+            .collect();
+        println!("{row}");
+    }
 }
