@@ -64,6 +64,8 @@ pub enum EvalError {
     },
     #[error("writing {path}: {reason}")]
     Output { path: String, reason: String },
+    #[error("resuming from {path}: {reason}")]
+    Resume { path: String, reason: String },
 }
 
 type Result<T, E = EvalError> = std::result::Result<T, E>;
@@ -1418,9 +1420,9 @@ pub fn read_jsonl(path: &Path) -> Result<Vec<TrialRecord>> {
         Ok(t) => t,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
         Err(e) => {
-            return Err(EvalError::Output {
+            return Err(EvalError::Resume {
                 path: path.display().to_string(),
-                reason: format!("cannot read it to resume: {e}"),
+                reason: format!("cannot read it: {e}"),
             });
         }
     };
@@ -1439,13 +1441,13 @@ pub fn read_jsonl(path: &Path) -> Result<Vec<TrialRecord>> {
                     i + 1
                 );
                 let keep = text.rfind('\n').map_or(0, |k| k + 1);
-                std::fs::write(path, &text[..keep]).map_err(|e| EvalError::Output {
+                std::fs::write(path, &text[..keep]).map_err(|e| EvalError::Resume {
                     path: path.display().to_string(),
                     reason: format!("cannot remove its unfinished last line: {e}"),
                 })?;
             }
             Err(e) => {
-                return Err(EvalError::Output {
+                return Err(EvalError::Resume {
                     path: path.display().to_string(),
                     reason: format!("line {} is not a trial record: {e}", i + 1),
                 });
