@@ -15,6 +15,13 @@ pub trait RiskConstraint {
     /// `<= 0` means safe.
     fn c_risk(&self, waypoints: &[[f32; 2]]) -> f32;
 
+    /// For deciding safety only: equal to [`RiskConstraint::c_risk`] when that is
+    /// `<= 0`; otherwise some value `> 0` (an implementation may stop at the first unsafe
+    /// part of the trajectory). The default is `c_risk`.
+    fn c_risk_or_unsafe(&self, waypoints: &[[f32; 2]]) -> f32 {
+        self.c_risk(waypoints)
+    }
+
     /// Differentiable surrogate of `c_risk` (smooth interpolation, soft maximum) for
     /// classifier guidance. Writes d(c_smooth)/d(waypoint_i) into `grad` (same length as
     /// `waypoints`) and returns the smooth value.

@@ -114,6 +114,24 @@ impl<'a> RiskProbe<'a> {
         if c.is_nan() { f32::INFINITY } else { c }
     }
 
+    /// For deciding safety only (`c_risk` when safe, some positive value otherwise; see
+    /// [`RiskConstraint::c_risk_or_unsafe`]) of a normalised sample.
+    fn c_decide(&mut self, u: &[f32]) -> f32 {
+        let mut wp = std::mem::take(&mut self.waypoints);
+        self.space.waypoints_into(u, &mut wp);
+        let c = if wp.iter().all(|p| p[0].is_finite() && p[1].is_finite()) {
+            let t0 = Instant::now();
+            let c = self.constraint.c_risk_or_unsafe(&wp);
+            self.time += t0.elapsed();
+            self.evaluations += 1;
+            if c.is_nan() { f32::INFINITY } else { c }
+        } else {
+            f32::INFINITY
+        };
+        self.waypoints = wp;
+        c
+    }
+
     /// `c_risk` of a normalised sample.
     fn c(&mut self, u: &[f32]) -> f32 {
         let mut wp = std::mem::take(&mut self.waypoints);
@@ -468,7 +486,7 @@ fn project<R: Rng + ?Sized>(
         return stationary(out);
     }
     draw(out, rng);
-    let c = risk.c(out);
+    let c = risk.c_decide(out);
     if is_safe(c) {
         return Outcome {
             c,
@@ -497,7 +515,7 @@ fn project<R: Rng + ?Sized>(
                     for _ in 0..p.max_rejections {
                         draw(out, rng);
                         stats.rejections += 1;
-                        let c = risk.c(out);
+                        let c = risk.c_decide(out);
                         if is_safe(c) {
                             return done(c);
                         }
@@ -512,7 +530,7 @@ fn project<R: Rng + ?Sized>(
                         *o = (1.0 - p.a) * *o + p.a * up;
                     }
                     stats.previous_projections += 1;
-                    let c = risk.c(out);
+                    let c = risk.c_decide(out);
                     if is_safe(c) {
                         return done(c);
                     }
@@ -526,7 +544,7 @@ fn project<R: Rng + ?Sized>(
                         *o *= 1.0 - p.a;
                     }
                     stats.small_action_projections += 1;
-                    let c = risk.c(out);
+                    let c = risk.c_decide(out);
                     if is_safe(c) {
                         return done(c);
                     }

@@ -494,7 +494,38 @@ mod properties {
                 c.is_nan() || c > 0.0
             });
             prop_assert_eq!(t.first_unsafe(&u), by_prefix);
+            decides_like_c_risk(&t, &u, c)?;
         }
+
+        /// The early-stopping form used by the projection's loops decides exactly as
+        /// `c_risk` does and has its value whenever the trajectory is safe (trajectories
+        /// inside the map, so both outcomes occur).
+        #[test]
+        fn c_risk_or_unsafe_decides_as_c_risk(
+            pts in proptest::collection::vec((-1.5f32..1.5, -1.5f32..1.5), 0..10),
+            yaw in -4.0f64..4.0,
+            gamma in 0.0f32..1.5,
+        ) {
+            let m = rough_map(5);
+            let r = risk(&m);
+            let t = TrajectoryRisk::new(&r, Pose2::new(0.3, -0.2, yaw), gamma);
+            let u: Vec<[f32; 2]> = pts.iter().map(|&(x, y)| [x, y]).collect();
+            decides_like_c_risk(&t, &u, t.c_risk(&u))?;
+        }
+    }
+
+    fn decides_like_c_risk(
+        t: &TrajectoryRisk<'_>,
+        u: &[[f32; 2]],
+        c: f32,
+    ) -> Result<(), proptest::test_runner::TestCaseError> {
+        let d = t.c_risk_or_unsafe(u);
+        if c <= 0.0 {
+            prop_assert_eq!(d, c);
+        } else {
+            prop_assert!(d > 0.0, "c_risk {} but c_risk_or_unsafe {}", c, d);
+        }
+        Ok(())
     }
 }
 

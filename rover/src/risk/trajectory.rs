@@ -130,6 +130,12 @@ impl<'a> TrajectoryRisk<'a> {
     /// Largest dilated CVaR over segment `a -> b` (rover frame), including `a` if
     /// `with_start`; `+inf` if any sample is outside the map or non-finite.
     fn segment_max(&self, a: [f64; 2], b: [f64; 2], with_start: bool) -> f32 {
+        self.segment_max_until(a, b, with_start, f32::INFINITY)
+    }
+
+    /// [`Self::segment_max`], stopping at the first sample above `limit` (then it
+    /// returns that sample's value, which is above `limit`).
+    fn segment_max_until(&self, a: [f64; 2], b: [f64; 2], with_start: bool, limit: f32) -> f32 {
         if self.too_long(a, b) {
             return f32::INFINITY;
         }
@@ -145,24 +151,35 @@ impl<'a> TrajectoryRisk<'a> {
                 return f32::INFINITY;
             }
             best = best.max(d);
+            if best > limit {
+                return best;
+            }
         }
         best
     }
 
-    /// Largest dilated CVaR per segment (index `k`: segment ending at waypoint `k`);
-    /// `None` if a waypoint is non-finite.
-    fn segment_maxima(&self, waypoints: &[[f32; 2]]) -> Option<Vec<f32>> {
+    /// `max` over the segments of `waypoints` (from the origin) of their largest
+    /// dilated CVaR, stopping once it exceeds `limit`; `None` for a non-finite waypoint
+    /// (reached before stopping). With `limit = +inf` this is the exact maximum; with a
+    /// finite one the result is the same whenever it is at most `limit`.
+    fn max_until(&self, waypoints: &[[f32; 2]], limit: f32) -> Option<f32> {
+        if waypoints.is_empty() {
+            return Some(self.segment_max_until([0.0, 0.0], [0.0, 0.0], true, limit));
+        }
         let mut prev = [0.0f64, 0.0];
-        let mut out = Vec::with_capacity(waypoints.len());
+        let mut m = f32::NEG_INFINITY;
         for (k, p) in waypoints.iter().enumerate() {
             if !(p[0].is_finite() && p[1].is_finite()) {
                 return None;
             }
             let p = [p[0] as f64, p[1] as f64];
-            out.push(self.segment_max(prev, p, k == 0));
+            m = m.max(self.segment_max_until(prev, p, k == 0, limit));
+            if m > limit {
+                return Some(m);
+            }
             prev = p;
         }
-        Some(out)
+        Some(m)
     }
 }
 
@@ -171,15 +188,22 @@ impl RiskConstraint for TrajectoryRisk<'_> {
         if !self.gamma.is_finite() {
             return f32::INFINITY;
         }
-        let maxima = if waypoints.is_empty() {
-            Some(vec![self.segment_max([0.0, 0.0], [0.0, 0.0], true)])
-        } else {
-            self.segment_maxima(waypoints)
-        };
-        let Some(maxima) = maxima else {
+        let Some(m) = self.max_until(waypoints, f32::INFINITY) else {
             return f32::INFINITY;
         };
-        let m = maxima.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+        let c = m - self.gamma;
+        if c.is_finite() { c } else { f32::INFINITY }
+    }
+
+    fn c_risk_or_unsafe(&self, waypoints: &[[f32; 2]]) -> f32 {
+        if !self.gamma.is_finite() {
+            return f32::INFINITY;
+        }
+        // Stop at the first sample above gamma: the trajectory is unsafe whatever
+        // follows. Below it every sample was seen, so the value is `c_risk`'s.
+        let Some(m) = self.max_until(waypoints, self.gamma) else {
+            return f32::INFINITY;
+        };
         let c = m - self.gamma;
         if c.is_finite() { c } else { f32::INFINITY }
     }
