@@ -137,8 +137,12 @@ struct DirectionState {
     custody: HashMap<MessageId, Custody>,
     arrivals: BTreeMap<(T, u64), Arrival>,
     acks: BTreeMap<(T, u64), (MessageId, f64)>,
-    /// Ids whose custody ended (acknowledged, expired, evicted), to answer repeated offers.
+    /// Ids whose custody ended (acknowledged, expired, evicted), to answer repeated offers,
+    /// kept until the bundle's own lifetime ends (the sender stops offering it then, and
+    /// a later offer is refused as expired), so the map stays bounded on long missions.
     finished: HashMap<MessageId, BundleEvent>,
+    /// `finished` ids by the end of their lifetime.
+    finished_expiry: BTreeMap<(T, u64), MessageId>,
     counter: u64,
     counters: LinkCounters,
 }
@@ -157,6 +161,7 @@ impl DirectionState {
             arrivals: BTreeMap::new(),
             acks: BTreeMap::new(),
             finished: HashMap::new(),
+            finished_expiry: BTreeMap::new(),
             counter: 0,
             counters: LinkCounters::default(),
         }
@@ -215,8 +220,25 @@ impl DirectionState {
 
     fn finish(&mut self, id: MessageId, event: BundleEvent) {
         self.dequeue(&id);
-        self.custody.remove(&id);
-        self.finished.insert(id, event);
+        let expires = self
+            .custody
+            .remove(&id)
+            .map_or(f64::INFINITY, |c| c.offer.expires_at);
+        if self.finished.insert(id, event).is_none() {
+            let key = self.next_key(expires);
+            self.finished_expiry.insert(key, id);
+        }
+    }
+
+    /// Forgets finished ids whose lifetime ended by `now`.
+    fn forget_finished(&mut self, now: f64) {
+        while let Some(e) = self.finished_expiry.first_entry() {
+            if e.key().0.0 > now {
+                break;
+            }
+            let id = e.remove();
+            self.finished.remove(&id);
+        }
     }
 
     /// Evicts the newest bundle of the lowest priority strictly below `prio`.
@@ -411,6 +433,7 @@ impl LinkModel {
                 event,
             },
         };
+        self.d(dir).forget_finished(now);
         // 1. Acknowledgements arriving back at the sending side.
         loop {
             let d = self.d(dir);
@@ -710,6 +733,48 @@ mod tests {
                 _ => None,
             })
             .collect()
+    }
+
+    #[test]
+    fn finished_bundles_are_remembered_for_their_lifetime_only() {
+        let down = plan(&[(0.0, 1000.0, 1.0)]);
+        let mut m = LinkModel::new(cfg(down.clone(), 0.0, 0.0, 1), cfg(down, 0.0, 0.0, 2));
+        let o = offer(Priority::Telemetry, 50.0);
+        m.offer(Direction::Downlink, o.clone(), 0.0);
+        run(&mut m, 10.0, 0.5);
+        assert_eq!(m.dirs[Direction::Downlink as usize].finished.len(), 1);
+        // Offered again within its lifetime: answered with how it ended.
+        let again = m.offer(Direction::Downlink, o.clone(), 20.0);
+        assert!(
+            again.iter().any(|a| matches!(
+                a,
+                LinkAction::Report {
+                    report: LinkReport {
+                        event: BundleEvent::Delivered { .. },
+                        ..
+                    },
+                    ..
+                }
+            )),
+            "{again:?}"
+        );
+        // After its lifetime it is forgotten (and an offer of it is refused as expired).
+        m.poll(60.0);
+        assert_eq!(m.dirs[Direction::Downlink as usize].finished.len(), 0);
+        let late = m.offer(Direction::Downlink, o, 61.0);
+        assert!(
+            late.iter().any(|a| matches!(
+                a,
+                LinkAction::Report {
+                    report: LinkReport {
+                        event: BundleEvent::Refused { .. },
+                        ..
+                    },
+                    ..
+                }
+            )),
+            "{late:?}"
+        );
     }
 
     #[test]
