@@ -165,15 +165,15 @@ pub struct Downlink {
 }
 
 impl Downlink {
-    /// Whether a message of `bytes` and priority `prio` fits its share of the budget
-    /// now (always, without a budget).
-    fn fits(&mut self, bytes: usize, prio: Priority) -> bool {
+    /// Whether `payload` with priority `prio` fits its share of the budget now (always,
+    /// without a budget; then its size is not computed).
+    fn fits(&mut self, payload: &Payload, prio: Priority) -> bool {
         let now = self.clock.now();
         match &mut self.budget {
             Some(b) => {
                 let k = b.bucket(prio);
                 k.refill(now);
-                k.fits(bytes)
+                k.fits(downlink_bytes(payload))
             }
             None => true,
         }
@@ -444,13 +444,13 @@ pub fn run(cfg: RoverConfig, stop: Arc<AtomicBool>) -> anyhow::Result<()> {
             // Fit the budget: full, else without the sampled trajectories, else skip
             // (but never longer than a heartbeat period).
             let mut payload = Payload::Telemetry(Box::new(tel));
-            let mut send = down.fits(downlink_bytes(&payload), Priority::Telemetry);
+            let mut send = down.fits(&payload, Priority::Telemetry);
             if !send {
                 if let Payload::Telemetry(t) = &mut payload {
                     t.samples.clear();
                 }
                 down.thinned();
-                send = down.fits(downlink_bytes(&payload), Priority::Telemetry)
+                send = down.fits(&payload, Priority::Telemetry)
                     || now - last_telemetry_sent >= cfg.heartbeat_s;
             }
             if send {
@@ -473,7 +473,7 @@ pub fn run(cfg: RoverConfig, stop: Arc<AtomicBool>) -> anyhow::Result<()> {
                 au.camera_frame(cycle).map(Payload::CameraFrame),
             ];
             for payload in bulk.into_iter().flatten() {
-                if down.fits(downlink_bytes(&payload), Priority::Bulk) {
+                if down.fits(&payload, Priority::Bulk) {
                     down.send(&mut gate, &payload, Priority::Bulk, TELEMETRY_LIFETIME_S)?;
                 } else {
                     down.thinned();
