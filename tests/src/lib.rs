@@ -89,8 +89,8 @@ impl Mission {
             key,
             key_file,
             clock,
-            ground_port: rover::net::free_local_port().unwrap(),
-            rover_port: rover::net::free_local_port().unwrap(),
+            ground_port: transport::free_local_port().unwrap(),
+            rover_port: transport::free_local_port().unwrap(),
             link: None,
             rover: None,
             heartbeat_s: 5.0,
@@ -181,7 +181,7 @@ impl Mission {
 
     /// A ground station connected to the link's ground side, once the link is heard.
     pub fn station(&self) -> Station {
-        let session = rover::net::open_session(&rover::net::Endpoints {
+        let session = transport::open_session(&transport::Endpoints {
             connect: vec![format!("tcp/127.0.0.1:{}", self.ground_port)],
             ..Default::default()
         })
@@ -197,7 +197,7 @@ impl Mission {
 
     /// A session on the rover's network (an intruder, or a local test client).
     pub fn rover_network_session(&self) -> zenoh::Session {
-        rover::net::open_session(&rover::net::Endpoints {
+        transport::open_session(&transport::Endpoints {
             connect: vec![format!("tcp/127.0.0.1:{}", self.rover_port)],
             ..Default::default()
         })

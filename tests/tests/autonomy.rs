@@ -17,7 +17,7 @@ fn fixture(name: &str) -> PathBuf {
 
 /// The goal image of trial 0 of a fixture world (rendered from the goal pose, flag in view).
 fn goal_of(world: &str) -> GoalImage {
-    let w = rover::world::sim::World::load(&fixture(world)).unwrap();
+    let w = sim::World::load(&fixture(world)).unwrap();
     let trial = w.trial(0).unwrap();
     let img = w.goal_image(&trial).unwrap();
     GoalImage {

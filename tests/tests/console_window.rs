@@ -89,7 +89,7 @@ fn px(img: &[u8], w: u32, x: u32, y: u32) -> [u8; 3] {
 /// to some terrain colour.
 fn terrain_palette() -> Vec<[u8; 3]> {
     let sc = shared::scenario::Scenario::load(&root().join("scenarios/mars-sim.toml")).unwrap();
-    let w = rover::world::sim::World::from_scenario(&sc.scenario).unwrap();
+    let w = sim::World::from_scenario(&sc.scenario).unwrap();
     // A coarse palette: every 97th cell.
     w.terrain.colors().iter().step_by(97).copied().collect()
 }

@@ -5,7 +5,7 @@
 
 use std::time::Duration;
 
-use rover::journal::{Journal, Record};
+use autonomy::journal::{Journal, Record};
 use shared::protocol::{Command, RiskSettings};
 use system_tests::{Mission, simple_profile, wait_for};
 

@@ -1,0 +1,166 @@
+//! The link's added latency beyond the scheduled delivery time.
+//!
+//! Starts the real `link` binary with a profile of zero light time, continuous contact,
+//! no impairments and a rate of 1 Gbit/s, so that the scheduled delivery time of a
+//! bundle is the instant it is offered. One iteration offers a fresh command envelope
+//! on the ground network and waits until the link delivers it on the rover network: the
+//! time measured is the latency the link process adds (two Zenoh hops on loopback, the
+//! link's poll interval and its store-and-forward logic).
+//!
+//! `cargo build --release --bins && cargo bench -p ground --bench link_latency`
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::time::Duration;
+
+use divan::Bencher;
+use shared::clock::MissionClock;
+use shared::protocol::keys::Keys;
+use shared::protocol::{
+    Envelope, Header, HopAck, MessageId, MissionKey, ModeCommand, Payload, Priority, Sender,
+};
+use zenoh::Wait;
+
+fn main() {
+    divan::main();
+}
+
+const PROFILE: &str = r#"name = "bench"
+seed = 1
+queue_bundles = 100000
+queue_bytes = 1000000000
+[uplink]
+contacts = [ { start = -1e9, end = 1e12, rate_bps = 1e9, light_time_s = 0 } ]
+[downlink]
+contacts = [ { start = -1e9, end = 1e12, rate_bps = 1e9, light_time_s = 0 } ]
+"#;
+
+struct Link(Child);
+impl Drop for Link {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+#[divan::bench(sample_count = 200, sample_size = 1)]
+fn link_added_latency_zero_light_time(b: Bencher) {
+    let exe = std::env::current_exe().unwrap();
+    let link_bin = exe.parent().and_then(Path::parent).unwrap().join("link");
+    assert!(
+        link_bin.exists(),
+        "build the binaries first: cargo build --release --bins"
+    );
+    let dir = std::env::temp_dir().join(format!("rgd-bench-link-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let key = MissionKey::generate();
+    std::fs::write(dir.join("k"), key.to_hex()).unwrap();
+    std::fs::write(dir.join("p.toml"), PROFILE).unwrap();
+    let g = transport::free_local_port().unwrap();
+    let r = transport::free_local_port().unwrap();
+    let clock = MissionClock::starting_in(Duration::ZERO, 0.0, 1.0).unwrap();
+    let mut args: Vec<String> = vec![
+        "--profile".into(),
+        dir.join("p.toml").display().to_string(),
+        "--ground-listen".into(),
+        format!("tcp/127.0.0.1:{g}"),
+        "--rover-listen".into(),
+        format!("tcp/127.0.0.1:{r}"),
+        "--key-file".into(),
+        dir.join("k").display().to_string(),
+        "--mission".into(),
+        "bench".into(),
+    ];
+    args.extend(clock.to_args());
+    let _link = Link(
+        Command::new(link_bin)
+            .args(args)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    let keys = Keys::for_mission("bench").unwrap();
+    let ep = |p: u16| transport::Endpoints {
+        connect: vec![format!("tcp/127.0.0.1:{p}")],
+        ..Default::default()
+    };
+    let ground = transport::open_session(&ep(g)).unwrap();
+    let rover_s = transport::open_session(&ep(r)).unwrap();
+    let up = ground
+        .declare_publisher(keys.uplink.clone())
+        .wait()
+        .unwrap();
+    let rx = rover_s
+        .declare_subscriber(keys.uplink.clone())
+        .wait()
+        .unwrap();
+    let hop = rover_s
+        .declare_publisher(keys.hop_ack_uplink.clone())
+        .wait()
+        .unwrap();
+    let mut seq = 0u64;
+    let mut make = || {
+        seq += 1;
+        let id = MessageId::random();
+        let h = Header {
+            id,
+            seq,
+            sender: Sender::Ground,
+            t: clock.now(),
+            prio: Priority::Command,
+            life: 3600.0,
+        };
+        (
+            id,
+            Envelope::seal(
+                h,
+                &Payload::Command(shared::protocol::Command::Mode {
+                    mode: ModeCommand::Start,
+                }),
+                &key,
+            ),
+        )
+    };
+    // Warm up until the link delivers.
+    let (wid, wbytes) = make();
+    'warm: for _ in 0..200 {
+        up.put(wbytes.clone()).wait().unwrap();
+        while let Ok(Some(s)) = rx.recv_timeout(Duration::from_millis(50)) {
+            if Envelope::decode_unverified(&s.payload().to_bytes()).is_ok_and(|e| e.id == wid) {
+                break 'warm;
+            }
+        }
+    }
+    b.with_inputs(&mut make).bench_local_values(|(id, bytes)| {
+        up.put(bytes).wait().unwrap();
+        loop {
+            let s = rx
+                .recv_timeout(Duration::from_secs(5))
+                .unwrap()
+                .expect("delivery within 5 s");
+            let env = Envelope::decode_unverified(&s.payload().to_bytes()).unwrap();
+            if env.id == id {
+                let h = Header {
+                    id: MessageId::random(),
+                    seq: 0,
+                    sender: Sender::Rover,
+                    t: 0.0,
+                    prio: Priority::Command,
+                    life: 60.0,
+                };
+                hop.put(Envelope::seal(
+                    h,
+                    &Payload::HopAck(HopAck { ids: vec![id] }),
+                    &key,
+                ))
+                .wait()
+                .unwrap();
+                break;
+            }
+        }
+    });
+    let _ = std::fs::remove_dir_all(&dir);
+}

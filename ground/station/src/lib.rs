@@ -1,0 +1,8 @@
+//! Ground segment: scripted operations and the rehearsal runner (which starts the link
+//! and rover processes), the operator console (`console`) and the recordings (MCAP, rerun).
+
+pub mod console;
+pub mod recording;
+pub mod rehearse;
+pub mod rrd;
+pub mod station;

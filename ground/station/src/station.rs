@@ -1,0 +1,597 @@
+//! The ground station's side of the protocol: signs and sends commands, re-offers them
+//! until the link takes custody, acknowledges downlink bundles, deduplicates them, and
+//! tracks every command through its stages.
+
+use std::collections::{HashMap, HashSet};
+use std::time::Duration;
+
+use serde::Serialize;
+use shared::clock::MissionClock;
+use shared::protocol::keys::Keys;
+use shared::protocol::{
+    AckStatus, BundleEvent, Command, Envelope, Event, Header, HopAck, LinkStatus, MessageId,
+    MissionKey, Payload, Priority, Sender, Telemetry,
+};
+use transport::PendingOffers;
+use zenoh::Wait;
+
+/// Stages of a command on the mission clock.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct CommandRecord {
+    pub index: usize,
+    pub id: String,
+    pub seq: u64,
+    pub description: String,
+    /// Expected rejection code for injected faults.
+    pub expect_rejection: Option<String>,
+    pub sent: f64,
+    /// The link took custody ("queued" at the link).
+    pub custody: Option<f64>,
+    /// First transmission ("radiated") and its expected arrival.
+    pub radiated: Option<f64>,
+    pub eta: Option<f64>,
+    pub attempts: u32,
+    /// The rover's receive time, from its answer.
+    pub received: Option<f64>,
+    /// One-way delay: rover receive time minus send time, mission seconds.
+    pub one_way_delay_s: Option<f64>,
+    /// accepted | rejected | duplicate
+    pub status: Option<String>,
+    pub rejection_code: Option<String>,
+    pub reason: Option<String>,
+    /// When the answer reached the ground.
+    pub answered: Option<f64>,
+    pub applied: Option<f64>,
+    /// The link's last word when it was not a delivery: expired | refused | unconfirmed.
+    pub link_outcome: Option<String>,
+    pub link_detail: Option<String>,
+}
+
+impl CommandRecord {
+    /// Applies a link report about this command's bundle, heard at mission time `now`.
+    pub fn on_link_event(&mut self, now: f64, event: &BundleEvent) {
+        match event {
+            BundleEvent::CustodyAccepted => {
+                self.custody.get_or_insert(now);
+            }
+            BundleEvent::Radiated { attempt, eta } => {
+                self.radiated.get_or_insert(now);
+                self.eta = Some(*eta);
+                self.attempts = *attempt;
+            }
+            BundleEvent::Delivered { .. } => {}
+            BundleEvent::Refused { reason } => {
+                self.link_outcome = Some("refused".into());
+                self.link_detail = Some(reason.clone());
+            }
+            BundleEvent::Expired => self.link_outcome = Some("expired".into()),
+            BundleEvent::Unconfirmed => self.link_outcome = Some("unconfirmed".into()),
+        }
+    }
+
+    /// Applies the rover's answer to this command, heard at mission time `now`.
+    pub fn on_answer(&mut self, now: f64, a: &shared::protocol::CommandAck) {
+        match &a.status {
+            AckStatus::Accepted => {
+                self.status = Some("accepted".into());
+                self.received = Some(a.t);
+                self.answered = Some(now);
+            }
+            AckStatus::Rejected { code, reason } => {
+                self.status = Some("rejected".into());
+                self.rejection_code = Some(code.clone());
+                self.reason = Some(reason.clone());
+                self.received = Some(a.t);
+                self.answered = Some(now);
+            }
+            AckStatus::Duplicate { original } => {
+                if self.status.is_none() {
+                    self.status = Some(original.clone());
+                }
+            }
+            AckStatus::Applied => {
+                // Only an accepted command is applied: the "accepted" answer may still be
+                // on its way (lost and retransmitted, or reordered behind this one).
+                if self.status.is_none() {
+                    self.status = Some("accepted".into());
+                }
+                self.applied = Some(a.t);
+            }
+        }
+        if let Some(r) = self.received {
+            self.one_way_delay_s = Some(r - self.sent);
+        }
+    }
+
+    /// No further stage is expected.
+    pub fn settled(&self) -> bool {
+        match self.status.as_deref() {
+            Some("accepted") => self.applied.is_some(),
+            Some(_) => true,
+            None => matches!(self.link_outcome.as_deref(), Some("expired" | "refused")),
+        }
+    }
+
+    /// The stage now, as the console shows it.
+    pub fn stage(&self) -> &'static str {
+        if self.applied.is_some() {
+            "applied"
+        } else if let Some(s) = self.status.as_deref() {
+            match s {
+                "accepted" => "accepted",
+                "rejected" => "rejected",
+                _ => "duplicate",
+            }
+        } else if let Some(o) = self.link_outcome.as_deref() {
+            match o {
+                "expired" => "expired",
+                "refused" => "refused",
+                _ => "unconfirmed",
+            }
+        } else if self.radiated.is_some() {
+            "in flight"
+        } else if self.custody.is_some() {
+            "queued at link"
+        } else {
+            "sent"
+        }
+    }
+}
+
+/// Everything the ground has heard.
+#[derive(Debug, Default)]
+pub struct Heard {
+    pub telemetry: Vec<Telemetry>,
+    pub events: Vec<(f64, Event)>,
+    pub link_status: Option<LinkStatus>,
+    /// Every command answer, in arrival order (also those to unknown commands).
+    pub acks: Vec<shared::protocol::CommandAck>,
+    /// Every distinct downlink bundle: (ground receive time, kind, generation time, priority).
+    pub arrivals: Vec<(f64, shared::protocol::PayloadKind, f64, Priority)>,
+    pub downlink_bundles: u64,
+    pub downlink_duplicates: u64,
+    pub rejected_downlink: u64,
+    /// When `Some`, every distinct downlink envelope is also kept here with its ground
+    /// receive time (the console drains it each frame; camera frames and risk maps are
+    /// only kept here).
+    pub tap: Option<Vec<(f64, shared::protocol::Opened)>>,
+}
+
+/// The ground station.
+pub struct Station {
+    session: zenoh::Session,
+    keys: Keys,
+    key: MissionKey,
+    pub clock: MissionClock,
+    uplink: zenoh::pubsub::Publisher<'static>,
+    hop_ack: zenoh::pubsub::Publisher<'static>,
+    downlink: zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    reports: zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    status: zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    next_seq: u64,
+    offers: PendingOffers,
+    pub commands: Vec<CommandRecord>,
+    by_id: HashMap<MessageId, usize>,
+    seen_downlink: HashSet<MessageId>,
+    pub heard: Heard,
+    /// MCAP recording of everything sent and received, when enabled.
+    recorder: Option<crate::recording::Recorder>,
+    /// rerun recording (.rrd) of map, track, trajectories, risk map and camera.
+    rrd: Option<crate::rrd::RrdRecorder>,
+    last_sent: Option<(u64, Vec<u8>)>,
+}
+
+fn zerr(e: zenoh::Error) -> anyhow::Error {
+    anyhow::anyhow!("zenoh: {e}")
+}
+
+impl Station {
+    pub fn new(
+        session: zenoh::Session,
+        mission: &str,
+        key: MissionKey,
+        clock: MissionClock,
+    ) -> anyhow::Result<Self> {
+        let keys = Keys::for_mission(mission)?;
+        let uplink = session
+            .declare_publisher(keys.uplink.clone())
+            .wait()
+            .map_err(zerr)?;
+        let hop_ack = session
+            .declare_publisher(keys.hop_ack_downlink.clone())
+            .wait()
+            .map_err(zerr)?;
+        let downlink = session
+            .declare_subscriber(keys.downlink.clone())
+            .wait()
+            .map_err(zerr)?;
+        let reports = session
+            .declare_subscriber(keys.link_report.clone())
+            .wait()
+            .map_err(zerr)?;
+        let status = session
+            .declare_subscriber(keys.link_status.clone())
+            .wait()
+            .map_err(zerr)?;
+        Ok(Self {
+            session,
+            keys,
+            key,
+            clock,
+            uplink,
+            hop_ack,
+            downlink,
+            reports,
+            status,
+            // Sequence numbers start at the Unix time in ms, so that a restarted ground
+            // continues above the numbers it used before without keeping state.
+            // In lock-step they start at 1 (a rehearsal's journal starts empty) and the
+            // link answers every offer within its tick (no re-offers).
+            next_seq: if shared::clock::lockstep::is_on() {
+                1
+            } else {
+                shared::clock::unix_ms_now().max(1) as u64
+            },
+            offers: PendingOffers::new(if shared::clock::lockstep::is_on() {
+                Duration::from_secs(86_400 * 365)
+            } else {
+                Duration::from_millis(500)
+            }),
+            commands: Vec::new(),
+            by_id: HashMap::new(),
+            seen_downlink: HashSet::new(),
+            heard: Heard::default(),
+            recorder: None,
+            rrd: None,
+            last_sent: None,
+        })
+    }
+
+    /// Records everything sent and received from now on into an MCAP file.
+    pub fn record_to(
+        &mut self,
+        path: &std::path::Path,
+    ) -> Result<(), crate::recording::RecordingError> {
+        let mut r = crate::recording::Recorder::create(path)?;
+        r.write_clock(&self.clock);
+        self.recorder = Some(r);
+        Ok(())
+    }
+
+    /// Also records map, track, trajectories, risk map and camera into a rerun `.rrd`.
+    pub fn record_rrd_to(&mut self, rrd: crate::rrd::RrdRecorder) {
+        self.rrd = Some(rrd);
+    }
+
+    /// Closes the rerun recording; returns the number of entities logged.
+    pub fn finish_rrd(&mut self) -> anyhow::Result<u64> {
+        match self.rrd.take() {
+            Some(r) => r.finish(),
+            None => Ok(0),
+        }
+    }
+
+    /// Closes the recording (writes its summary); returns the number of messages.
+    pub fn finish_recording(&mut self) -> Result<u64, crate::recording::RecordingError> {
+        match self.recorder.take() {
+            Some(r) => r.finish(),
+            None => Ok(0),
+        }
+    }
+
+    pub fn keys(&self) -> &Keys {
+        &self.keys
+    }
+
+    /// The station's Zenoh session (on the link's ground side).
+    pub fn session(&self) -> &zenoh::Session {
+        &self.session
+    }
+
+    /// Whether the link's ground side has been heard from (status received).
+    pub fn link_heard(&self) -> bool {
+        self.heard.link_status.is_some()
+    }
+
+    fn publish(
+        &mut self,
+        id: MessageId,
+        bytes: Vec<u8>,
+        life: f64,
+        description: String,
+        expect: Option<String>,
+        seq: u64,
+    ) -> usize {
+        let now = self.clock.now();
+        if let Err(e) = self.uplink.put(bytes.clone()).wait() {
+            tracing::warn!("uplink publish failed (will retry): {e}");
+        }
+        if let Some(r) = &mut self.recorder {
+            r.sent(&bytes);
+        }
+        self.offers.sent(id, bytes, self.clock.wall_span(life));
+        let index = self.commands.len();
+        self.commands.push(CommandRecord {
+            index,
+            id: id.hex(),
+            seq,
+            description,
+            expect_rejection: expect,
+            sent: now,
+            ..Default::default()
+        });
+        self.by_id.insert(id, index);
+        index
+    }
+
+    /// Signs and sends a command; returns its record index.
+    pub fn send_command(&mut self, c: Command, life: f64) -> usize {
+        let id = MessageId::random();
+        let seq = self.next_seq;
+        self.next_seq += 1;
+        let h = Header {
+            id,
+            seq,
+            sender: Sender::Ground,
+            t: self.clock.now(),
+            prio: Priority::Command,
+            life,
+        };
+        let description = c.describe();
+        let bytes = Envelope::seal(h, &Payload::Command(c), &self.key);
+        self.last_sent = Some((seq, bytes.clone()));
+        self.publish(id, bytes, life, description, None, seq)
+    }
+
+    /// Sends a deliberately faulty command (rehearsing the rover's refusals).
+    pub fn send_injection(
+        &mut self,
+        inj: shared::scenario::operations::Injection,
+        life: f64,
+    ) -> usize {
+        use shared::scenario::operations::Injection as I;
+        let id = MessageId::random();
+        let now = self.clock.now();
+        let mode = Payload::Command(Command::Mode {
+            mode: shared::protocol::ModeCommand::Pause,
+        });
+        let seq = self.next_seq;
+        let header = |seq| Header {
+            id,
+            seq,
+            sender: Sender::Ground,
+            t: now,
+            prio: Priority::Command,
+            life,
+        };
+        let (bytes, desc, code, seq) = match inj {
+            I::BadTag => {
+                self.next_seq += 1;
+                (
+                    Envelope::seal(header(seq), &mode, &MissionKey::generate()),
+                    "fault: wrong mission key",
+                    "bad_tag",
+                    seq,
+                )
+            }
+            I::Replay => {
+                let old = self.last_sent.as_ref().map(|(s, _)| *s).unwrap_or(1);
+                (
+                    Envelope::seal(header(old), &mode, &self.key),
+                    "fault: reused sequence number",
+                    "replay",
+                    old,
+                )
+            }
+            I::Malformed => {
+                self.next_seq += 1;
+                let mut env = Envelope {
+                    v: shared::protocol::SCHEMA_VERSION,
+                    id,
+                    seq,
+                    sender: Sender::Ground,
+                    t: now,
+                    prio: Priority::Command,
+                    life,
+                    kind: shared::protocol::PayloadKind::Command,
+                    body: b"\xa1\x64type\x65bogus".to_vec(),
+                    tag: Vec::new(),
+                };
+                env.tag = resign(&env, &self.key);
+                (
+                    env.encode(),
+                    "fault: malformed payload",
+                    "malformed_payload",
+                    seq,
+                )
+            }
+            I::UnknownVersion => {
+                self.next_seq += 1;
+                let mut env = match Envelope::decode_unverified(&Envelope::seal(
+                    header(seq),
+                    &mode,
+                    &self.key,
+                )) {
+                    Ok(e) => e,
+                    Err(_) => return usize::MAX,
+                };
+                env.v = 99;
+                env.tag = resign(&env, &self.key);
+                (
+                    env.encode(),
+                    "fault: unknown schema version 99",
+                    "unknown_version",
+                    seq,
+                )
+            }
+            I::Oversized => {
+                self.next_seq += 1;
+                let big = Payload::Command(Command::Goal {
+                    goal: shared::protocol::GoalImage {
+                        label: "oversized".into(),
+                        png: vec![0u8; shared::protocol::MAX_ENVELOPE_BYTES + 16],
+                    },
+                });
+                (
+                    Envelope::seal(header(seq), &big, &self.key),
+                    "fault: oversized envelope",
+                    "oversized",
+                    seq,
+                )
+            }
+            I::OutOfRange => {
+                self.next_seq += 1;
+                let mut s = shared::protocol::RiskSettings::default();
+                s.gamma = f64::NAN;
+                let p = Payload::Command(Command::RiskSettings { settings: s });
+                (
+                    Envelope::seal(header(seq), &p, &self.key),
+                    "fault: gamma = NaN",
+                    "out_of_range",
+                    seq,
+                )
+            }
+        };
+        self.publish(
+            id,
+            bytes,
+            life,
+            desc.to_string(),
+            Some(code.to_string()),
+            seq,
+        )
+    }
+
+    /// Handles everything received so far; re-offers what the link has not taken.
+    pub fn poll(&mut self) {
+        for (_, bytes) in self.offers.due() {
+            let _ = self.uplink.put(bytes).wait();
+        }
+        while let Ok(Some(s)) = self.reports.try_recv() {
+            let bytes = s.payload().to_bytes().to_vec();
+            let now = self.clock.now();
+            if let Some(r) = &mut self.recorder {
+                r.link_report(&bytes);
+            }
+            let Ok(o) = Envelope::open(&bytes, &self.key) else {
+                continue;
+            };
+            let Payload::LinkReport(r) = o.payload else {
+                continue;
+            };
+            self.offers.on_report(&r);
+            let Some(&i) = self.by_id.get(&r.bundle_id) else {
+                continue;
+            };
+            self.commands[i].on_link_event(now, &r.event);
+        }
+        while let Ok(Some(s)) = self.status.try_recv() {
+            let bytes = s.payload().to_bytes();
+            if let Ok(o) = Envelope::open(&bytes, &self.key)
+                && let Payload::LinkStatus(st) = o.payload
+            {
+                if let Some(r) = &mut self.recorder {
+                    r.link_status(o.envelope.t, &st);
+                }
+                if let Some(tap) = &mut self.heard.tap {
+                    tap.push((
+                        self.clock.now(),
+                        shared::protocol::Opened {
+                            envelope: o.envelope.clone(),
+                            payload: Payload::LinkStatus(st.clone()),
+                        },
+                    ));
+                }
+                self.heard.link_status = Some(*st);
+            }
+        }
+        while let Ok(Some(s)) = self.downlink.try_recv() {
+            let bytes = s.payload().to_bytes().to_vec();
+            self.on_downlink(bytes);
+        }
+    }
+
+    fn on_downlink(&mut self, bytes: Vec<u8>) {
+        let now = self.clock.now();
+        let o = match Envelope::open(&bytes, &self.key) {
+            Ok(o) => o,
+            Err(e) => {
+                self.heard.rejected_downlink += 1;
+                tracing::warn!("ignored a downlink bundle: {e}");
+                return;
+            }
+        };
+        // Hop acknowledgement to the link, also for duplicates (our earlier ack may be lost).
+        let h = Header {
+            id: MessageId::random(),
+            seq: 0,
+            sender: Sender::Ground,
+            t: now,
+            prio: Priority::Command,
+            life: 3600.0,
+        };
+        let ack = Envelope::seal(
+            h,
+            &Payload::HopAck(HopAck {
+                ids: vec![o.envelope.id],
+            }),
+            &self.key,
+        );
+        let _ = self.hop_ack.put(ack).wait();
+        if !self.seen_downlink.insert(o.envelope.id) {
+            self.heard.downlink_duplicates += 1;
+            return;
+        }
+        self.heard.downlink_bundles += 1;
+        self.heard
+            .arrivals
+            .push((now, o.envelope.kind, o.envelope.t, o.envelope.prio));
+        if let Some(r) = &mut self.recorder {
+            r.received(&bytes, &o);
+        }
+        if let Some(r) = &mut self.rrd {
+            r.received(now, &o);
+        }
+        if let Some(tap) = &mut self.heard.tap {
+            tap.push((now, o.clone()));
+        }
+        match o.payload {
+            Payload::Ack(a) => {
+                self.heard.acks.push(a.clone());
+                let Some(i) = a.command_id.and_then(|id| self.by_id.get(&id).copied()) else {
+                    tracing::info!("answer to an unknown command: {:?}", a.status);
+                    return;
+                };
+                self.commands[i].on_answer(now, &a);
+            }
+            Payload::Telemetry(t) => self.heard.telemetry.push(*t),
+            Payload::Event(e) => self.heard.events.push((o.envelope.t, e)),
+            _ => {}
+        }
+    }
+
+    /// Publishes raw bytes on the uplink (tests of the rover's refusals), tracked as a
+    /// command under `id` if given.
+    pub fn publish_raw(&mut self, bytes: Vec<u8>) {
+        let _ = self.uplink.put(bytes).wait();
+    }
+
+    pub fn close(self) {
+        let _ = self.session.close().wait();
+    }
+}
+
+fn resign(env: &Envelope, key: &MissionKey) -> Vec<u8> {
+    let input = shared::protocol::auth::signing_input(&shared::protocol::auth::SignedFields {
+        version: env.v,
+        id: &env.id.0,
+        seq: env.seq,
+        sender: env.sender.as_str(),
+        t: env.t,
+        priority: env.prio.into(),
+        lifetime: env.life,
+        kind: env.kind.as_str(),
+        body: &env.body,
+    });
+    key.tag(&input).to_vec()
+}

@@ -1,0 +1,602 @@
+//! The rover's control cycle: map fusion of the range scan, System 2 risk map, System 1
+//! encode, guided sampling, selection, and the arrival decision from the policy's own
+//! temporal-distance head.
+//!
+//! Pure over plain data: [`Executive::cycle`] takes what the vehicle's sensors gave this
+//! cycle ([`CycleInputs`]: pose estimate, camera frame, range scan, goal, settings in
+//! force) and returns its decision ([`CycleReport`]); the caller tracks the executed
+//! trajectory for one cycle. The decision is a function of the executive's state and the
+//! inputs only (the wall-clock stage times in the report are measurements, not inputs),
+//! so a recorded cycle replays to the same decision ([`crate::recorder`]).
+
+use std::collections::VecDeque;
+use std::time::Instant;
+
+use serde::{Deserialize, Serialize};
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+use guidance::{GuidanceMethod, PlanStats, SelectionRule, plan, select};
+use policy::Policy;
+use risk::constraint::RiskConstraint;
+use risk::elevation_map::{ElevationMap, ElevationMapConfig};
+use risk::fusion::{FusionConfig, fuse_scan};
+use risk::{CostModel, RiskMap, RiskParams, RoverCapability, TrajectoryRisk};
+use vehicle::{Image, Pose2, PoseEstimate, RangeScan};
+
+/// Planning period, mission seconds (4 Hz, as NoMaD deploys).
+pub const CYCLE_S: f64 = 0.25;
+
+/// Errors of a cycle.
+#[derive(Debug, thiserror::Error)]
+pub enum ExecutiveError {
+    #[error("System 1: {0}")]
+    Policy(#[from] policy::PolicyError),
+    #[error("sampling: {0}")]
+    Plan(String),
+    #[error("sensing: {0}")]
+    Sense(String),
+    #[error("setup: {0}")]
+    Setup(String),
+}
+
+/// Settings of the executive.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ExecutiveConfig {
+    pub method: GuidanceMethod,
+    pub gamma: f32,
+    pub alpha: f64,
+    pub samples: usize,
+    pub selection: SelectionRule,
+    /// Arrival: the distance head's estimate (steps) at or below this ...
+    pub arrival_steps: f32,
+    /// ... for this many consecutive cycles; or, once the estimate came within
+    /// `pass_steps`, it has grown by `pass_rise_steps` for as many cycles (the rover
+    /// passed its closest approach to the goal).
+    pub arrival_cycles: u32,
+    pub pass_steps: f32,
+    pub pass_rise_steps: f32,
+    /// Recovery from a dead end: after `stuck_cycles` consecutive cycles whose executed
+    /// trajectory ends less than `stuck_length_m` from the rover, sample the next
+    /// `explore_cycles` cycles in exploration mode (goal masked: NoMaD's undirected
+    /// mode, whose samples spread wider) and execute the safe sample that ends furthest
+    /// away. `stuck_cycles = 0` disables it.
+    pub stuck_cycles: u32,
+    pub stuck_length_m: f32,
+    pub explore_cycles: u32,
+    /// Of the exploration cycles, the first ones turn on the spot instead.
+    pub turn_cycles: u32,
+    /// Escape: when the map has changed under the rover so that its own footprint is
+    /// above gamma (standing still is not in the safe set, the premise of Algorithm 1's
+    /// guarantee), the cycle plans with the tolerance raised to the risk where the rover
+    /// stands, i.e. it may move only where it is no riskier than standing there, as long
+    /// as that risk is at most this ceiling (dilated CVaR). Above it the rover stands
+    /// still. `0` disables escaping.
+    pub escape_ceiling: f32,
+    pub seed: u64,
+}
+
+impl Default for ExecutiveConfig {
+    fn default() -> Self {
+        Self {
+            method: GuidanceMethod::projection_default(),
+            gamma: 0.5,
+            alpha: 0.9,
+            samples: 50,
+            selection: SelectionRule::MaxProgress,
+            arrival_steps: 1.0,
+            arrival_cycles: 2,
+            pass_steps: 4.0,
+            pass_rise_steps: 3.0,
+            stuck_cycles: 8,
+            stuck_length_m: 0.3,
+            explore_cycles: 16,
+            turn_cycles: 6,
+            escape_ceiling: 0.9,
+            seed: 1,
+        }
+    }
+}
+
+/// The goal of a cycle: an id that changes when the goal does (the executive then
+/// forgets its arrival state) and the goal image.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Goal {
+    pub id: u64,
+    pub image: Image,
+}
+
+/// Everything one cycle decides from besides the executive's own state: what the
+/// vehicle's sensors gave, the goal and the settings in force. This is what the flight
+/// recorder keeps per cycle.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CycleInputs {
+    /// Mission time of the cycle, seconds.
+    pub t: f64,
+    pub pose: PoseEstimate,
+    pub camera: Image,
+    pub scan: RangeScan,
+    /// `None`: explore (goal masked).
+    pub goal: Option<Goal>,
+    /// The operator's risk settings in force (applied when they differ from the last
+    /// cycle's).
+    pub settings: Option<shared::protocol::RiskSettings>,
+}
+
+/// One candidate trajectory of a cycle and System 2's verdict on it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Candidate {
+    pub waypoints: Vec<[f32; 2]>,
+    /// `c_risk` on the cycle's map at the tolerance the cycle planned with.
+    pub c_risk: f32,
+    pub safe: bool,
+    /// The sampler's stationary fallback.
+    pub stationary: bool,
+}
+
+/// What one cycle decided.
+#[derive(Debug, Clone)]
+pub struct CycleReport {
+    /// Trajectory to execute for one cycle (rover frame at planning time).
+    pub executed: Vec<[f32; 2]>,
+    /// Every candidate with its risk and verdict.
+    pub candidates: Vec<Candidate>,
+    /// The candidate executed (`None`: a turn on the spot or standing still).
+    pub chosen: Option<usize>,
+    pub stats: PlanStats,
+    /// The distance head's estimate to the goal, steps.
+    pub distance: Option<f32>,
+    pub arrived: bool,
+    /// `c_risk` of the executed trajectory on this cycle's map (`<= 0` safe; `+inf`
+    /// when the rover stands still because nothing was safe).
+    pub executed_c_risk: f32,
+    /// Pose the cycle planned from (the executed trajectory is in its frame).
+    pub pose: Pose2,
+    /// The cycle sampled in exploration mode to leave a dead end.
+    pub exploring: bool,
+    /// The tolerance this cycle planned with when the rover's own footprint was above
+    /// gamma (escape, see [`ExecutiveConfig::escape_ceiling`]); `None` normally.
+    pub escape_gamma: Option<f32>,
+    /// Why the rover stays put (no safe trajectory), if it does.
+    pub safe_stop: Option<String>,
+    /// Risk settings that could not be applied this cycle (the previous ones were kept).
+    pub settings_error: Option<String>,
+    pub sense_ms: f32,
+    pub risk_ms: f32,
+    pub encode_ms: f32,
+    pub sample_ms: f32,
+}
+
+impl CycleReport {
+    /// The sampled trajectories' waypoints.
+    pub fn samples(&self) -> impl Iterator<Item = &Vec<[f32; 2]>> {
+        self.candidates.iter().map(|c| &c.waypoints)
+    }
+}
+
+/// The executive's state across cycles, apart from the model (plain data: the flight
+/// recorder keeps it, and a replay restores it).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ExecutiveState {
+    pub map: ElevationMap,
+    pub context: VecDeque<Image>,
+    /// The sampler's generator: seed, stream and word position (ChaCha8).
+    pub rng_seed: [u8; 32],
+    pub rng_stream: u64,
+    pub rng_word_pos: u128,
+    pub near: u32,
+    pub closest: f32,
+    pub receding: u32,
+    pub stuck: u32,
+    pub exploring: u32,
+    pub turn_left: bool,
+    pub last_pose: Option<Pose2>,
+    pub last_t: Option<f64>,
+    pub goal_id: Option<u64>,
+    pub settings: Option<shared::protocol::RiskSettings>,
+    pub gamma: f32,
+    pub alpha: f64,
+    pub samples: usize,
+    pub method: GuidanceMethod,
+}
+
+/// The executive's state across cycles.
+pub struct Executive {
+    pub cfg: ExecutiveConfig,
+    policy: Policy,
+    fusion: FusionConfig,
+    map: ElevationMap,
+    risk: RiskMap,
+    context: VecDeque<Image>,
+    rng: ChaCha8Rng,
+    near: u32,
+    closest: f32,
+    receding: u32,
+    stuck: u32,
+    exploring: u32,
+    turn_left: bool,
+    last_pose: Option<Pose2>,
+    last_t: Option<f64>,
+    goal_id: Option<u64>,
+    settings: Option<shared::protocol::RiskSettings>,
+    footprint: f64,
+}
+
+impl Executive {
+    pub fn new(
+        policy: Policy,
+        capability: RoverCapability,
+        start: Pose2,
+        cfg: ExecutiveConfig,
+    ) -> Result<Self, ExecutiveError> {
+        let fusion = FusionConfig::default();
+        let map = ElevationMap::new(ElevationMapConfig::default(), start.x, start.y)
+            .map_err(|e| ExecutiveError::Setup(e.to_string()))?;
+        let footprint = capability.footprint_radius;
+        let params = RiskParams {
+            alpha: cfg.alpha,
+            cost: CostModel {
+                capability,
+                ..CostModel::default()
+            },
+            ..RiskParams::default()
+        };
+        let risk = RiskMap::new(params).map_err(|e| ExecutiveError::Setup(e.to_string()))?;
+        let rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+        Ok(Self {
+            cfg,
+            policy,
+            fusion,
+            map,
+            risk,
+            context: VecDeque::new(),
+            rng,
+            near: 0,
+            closest: f32::INFINITY,
+            receding: 0,
+            stuck: 0,
+            exploring: 0,
+            turn_left: true,
+            last_pose: None,
+            last_t: None,
+            goal_id: None,
+            settings: None,
+            footprint,
+        })
+    }
+
+    /// The state a replay needs to re-run the next cycle.
+    pub fn state(&self) -> ExecutiveState {
+        ExecutiveState {
+            map: self.map.clone(),
+            context: self.context.clone(),
+            rng_seed: self.rng.get_seed(),
+            rng_stream: self.rng.get_stream(),
+            rng_word_pos: self.rng.get_word_pos(),
+            near: self.near,
+            closest: self.closest,
+            receding: self.receding,
+            stuck: self.stuck,
+            exploring: self.exploring,
+            turn_left: self.turn_left,
+            last_pose: self.last_pose,
+            last_t: self.last_t,
+            goal_id: self.goal_id,
+            settings: self.settings.clone(),
+            gamma: self.cfg.gamma,
+            alpha: self.cfg.alpha,
+            samples: self.cfg.samples,
+            method: self.cfg.method.clone(),
+        }
+    }
+
+    /// Restores a state taken with [`Executive::state`] (same model and configuration).
+    pub fn restore(&mut self, st: ExecutiveState) -> Result<(), ExecutiveError> {
+        if st.alpha != self.cfg.alpha {
+            let mut params = *self.risk.params();
+            params.alpha = st.alpha;
+            self.risk = RiskMap::new(params).map_err(|e| ExecutiveError::Setup(e.to_string()))?;
+        }
+        self.map = st.map;
+        self.context = st.context;
+        let mut rng = ChaCha8Rng::from_seed(st.rng_seed);
+        rng.set_stream(st.rng_stream);
+        rng.set_word_pos(st.rng_word_pos);
+        self.rng = rng;
+        self.near = st.near;
+        self.closest = st.closest;
+        self.receding = st.receding;
+        self.stuck = st.stuck;
+        self.exploring = st.exploring;
+        self.turn_left = st.turn_left;
+        self.last_pose = st.last_pose;
+        self.last_t = st.last_t;
+        self.goal_id = st.goal_id;
+        self.settings = st.settings;
+        self.cfg.gamma = st.gamma;
+        self.cfg.alpha = st.alpha;
+        self.cfg.samples = st.samples;
+        self.cfg.method = st.method;
+        Ok(())
+    }
+
+    /// Takes the operator's risk settings (gamma, alpha, method and its parameters, N);
+    /// they hold from the next cycle. A setting the planner cannot use is an error and
+    /// changes nothing.
+    pub fn set_settings(
+        &mut self,
+        settings: &shared::protocol::RiskSettings,
+    ) -> Result<(), ExecutiveError> {
+        let method = GuidanceMethod::try_from(&settings.guidance)
+            .map_err(|e| ExecutiveError::Setup(e.to_string()))?;
+        let gamma = settings.gamma as f32;
+        if !gamma.is_finite() {
+            return Err(ExecutiveError::Setup(format!(
+                "gamma must be finite, got {}",
+                settings.gamma
+            )));
+        }
+        if settings.samples == 0 {
+            return Err(ExecutiveError::Setup("N must be at least 1".into()));
+        }
+        if settings.alpha != self.cfg.alpha {
+            let mut params = *self.risk.params();
+            params.alpha = settings.alpha;
+            self.risk = RiskMap::new(params).map_err(|e| ExecutiveError::Setup(e.to_string()))?;
+            self.cfg.alpha = settings.alpha;
+        }
+        self.cfg.method = method;
+        self.cfg.gamma = gamma;
+        self.cfg.samples = settings.samples as usize;
+        Ok(())
+    }
+
+    /// The risk map of the last cycle.
+    pub fn risk_map(&self) -> &RiskMap {
+        &self.risk
+    }
+
+    /// The elevation map of the last cycle.
+    pub fn elevation_map(&self) -> &ElevationMap {
+        &self.map
+    }
+
+    /// Forgets the arrival state (a new goal, or after arriving).
+    pub fn reset_goal(&mut self) {
+        self.near = 0;
+        self.closest = f32::INFINITY;
+        self.receding = 0;
+    }
+
+    /// One control cycle on `inputs` (see [`CycleInputs`]).
+    pub fn cycle(&mut self, inputs: &CycleInputs) -> Result<CycleReport, ExecutiveError> {
+        let t0 = Instant::now();
+        let mut settings_error = None;
+        if let Some(st) = &inputs.settings
+            && self.settings.as_ref() != Some(st)
+        {
+            if let Err(e) = self.set_settings(st) {
+                settings_error = Some(e.to_string());
+            }
+            self.settings = Some(st.clone());
+        }
+        let goal_id = inputs.goal.as_ref().map(|g| g.id);
+        if goal_id != self.goal_id {
+            self.reset_goal();
+            self.goal_id = goal_id;
+        }
+        let goal = inputs.goal.as_ref().map(|g| &g.image);
+        let pose = inputs.pose.pose;
+        let travelled = self
+            .last_pose
+            .map_or(0.0, |p| (pose.x - p.x).hypot(pose.y - p.y));
+        let dt = self
+            .last_t
+            .map(|t| inputs.t - t)
+            .filter(|d| d.is_finite() && *d > 0.0)
+            .unwrap_or(CYCLE_S);
+        self.last_pose = Some(pose);
+        self.last_t = Some(inputs.t);
+        fuse_scan(
+            &mut self.map,
+            &self.fusion,
+            &inputs.pose,
+            &inputs.scan,
+            dt,
+            travelled,
+            self.footprint,
+        )
+        .map_err(|e| ExecutiveError::Sense(e.to_string()))?;
+        let c = self.policy.meta().config.context;
+        while self.context.len() >= c {
+            self.context.pop_front();
+        }
+        self.context.push_back(inputs.camera.clone());
+        while self.context.len() < c {
+            let first = self.context[0].clone();
+            self.context.push_front(first);
+        }
+        let t1 = Instant::now();
+        self.risk.update(&self.map);
+        let t2 = Instant::now();
+        let ctx: Vec<Image> = self.context.iter().cloned().collect();
+        let z = self.policy.encode(&ctx, goal)?;
+        let distance = match goal {
+            Some(_) => self.policy.distance(&z)?.first().copied(),
+            None => None,
+        };
+        let exploring = self.exploring > 0 && goal.is_some();
+        let z = if exploring {
+            self.exploring -= 1;
+            self.policy.encode(&ctx, None)?
+        } else {
+            z
+        };
+        let t3 = Instant::now();
+        let here = TrajectoryRisk::new(&self.risk, pose, self.cfg.gamma).c_risk(&[[0.0, 0.0]]);
+        let escape_gamma = (!guidance::is_safe(here)
+            && here.is_finite()
+            && here + self.cfg.gamma <= self.cfg.escape_ceiling)
+            .then_some(here + self.cfg.gamma);
+        let constraint =
+            TrajectoryRisk::new(&self.risk, pose, escape_gamma.unwrap_or(self.cfg.gamma));
+        let np = self.policy.noise_predictor();
+        np.set_latent(&z)?;
+        let out = plan(
+            np,
+            &constraint,
+            &self.cfg.method,
+            self.cfg.samples,
+            &mut self.rng,
+        )
+        .map_err(|e| ExecutiveError::Plan(e.to_string()))?;
+        let t4 = Instant::now();
+        // The baselines without a guarantee execute what NoMaD executes (the first
+        // sample, safe or not); filter and projection choose among their safe samples.
+        let unguarded = matches!(
+            self.cfg.method,
+            GuidanceMethod::None | GuidanceMethod::Classifier { .. }
+        );
+        let rule = if unguarded {
+            SelectionRule::FirstSample
+        } else {
+            self.cfg.selection
+        };
+        let chosen = if exploring && !unguarded {
+            furthest_safe(&out)
+        } else {
+            select(&out, rule)
+        };
+        // Recovery, first part: turn on the spot towards the side with more safe
+        // ground (when that turn is itself safe), so the camera and the policy see
+        // another way; then exploration-mode samples.
+        let turning = exploring
+            && !unguarded
+            && self.exploring + 1 > self.cfg.explore_cycles.saturating_sub(self.cfg.turn_cycles);
+        if turning && self.exploring + 1 == self.cfg.explore_cycles {
+            self.turn_left =
+                safe_side_is_left(&self.risk, pose, escape_gamma.unwrap_or(self.cfg.gamma));
+        }
+        // The turn's waypoint lies 84 degrees off the heading, beyond the tracker's
+        // turn-in-place threshold (1 rad), so the body turns on the spot for the whole
+        // cycle: a rotation of the (disc) footprint sweeps no new ground, so the turn is
+        // exactly as risky as standing still (it is not checked as the 0.5 m translation
+        // its waypoint would be, which in a pocket between hazards is always unsafe).
+        let turn = [[0.05f32, if self.turn_left { 0.5 } else { -0.5 }]];
+        let turn_risk = if turning {
+            constraint.c_risk(&[[0.0, 0.0]])
+        } else {
+            f32::INFINITY
+        };
+        let (executed, safe_stop, executed_c_risk, chosen_index) = match chosen {
+            _ if turning && guidance::is_safe(turn_risk) => (turn.to_vec(), None, turn_risk, None),
+            Some(i) if out.samples[i].safe || unguarded => {
+                let s = &out.samples[i];
+                let stop = s
+                    .stationary
+                    .then(|| "every sample ended at the stationary fallback".to_string());
+                (s.waypoints.clone(), stop, s.c_risk, Some(i))
+            }
+            _ => (
+                vec![[0.0, 0.0]],
+                Some("no safe trajectory among the samples".to_string()),
+                f32::INFINITY,
+                None,
+            ),
+        };
+        let reach = executed.last().map_or(0.0, |e| e[0].hypot(e[1]));
+        if self.cfg.stuck_cycles > 0 && !exploring && reach < self.cfg.stuck_length_m {
+            self.stuck += 1;
+            if self.stuck >= self.cfg.stuck_cycles {
+                self.stuck = 0;
+                self.exploring = self.cfg.explore_cycles;
+            }
+        } else if reach >= self.cfg.stuck_length_m {
+            self.stuck = 0;
+        }
+        // Passing the goal: the estimate came within `pass_steps` and has since grown
+        // by `pass_rise_steps` (the rover drove by the goal without seeing the goal view).
+        if let Some(d) = distance.filter(|d| d.is_finite()) {
+            self.closest = self.closest.min(d);
+            if self.closest <= self.cfg.pass_steps && d >= self.closest + self.cfg.pass_rise_steps {
+                self.receding += 1;
+            } else {
+                self.receding = 0;
+            }
+        }
+        if distance.is_some_and(|d| d <= self.cfg.arrival_steps) {
+            self.near += 1;
+        } else {
+            self.near = 0;
+        }
+        let arrived = goal.is_some()
+            && (self.near >= self.cfg.arrival_cycles || self.receding >= self.cfg.arrival_cycles);
+        if arrived {
+            self.reset_goal();
+        }
+        let ms = |a: Instant, b: Instant| (b - a).as_secs_f32() * 1e3;
+        Ok(CycleReport {
+            executed,
+            candidates: out
+                .samples
+                .iter()
+                .map(|s| Candidate {
+                    waypoints: s.waypoints.clone(),
+                    c_risk: s.c_risk,
+                    safe: s.safe,
+                    stationary: s.stationary,
+                })
+                .collect(),
+            chosen: chosen_index,
+            stats: out.stats,
+            distance,
+            arrived,
+            executed_c_risk,
+            pose,
+            exploring,
+            escape_gamma,
+            safe_stop,
+            settings_error,
+            sense_ms: ms(t0, t1),
+            risk_ms: ms(t1, t2),
+            encode_ms: ms(t2, t3),
+            sample_ms: ms(t3, t4),
+        })
+    }
+}
+
+/// Whether the left half-disc (up to 3 m) around the rover holds at least as many safe
+/// points of the dilated risk map as the right one.
+fn safe_side_is_left(risk: &RiskMap, pose: Pose2, gamma: f32) -> bool {
+    let mut left = 0i32;
+    let mut right = 0i32;
+    for k in 1..=6 {
+        let r = 0.5 * f64::from(k);
+        for j in 1..=8 {
+            let a = f64::from(j) * std::f64::consts::FRAC_PI_2 / 8.0;
+            for (side, count) in [(1.0, &mut left), (-1.0, &mut right)] {
+                let p = pose.to_world([r * a.cos(), side * r * a.sin()]);
+                if risk.dilated_at(p[0], p[1]) <= gamma {
+                    *count += 1;
+                }
+            }
+        }
+    }
+    left >= right
+}
+
+/// The safe sample whose last waypoint is furthest from the rover (exploration).
+fn furthest_safe(out: &guidance::PlanOutput) -> Option<usize> {
+    let mut best: Option<(usize, f32)> = None;
+    for (i, s) in out.samples.iter().enumerate() {
+        let Some(e) = s.waypoints.last() else {
+            continue;
+        };
+        let d = e[0].hypot(e[1]);
+        if s.safe && d.is_finite() && best.is_none_or(|(_, b)| d > b) {
+            best = Some((i, d));
+        }
+    }
+    best.map(|(i, _)| i)
+}

@@ -1,0 +1,603 @@
+//! The guided DDPM sampler: one planning call, `N` samples, `K` batched model calls.
+
+use std::time::{Duration, Instant};
+
+use rand::Rng;
+use rand_distr::{Distribution, StandardNormal};
+use serde::Serialize;
+use thiserror::Error;
+
+use super::method::{GuidanceConfigError, GuidanceMethod};
+use super::stats::PlanStats;
+use crate::diffusion::{ActionSpace, NoisePredictor, StepCoefficients};
+use risk::constraint::RiskConstraint;
+
+/// Largest number of samples per call (a sanity bound on settings).
+pub const MAX_SAMPLES: usize = 4096;
+
+/// Errors of a planning call.
+#[derive(Debug, Error)]
+pub enum PlanError {
+    /// The guidance setting is invalid.
+    #[error("invalid guidance setting: {0}")]
+    Config(#[from] GuidanceConfigError),
+    /// `n_samples` is zero or above [`MAX_SAMPLES`].
+    #[error("number of samples must be in 1..={MAX_SAMPLES}, got {0}")]
+    Samples(usize),
+    /// The noise predictor failed at scheduler timestep `k`.
+    #[error("noise predictor failed at timestep {k}: {source}")]
+    Predictor {
+        /// The scheduler timestep of the failed call.
+        k: usize,
+        /// The predictor's error.
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync>,
+    },
+}
+
+/// One returned trajectory (serialisable for telemetry; a non-finite `c_risk` becomes
+/// `null` in JSON).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Sample {
+    /// Waypoints in the rover frame at planning time (metres). `H` of them, except for
+    /// the filter, which returns the safe prefix (at least one waypoint; a trajectory
+    /// whose first waypoint is unsafe becomes `[[0, 0]]`, standing still).
+    pub waypoints: Vec<[f32; 2]>,
+    /// `c_risk` of `waypoints` (non-finite values are reported as `+inf`).
+    pub c_risk: f32,
+    /// `c_risk` finite and `<= 0`.
+    pub safe: bool,
+    /// Steps at which guidance changed this sample (projection), or 1 if the filter cut it.
+    pub interventions: u32,
+    /// The sample ended as the stationary fallback `u = 0` (projection) or the filter cut
+    /// it to `[[0, 0]]`.
+    pub stationary: bool,
+}
+
+/// The result of one planning call.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PlanOutput {
+    /// The `N` trajectories, in sampling order.
+    pub samples: Vec<Sample>,
+    /// What the call did.
+    pub stats: PlanStats,
+}
+
+/// The sampling chain of a traced call: the normalised samples (`N x 2H`, row-major) at
+/// every diffusion time, `chain[0]` = `u^T` (the initial noise) ... `chain[T]` = `u^0`.
+/// For the filter the chain is the unguided one (truncation happens afterwards).
+pub type Chain = Vec<Vec<f32>>;
+
+/// `c` counts as safe only if it is finite and `<= 0`.
+#[inline]
+pub fn is_safe(c: f32) -> bool {
+    c.is_finite() && c <= 0.0
+}
+
+/// Risk evaluations with counting, timing and the non-finite rule.
+struct RiskProbe<'a> {
+    constraint: &'a dyn RiskConstraint,
+    space: ActionSpace,
+    waypoints: Vec<[f32; 2]>,
+    grad: Vec<[f32; 2]>,
+    evaluations: usize,
+    gradients: usize,
+    time: Duration,
+}
+
+impl<'a> RiskProbe<'a> {
+    fn new(constraint: &'a dyn RiskConstraint, space: ActionSpace) -> Self {
+        let h = space.horizon();
+        Self {
+            constraint,
+            space,
+            waypoints: vec![[0.0; 2]; h],
+            grad: vec![[0.0; 2]; h],
+            evaluations: 0,
+            gradients: 0,
+            time: Duration::ZERO,
+        }
+    }
+
+    /// `c_risk` of waypoints; `+inf` for non-finite input or output.
+    fn c_waypoints(&mut self, waypoints: &[[f32; 2]]) -> f32 {
+        if !waypoints
+            .iter()
+            .all(|p| p[0].is_finite() && p[1].is_finite())
+        {
+            return f32::INFINITY;
+        }
+        let t0 = Instant::now();
+        let c = self.constraint.c_risk(waypoints);
+        self.time += t0.elapsed();
+        self.evaluations += 1;
+        if c.is_nan() { f32::INFINITY } else { c }
+    }
+
+    /// For deciding safety only (`c_risk` when safe, some positive value otherwise; see
+    /// [`RiskConstraint::c_risk_or_unsafe`]) of a normalised sample.
+    fn c_decide(&mut self, u: &[f32]) -> f32 {
+        let mut wp = std::mem::take(&mut self.waypoints);
+        self.space.waypoints_into(u, &mut wp);
+        let c = if wp.iter().all(|p| p[0].is_finite() && p[1].is_finite()) {
+            let t0 = Instant::now();
+            let c = self.constraint.c_risk_or_unsafe(&wp);
+            self.time += t0.elapsed();
+            self.evaluations += 1;
+            if c.is_nan() { f32::INFINITY } else { c }
+        } else {
+            f32::INFINITY
+        };
+        self.waypoints = wp;
+        c
+    }
+
+    /// `c_risk` of a normalised sample.
+    fn c(&mut self, u: &[f32]) -> f32 {
+        let mut wp = std::mem::take(&mut self.waypoints);
+        self.space.waypoints_into(u, &mut wp);
+        let c = self.c_waypoints(&wp);
+        self.waypoints = wp;
+        c
+    }
+
+    /// `grad_u c_smooth(u)` into `grad_u`; returns false if anything was non-finite
+    /// (then `grad_u` is filled with NaN so the sample is marked unsafe downstream).
+    fn gradient(&mut self, u: &[f32], grad_u: &mut [f32]) -> bool {
+        self.space.waypoints_into(u, &mut self.waypoints);
+        if !self
+            .waypoints
+            .iter()
+            .all(|p| p[0].is_finite() && p[1].is_finite())
+        {
+            grad_u.fill(f32::NAN);
+            return false;
+        }
+        self.grad.fill([0.0; 2]);
+        let t0 = Instant::now();
+        let v = self
+            .constraint
+            .c_risk_smooth(&self.waypoints, &mut self.grad);
+        self.time += t0.elapsed();
+        self.gradients += 1;
+        self.space.pullback(&self.grad, grad_u);
+        if v.is_nan() || !grad_u.iter().all(|g| g.is_finite()) {
+            grad_u.fill(f32::NAN);
+            return false;
+        }
+        true
+    }
+
+    fn first_unsafe(&mut self, waypoints: &[[f32; 2]]) -> Option<usize> {
+        let t0 = Instant::now();
+        let r = self.constraint.first_unsafe(waypoints);
+        self.time += t0.elapsed();
+        self.evaluations += 1;
+        r
+    }
+}
+
+/// Algorithm 1's settings, unpacked.
+#[derive(Debug, Clone, Copy)]
+struct Projection {
+    t1: usize,
+    t2: usize,
+    a: f32,
+    max_rejections: u32,
+    max_projection_iters: u32,
+}
+
+/// Plans `n_samples` trajectories with `method`, seeded by `rng`.
+///
+/// One batched `predict_noise` call per denoising step for all samples; the result
+/// depends only on the inputs and the state of `rng` (time is measured, never used).
+pub fn plan<P, R>(
+    predictor: &mut P,
+    constraint: &dyn RiskConstraint,
+    method: &GuidanceMethod,
+    n_samples: usize,
+    rng: &mut R,
+) -> Result<PlanOutput, PlanError>
+where
+    P: NoisePredictor + ?Sized,
+    R: Rng + ?Sized,
+{
+    run(predictor, constraint, method, n_samples, rng, None)
+}
+
+/// [`plan`], also returning the whole sampling chain (for pictures and analysis).
+pub fn plan_traced<P, R>(
+    predictor: &mut P,
+    constraint: &dyn RiskConstraint,
+    method: &GuidanceMethod,
+    n_samples: usize,
+    rng: &mut R,
+) -> Result<(PlanOutput, Chain), PlanError>
+where
+    P: NoisePredictor + ?Sized,
+    R: Rng + ?Sized,
+{
+    let mut chain = Vec::new();
+    let out = run(
+        predictor,
+        constraint,
+        method,
+        n_samples,
+        rng,
+        Some(&mut chain),
+    )?;
+    Ok((out, chain))
+}
+
+fn normal<R: Rng + ?Sized>(rng: &mut R) -> f32 {
+    StandardNormal.sample(rng)
+}
+
+fn run<P, R>(
+    predictor: &mut P,
+    constraint: &dyn RiskConstraint,
+    method: &GuidanceMethod,
+    n: usize,
+    rng: &mut R,
+    mut chain: Option<&mut Chain>,
+) -> Result<PlanOutput, PlanError>
+where
+    P: NoisePredictor + ?Sized,
+    R: Rng + ?Sized,
+{
+    let start = Instant::now();
+    method.validate()?;
+    if n == 0 || n > MAX_SAMPLES {
+        return Err(PlanError::Samples(n));
+    }
+    let schedule = predictor.schedule().clone();
+    let space = *predictor.action_space();
+    let steps = schedule.steps();
+    let d = space.dim();
+
+    let mut stats = PlanStats {
+        method: method.name(),
+        n_samples: n,
+        steps,
+        ..PlanStats::default()
+    };
+    let mut risk = RiskProbe::new(constraint, space);
+    let zeros = vec![0.0f32; d];
+    let stationary_c = risk.c(&zeros);
+    stats.stationary_safe = is_safe(stationary_c);
+
+    let projection = match *method {
+        GuidanceMethod::Projection {
+            t1,
+            t2,
+            a,
+            max_rejections,
+            max_projection_iters,
+        } => Some(Projection {
+            t1,
+            t2,
+            a,
+            max_rejections,
+            max_projection_iters,
+        }),
+        _ => None,
+    };
+    let eta = match *method {
+        GuidanceMethod::Classifier { eta } => Some(eta),
+        _ => None,
+    };
+
+    let mut u: Vec<f32> = (0..n * d).map(|_| normal(rng)).collect();
+    let mut eps = vec![0.0f32; n * d];
+    let mut next = vec![0.0f32; n * d];
+    let mut mean = vec![0.0f32; d];
+    let mut grad_u = vec![0.0f32; d];
+    let mut last_c = vec![f32::INFINITY; n];
+    let mut interventions = vec![0u32; n];
+    let mut stationary = vec![false; n];
+    let mut model_time = Duration::ZERO;
+    if let Some(ch) = chain.as_deref_mut() {
+        ch.push(u.clone());
+    }
+
+    for k in (0..steps).rev() {
+        let t = k + 1; // Algorithm 1's diffusion time.
+        let t0 = Instant::now();
+        let r = predictor.predict_noise(&u, n, k, &mut eps);
+        model_time += t0.elapsed();
+        stats.model_calls += 1;
+        r.map_err(|e| PlanError::Predictor {
+            k,
+            source: Box::new(e),
+        })?;
+
+        let coeffs = schedule.step_coefficients(k);
+        for i in 0..n {
+            let ui = &u[i * d..(i + 1) * d];
+            let ei = &mut eps[i * d..(i + 1) * d];
+            let finite_eps = ei.iter().all(|e| e.is_finite());
+            if !finite_eps {
+                stats.nonfinite_predictions += 1;
+            }
+            if let Some(eta) = eta
+                && finite_eps
+                && eta > 0.0
+            {
+                if !risk.gradient(ui, &mut grad_u) {
+                    stats.nonfinite_gradients += 1;
+                }
+                for (e, g) in ei.iter_mut().zip(&grad_u) {
+                    *e += eta * g;
+                }
+            }
+            coeffs.mean_into(ui, ei, &mut mean);
+            let out = &mut next[i * d..(i + 1) * d];
+            match projection {
+                None => {
+                    for (o, m) in out.iter_mut().zip(&mean) {
+                        let w = if coeffs.sigma > 0.0 { normal(rng) } else { 0.0 };
+                        *o = m + coeffs.sigma * w;
+                    }
+                }
+                Some(p) => {
+                    let finite = finite_eps && mean.iter().all(|m| m.is_finite());
+                    let step = StepInput {
+                        t,
+                        coeffs: &coeffs,
+                        u_prev: ui,
+                        mean: &mean,
+                        finite,
+                    };
+                    let outcome = project(&p, &step, out, &mut risk, rng, &mut stats, stationary_c);
+                    last_c[i] = outcome.c;
+                    if outcome.intervened {
+                        interventions[i] += 1;
+                    }
+                    stationary[i] = outcome.stationary;
+                }
+            }
+        }
+        std::mem::swap(&mut u, &mut next);
+        if let Some(ch) = chain.as_deref_mut() {
+            ch.push(u.clone());
+        }
+    }
+
+    // Final trajectories.
+    let mut samples = Vec::with_capacity(n);
+    let mut safe_before = 0usize;
+    for i in 0..n {
+        let ui = &u[i * d..(i + 1) * d];
+        let waypoints = space.waypoints(ui);
+        let sample = match method {
+            GuidanceMethod::Projection { .. } => {
+                if interventions[i] == 0 {
+                    safe_before += 1;
+                }
+                Sample {
+                    waypoints,
+                    c_risk: last_c[i],
+                    safe: is_safe(last_c[i]),
+                    interventions: interventions[i],
+                    stationary: stationary[i],
+                }
+            }
+            GuidanceMethod::Filter => {
+                let f = truncate(&waypoints, &mut risk);
+                if !f.cut {
+                    safe_before += 1;
+                } else {
+                    stats.truncated += 1;
+                }
+                Sample {
+                    waypoints: f.waypoints,
+                    c_risk: f.c,
+                    safe: is_safe(f.c),
+                    interventions: u32::from(f.cut),
+                    stationary: f.stationary,
+                }
+            }
+            GuidanceMethod::None | GuidanceMethod::Classifier { .. } => {
+                let c = risk.c_waypoints(&waypoints);
+                if is_safe(c) {
+                    safe_before += 1;
+                }
+                Sample {
+                    waypoints,
+                    c_risk: c,
+                    safe: is_safe(c),
+                    interventions: 0,
+                    stationary: false,
+                }
+            }
+        };
+        samples.push(sample);
+    }
+    let safe_after = samples.iter().filter(|s| s.safe).count();
+    stats.safe_fraction_before = safe_before as f32 / n as f32;
+    stats.safe_fraction_after = safe_after as f32 / n as f32;
+    stats.risk_evaluations = risk.evaluations;
+    stats.gradient_evaluations = risk.gradients;
+    let total = start.elapsed();
+    stats.time.model = model_time;
+    stats.time.risk = risk.time;
+    stats.time.total = total;
+    stats.time.guidance = total.saturating_sub(model_time + risk.time);
+    Ok(PlanOutput { samples, stats })
+}
+
+/// What one sample brings to Algorithm 1 at diffusion time `t`.
+struct StepInput<'a> {
+    t: usize,
+    coeffs: &'a StepCoefficients,
+    /// `u^t`, the current sample (the "previous" sample of the projection).
+    u_prev: &'a [f32],
+    /// Posterior mean from `u^t` and the model's `eps` (computed once, re-used for
+    /// every redraw of `w`: no extra model calls).
+    mean: &'a [f32],
+    /// Whether `eps` and `mean` are finite.
+    finite: bool,
+}
+
+struct Outcome {
+    c: f32,
+    intervened: bool,
+    stationary: bool,
+}
+
+#[derive(Clone, Copy)]
+enum Regime {
+    Rejection,
+    Previous,
+    SmallAction,
+}
+
+/// Algorithm 1 for one sample: writes `u^{t-1}` into `out`.
+///
+/// The first proposal is `mean + sigma w`. If unsafe, the regime of `t` acts, each loop
+/// bounded; a loop that hits its bound hands over to the next regime, and the last one
+/// to the stationary action `u = 0`.
+fn project<R: Rng + ?Sized>(
+    p: &Projection,
+    s: &StepInput<'_>,
+    out: &mut [f32],
+    risk: &mut RiskProbe<'_>,
+    rng: &mut R,
+    stats: &mut PlanStats,
+    stationary_c: f32,
+) -> Outcome {
+    let sigma = s.coeffs.sigma;
+    let draw = |out: &mut [f32], rng: &mut R| {
+        for (o, m) in out.iter_mut().zip(s.mean) {
+            let w = if sigma > 0.0 { normal(rng) } else { 0.0 };
+            *o = m + sigma * w;
+        }
+    };
+    let stationary = |out: &mut [f32]| {
+        out.fill(0.0);
+        Outcome {
+            c: stationary_c,
+            intervened: true,
+            stationary: true,
+        }
+    };
+    if !s.finite {
+        stats.fallbacks.nonfinite_to_stationary += 1;
+        return stationary(out);
+    }
+    draw(out, rng);
+    let c = risk.c_decide(out);
+    if is_safe(c) {
+        return Outcome {
+            c,
+            intervened: false,
+            stationary: false,
+        };
+    }
+    stats.unsafe_proposals += 1;
+    let mut regime = if s.t > p.t2 {
+        Regime::Rejection
+    } else if s.t > p.t1 {
+        Regime::Previous
+    } else {
+        Regime::SmallAction
+    };
+    let done = |c: f32| Outcome {
+        c,
+        intervened: true,
+        stationary: false,
+    };
+    loop {
+        match regime {
+            Regime::Rejection => {
+                // Redrawing w is pointless when the step adds no noise.
+                if sigma > 0.0 {
+                    for _ in 0..p.max_rejections {
+                        draw(out, rng);
+                        stats.rejections += 1;
+                        let c = risk.c_decide(out);
+                        if is_safe(c) {
+                            return done(c);
+                        }
+                    }
+                }
+                stats.fallbacks.rejection_to_previous += 1;
+                regime = Regime::Previous;
+            }
+            Regime::Previous => {
+                for _ in 0..p.max_projection_iters {
+                    for (o, up) in out.iter_mut().zip(s.u_prev) {
+                        *o = (1.0 - p.a) * *o + p.a * up;
+                    }
+                    stats.previous_projections += 1;
+                    let c = risk.c_decide(out);
+                    if is_safe(c) {
+                        return done(c);
+                    }
+                }
+                stats.fallbacks.previous_to_small_action += 1;
+                regime = Regime::SmallAction;
+            }
+            Regime::SmallAction => {
+                for _ in 0..p.max_projection_iters {
+                    for o in out.iter_mut() {
+                        *o *= 1.0 - p.a;
+                    }
+                    stats.small_action_projections += 1;
+                    let c = risk.c_decide(out);
+                    if is_safe(c) {
+                        return done(c);
+                    }
+                }
+                stats.fallbacks.small_action_to_stationary += 1;
+                return stationary(out);
+            }
+        }
+    }
+}
+
+struct Truncated {
+    waypoints: Vec<[f32; 2]>,
+    c: f32,
+    cut: bool,
+    stationary: bool,
+}
+
+/// The safety filter: the prefix before the first unsafe (or non-finite) waypoint.
+///
+/// The prefix given by `first_unsafe` is checked again with `c_risk` and shortened
+/// further until it is safe (so the guarantee does not depend on `first_unsafe` being
+/// consistent with `c_risk`); an empty prefix becomes `[[0, 0]]` (standing still).
+fn truncate(waypoints: &[[f32; 2]], risk: &mut RiskProbe<'_>) -> Truncated {
+    let finite = waypoints
+        .iter()
+        .take_while(|p| p[0].is_finite() && p[1].is_finite())
+        .count();
+    let mut k = if finite > 0 {
+        risk.first_unsafe(&waypoints[..finite])
+            .map_or(finite, |i| i.min(finite))
+    } else {
+        0
+    };
+    let full = waypoints.len();
+    while k > 0 {
+        let c = risk.c_waypoints(&waypoints[..k]);
+        if is_safe(c) {
+            return Truncated {
+                waypoints: waypoints[..k].to_vec(),
+                c,
+                cut: k < full,
+                stationary: false,
+            };
+        }
+        k -= 1;
+    }
+    let origin = [[0.0f32, 0.0]];
+    let c = risk.c_waypoints(&origin);
+    Truncated {
+        waypoints: origin.to_vec(),
+        c,
+        cut: true,
+        stationary: true,
+    }
+}

@@ -1,0 +1,453 @@
+//! The three ONNX models of one shipped policy and the noise predictor behind the
+//! sampler's [`NoisePredictor`] trait.
+//!
+//! A model directory (`rover/models/<name>/`) holds `encoder.onnx`, `noise_pred.onnx`,
+//! `dist.onnx` and `model.json` (written by `rover/training/train.py export`), whose
+//! `config` must agree with this crate's sampler: squared-cosine schedule (offset 0.008,
+//! max beta 0.999, clip_sample 1), the action space (horizon, symmetric scale). Inputs
+//! and outputs (batch dimension dynamic, `float32`):
+//!
+//! | model | inputs | output |
+//! |---|---|---|
+//! | encoder | `obs (B, C, 3, S, S)` pixels 0..255, oldest frame first; `goal (B, 3, S, S)`; `goal_mask (B)` 1 = masked | `latent (B, D)` |
+//! | noise_pred | `sample (N, H, 2)` normalised deltas; `timestep (N)` scheduler step `k`; `latent (N, D)` | `eps (N, H, 2)` |
+//! | dist | `latent (B, D)` | `distance (B)` steps of 0.25 s |
+
+use std::path::{Path, PathBuf};
+
+use ort::session::Session;
+use ort::value::TensorRef;
+use serde::Deserialize;
+
+use super::PolicyError;
+use super::image::resize_area;
+use super::runtime;
+use guidance::diffusion::{ActionSpace, NoisePredictor, NoiseSchedule};
+use vehicle::Image;
+
+/// Constants of `model.json`'s `config` that inference depends on.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct ModelConfig {
+    pub image_size: u32,
+    pub context: usize,
+    pub horizon: usize,
+    pub scale_m: f32,
+    pub steps: usize,
+    pub cosine_offset: f64,
+    pub max_beta: f64,
+    pub clip_sample: f64,
+    pub latent_dim: usize,
+}
+
+/// Multiply-accumulates per sample of one call, as counted by the exporter.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+pub struct Macs {
+    pub encoder: u64,
+    pub noise_pred_step: u64,
+    pub dist: u64,
+}
+
+/// `model.json`.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct ModelMeta {
+    pub format: String,
+    pub name: String,
+    pub config: ModelConfig,
+    pub macs_per_sample: Macs,
+}
+
+impl ModelMeta {
+    /// Reads and checks `dir/model.json`.
+    pub fn load(dir: &Path) -> Result<Self, PolicyError> {
+        let path = dir.join("model.json");
+        let bad = |reason: String| PolicyError::Meta {
+            path: path.display().to_string(),
+            reason,
+        };
+        let text = std::fs::read_to_string(&path).map_err(|e| bad(e.to_string()))?;
+        let meta: ModelMeta = serde_json::from_str(&text).map_err(|e| bad(e.to_string()))?;
+        if meta.format != "rgd-policy-v1" {
+            return Err(bad(format!(
+                "format {:?}, expected \"rgd-policy-v1\"",
+                meta.format
+            )));
+        }
+        let c = &meta.config;
+        if (c.cosine_offset - guidance::diffusion::schedule::COSINE_OFFSET).abs() > 1e-12
+            || (c.max_beta - guidance::diffusion::schedule::MAX_BETA).abs() > 1e-12
+            || (c.clip_sample - 1.0).abs() > 1e-12
+        {
+            return Err(bad(format!(
+                "schedule constants (offset {}, max beta {}, clip {}) differ from the \
+                 sampler's squaredcos_cap_v2 (0.008, 0.999, 1)",
+                c.cosine_offset, c.max_beta, c.clip_sample
+            )));
+        }
+        if c.image_size == 0 || c.context == 0 || c.latent_dim == 0 {
+            return Err(bad("image_size, context and latent_dim must be > 0".into()));
+        }
+        Ok(meta)
+    }
+}
+
+/// One ONNX session with its file name (for errors).
+#[derive(Debug)]
+pub struct OnnxModel {
+    session: Session,
+    path: PathBuf,
+}
+
+impl OnnxModel {
+    /// Loads `path` with `threads` intra-op threads and checks its input and output names.
+    pub fn load(
+        path: &Path,
+        threads: usize,
+        inputs: &[&str],
+        outputs: &[&str],
+    ) -> Result<Self, PolicyError> {
+        let env = runtime::environment()?;
+        let load = |reason: String| PolicyError::Load {
+            path: path.display().to_string(),
+            reason,
+        };
+        if !path.is_file() {
+            return Err(load("no such file".into()));
+        }
+        let session = Session::builder(env)
+            .map_err(|e| load(e.to_string()))?
+            .with_intra_threads(threads.max(1))
+            .map_err(|e| load(e.to_string()))?
+            .with_inter_threads(1)
+            .map_err(|e| load(e.to_string()))?
+            .commit_from_file(path)
+            .map_err(|e| load(e.to_string()))?;
+        let names: Vec<&str> = session.inputs().iter().map(|o| o.name()).collect();
+        let outs: Vec<&str> = session.outputs().iter().map(|o| o.name()).collect();
+        if names != inputs || outs != outputs {
+            return Err(load(format!(
+                "inputs {names:?} -> outputs {outs:?}, expected {inputs:?} -> {outputs:?}"
+            )));
+        }
+        Ok(Self {
+            session,
+            path: path.to_path_buf(),
+        })
+    }
+
+    /// Runs with `f32` inputs `(name, shape, data)` and copies the single output into
+    /// `out` (whose length must match).
+    pub fn run(
+        &mut self,
+        inputs: &[(&str, &[usize], &[f32])],
+        output: &str,
+        out: &mut [f32],
+    ) -> Result<(), PolicyError> {
+        let name = self
+            .path
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        let err = |reason: String| PolicyError::Run {
+            model: name.clone(),
+            reason,
+        };
+        let mut values = Vec::with_capacity(inputs.len());
+        for (n, shape, data) in inputs {
+            let t = TensorRef::from_array_view((shape.to_vec(), *data))
+                .map_err(|e| err(format!("input {n}: {e}")))?;
+            values.push((
+                std::borrow::Cow::Borrowed(*n),
+                ort::session::SessionInputValue::from(t),
+            ));
+        }
+        let outputs = self.session.run(values).map_err(|e| err(e.to_string()))?;
+        let v = outputs
+            .get(output)
+            .ok_or_else(|| err(format!("no output {output}")))?;
+        let (_, data) = v
+            .try_extract_tensor::<f32>()
+            .map_err(|e| err(format!("output {output}: {e}")))?;
+        if data.len() != out.len() {
+            return Err(err(format!(
+                "output {output} has {} numbers, expected {}",
+                data.len(),
+                out.len()
+            )));
+        }
+        out.copy_from_slice(data);
+        Ok(())
+    }
+}
+
+/// The ONNX noise predictor `eps_theta(u, k | z)` with its conditioning latent.
+#[derive(Debug)]
+pub struct OnnxNoisePredictor {
+    model: OnnxModel,
+    schedule: NoiseSchedule,
+    space: ActionSpace,
+    latent_dim: usize,
+    latent: Vec<f32>,
+    batch_latent: Vec<f32>,
+    timesteps: Vec<f32>,
+}
+
+impl OnnxNoisePredictor {
+    /// Sets the latent (length `latent_dim`) that conditions every following prediction.
+    pub fn set_latent(&mut self, latent: &[f32]) -> Result<(), PolicyError> {
+        if latent.len() != self.latent_dim {
+            return Err(PolicyError::Shape(format!(
+                "latent has {} numbers, the model takes {}",
+                latent.len(),
+                self.latent_dim
+            )));
+        }
+        self.latent.clear();
+        self.latent.extend_from_slice(latent);
+        Ok(())
+    }
+
+    /// Noise of `n` samples with per-sample timesteps and latents (`latents`: `n x D`).
+    pub fn predict_raw(
+        &mut self,
+        x: &[f32],
+        timesteps: &[f32],
+        latents: &[f32],
+        n: usize,
+        out: &mut [f32],
+    ) -> Result<(), PolicyError> {
+        let (h, d) = (self.space.horizon(), self.latent_dim);
+        if x.len() != n * h * 2
+            || out.len() != n * h * 2
+            || timesteps.len() != n
+            || latents.len() != n * d
+        {
+            return Err(PolicyError::Shape(format!(
+                "noise prediction of {n} samples needs x and out of {} numbers, {n} timesteps, \
+                 {} latent numbers; got {}, {}, {}, {}",
+                n * h * 2,
+                n * d,
+                x.len(),
+                out.len(),
+                timesteps.len(),
+                latents.len()
+            )));
+        }
+        if n == 0 {
+            return Ok(());
+        }
+        self.model.run(
+            &[
+                ("sample", &[n, h, 2], x),
+                ("timestep", &[n], timesteps),
+                ("latent", &[n, d], latents),
+            ],
+            "eps",
+            out,
+        )
+    }
+}
+
+impl NoisePredictor for OnnxNoisePredictor {
+    type Error = PolicyError;
+
+    fn schedule(&self) -> &NoiseSchedule {
+        &self.schedule
+    }
+
+    fn action_space(&self) -> &ActionSpace {
+        &self.space
+    }
+
+    /// The latent set by [`OnnxNoisePredictor::set_latent`] is given to every sample.
+    fn predict_noise(
+        &mut self,
+        x: &[f32],
+        n: usize,
+        k: usize,
+        out: &mut [f32],
+    ) -> Result<(), PolicyError> {
+        if self.latent.len() != self.latent_dim {
+            return Err(PolicyError::Shape(
+                "no latent set (call set_latent first)".into(),
+            ));
+        }
+        if k >= self.schedule.steps() {
+            return Err(PolicyError::Shape(format!(
+                "timestep {k} outside the model's 0..{}",
+                self.schedule.steps()
+            )));
+        }
+        let mut lat = std::mem::take(&mut self.batch_latent);
+        let mut ts = std::mem::take(&mut self.timesteps);
+        lat.clear();
+        for _ in 0..n {
+            lat.extend_from_slice(&self.latent);
+        }
+        ts.clear();
+        ts.resize(n, k as f32);
+        let r = self.predict_raw(x, &ts, &lat, n, out);
+        self.batch_latent = lat;
+        self.timesteps = ts;
+        r
+    }
+}
+
+/// A shipped System 1 policy: encoder, noise predictor, distance head.
+#[derive(Debug)]
+pub struct Policy {
+    meta: ModelMeta,
+    encoder: OnnxModel,
+    dist: OnnxModel,
+    noise: OnnxNoisePredictor,
+}
+
+impl Policy {
+    /// Loads `dir/{encoder,noise_pred,dist}.onnx` and `dir/model.json`, one intra-op
+    /// thread per model.
+    pub fn load(dir: &Path) -> Result<Self, PolicyError> {
+        Self::load_with_threads(dir, 1)
+    }
+
+    /// As [`Policy::load`] with `threads` intra-op threads.
+    pub fn load_with_threads(dir: &Path, threads: usize) -> Result<Self, PolicyError> {
+        let meta = ModelMeta::load(dir)?;
+        let c = &meta.config;
+        let schedule =
+            NoiseSchedule::squaredcos_cap_v2(c.steps).map_err(|e| PolicyError::Meta {
+                path: dir.join("model.json").display().to_string(),
+                reason: e.to_string(),
+            })?;
+        let space =
+            ActionSpace::new(c.horizon, [c.scale_m, c.scale_m]).map_err(|e| PolicyError::Meta {
+                path: dir.join("model.json").display().to_string(),
+                reason: e.to_string(),
+            })?;
+        let encoder = OnnxModel::load(
+            &dir.join("encoder.onnx"),
+            threads,
+            &["obs", "goal", "goal_mask"],
+            &["latent"],
+        )?;
+        let noise = OnnxModel::load(
+            &dir.join("noise_pred.onnx"),
+            threads,
+            &["sample", "timestep", "latent"],
+            &["eps"],
+        )?;
+        let dist = OnnxModel::load(&dir.join("dist.onnx"), threads, &["latent"], &["distance"])?;
+        let latent_dim = c.latent_dim;
+        Ok(Self {
+            meta,
+            encoder,
+            dist,
+            noise: OnnxNoisePredictor {
+                model: noise,
+                schedule,
+                space,
+                latent_dim,
+                latent: Vec::new(),
+                batch_latent: Vec::new(),
+                timesteps: Vec::new(),
+            },
+        })
+    }
+
+    /// `model.json`.
+    pub fn meta(&self) -> &ModelMeta {
+        &self.meta
+    }
+
+    /// The noise predictor (for the sampler), conditioned by its latent.
+    pub fn noise_predictor(&mut self) -> &mut OnnxNoisePredictor {
+        &mut self.noise
+    }
+
+    /// Converts camera images to the model's `(3, S, S)` planes, pixels 0..255, appended
+    /// to `out` (each image area-resampled to `S x S` first).
+    pub fn push_planes(&self, img: &Image, out: &mut Vec<f32>) {
+        let s = self.meta.config.image_size;
+        let img = resize_area(img, s, s);
+        let n = (s * s) as usize;
+        let base = out.len();
+        out.resize(base + 3 * n, 0.0);
+        for (i, p) in img.rgb.chunks_exact(3).enumerate() {
+            for c in 0..3 {
+                out[base + c * n + i] = f32::from(p[c]);
+            }
+        }
+    }
+
+    /// Latents of a batch given as model planes: `obs` `B x C x 3 x S x S`, `goal`
+    /// `B x 3 x S x S`, `goal_mask` `B` (1 = goal masked, exploration mode).
+    pub fn encode_raw(
+        &mut self,
+        obs: &[f32],
+        goal: &[f32],
+        goal_mask: &[f32],
+    ) -> Result<Vec<f32>, PolicyError> {
+        let c = &self.meta.config;
+        let s = c.image_size as usize;
+        let b = goal_mask.len();
+        if obs.len() != b * c.context * 3 * s * s || goal.len() != b * 3 * s * s || b == 0 {
+            return Err(PolicyError::Shape(format!(
+                "encoder batch of {b}: obs needs {} numbers, goal {}; got {}, {}",
+                b * c.context * 3 * s * s,
+                b * 3 * s * s,
+                obs.len(),
+                goal.len()
+            )));
+        }
+        let mut out = vec![0.0; b * c.latent_dim];
+        self.encoder.run(
+            &[
+                ("obs", &[b, c.context, 3, s, s], obs),
+                ("goal", &[b, 3, s, s], goal),
+                ("goal_mask", &[b], goal_mask),
+            ],
+            "latent",
+            &mut out,
+        )?;
+        Ok(out)
+    }
+
+    /// The latent of one planning cycle: `context` holds the last `C` camera images,
+    /// oldest first (any size: they are area-resampled), `goal` the goal image or `None`
+    /// for exploration mode (the goal is masked; the current frame fills its slot).
+    pub fn encode(
+        &mut self,
+        context: &[Image],
+        goal: Option<&Image>,
+    ) -> Result<Vec<f32>, PolicyError> {
+        let c = self.meta.config.context;
+        if context.len() != c {
+            return Err(PolicyError::Shape(format!(
+                "the model takes {c} context frames, got {}",
+                context.len()
+            )));
+        }
+        let mut obs = Vec::new();
+        for img in context {
+            self.push_planes(img, &mut obs);
+        }
+        let mut g = Vec::new();
+        self.push_planes(goal.unwrap_or(&context[c - 1]), &mut g);
+        let mask = [if goal.is_some() { 0.0 } else { 1.0 }];
+        self.encode_raw(&obs, &g, &mask)
+    }
+
+    /// Temporal distance (steps of 0.25 s) of a batch of latents (`B x D`).
+    pub fn distance(&mut self, latents: &[f32]) -> Result<Vec<f32>, PolicyError> {
+        let d = self.meta.config.latent_dim;
+        if latents.is_empty() || !latents.len().is_multiple_of(d) {
+            return Err(PolicyError::Shape(format!(
+                "latents must be a non-empty multiple of {d} numbers, got {}",
+                latents.len()
+            )));
+        }
+        let b = latents.len() / d;
+        let mut out = vec![0.0; b];
+        self.dist
+            .run(&[("latent", &[b, d], latents)], "distance", &mut out)?;
+        Ok(out)
+    }
+}

@@ -1,0 +1,570 @@
+//! The risk map: per-cell CVaR of the traversability cost, the safe set for a threshold
+//! gamma (the paper's eq. 4), and the footprint-dilated CVaR map used to sweep the rover
+//! footprint along trajectories.
+//!
+//! - `cvar_i = mu_i + s_i kappa(alpha)`, `kappa(alpha) = phi(Phi^-1(alpha)) / (1 - alpha)`
+//!   (closed form of eq. 3 for the Gaussian cost of [`super::cost`]). Non-finite values
+//!   are replaced by `+inf` (unsafe).
+//! - safe set: `{ i : cvar_i <= gamma }` (eq. 4, per cell).
+//! - dilation: `D_i = max_{o in F} cvar_{i + o}`, `F` the cell offsets `o` whose vector
+//!   `o * res` lies in a parry [`Ball`] of radius `R_d = footprint_radius + res (1/4 +
+//!   1/sqrt 2)`; cells outside the map count as unknown (`unknown_cvar`). The margin makes
+//!   the sweep conservative: a point `q` sampled on a segment at spacing `<= res / 2` is
+//!   within `res / 4` of any point `p` of the segment near it, and `q` is within
+//!   `res / sqrt 2` of the centre of its own cell `g`; so every cell centre `c` with
+//!   `|c - p| <= footprint_radius` has `|c - g| <= R_d` and `cvar_c <= D_g`. Hence the
+//!   maximum of `D` over the samples bounds the CVaR of every cell whose centre lies in the
+//!   footprint swept along the segment (a parry capsule).
+//! - The dilation is a separable, incremental max filter: the disc is a stack of
+//!   horizontal spans (one per row offset `dy`, half-width `w(dy)` decided by parry's
+//!   `contains_local_point`); each distinct span width is one van Herk / Gil-Werman
+//!   running-max pass over the rows (3 comparisons per cell whatever the width), and the
+//!   rows are then combined with a max over `dy`.
+
+use parry2d::math::Point;
+use parry2d::query::PointQuery;
+use parry2d::shape::Ball;
+
+use super::RiskError;
+use super::cost::{CostLayers, CostModel, CostScratch, HeightLayers, compute_cost};
+use super::cvar::gaussian_cvar_factor;
+use crate::elevation_map::ElevationMap;
+
+/// Settings of the risk map.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RiskParams {
+    /// CVaR risk level, `alpha in (0, 1]`. Default 0.9.
+    pub alpha: f64,
+    /// Cost model (capability, weights, unknown-cell cost).
+    pub cost: CostModel,
+    /// Gap filling: an unknown cell with at least this many known 8-neighbours is filled
+    /// from them before the cost is computed (see [`fill_gaps`]). Default 6; 9 disables.
+    pub gap_fill_neighbours: usize,
+}
+
+impl Default for RiskParams {
+    fn default() -> Self {
+        Self {
+            alpha: 0.9,
+            cost: CostModel::default(),
+            gap_fill_neighbours: 6,
+        }
+    }
+}
+
+impl RiskParams {
+    /// Checks every field; names the first bad one.
+    pub fn validate(&self) -> Result<(), RiskError> {
+        if !(self.alpha > 0.0 && self.alpha <= 1.0) {
+            return Err(RiskError::invalid("alpha", "must be in (0, 1]"));
+        }
+        if self.gap_fill_neighbours == 0 {
+            return Err(RiskError::invalid(
+                "gap_fill_neighbours",
+                "must be in 1..=9 (9 disables gap filling)",
+            ));
+        }
+        self.cost.validate()
+    }
+}
+
+/// The disc footprint as horizontal spans: `spans[dy + k] = Some(w)` when row offset `dy`
+/// has cells `-w..=w` inside the disc.
+#[derive(Debug, Clone, PartialEq)]
+struct DiscSpans {
+    radius: f64,
+    k: usize,
+    spans: Vec<Option<usize>>,
+    widths: Vec<usize>,
+}
+
+impl DiscSpans {
+    fn new(radius: f64, res: f64) -> Self {
+        let ball = Ball::new(radius as f32);
+        let k = (radius / res).ceil() as usize;
+        let ki = k as i64;
+        let mut spans = Vec::with_capacity(2 * k + 1);
+        for dy in -ki..=ki {
+            let mut w = None;
+            for dx in 0..=ki {
+                let p = Point::new((dx as f64 * res) as f32, (dy as f64 * res) as f32);
+                if ball.contains_local_point(&p) {
+                    w = Some(dx as usize);
+                }
+            }
+            spans.push(w);
+        }
+        let mut widths: Vec<usize> = spans.iter().flatten().copied().collect();
+        widths.sort_unstable();
+        widths.dedup();
+        Self {
+            radius,
+            k,
+            spans,
+            widths,
+        }
+    }
+}
+
+/// Per-cell CVaR map, safe set and footprint-dilated CVaR. See the module documentation.
+#[derive(Debug, Clone)]
+pub struct RiskMap {
+    params: RiskParams,
+    kappa: f64,
+    unknown_cvar: f32,
+    n: usize,
+    res: f64,
+    corner: [f64; 2],
+    height_mean: Vec<f32>,
+    height_var: Vec<f32>,
+    cost: CostLayers,
+    cvar: Vec<f32>,
+    dilated: Vec<f32>,
+    disc: Option<DiscSpans>,
+    scratch: CostScratch,
+    fill: Vec<(usize, f32, f32)>,
+    hmax: Vec<Vec<f32>>,
+    row_g: Vec<f32>,
+    row_h: Vec<f32>,
+}
+
+impl RiskMap {
+    /// An empty risk map (no cells) with validated settings; call [`RiskMap::update`].
+    pub fn new(params: RiskParams) -> Result<Self, RiskError> {
+        params.validate()?;
+        let kappa = gaussian_cvar_factor(params.alpha)?;
+        let c = &params.cost;
+        let unknown_cvar = cvar_of(c.unknown_mean, c.unknown_std, kappa);
+        Ok(Self {
+            params,
+            kappa,
+            unknown_cvar,
+            n: 0,
+            res: 0.0,
+            corner: [0.0, 0.0],
+            height_mean: Vec::new(),
+            height_var: Vec::new(),
+            cost: CostLayers::default(),
+            cvar: Vec::new(),
+            dilated: Vec::new(),
+            disc: None,
+            scratch: CostScratch::default(),
+            fill: Vec::new(),
+            hmax: Vec::new(),
+            row_g: Vec::new(),
+            row_h: Vec::new(),
+        })
+    }
+
+    /// A risk map of `map`.
+    pub fn from_elevation(map: &ElevationMap, params: RiskParams) -> Result<Self, RiskError> {
+        let mut r = Self::new(params)?;
+        r.update(map);
+        Ok(r)
+    }
+
+    /// Recomputes cost, CVaR and the dilated map from the elevation map (buffers reused).
+    pub fn update(&mut self, map: &ElevationMap) {
+        let n = map.cells();
+        let res = map.resolution();
+        self.corner = map.corner();
+        if self.n != n || self.res != res || self.disc.is_none() {
+            self.n = n;
+            self.res = res;
+            let radius = self.params.cost.capability.footprint_radius
+                + res * (0.25 + std::f64::consts::FRAC_1_SQRT_2);
+            self.disc = Some(DiscSpans::new(radius, res));
+        }
+        map.copy_window(&mut self.height_mean, &mut self.height_var);
+        fill_gaps(
+            n,
+            self.params.gap_fill_neighbours,
+            &mut self.height_mean,
+            &mut self.height_var,
+            &mut self.fill,
+        );
+        compute_cost(
+            &self.params.cost,
+            HeightLayers {
+                res,
+                n,
+                mean: &self.height_mean,
+                var: &self.height_var,
+            },
+            self.kappa,
+            &mut self.scratch,
+            &mut self.cost,
+        );
+        let kappa = self.kappa;
+        self.cvar.clear();
+        self.cvar.extend(
+            self.cost
+                .mean
+                .iter()
+                .zip(&self.cost.std)
+                .map(|(&m, &s)| cvar_of(m as f64, s as f64, kappa)),
+        );
+        self.dilate();
+    }
+
+    fn dilate(&mut self) {
+        let n = self.n;
+        let Some(disc) = &self.disc else {
+            return;
+        };
+        let pad = self.unknown_cvar;
+        // One horizontal running max per distinct span width.
+        self.hmax.resize(disc.widths.len(), Vec::new());
+        for (buf, &w) in self.hmax.iter_mut().zip(&disc.widths) {
+            buf.resize(n * n, 0.0);
+            for y in 0..n {
+                let src = &self.cvar[n * y..n * (y + 1)];
+                running_max(
+                    src,
+                    w,
+                    pad,
+                    &mut buf[n * y..n * (y + 1)],
+                    &mut self.row_g,
+                    &mut self.row_h,
+                );
+            }
+        }
+        self.dilated.clear();
+        self.dilated.resize(n * n, f32::NEG_INFINITY);
+        let k = disc.k as i64;
+        for y in 0..n {
+            let out = &mut self.dilated[n * y..n * (y + 1)];
+            for (idx, span) in disc.spans.iter().enumerate() {
+                let Some(w) = span else { continue };
+                let sy = y as i64 + idx as i64 - k;
+                if sy < 0 || sy >= n as i64 {
+                    for o in out.iter_mut() {
+                        *o = o.max(pad);
+                    }
+                    continue;
+                }
+                let Ok(wi) = disc.widths.binary_search(w) else {
+                    continue;
+                };
+                let sy = sy as usize;
+                let src = &self.hmax[wi][n * sy..n * (sy + 1)];
+                for (o, &s) in out.iter_mut().zip(src) {
+                    *o = o.max(s);
+                }
+            }
+        }
+    }
+
+    /// Settings.
+    pub fn params(&self) -> &RiskParams {
+        &self.params
+    }
+
+    /// CVaR level alpha.
+    pub fn alpha(&self) -> f64 {
+        self.params.alpha
+    }
+
+    /// `kappa(alpha)`, the Gaussian CVaR factor.
+    pub fn kappa(&self) -> f64 {
+        self.kappa
+    }
+
+    /// CVaR of an unknown cell (also used for cells outside the map in the dilation).
+    pub fn unknown_cvar(&self) -> f32 {
+        self.unknown_cvar
+    }
+
+    /// Cells per side.
+    pub fn cells(&self) -> usize {
+        self.n
+    }
+
+    /// Cell side, metres.
+    pub fn resolution(&self) -> f64 {
+        self.res
+    }
+
+    /// World coordinates of the lower-left corner of cell (0, 0).
+    pub fn corner(&self) -> [f64; 2] {
+        self.corner
+    }
+
+    /// Radius of the dilation disc `R_d`, metres.
+    pub fn dilation_radius(&self) -> f64 {
+        self.disc.as_ref().map_or(0.0, |d| d.radius)
+    }
+
+    /// Largest sample spacing along segments that keeps the sweep bound: `res / 2`.
+    pub fn sample_spacing(&self) -> f64 {
+        0.5 * self.res
+    }
+
+    /// Cell containing a world point, `None` outside or non-finite.
+    pub fn cell_of(&self, x: f64, y: f64) -> Option<(usize, usize)> {
+        if !(x.is_finite() && y.is_finite()) || self.n == 0 {
+            return None;
+        }
+        let fx = ((x - self.corner[0]) / self.res).floor();
+        let fy = ((y - self.corner[1]) / self.res).floor();
+        let n = self.n as f64;
+        if fx >= 0.0 && fy >= 0.0 && fx < n && fy < n {
+            Some((fx as usize, fy as usize))
+        } else {
+            None
+        }
+    }
+
+    /// World coordinates of the centre of cell `(ix, iy)`.
+    pub fn cell_center(&self, ix: usize, iy: usize) -> [f64; 2] {
+        [
+            self.corner[0] + (ix as f64 + 0.5) * self.res,
+            self.corner[1] + (iy as f64 + 0.5) * self.res,
+        ]
+    }
+
+    /// Height means of the map window after gap filling (row-major `ix + n iy`;
+    /// meaningless where unknown).
+    pub fn height_mean(&self) -> &[f32] {
+        &self.height_mean
+    }
+
+    /// Height variances after gap filling (`+inf` = unknown).
+    pub fn height_var(&self) -> &[f32] {
+        &self.height_var
+    }
+
+    /// Cost mean per cell.
+    pub fn cost_mean(&self) -> &[f32] {
+        &self.cost.mean
+    }
+
+    /// Cost standard deviation per cell.
+    pub fn cost_std(&self) -> &[f32] {
+        &self.cost.std
+    }
+
+    /// CVaR per cell.
+    pub fn cvar(&self) -> &[f32] {
+        &self.cvar
+    }
+
+    /// Footprint-dilated CVaR per cell.
+    pub fn dilated(&self) -> &[f32] {
+        &self.dilated
+    }
+
+    /// CVaR at a world point; `+inf` outside the map.
+    pub fn cvar_at(&self, x: f64, y: f64) -> f32 {
+        self.cell_of(x, y)
+            .map_or(f32::INFINITY, |(ix, iy)| self.cvar[ix + self.n * iy])
+    }
+
+    /// Dilated CVaR at a world point (nearest cell); `+inf` outside the map.
+    pub fn dilated_at(&self, x: f64, y: f64) -> f32 {
+        self.cell_of(x, y)
+            .map_or(f32::INFINITY, |(ix, iy)| self.dilated[ix + self.n * iy])
+    }
+
+    /// The safe set of eq. 4 per cell: `cvar_i <= gamma` (row-major).
+    pub fn safe_set(&self, gamma: f32) -> Vec<bool> {
+        self.cvar.iter().map(|&c| c <= gamma).collect()
+    }
+
+    /// Bilinear interpolation of the dilated map between cell centres at a world point,
+    /// and its gradient (per metre). Beyond the outermost cell centres the point is
+    /// clamped to them and `OUTSIDE_SLOPE * distance` is added (gradient pointing away
+    /// from the map), so that guidance pulls trajectories back in. Non-finite input:
+    /// `(+inf, [0, 0])`.
+    pub fn dilated_bilinear(&self, x: f64, y: f64) -> (f32, [f32; 2]) {
+        if !(x.is_finite() && y.is_finite()) || self.n == 0 {
+            return (f32::INFINITY, [0.0, 0.0]);
+        }
+        let n = self.n;
+        let hi = (n - 1) as f64;
+        let u = (x - self.corner[0]) / self.res - 0.5;
+        let v = (y - self.corner[1]) / self.res - 0.5;
+        let uc = u.clamp(0.0, hi);
+        let vc = v.clamp(0.0, hi);
+        let i0 = (uc.floor() as usize).min(n.saturating_sub(2));
+        let j0 = (vc.floor() as usize).min(n.saturating_sub(2));
+        let i1 = (i0 + 1).min(n - 1);
+        let j1 = (j0 + 1).min(n - 1);
+        let fx = uc - i0 as f64;
+        let fy = vc - j0 as f64;
+        let d = |i: usize, j: usize| (self.dilated[i + n * j] as f64).min(SMOOTH_CAP);
+        let d00 = d(i0, j0);
+        let d10 = d(i1, j0);
+        let d01 = d(i0, j1);
+        let d11 = d(i1, j1);
+        let val = (1.0 - fx) * (1.0 - fy) * d00
+            + fx * (1.0 - fy) * d10
+            + (1.0 - fx) * fy * d01
+            + fx * fy * d11;
+        let mut gx = ((1.0 - fy) * (d10 - d00) + fy * (d11 - d01)) / self.res;
+        let mut gy = ((1.0 - fx) * (d01 - d00) + fx * (d11 - d10)) / self.res;
+        // Outside penalty.
+        let ox = (u - uc) * self.res;
+        let oy = (v - vc) * self.res;
+        let dist = ox.hypot(oy);
+        let mut out = val;
+        if dist > 0.0 {
+            out += OUTSIDE_SLOPE * dist;
+            if u != uc {
+                gx = OUTSIDE_SLOPE * ox / dist;
+            }
+            if v != vc {
+                gy = OUTSIDE_SLOPE * oy / dist;
+            }
+        }
+        (out as f32, [gx as f32, gy as f32])
+    }
+}
+
+/// Cap on dilated values in the smooth surrogate (keeps the soft maximum finite at
+/// `alpha = 1` or on non-finite cells; such cells are `+inf` in the exact `c_risk`).
+pub const SMOOTH_CAP: f64 = 1.0e3;
+
+/// Slope of the penalty added by [`RiskMap::dilated_bilinear`] beyond the map, cost per metre.
+pub const OUTSIDE_SLOPE: f64 = 1.0;
+
+/// Interpolation variance added to a filled gap, m^2: (5 mm)^2 (the spread of the
+/// neighbour heights is added separately, so slopes and edges raise it further).
+pub const GAP_FILL_VARIANCE: f32 = 2.5e-5;
+
+/// Fills isolated gaps of the sensor pattern (cells between rays) so that they do not
+/// read as unknown: an unknown cell with at least `min_known` known 8-neighbours (`j`)
+/// gets mean `mean_j z_j` and variance `max_j v_j + var_j z_j + GAP_FILL_VARIANCE`
+/// (the largest neighbour variance, plus the spread of the neighbour heights, plus an
+/// interpolation term). One pass over the original known mask, so gaps never grow into
+/// unknown regions: a pit or a shadow seen from afar is a block of unknown cells whose
+/// border cells have at most 5 known neighbours, and stays unknown at the default 6.
+pub fn fill_gaps(
+    n: usize,
+    min_known: usize,
+    mean: &mut [f32],
+    var: &mut [f32],
+    fill: &mut Vec<(usize, f32, f32)>,
+) {
+    fill.clear();
+    if min_known > 8 || mean.len() < n * n || var.len() < n * n {
+        return;
+    }
+    for iy in 0..n {
+        for ix in 0..n {
+            let i = ix + n * iy;
+            if var[i].is_finite() {
+                continue;
+            }
+            let (mut k, mut sz, mut szz, mut vmax) = (0usize, 0.0f64, 0.0f64, 0.0f32);
+            for jy in iy.saturating_sub(1)..=(iy + 1).min(n - 1) {
+                for jx in ix.saturating_sub(1)..=(ix + 1).min(n - 1) {
+                    let j = jx + n * jy;
+                    if j != i && var[j].is_finite() {
+                        k += 1;
+                        let z = mean[j] as f64;
+                        sz += z;
+                        szz += z * z;
+                        vmax = vmax.max(var[j]);
+                    }
+                }
+            }
+            if k >= min_known {
+                let m = sz / k as f64;
+                let spread = (szz / k as f64 - m * m).max(0.0);
+                fill.push((i, m as f32, vmax + spread as f32 + GAP_FILL_VARIANCE));
+            }
+        }
+    }
+    for &(i, m, v) in fill.iter() {
+        mean[i] = m;
+        var[i] = v;
+    }
+}
+
+/// `mu + s kappa`, with `s = 0` giving `mu` even when `kappa = inf`; non-finite -> `+inf`.
+fn cvar_of(mu: f64, s: f64, kappa: f64) -> f32 {
+    let c = if s == 0.0 { mu } else { mu + s * kappa };
+    if c.is_nan() { f32::INFINITY } else { c as f32 }
+}
+
+/// Centred running maximum of width `2 w + 1` over `src` (outside values = `pad`),
+/// van Herk / Gil-Werman: block-wise prefix and suffix maxima, `out[x] = max(h[x], g[x + 2w])`.
+fn running_max(
+    src: &[f32],
+    w: usize,
+    pad: f32,
+    out: &mut [f32],
+    g: &mut Vec<f32>,
+    h: &mut Vec<f32>,
+) {
+    let n = src.len();
+    if w == 0 {
+        out.copy_from_slice(src);
+        return;
+    }
+    let l = 2 * w + 1;
+    let m = n + 2 * w;
+    let p = |t: usize| {
+        if t < w || t >= w + n { pad } else { src[t - w] }
+    };
+    g.clear();
+    g.resize(m, 0.0);
+    h.clear();
+    h.resize(m, 0.0);
+    for t in 0..m {
+        let v = p(t);
+        g[t] = if t % l == 0 { v } else { g[t - 1].max(v) };
+    }
+    for t in (0..m).rev() {
+        let v = p(t);
+        h[t] = if t % l == l - 1 || t == m - 1 {
+            v
+        } else {
+            h[t + 1].max(v)
+        };
+    }
+    for (x, o) in out.iter_mut().enumerate() {
+        *o = h[x].max(g[x + l - 1]);
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn running_max_matches_brute_force() {
+        let src: Vec<f32> = (0..37).map(|i| ((i * 17) % 23) as f32).collect();
+        let mut g = Vec::new();
+        let mut h = Vec::new();
+        for w in 0..6 {
+            let mut out = vec![0.0; src.len()];
+            running_max(&src, w, -1.0, &mut out, &mut g, &mut h);
+            for (x, &got) in out.iter().enumerate() {
+                let mut want = f32::NEG_INFINITY;
+                for t in x as i64 - w as i64..=x as i64 + w as i64 {
+                    let v = if t < 0 || t >= src.len() as i64 {
+                        -1.0
+                    } else {
+                        src[t as usize]
+                    };
+                    want = want.max(v);
+                }
+                assert_eq!(got, want, "w {w} x {x}");
+            }
+        }
+    }
+
+    #[test]
+    fn disc_spans_are_a_disc() {
+        let d = DiscSpans::new(0.5, 0.1);
+        assert_eq!(d.k, 5);
+        assert_eq!(d.spans[5], Some(5));
+        assert_eq!(d.spans[0], Some(0));
+        assert_eq!(d.spans[10], Some(0));
+        assert_eq!(d.spans[5 + 3], Some(4));
+    }
+}

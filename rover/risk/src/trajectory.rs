@@ -1,0 +1,307 @@
+//! `c_risk` of rover-frame trajectories over a [`RiskMap`]: the implementation of
+//! [`RiskConstraint`] that the guidance sampler consumes.
+//!
+//! A trajectory is `N_u` waypoints `p_1..p_N` in the rover frame at planning time; the
+//! segments are `p_0 p_1, ..., p_{N-1} p_N` with `p_0` the origin. Each segment is sampled
+//! at `m = max(1, ceil(L / h))` equal steps, `h = res / 2` ([`RiskMap::sample_spacing`];
+//! a segment longer than `1.5 n res` has an end outside the map and is `+inf` in the exact
+//! version, and the smooth version caps `m` at `ceil(1.5 n res / h)`),
+//! giving points `q = (1 - t) p_{k-1} + t p_k`, `t = j / m`, `j = 1..=m` (and `j = 0` for
+//! the first segment, i.e. the origin itself), mapped to the world with the planning pose.
+//!
+//! - exact: `c_risk(u) = max_q D(cell(q)) - gamma`, `D` the footprint-dilated CVaR map
+//!   (nearest cell). By the dilation bound (see [`super::risk_map`]) this is at least the
+//!   CVaR of every cell whose centre lies in the footprint swept along the trajectory,
+//!   minus gamma. Any point outside the map, any non-finite waypoint or map value gives
+//!   `+inf`.
+//! - smooth: `c_smooth(u) = tau ln sum_q exp(B(q) / tau) - gamma`, `B` the bilinear
+//!   interpolation of `D` between cell centres ([`RiskMap::dilated_bilinear`], values
+//!   capped at [`super::risk_map::SMOOTH_CAP`], with a penalty of
+//!   [`super::risk_map::OUTSIDE_SLOPE`] per metre beyond the map). The log-sum-exp lies in
+//!   `[max_q B, max_q B + tau ln N]` (`N` samples). Default temperature
+//!   `tau = DEFAULT_TEMPERATURE = 0.02` (cost units): with 8 segments of 16 samples
+//!   (`N = 129`) the soft maximum exceeds the hard one by at most `0.02 ln 129 = 0.097`.
+//!   The smooth version samples each segment at `max(SMOOTH_MIN_STEPS, m)` steps (16:
+//!   constant, hence continuous in the waypoints, for segments up to 0.8 m at 0.1 m
+//!   cells; longer segments change their count in steps).
+//!   Gradient: `dc/dp_k = sum_q w_q dB/dq * dq/dp_k`, `w_q` the softmax weights,
+//!   `dq/dp_k = t` for the segment ending at `p_k`, `1 - t` for the one starting there,
+//!   rotated from world to rover frame (`dB/dq_rover = R(yaw)^T dB/dq_world`).
+
+use crate::constraint::RiskConstraint;
+use vehicle::Pose2;
+
+use super::risk_map::RiskMap;
+
+/// Fewest samples per segment in the smooth surrogate: the sample count is
+/// `max(SMOOTH_MIN_STEPS, ceil(L / h))`, constant (so the surrogate is continuous in the
+/// waypoints) for segments up to `SMOOTH_MIN_STEPS * h` = 0.8 m at 0.1 m cells.
+pub const SMOOTH_MIN_STEPS: usize = 16;
+
+/// Default soft-maximum temperature (cost units).
+pub const DEFAULT_TEMPERATURE: f32 = 0.02;
+
+/// A risk constraint for trajectories planned from `pose` over `map` with threshold gamma.
+#[derive(Debug, Clone, Copy)]
+pub struct TrajectoryRisk<'a> {
+    map: &'a RiskMap,
+    pose: Pose2,
+    gamma: f32,
+    temperature: f32,
+    sin: f64,
+    cos: f64,
+}
+
+impl<'a> TrajectoryRisk<'a> {
+    /// `pose`: the rover's world pose at planning time; `gamma`: the risk threshold.
+    pub fn new(map: &'a RiskMap, pose: Pose2, gamma: f32) -> Self {
+        let (sin, cos) = pose.yaw.sin_cos();
+        Self {
+            map,
+            pose,
+            gamma,
+            temperature: DEFAULT_TEMPERATURE,
+            sin,
+            cos,
+        }
+    }
+
+    /// Sets the soft-maximum temperature (values `<= 0` or non-finite keep the default).
+    pub fn with_temperature(mut self, tau: f32) -> Self {
+        if tau.is_finite() && tau > 0.0 {
+            self.temperature = tau;
+        }
+        self
+    }
+
+    /// The risk map.
+    pub fn map(&self) -> &RiskMap {
+        self.map
+    }
+
+    /// Planning pose.
+    pub fn pose(&self) -> Pose2 {
+        self.pose
+    }
+
+    /// Threshold gamma.
+    pub fn gamma(&self) -> f32 {
+        self.gamma
+    }
+
+    /// Soft-maximum temperature.
+    pub fn temperature(&self) -> f32 {
+        self.temperature
+    }
+
+    fn world_point(&self, p: [f64; 2]) -> [f64; 2] {
+        [
+            self.pose.x + self.cos * p[0] - self.sin * p[1],
+            self.pose.y + self.sin * p[0] + self.cos * p[1],
+        ]
+    }
+
+    /// Sample steps of a segment, `max(1, ceil(L / h))`, capped at `max_steps` (a segment
+    /// longer than `1.5 n res` cannot have both ends in the map).
+    fn steps(&self, a: [f64; 2], b: [f64; 2]) -> usize {
+        let len = (b[0] - a[0]).hypot(b[1] - a[1]);
+        let h = self.map.sample_spacing();
+        let s = (len / h).ceil();
+        if s.is_finite() && s >= 1.0 {
+            (s as usize).min(self.max_steps())
+        } else {
+            1
+        }
+    }
+
+    /// `ceil(1.5 n res / h)`: more steps than any segment inside the map needs.
+    fn max_steps(&self) -> usize {
+        let span = 1.5 * self.map.cells() as f64 * self.map.resolution();
+        ((span / self.map.sample_spacing()).ceil() as usize).max(1)
+    }
+
+    /// Whether a segment is too long to lie in the map (then it has an end outside).
+    fn too_long(&self, a: [f64; 2], b: [f64; 2]) -> bool {
+        let len = (b[0] - a[0]).hypot(b[1] - a[1]);
+        let span = 1.5 * self.map.cells() as f64 * self.map.resolution();
+        len.is_nan() || len > span
+    }
+
+    /// Largest dilated CVaR over segment `a -> b` (rover frame), including `a` if
+    /// `with_start`; `+inf` if any sample is outside the map or non-finite.
+    fn segment_max(&self, a: [f64; 2], b: [f64; 2], with_start: bool) -> f32 {
+        self.segment_max_until(a, b, with_start, f32::INFINITY)
+    }
+
+    /// [`Self::segment_max`], stopping at the first sample above `limit` (then it
+    /// returns that sample's value, which is above `limit`).
+    fn segment_max_until(&self, a: [f64; 2], b: [f64; 2], with_start: bool, limit: f32) -> f32 {
+        if self.too_long(a, b) {
+            return f32::INFINITY;
+        }
+        let m = self.steps(a, b);
+        let mut best = f32::NEG_INFINITY;
+        let j0 = if with_start { 0 } else { 1 };
+        for j in j0..=m {
+            let t = j as f64 / m as f64;
+            let q = [a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1])];
+            let w = self.world_point(q);
+            let d = self.map.dilated_at(w[0], w[1]);
+            if d.is_nan() {
+                return f32::INFINITY;
+            }
+            best = best.max(d);
+            if best > limit {
+                return best;
+            }
+        }
+        best
+    }
+
+    /// `max` over the segments of `waypoints` (from the origin) of their largest
+    /// dilated CVaR, stopping once it exceeds `limit`; `None` for a non-finite waypoint
+    /// (reached before stopping). With `limit = +inf` this is the exact maximum; with a
+    /// finite one the result is the same whenever it is at most `limit`.
+    fn max_until(&self, waypoints: &[[f32; 2]], limit: f32) -> Option<f32> {
+        if waypoints.is_empty() {
+            return Some(self.segment_max_until([0.0, 0.0], [0.0, 0.0], true, limit));
+        }
+        let mut prev = [0.0f64, 0.0];
+        let mut m = f32::NEG_INFINITY;
+        for (k, p) in waypoints.iter().enumerate() {
+            if !(p[0].is_finite() && p[1].is_finite()) {
+                return None;
+            }
+            let p = [p[0] as f64, p[1] as f64];
+            m = m.max(self.segment_max_until(prev, p, k == 0, limit));
+            if m > limit {
+                return Some(m);
+            }
+            prev = p;
+        }
+        Some(m)
+    }
+}
+
+impl RiskConstraint for TrajectoryRisk<'_> {
+    fn c_risk(&self, waypoints: &[[f32; 2]]) -> f32 {
+        if !self.gamma.is_finite() {
+            return f32::INFINITY;
+        }
+        let Some(m) = self.max_until(waypoints, f32::INFINITY) else {
+            return f32::INFINITY;
+        };
+        let c = m - self.gamma;
+        if c.is_finite() { c } else { f32::INFINITY }
+    }
+
+    fn c_risk_or_unsafe(&self, waypoints: &[[f32; 2]]) -> f32 {
+        if !self.gamma.is_finite() {
+            return f32::INFINITY;
+        }
+        // Stop at the first sample above gamma: the trajectory is unsafe whatever
+        // follows. Below it every sample was seen, so the value is `c_risk`'s.
+        let Some(m) = self.max_until(waypoints, self.gamma) else {
+            return f32::INFINITY;
+        };
+        let c = m - self.gamma;
+        if c.is_finite() { c } else { f32::INFINITY }
+    }
+
+    fn c_risk_smooth(&self, waypoints: &[[f32; 2]], grad: &mut [[f32; 2]]) -> f32 {
+        for g in grad.iter_mut() {
+            *g = [0.0, 0.0];
+        }
+        if !self.gamma.is_finite()
+            || waypoints
+                .iter()
+                .any(|p| !(p[0].is_finite() && p[1].is_finite()))
+        {
+            return f32::INFINITY;
+        }
+        let tau = self.temperature as f64;
+        // Samples: (value, d value / d q in the rover frame, segment k, t).
+        let mut samples: Vec<(f64, [f64; 2], usize, f64)> = Vec::new();
+        let mut prev = [0.0f64, 0.0];
+        let pts: Vec<[f64; 2]> = if waypoints.is_empty() {
+            vec![[0.0, 0.0]]
+        } else {
+            waypoints
+                .iter()
+                .map(|p| [p[0] as f64, p[1] as f64])
+                .collect()
+        };
+        for (k, &p) in pts.iter().enumerate() {
+            let m = self.steps(prev, p).max(SMOOTH_MIN_STEPS);
+            let j0 = if k == 0 { 0 } else { 1 };
+            for j in j0..=m {
+                let t = j as f64 / m as f64;
+                let q = [
+                    prev[0] + t * (p[0] - prev[0]),
+                    prev[1] + t * (p[1] - prev[1]),
+                ];
+                let w = self.world_point(q);
+                let (v, gw) = self.map.dilated_bilinear(w[0], w[1]);
+                let (gx, gy) = (gw[0] as f64, gw[1] as f64);
+                // World gradient -> rover frame: R^T g.
+                let gl = [
+                    self.cos * gx + self.sin * gy,
+                    -self.sin * gx + self.cos * gy,
+                ];
+                samples.push((v as f64, gl, k, t));
+            }
+            prev = p;
+        }
+        let vmax = samples
+            .iter()
+            .map(|s| s.0)
+            .fold(f64::NEG_INFINITY, f64::max);
+        if !vmax.is_finite() {
+            return f32::INFINITY;
+        }
+        let mut z = 0.0;
+        for s in &samples {
+            z += ((s.0 - vmax) / tau).exp();
+        }
+        let value = vmax + tau * z.ln() - self.gamma as f64;
+        if !waypoints.is_empty() {
+            let mut acc = vec![[0.0f64; 2]; pts.len()];
+            for &(v, gl, k, t) in &samples {
+                let wq = ((v - vmax) / tau).exp() / z;
+                acc[k][0] += wq * t * gl[0];
+                acc[k][1] += wq * t * gl[1];
+                if k > 0 {
+                    acc[k - 1][0] += wq * (1.0 - t) * gl[0];
+                    acc[k - 1][1] += wq * (1.0 - t) * gl[1];
+                }
+            }
+            for (g, a) in grad.iter_mut().zip(&acc) {
+                *g = [a[0] as f32, a[1] as f32];
+            }
+        }
+        if value.is_finite() {
+            value as f32
+        } else {
+            f32::INFINITY
+        }
+    }
+
+    fn first_unsafe(&self, waypoints: &[[f32; 2]]) -> Option<usize> {
+        if !self.gamma.is_finite() {
+            return Some(0);
+        }
+        let mut prev = [0.0f64, 0.0];
+        for (k, p) in waypoints.iter().enumerate() {
+            if !(p[0].is_finite() && p[1].is_finite()) {
+                return Some(k);
+            }
+            let p = [p[0] as f64, p[1] as f64];
+            let c = self.segment_max(prev, p, k == 0) - self.gamma;
+            if c.is_nan() || c > 0.0 {
+                return Some(k);
+            }
+            prev = p;
+        }
+        None
+    }
+}

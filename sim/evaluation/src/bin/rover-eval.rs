@@ -1,0 +1,151 @@
+//! The evaluation command (issue 6): methods x scenarios x seeded trials driven in
+//! process by the rover's executive, scored by the simulator's ground truth, written as
+//! the paper's tables (markdown), CSV and pictures. See `evaluation` and
+//! `docs/results.md`.
+//!
+//! ```text
+//! cargo run --release -p evaluation --bin rover-eval -- \
+//!     scenarios/mars-sim.toml scenarios/mars-yard-easy.toml scenarios/mars-yard-hard.toml \
+//!     --trials 100 --out logs/eval
+//! cargo run --release -p evaluation --bin rover-eval -- scenarios/mars-sim.toml \
+//!     --methods projection --sweep gamma=0.2,0.4,0.6,0.8 --trials 20 --out logs/sweep
+//! ```
+
+use std::path::PathBuf;
+
+use clap::Parser;
+use evaluation::{self, EvalOptions, MethodKind, Sweep};
+
+#[derive(Parser, Debug)]
+#[command(
+    about = "Evaluate methods x scenarios x seeded trials by ground truth (the paper's Tables I and II)"
+)]
+struct Args {
+    /// Scenario files (TOML with [terrain], [rover] and [trials]).
+    #[arg(required = true)]
+    scenarios: Vec<PathBuf>,
+    /// Comma-separated: vanilla, finetuned, filter, classifier, projection.
+    #[arg(long, default_value = "vanilla,finetuned,filter,classifier,projection")]
+    methods: String,
+    /// Sweep: gamma=V1,V2,... (projection) or eta=V1,V2,... (classifier); repeatable.
+    #[arg(long)]
+    sweep: Vec<String>,
+    /// Trials per cell.
+    #[arg(long, default_value_t = 100)]
+    trials: u32,
+    /// Index of the first trial.
+    #[arg(long, default_value_t = 0)]
+    first_trial: u32,
+    /// Evaluation seed (the executive's seed of each trial derives from it).
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Samples N per cycle.
+    #[arg(long, default_value_t = 50)]
+    samples: usize,
+    /// Risk tolerance gamma (filter, classifier, projection).
+    #[arg(long, default_value_t = 0.5)]
+    gamma: f32,
+    /// Classifier guidance weight eta.
+    #[arg(long, default_value_t = 1.0)]
+    eta: f32,
+    /// Worker threads (default: available cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Mission-time limit per trial, seconds (default: the scenario's).
+    #[arg(long)]
+    time_limit: Option<f64>,
+    /// Base model directory (vanilla, filter, classifier, projection).
+    #[arg(long, default_value = "rover/models/base")]
+    base_model: PathBuf,
+    /// Finetuned model directory (finetuned).
+    #[arg(long, default_value = "rover/models/finetuned")]
+    finetuned_model: PathBuf,
+    /// Output directory.
+    #[arg(long, default_value = "logs/eval")]
+    out: PathBuf,
+    /// Trajectories per method on each scenario's picture.
+    #[arg(long, default_value_t = 10)]
+    draw_trials: usize,
+    /// No progress bar.
+    #[arg(long)]
+    quiet: bool,
+    /// Keep the trials already in OUT/trials.jsonl (a run that was stopped, or fewer
+    /// trials before) and run only the missing ones; the outputs cover all of them.
+    #[arg(long)]
+    resume: bool,
+}
+
+fn main() {
+    transport::logging::init("warn");
+    if let Err(e) = real_main(Args::parse()) {
+        eprintln!("rover-eval: error: {e:#}");
+        std::process::exit(2);
+    }
+}
+
+fn real_main(a: Args) -> anyhow::Result<()> {
+    let methods = if a.methods.trim().is_empty() {
+        Vec::new()
+    } else {
+        MethodKind::parse_list(&a.methods)?
+    };
+    let sweeps = a
+        .sweep
+        .iter()
+        .map(|s| Sweep::parse(s))
+        .collect::<Result<Vec<_>, _>>()?;
+    let threads = a.threads.unwrap_or_else(|| {
+        std::thread::available_parallelism()
+            .map(|n| n.get())
+            .unwrap_or(1)
+    });
+    let opts = EvalOptions {
+        scenarios: a.scenarios,
+        methods,
+        sweeps,
+        trials: a.trials,
+        first_trial: a.first_trial,
+        seed: a.seed,
+        samples: a.samples,
+        gamma: a.gamma,
+        eta: a.eta,
+        threads,
+        time_limit_s: a.time_limit,
+        base_model: a.base_model,
+        finetuned_model: a.finetuned_model,
+        out: a.out.clone(),
+        draw_trials: a.draw_trials,
+        progress: !a.quiet,
+        resume: a.resume,
+    };
+    let worlds = evaluation::prepare(&opts)?;
+    std::fs::create_dir_all(&a.out)?;
+    let arms = opts.arms();
+    eprintln!(
+        "rover-eval: {} arms x {} scenarios x {} trials = {} drives on {} threads, N = {}",
+        arms.len(),
+        worlds.len(),
+        opts.trials,
+        arms.len() * worlds.len() * opts.trials as usize,
+        threads,
+        opts.samples
+    );
+    let mut report = evaluation::run(&opts, &worlds, Some(&a.out.join("trials.jsonl")))?;
+    report.command =
+        std::iter::once("cargo run --release -p evaluation --bin rover-eval --".to_string())
+            .chain(std::env::args().skip(1).map(|s| {
+                if s.is_empty() || s.contains([' ', '\'', '"']) {
+                    format!("'{}'", s.replace('\'', "'\\''"))
+                } else {
+                    s
+                }
+            }))
+            .collect::<Vec<_>>()
+            .join(" ");
+    let files = evaluation::write_outputs(&report, &worlds, &a.out)?;
+    println!("{}", evaluation::markdown(&report));
+    for f in files {
+        eprintln!("wrote {}", f.display());
+    }
+    Ok(())
+}

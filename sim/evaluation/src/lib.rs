@@ -1,0 +1,1577 @@
+//! The evaluation: methods x scenarios x seeded trials, each driven by the autonomy's
+//! one closed-loop driver ([`autonomy::driver::step`]) on the simulated vehicle
+//! ([`sim::SimVehicle`]) and scored by the simulator's ground truth, the way the paper's
+//! Tables I and II are made.
+//!
+//! - **Arms**: a method (vanilla, finetuned, filter, classifier, projection) with its
+//!   parameters (gamma, eta) and model. Sweeps add one projection arm per gamma or one
+//!   classifier arm per eta.
+//! - **Trials**: trial `i` of a scenario is the scenario's seeded trial `i`
+//!   ([`sim::trials`]); the executive's seed is [`trial_seed`]`(seed, i)` and the
+//!   simulated vehicle's (sensor noise) is derived from it, the same for every arm
+//!   (common random numbers: arms differ by their method only).
+//! - **Outcomes** (ground truth): Goal Success = the rover declared arrival from its own
+//!   distance head, was then within the goal tolerance, and had no safety failure,
+//!   within the time limit; Safety Failure = any ground-truth failure
+//!   ([`sim::SafetyCheck`]). SPL = GS x l / max(p, l), with p the driven path
+//!   and l the shortest path: the expert's A* on the ground-truth grid
+//!   ([`TraversabilityGrid`], 0.2 m cells, margins 0.3/0.2/0.1 m tried widest first,
+//!   line-of-sight shortcuts), or the straight start-goal line when no grid connects them
+//!   (the record says which). Minimum clearance: the smallest ground-truth clearance of
+//!   the body to a dangerous hazard over the drive ([`Sim::min_clearance`]). Rejections
+//!   and projections per cycle come from the sampler's [`guidance::PlanStats`].
+//! - **Intervals**: Wilson score 95 % intervals ([`wilson`]) for GS and SF.
+//!
+//! [`drive`] is the trial loop: [`autonomy::driver::step`] until arrival, a safety
+//! failure or the time limit, with the per-cycle observations the tables need (poses,
+//! sampler statistics, planner/simulator time).
+
+use std::fmt::Write as _;
+use std::io::{IsTerminal, Write as _};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Instant;
+
+use rayon::prelude::*;
+
+use autonomy::driver::{DriveError, step};
+use autonomy::executive::{CYCLE_S, Executive, ExecutiveConfig, Goal};
+use expert::planner::smooth;
+use guidance::GuidanceMethod;
+use policy::Policy;
+use sim::ground_truth::path_length;
+use sim::{Sim, SimVehicle, SimVehicleConfig, TraversabilityGrid, Trial, World};
+use vehicle::ManualClock;
+
+pub mod pictures;
+
+/// z of the two-sided 95 % normal interval.
+pub const Z95: f64 = 1.959_963_984_540_054;
+
+/// Errors of the evaluation.
+#[derive(Debug, thiserror::Error)]
+pub enum EvalError {
+    #[error("{0}")]
+    Options(String),
+    #[error("scenario {path}: {reason}")]
+    Scenario { path: String, reason: String },
+    #[error("model {path}: {reason}")]
+    Model { path: String, reason: String },
+    #[error("{arm} on {scenario}, trial {trial}: {source}")]
+    Trial {
+        arm: String,
+        scenario: String,
+        trial: u32,
+        source: DriveError,
+    },
+    #[error("writing {path}: {reason}")]
+    Output { path: String, reason: String },
+    #[error("resuming from {path}: {reason}")]
+    Resume { path: String, reason: String },
+}
+
+type Result<T, E = EvalError> = std::result::Result<T, E>;
+
+/// Wilson score interval of `k` successes in `n` trials at z = [`Z95`], as fractions
+/// `(lo, hi)`; `(0, 1)` when `n = 0`.
+pub fn wilson(k: u32, n: u32) -> (f64, f64) {
+    if n == 0 {
+        return (0.0, 1.0);
+    }
+    let n = f64::from(n);
+    let p = f64::from(k.min(n as u32)) / n;
+    let z2 = Z95 * Z95;
+    let denom = 1.0 + z2 / n;
+    let centre = (p + z2 / (2.0 * n)) / denom;
+    let half = Z95 / denom * (p * (1.0 - p) / n + z2 / (4.0 * n * n)).sqrt();
+    ((centre - half).max(0.0), (centre + half).min(1.0))
+}
+
+/// The executive's seed of trial `index` under the evaluation seed `seed` (splitmix64),
+/// the same for every arm.
+pub fn trial_seed(seed: u64, index: u32) -> u64 {
+    let mut z = seed
+        .wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        .wrapping_add(u64::from(index) + 1);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// The methods of the paper's tables.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum MethodKind {
+    /// Base model, unguided ("Vanilla NoMaD").
+    Vanilla,
+    /// Finetuned model, unguided ("NoMaD Finetuned").
+    Finetuned,
+    /// Base model, truncation safety filter.
+    Filter,
+    /// Base model, classifier-like risk guidance with weight eta.
+    Classifier,
+    /// Base model, projection risk guidance (Algorithm 1, the paper's method).
+    Projection,
+}
+
+impl MethodKind {
+    pub const ALL: [MethodKind; 5] = [
+        MethodKind::Vanilla,
+        MethodKind::Finetuned,
+        MethodKind::Filter,
+        MethodKind::Classifier,
+        MethodKind::Projection,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            MethodKind::Vanilla => "vanilla",
+            MethodKind::Finetuned => "finetuned",
+            MethodKind::Filter => "filter",
+            MethodKind::Classifier => "classifier",
+            MethodKind::Projection => "projection",
+        }
+    }
+
+    /// Parses a method name (`none` is accepted for `vanilla`).
+    pub fn parse(s: &str) -> Result<Self> {
+        match s.trim() {
+            "vanilla" | "none" => Ok(MethodKind::Vanilla),
+            "finetuned" => Ok(MethodKind::Finetuned),
+            "filter" => Ok(MethodKind::Filter),
+            "classifier" => Ok(MethodKind::Classifier),
+            "projection" => Ok(MethodKind::Projection),
+            other => Err(EvalError::Options(format!(
+                "unknown method '{other}': use vanilla, finetuned, filter, classifier or projection"
+            ))),
+        }
+    }
+
+    /// Parses a comma-separated list, keeping the first occurrence of each.
+    pub fn parse_list(s: &str) -> Result<Vec<Self>> {
+        let mut out = Vec::new();
+        for part in s.split(',').filter(|p| !p.trim().is_empty()) {
+            let m = Self::parse(part)?;
+            if !out.contains(&m) {
+                out.push(m);
+            }
+        }
+        if out.is_empty() {
+            return Err(EvalError::Options("--methods lists no method".into()));
+        }
+        Ok(out)
+    }
+}
+
+/// A swept parameter.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum SweepParam {
+    /// Risk tolerance, with projection.
+    Gamma,
+    /// Classifier guidance weight.
+    Eta,
+}
+
+impl SweepParam {
+    pub fn name(self) -> &'static str {
+        match self {
+            SweepParam::Gamma => "gamma",
+            SweepParam::Eta => "eta",
+        }
+    }
+    /// The method a sweep of this parameter runs.
+    pub fn method(self) -> MethodKind {
+        match self {
+            SweepParam::Gamma => MethodKind::Projection,
+            SweepParam::Eta => MethodKind::Classifier,
+        }
+    }
+}
+
+/// `--sweep gamma=0.2,0.4` or `--sweep eta=0,1,4`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Sweep {
+    pub param: SweepParam,
+    pub values: Vec<f32>,
+}
+
+impl Sweep {
+    pub fn parse(s: &str) -> Result<Self> {
+        let (name, list) = s.split_once('=').ok_or_else(|| {
+            EvalError::Options(format!(
+                "--sweep needs PARAM=V1,V2,... (gamma or eta), got '{s}'"
+            ))
+        })?;
+        let param = match name.trim() {
+            "gamma" => SweepParam::Gamma,
+            "eta" => SweepParam::Eta,
+            other => {
+                return Err(EvalError::Options(format!(
+                    "--sweep: unknown parameter '{other}' (gamma or eta)"
+                )));
+            }
+        };
+        let mut values = Vec::new();
+        for v in list.split(',').filter(|v| !v.trim().is_empty()) {
+            let x: f32 = v.trim().parse().map_err(|_| {
+                EvalError::Options(format!("--sweep {}: '{v}' is not a number", param.name()))
+            })?;
+            check_param(param, x)?;
+            values.push(x);
+        }
+        if values.is_empty() {
+            return Err(EvalError::Options(format!(
+                "--sweep {}: no values",
+                param.name()
+            )));
+        }
+        Ok(Sweep { param, values })
+    }
+}
+
+fn check_param(param: SweepParam, x: f32) -> Result<()> {
+    let ok = match param {
+        SweepParam::Gamma => x.is_finite() && x > 0.0,
+        SweepParam::Eta => x.is_finite() && x >= 0.0,
+    };
+    if ok {
+        Ok(())
+    } else {
+        Err(EvalError::Options(format!(
+            "{} must be {}, got {x}",
+            param.name(),
+            match param {
+                SweepParam::Gamma => "finite and > 0",
+                SweepParam::Eta => "finite and >= 0",
+            }
+        )))
+    }
+}
+
+/// One method with its parameters: a row of the tables.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Arm {
+    pub kind: MethodKind,
+    pub gamma: f32,
+    pub eta: f32,
+}
+
+impl Arm {
+    /// Short label, unique per arm: `projection(gamma=0.5)`, `classifier(eta=1)`, ...
+    pub fn label(&self) -> String {
+        match self.kind {
+            MethodKind::Classifier => format!("classifier(eta={},gamma={})", self.eta, self.gamma),
+            MethodKind::Projection | MethodKind::Filter => {
+                format!("{}(gamma={})", self.kind.name(), self.gamma)
+            }
+            k => k.name().to_string(),
+        }
+    }
+
+    /// The paper's row name.
+    pub fn paper_label(&self) -> String {
+        match self.kind {
+            MethodKind::Vanilla => "Vanilla NoMaD".into(),
+            MethodKind::Finetuned => "NoMaD Finetuned".into(),
+            MethodKind::Filter => format!("NoMaD with Safety Filter (gamma={})", self.gamma),
+            MethodKind::Classifier => format!(
+                "Classifier risk guidance (eta={}, gamma={})",
+                self.eta, self.gamma
+            ),
+            MethodKind::Projection => {
+                format!("Risk-guided diffusion, projection (gamma={})", self.gamma)
+            }
+        }
+    }
+
+    /// The sampler's method.
+    pub fn guidance(&self) -> GuidanceMethod {
+        match self.kind {
+            MethodKind::Vanilla | MethodKind::Finetuned => GuidanceMethod::None,
+            MethodKind::Filter => GuidanceMethod::Filter,
+            MethodKind::Classifier => GuidanceMethod::Classifier { eta: self.eta },
+            MethodKind::Projection => GuidanceMethod::projection_default(),
+        }
+    }
+
+    /// Whether this arm runs the finetuned model (otherwise the base model).
+    pub fn finetuned(&self) -> bool {
+        self.kind == MethodKind::Finetuned
+    }
+
+    fn same(&self, o: &Arm) -> bool {
+        self.label() == o.label()
+    }
+}
+
+/// Everything an evaluation needs.
+#[derive(Debug, Clone)]
+pub struct EvalOptions {
+    pub scenarios: Vec<PathBuf>,
+    pub methods: Vec<MethodKind>,
+    pub sweeps: Vec<Sweep>,
+    /// Trials per cell.
+    pub trials: u32,
+    /// Index of the first trial.
+    pub first_trial: u32,
+    pub seed: u64,
+    /// Samples N per cycle.
+    pub samples: usize,
+    pub gamma: f32,
+    pub eta: f32,
+    /// Worker threads (one ONNX policy each at a time).
+    pub threads: usize,
+    /// Overrides the scenarios' `[trials] time_limit_s`.
+    pub time_limit_s: Option<f64>,
+    pub base_model: PathBuf,
+    pub finetuned_model: PathBuf,
+    pub out: PathBuf,
+    /// Trajectories per method drawn on each scenario's picture.
+    pub draw_trials: usize,
+    pub progress: bool,
+    /// Keep the trials already in the output's `trials.jsonl` (same arm, scenario, trial
+    /// and seed) and run only the missing ones, appending to it.
+    pub resume: bool,
+}
+
+impl EvalOptions {
+    /// Checks the numbers (not the files).
+    pub fn validate(&self) -> Result<()> {
+        let bad = |m: String| Err(EvalError::Options(m));
+        if self.scenarios.is_empty() {
+            return bad("no scenario given".into());
+        }
+        if self.methods.is_empty() && self.sweeps.is_empty() {
+            return bad("no method and no sweep given".into());
+        }
+        if self.trials == 0 {
+            return bad("--trials must be at least 1".into());
+        }
+        if self.samples == 0 || self.samples > 4096 {
+            return bad(format!(
+                "--samples must be in 1..=4096, got {}",
+                self.samples
+            ));
+        }
+        check_param(SweepParam::Gamma, self.gamma)?;
+        check_param(SweepParam::Eta, self.eta)?;
+        if self.threads == 0 {
+            return bad("--threads must be at least 1".into());
+        }
+        if let Some(t) = self.time_limit_s
+            && !(t.is_finite() && t > 0.0)
+        {
+            return bad(format!("--time-limit must be finite and > 0 s, got {t}"));
+        }
+        Ok(())
+    }
+
+    /// The arms: one per method, then one per sweep value (duplicates merged).
+    pub fn arms(&self) -> Vec<Arm> {
+        let mut arms: Vec<Arm> = Vec::new();
+        let mut push = |a: Arm| {
+            if !arms.iter().any(|b| b.same(&a)) {
+                arms.push(a);
+            }
+        };
+        for &kind in &self.methods {
+            push(Arm {
+                kind,
+                gamma: self.gamma,
+                eta: self.eta,
+            });
+        }
+        for s in &self.sweeps {
+            for &v in &s.values {
+                let (gamma, eta) = match s.param {
+                    SweepParam::Gamma => (v, self.eta),
+                    SweepParam::Eta => (self.gamma, v),
+                };
+                push(Arm {
+                    kind: s.param.method(),
+                    gamma,
+                    eta,
+                });
+            }
+        }
+        arms
+    }
+}
+
+/// A loaded scenario.
+pub struct ScenarioRun {
+    pub name: String,
+    pub path: PathBuf,
+    pub world: Arc<World>,
+    pub trials: Vec<TrialPlan>,
+}
+
+/// One trial with its shortest path.
+#[derive(Debug, Clone)]
+pub struct TrialPlan {
+    pub trial: Trial,
+    pub shortest_m: f64,
+    /// `astar` (ground-truth grid) or `straight` (no grid connects start and goal).
+    pub shortest_from: &'static str,
+}
+
+/// Loads a scenario and plans its trials (`first..first + count`).
+pub fn load_scenario(
+    path: &Path,
+    first: u32,
+    count: u32,
+    time_limit_s: Option<f64>,
+) -> Result<ScenarioRun> {
+    let err = |reason: String| EvalError::Scenario {
+        path: path.display().to_string(),
+        reason,
+    };
+    // World::load's error names the file already.
+    let world = World::load(path).map_err(|e| EvalError::Options(e.to_string()))?;
+    if world.trials.is_none() {
+        return Err(err("has no [trials] section".into()));
+    }
+    let name = path
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| path.display().to_string());
+    let grids: Vec<TraversabilityGrid> = [0.3, 0.2, 0.1]
+        .iter()
+        .map(|&m| TraversabilityGrid::new(&world, 0.2, m, 0.7))
+        .collect();
+    let mut trials = Vec::new();
+    for i in first..first.saturating_add(count) {
+        let mut trial = world.trial(i).map_err(|e| err(e.to_string()))?;
+        if let Some(t) = time_limit_s {
+            trial.time_limit_s = t;
+        }
+        let (shortest_m, shortest_from) = shortest_path_m(&grids, &trial);
+        trials.push(TrialPlan {
+            trial,
+            shortest_m,
+            shortest_from,
+        });
+    }
+    Ok(ScenarioRun {
+        name,
+        path: path.to_path_buf(),
+        world: Arc::new(world),
+        trials,
+    })
+}
+
+/// Shortest start-goal path length: the expert's A* on the first grid that connects
+/// them, shortcut by line of sight, with the exact start and goal as ends; the straight
+/// line when none does.
+pub fn shortest_path_m(grids: &[TraversabilityGrid], trial: &Trial) -> (f64, &'static str) {
+    let (a, b) = ([trial.start.x, trial.start.y], [trial.goal.x, trial.goal.y]);
+    for g in grids {
+        if let Some(mut p) = g.shortest_path(a, b) {
+            p = smooth(g, &p, 0);
+            if let Some(f) = p.first_mut() {
+                *f = a;
+            }
+            if let Some(l) = p.last_mut() {
+                *l = b;
+            }
+            return (path_length(&p), "astar");
+        }
+    }
+    ((b[0] - a[0]).hypot(b[1] - a[1]), "straight")
+}
+
+/// How a trial ended, by the simulator's ground truth.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrialOutcome {
+    pub goal_success: bool,
+    pub safety_failure: Option<String>,
+    /// The rover declared arrival (from its own distance head).
+    pub declared_arrival: bool,
+    pub time_s: f64,
+    pub path_m: f64,
+    pub cycles: u32,
+    pub final_distance_to_goal_m: f64,
+}
+
+/// One trial driven by the executive, with what the tables need.
+#[derive(Debug, Clone)]
+pub struct Drive {
+    pub outcome: TrialOutcome,
+    /// Failure kind (`fall`, `rock-strike`, ...) and hazard kind, if any.
+    pub failure_kind: Option<String>,
+    /// Rover positions: the start, then after every executed cycle.
+    pub poses: Vec<[f32; 2]>,
+    pub min_clearance_m: Option<f64>,
+    /// Cycles whose plan was a safe stop (no safe trajectory / stationary fallback).
+    pub safe_stops: u32,
+    pub rejections: u64,
+    /// Previous-projection plus small-action-projection iterations.
+    pub projections: u64,
+    pub truncations: u64,
+    /// Wall time in the executive's cycle (sense, map, risk, encode, sample, select).
+    pub planner_s: f64,
+    /// Wall time in the simulator (camera render, range scan and the body's tracking
+    /// step).
+    pub sim_s: f64,
+    /// Mean per cycle of the executive's stages, ms: sense, risk, encode, sample.
+    pub stage_ms: [f64; 4],
+}
+
+/// The simulated vehicle of a trial: the trial's start and goal flag, sensor noise seeded
+/// from the executive's seed.
+pub fn trial_vehicle(
+    world: Arc<World>,
+    trial: &Trial,
+    seed: u64,
+) -> Result<SimVehicle, DriveError> {
+    let setup = |e: String| DriveError::Executive(autonomy::ExecutiveError::Setup(e));
+    let sim = Sim::for_trial(world, trial).map_err(|e| setup(e.to_string()))?;
+    SimVehicle::new(
+        sim,
+        SimVehicleConfig {
+            seed,
+            ..SimVehicleConfig::default()
+        },
+    )
+    .map_err(setup)
+}
+
+/// Drives one trial to its end with the closed-loop driver; `on_cycle` sees every cycle.
+pub fn drive_observed(
+    world: Arc<World>,
+    trial: &Trial,
+    policy: Policy,
+    cfg: ExecutiveConfig,
+    mut on_cycle: impl FnMut(u32, &autonomy::Step, &Executive, &SimVehicle),
+) -> Result<Drive, DriveError> {
+    let setup = |e: String| DriveError::Executive(autonomy::ExecutiveError::Setup(e));
+    let image = world.goal_image(trial).map_err(|e| setup(e.to_string()))?;
+    let goal = Goal { id: 1, image };
+    let mut vehicle = trial_vehicle(world.clone(), trial, cfg.seed)?;
+    let capability = vehicle.capability();
+    let mut exec = Executive::new(policy, capability, trial.start, cfg)?;
+    let max_cycles = (trial.time_limit_s / CYCLE_S).ceil() as u32;
+    let mut declared = false;
+    let mut cycles = 0;
+    let p0 = vehicle.sim.pose();
+    let mut poses = vec![[p0.x as f32, p0.y as f32]];
+    let (mut safe_stops, mut rejections, mut projections, mut truncations) = (0, 0, 0, 0);
+    let (mut planner_s, mut wall_s) = (0.0, 0.0);
+    let mut stage_ms = [0.0; 4];
+    let mut clock = ManualClock::default();
+    for _ in 0..max_cycles {
+        cycles += 1;
+        clock.t = vehicle.sim.time_s();
+        let t0 = Instant::now();
+        let st = step(
+            &mut exec,
+            &mut vehicle,
+            &clock,
+            Some(goal.clone()),
+            None,
+            None,
+        )?;
+        wall_s += t0.elapsed().as_secs_f64();
+        let rep = &st.report;
+        let exec_ms = rep.sense_ms + rep.risk_ms + rep.encode_ms + rep.sample_ms;
+        planner_s += f64::from(exec_ms) / 1e3;
+        for (acc, v) in
+            stage_ms
+                .iter_mut()
+                .zip([rep.sense_ms, rep.risk_ms, rep.encode_ms, rep.sample_ms])
+        {
+            *acc += f64::from(v);
+        }
+        safe_stops += u32::from(rep.safe_stop.is_some());
+        rejections += rep.stats.rejections as u64;
+        projections += (rep.stats.previous_projections + rep.stats.small_action_projections) as u64;
+        truncations += rep.stats.truncated as u64;
+        on_cycle(cycles - 1, &st, &exec, &vehicle);
+        if rep.arrived {
+            declared = true;
+            break;
+        }
+        let p = vehicle.sim.pose();
+        poses.push([p.x as f32, p.y as f32]);
+        if vehicle.sim.failure().is_some() {
+            break;
+        }
+    }
+    let sim = &vehicle.sim;
+    let g = [trial.goal.x, trial.goal.y];
+    let p = sim.pose();
+    for v in &mut stage_ms {
+        *v /= f64::from(cycles.max(1));
+    }
+    let outcome = TrialOutcome {
+        goal_success: declared
+            && sim.failure().is_none()
+            && sim.goal_reached(g, trial.goal_tolerance_m),
+        safety_failure: sim.failure().map(|f| format!("{f:?}")),
+        declared_arrival: declared,
+        time_s: sim.time_s(),
+        path_m: sim.distance_m(),
+        cycles,
+        final_distance_to_goal_m: (p.x - g[0]).hypot(p.y - g[1]),
+    };
+    Ok(Drive {
+        outcome,
+        failure_kind: sim.failure().map(|f| match f.hazard_kind {
+            Some(k) => format!("{} ({})", f.kind.name(), k.name()),
+            None => f.kind.name().to_string(),
+        }),
+        poses,
+        min_clearance_m: sim.min_clearance().map(|c| c.0),
+        safe_stops,
+        rejections,
+        projections,
+        truncations,
+        planner_s,
+        sim_s: (wall_s - planner_s).max(0.0),
+        stage_ms,
+    })
+}
+
+/// Drives one trial (see [`drive_observed`]).
+pub fn drive(
+    world: Arc<World>,
+    trial: &Trial,
+    policy: Policy,
+    cfg: ExecutiveConfig,
+) -> Result<Drive, DriveError> {
+    drive_observed(world, trial, policy, cfg, |_, _, _, _| {})
+}
+
+/// One row of `trials.csv` (and one line of `trials.jsonl`, which also has the poses).
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrialRecord {
+    pub arm: String,
+    pub method: String,
+    pub gamma: f32,
+    pub eta: f32,
+    pub scenario: String,
+    pub trial: u32,
+    pub seed: u64,
+    pub goal_success: bool,
+    pub safety_failure: bool,
+    pub failure: String,
+    pub declared_arrival: bool,
+    pub time_s: f64,
+    /// Mission time at the declared arrival of a successful trial.
+    pub time_to_goal_s: Option<f64>,
+    pub path_m: f64,
+    pub shortest_m: f64,
+    pub shortest_from: String,
+    pub spl: f64,
+    pub min_clearance_m: Option<f64>,
+    pub final_distance_m: f64,
+    pub cycles: u32,
+    pub safe_stops: u32,
+    pub rejections_per_cycle: f64,
+    pub projections_per_cycle: f64,
+    pub truncations_per_cycle: f64,
+    pub planner_s: f64,
+    pub sim_s: f64,
+    pub wall_s: f64,
+    pub sense_ms: f64,
+    pub risk_ms: f64,
+    pub encode_ms: f64,
+    pub sample_ms: f64,
+    /// The rover's positions (for the trajectory pictures).
+    pub poses: Vec<[f32; 2]>,
+}
+
+impl TrialRecord {
+    fn new(arm: &Arm, scenario: &str, plan: &TrialPlan, seed: u64, d: Drive, wall_s: f64) -> Self {
+        let o = &d.outcome;
+        let c = f64::from(o.cycles.max(1));
+        let spl = if o.goal_success {
+            plan.shortest_m / o.path_m.max(plan.shortest_m).max(1e-9)
+        } else {
+            0.0
+        };
+        TrialRecord {
+            arm: arm.label(),
+            method: arm.kind.name().to_string(),
+            gamma: arm.gamma,
+            eta: arm.eta,
+            scenario: scenario.to_string(),
+            trial: plan.trial.index,
+            seed,
+            goal_success: o.goal_success,
+            safety_failure: o.safety_failure.is_some(),
+            failure: d.failure_kind.clone().unwrap_or_default(),
+            declared_arrival: o.declared_arrival,
+            time_s: o.time_s,
+            time_to_goal_s: o.goal_success.then_some(o.time_s),
+            path_m: o.path_m,
+            shortest_m: plan.shortest_m,
+            shortest_from: plan.shortest_from.to_string(),
+            spl,
+            min_clearance_m: d.min_clearance_m,
+            final_distance_m: o.final_distance_to_goal_m,
+            cycles: o.cycles,
+            safe_stops: d.safe_stops,
+            rejections_per_cycle: d.rejections as f64 / c,
+            projections_per_cycle: d.projections as f64 / c,
+            truncations_per_cycle: d.truncations as f64 / c,
+            planner_s: d.planner_s,
+            sim_s: d.sim_s,
+            wall_s,
+            sense_ms: d.stage_ms[0],
+            risk_ms: d.stage_ms[1],
+            encode_ms: d.stage_ms[2],
+            sample_ms: d.stage_ms[3],
+            poses: d.poses,
+        }
+    }
+}
+
+/// One (arm, scenario) cell.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Cell {
+    pub arm: Arm,
+    pub scenario: String,
+    pub n: u32,
+    pub gs: u32,
+    pub sf: u32,
+    pub gs_ci: (f64, f64),
+    pub sf_ci: (f64, f64),
+    pub declared: u32,
+    pub spl: f64,
+    /// Mean over successful trials.
+    pub time_to_goal_s: Option<f64>,
+    /// Smallest over the cell's trials.
+    pub min_clearance_m: Option<f64>,
+    /// Median of the trials' minimum clearances.
+    pub median_clearance_m: Option<f64>,
+    pub path_m: f64,
+    pub final_distance_m: f64,
+    pub rejections_per_cycle: f64,
+    pub projections_per_cycle: f64,
+    pub truncations_per_cycle: f64,
+    pub safe_stops_per_cycle: f64,
+    pub cycles: u64,
+    pub planner_s: f64,
+    pub sim_s: f64,
+    pub sim_time_s: f64,
+    /// Failure kinds with counts, most frequent first.
+    pub failures: Vec<(String, u32)>,
+}
+
+fn mean(v: impl Iterator<Item = f64>) -> Option<f64> {
+    let (s, n) = v.fold((0.0, 0u32), |(s, n), x| (s + x, n + 1));
+    (n > 0).then(|| s / f64::from(n))
+}
+
+impl Cell {
+    /// Summarises the records of one cell (`records` all of `arm` on `scenario`).
+    pub fn summarise(arm: &Arm, scenario: &str, records: &[&TrialRecord]) -> Cell {
+        let n = records.len() as u32;
+        let gs = records.iter().filter(|r| r.goal_success).count() as u32;
+        let sf = records.iter().filter(|r| r.safety_failure).count() as u32;
+        let cycles: u64 = records.iter().map(|r| u64::from(r.cycles)).sum();
+        let per_cycle = |f: &dyn Fn(&TrialRecord) -> f64| {
+            records
+                .iter()
+                .map(|r| f(r) * f64::from(r.cycles))
+                .sum::<f64>()
+                / cycles.max(1) as f64
+        };
+        let mut clear: Vec<f64> = records.iter().filter_map(|r| r.min_clearance_m).collect();
+        clear.sort_by(f64::total_cmp);
+        let median = (!clear.is_empty()).then(|| {
+            let m = clear.len() / 2;
+            if clear.len() % 2 == 1 {
+                clear[m]
+            } else {
+                0.5 * (clear[m - 1] + clear[m])
+            }
+        });
+        let mut failures: Vec<(String, u32)> = Vec::new();
+        for r in records.iter().filter(|r| r.safety_failure) {
+            match failures.iter_mut().find(|(k, _)| *k == r.failure) {
+                Some(e) => e.1 += 1,
+                None => failures.push((r.failure.clone(), 1)),
+            }
+        }
+        failures.sort_by(|a, b| b.1.cmp(&a.1).then(a.0.cmp(&b.0)));
+        Cell {
+            arm: arm.clone(),
+            scenario: scenario.to_string(),
+            n,
+            gs,
+            sf,
+            gs_ci: wilson(gs, n),
+            sf_ci: wilson(sf, n),
+            declared: records.iter().filter(|r| r.declared_arrival).count() as u32,
+            spl: mean(records.iter().map(|r| r.spl)).unwrap_or(0.0),
+            time_to_goal_s: mean(records.iter().filter_map(|r| r.time_to_goal_s)),
+            min_clearance_m: clear.first().copied(),
+            median_clearance_m: median,
+            path_m: mean(records.iter().map(|r| r.path_m)).unwrap_or(0.0),
+            final_distance_m: mean(records.iter().map(|r| r.final_distance_m)).unwrap_or(0.0),
+            rejections_per_cycle: per_cycle(&|r| r.rejections_per_cycle),
+            projections_per_cycle: per_cycle(&|r| r.projections_per_cycle),
+            truncations_per_cycle: per_cycle(&|r| r.truncations_per_cycle),
+            safe_stops_per_cycle: records.iter().map(|r| f64::from(r.safe_stops)).sum::<f64>()
+                / cycles.max(1) as f64,
+            cycles,
+            planner_s: records.iter().map(|r| r.planner_s).sum(),
+            sim_s: records.iter().map(|r| r.sim_s).sum(),
+            sim_time_s: records.iter().map(|r| r.time_s).sum(),
+            failures,
+        }
+    }
+
+    pub fn gs_pct(&self) -> f64 {
+        pct(self.gs, self.n)
+    }
+    pub fn sf_pct(&self) -> f64 {
+        pct(self.sf, self.n)
+    }
+}
+
+fn pct(k: u32, n: u32) -> f64 {
+    if n == 0 {
+        0.0
+    } else {
+        100.0 * f64::from(k) / f64::from(n)
+    }
+}
+
+/// Everything an evaluation produced.
+#[derive(Debug, Clone)]
+pub struct Report {
+    pub arms: Vec<Arm>,
+    pub scenarios: Vec<String>,
+    pub records: Vec<TrialRecord>,
+    pub cells: Vec<Cell>,
+    pub sweeps: Vec<Sweep>,
+    /// Arms of the main table (the `--methods`).
+    pub methods: Vec<MethodKind>,
+    pub wall_s: f64,
+    pub threads: usize,
+    pub samples: usize,
+    pub draw_trials: usize,
+    /// Peak RSS of the evaluating process, KiB.
+    pub peak_rss_kib: Option<u64>,
+    pub command: String,
+}
+
+impl Report {
+    /// Builds the cells of `records`.
+    pub fn new(arms: Vec<Arm>, scenarios: Vec<String>, mut records: Vec<TrialRecord>) -> Self {
+        records.sort_by(|a, b| {
+            let ia = arms.iter().position(|x| x.label() == a.arm);
+            let ib = arms.iter().position(|x| x.label() == b.arm);
+            let sa = scenarios.iter().position(|s| *s == a.scenario);
+            let sb = scenarios.iter().position(|s| *s == b.scenario);
+            (ia, sa, a.trial).cmp(&(ib, sb, b.trial))
+        });
+        let mut cells = Vec::new();
+        for arm in &arms {
+            let label = arm.label();
+            for s in &scenarios {
+                let rs: Vec<&TrialRecord> = records
+                    .iter()
+                    .filter(|r| r.arm == label && r.scenario == *s)
+                    .collect();
+                if !rs.is_empty() {
+                    cells.push(Cell::summarise(arm, s, &rs));
+                }
+            }
+        }
+        Report {
+            arms,
+            scenarios,
+            records,
+            cells,
+            sweeps: Vec::new(),
+            methods: Vec::new(),
+            wall_s: 0.0,
+            threads: 1,
+            samples: 0,
+            draw_trials: 10,
+            peak_rss_kib: None,
+            command: String::new(),
+        }
+    }
+
+    pub fn cell(&self, arm: &Arm, scenario: &str) -> Option<&Cell> {
+        let l = arm.label();
+        self.cells
+            .iter()
+            .find(|c| c.arm.label() == l && c.scenario == scenario)
+    }
+
+    /// The arms of the main table: the first arm of each `--methods` kind at the default
+    /// parameters (all arms when no method was given).
+    pub fn table_arms(&self) -> Vec<&Arm> {
+        if self.methods.is_empty() {
+            return self.arms.iter().collect();
+        }
+        self.methods
+            .iter()
+            .filter_map(|k| self.arms.iter().find(|a| a.kind == *k))
+            .collect()
+    }
+
+    /// Arms of a sweep, in the sweep's order.
+    pub fn sweep_arms(&self, s: &Sweep) -> Vec<(f32, &Arm)> {
+        s.values
+            .iter()
+            .filter_map(|&v| {
+                self.arms
+                    .iter()
+                    .find(|a| {
+                        a.kind == s.param.method()
+                            && match s.param {
+                                SweepParam::Gamma => a.gamma == v,
+                                SweepParam::Eta => a.eta == v,
+                            }
+                    })
+                    .map(|a| (v, a))
+            })
+            .collect()
+    }
+
+    /// Simulated seconds per wall second per core: all trials' mission time over the
+    /// summed per-trial wall time (each trial runs on one core).
+    pub fn throughput(&self) -> (f64, f64, f64) {
+        let sim: f64 = self.records.iter().map(|r| r.time_s).sum();
+        let wall: f64 = self.records.iter().map(|r| r.wall_s).sum();
+        let planner: f64 = self.records.iter().map(|r| r.planner_s).sum();
+        let simulator: f64 = self.records.iter().map(|r| r.sim_s).sum();
+        let w = wall.max(1e-9);
+        (sim / w, planner / w, simulator / w)
+    }
+}
+
+/// Appends ` SF | GS |` of `arm` for every scenario of the report (`-` where absent).
+fn push_sf_gs(row: &mut String, report: &Report, arm: &Arm) {
+    for sc in &report.scenarios {
+        match report.cell(arm, sc) {
+            Some(c) => {
+                let _ = write!(
+                    row,
+                    " {} | {} |",
+                    fmt_pct_ci(c.sf, c.n),
+                    fmt_pct_ci(c.gs, c.n)
+                );
+            }
+            None => row.push_str(" - | - |"),
+        }
+    }
+}
+
+fn fmt_pct_ci(k: u32, n: u32) -> String {
+    let (lo, hi) = wilson(k, n);
+    format!("{:.1} [{:.1}, {:.1}]", pct(k, n), 100.0 * lo, 100.0 * hi)
+}
+
+fn fmt_opt(v: Option<f64>, digits: usize) -> String {
+    v.map_or_else(|| "-".to_string(), |x| format!("{x:.digits$}"))
+}
+
+/// The markdown tables: the paper's layout (rows: methods; per scenario Safety Failure
+/// and Goal Success in %, Wilson 95 % intervals in brackets), the details per cell, and
+/// the sweeps.
+pub fn markdown(report: &Report) -> String {
+    let mut s = String::new();
+    let n_max = report.cells.iter().map(|c| c.n).max().unwrap_or(0);
+    let n_min = report.cells.iter().map(|c| c.n).min().unwrap_or(0);
+    let _ = writeln!(
+        s,
+        "### Safety Failure and Goal Success (layout of the paper's Tables I and II)\n"
+    );
+    let _ = writeln!(
+        s,
+        "Percent of trials, Wilson 95 % interval in brackets; {} trials per cell{}.\n",
+        n_max,
+        if n_min != n_max {
+            format!(" (some cells {n_min})")
+        } else {
+            String::new()
+        }
+    );
+    let arms = report.table_arms();
+    let mut header = String::from("| Approach |");
+    let mut rule = String::from("|---|");
+    for sc in &report.scenarios {
+        let _ = write!(
+            header,
+            " {sc}: Safety Failure (%) ↓ | {sc}: Goal Success (%) ↑ |"
+        );
+        rule.push_str("---|---|");
+    }
+    let _ = writeln!(s, "{header}\n{rule}");
+    for arm in &arms {
+        let mut row = format!("| {} |", arm.paper_label());
+        push_sf_gs(&mut row, report, arm);
+        let _ = writeln!(s, "{row}");
+    }
+    let _ = writeln!(s, "\n### Details per cell\n");
+    let _ = writeln!(
+        s,
+        "GS, SF: successes / trials. SPL: mean over trials (0 for failures). Time to goal: \
+         mean over successful trials. Clearance: ground-truth body-to-dangerous-hazard \
+         distance, smallest and median over the cell's trials (negative = overlapped). \
+         Per cycle: rejections, projection iterations, filter truncations, safe stops.\n"
+    );
+    let _ = writeln!(
+        s,
+        "| Approach | Scenario | GS | SF | declared arrivals | SPL | time to goal (s) | mean path (m) | mean final distance (m) | min clearance (m) | median clearance (m) | rejections / cycle | projections / cycle | truncations / cycle | safe stops / cycle | failures |"
+    );
+    let _ = writeln!(
+        s,
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+    );
+    for c in &report.cells {
+        let failures = if c.failures.is_empty() {
+            "-".to_string()
+        } else {
+            c.failures
+                .iter()
+                .map(|(k, n)| format!("{k} x{n}"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+        let _ = writeln!(
+            s,
+            "| {} | {} | {}/{} | {}/{} | {} | {:.3} | {} | {:.1} | {:.1} | {} | {} | {:.2} | {:.2} | {:.2} | {:.3} | {} |",
+            c.arm.label(),
+            c.scenario,
+            c.gs,
+            c.n,
+            c.sf,
+            c.n,
+            c.declared,
+            c.spl,
+            fmt_opt(c.time_to_goal_s, 1),
+            c.path_m,
+            c.final_distance_m,
+            fmt_opt(c.min_clearance_m, 2),
+            fmt_opt(c.median_clearance_m, 2),
+            c.rejections_per_cycle,
+            c.projections_per_cycle,
+            c.truncations_per_cycle,
+            c.safe_stops_per_cycle,
+            failures
+        );
+    }
+    for sw in &report.sweeps {
+        let _ = writeln!(
+            s,
+            "\n### Sweep of {} ({})\n",
+            sw.param.name(),
+            sw.param.method().name()
+        );
+        let mut header = format!("| {} |", sw.param.name());
+        let mut rule = String::from("|---|");
+        for sc in &report.scenarios {
+            let _ = write!(header, " {sc}: SF (%) | {sc}: GS (%) |");
+            rule.push_str("---|---|");
+        }
+        let _ = writeln!(s, "{header}\n{rule}");
+        for (v, arm) in report.sweep_arms(sw) {
+            let mut row = format!("| {v} |");
+            push_sf_gs(&mut row, report, arm);
+            let _ = writeln!(s, "{row}");
+        }
+    }
+    let (rate, planner, sim) = report.throughput();
+    let _ = writeln!(
+        s,
+        "\n### Cost\n\n{} trials, {:.0} s wall on {} threads, N = {}; simulated seconds per \
+         wall second per core: {:.2} (of the wall time per trial: planner {:.0} %, \
+         simulator {:.0} %); peak RSS of the process {}.",
+        report.records.len(),
+        report.wall_s,
+        report.threads,
+        report.samples,
+        rate,
+        100.0 * planner,
+        100.0 * sim,
+        report.peak_rss_kib.map_or_else(
+            || "unknown".to_string(),
+            |k| format!("{:.0} MiB", k as f64 / 1024.0)
+        )
+    );
+    s
+}
+
+fn csv_field(s: &str) -> String {
+    if s.contains([',', '"', '\n']) {
+        format!("\"{}\"", s.replace('"', "\"\""))
+    } else {
+        s.to_string()
+    }
+}
+
+fn csv_opt(v: Option<f64>) -> String {
+    v.map_or_else(String::new, |x| format!("{x:.4}"))
+}
+
+/// `trials.csv`: one row per trial.
+pub fn trials_csv(records: &[TrialRecord]) -> String {
+    let mut s = String::from(
+        "arm,method,gamma,eta,scenario,trial,seed,goal_success,safety_failure,failure,declared_arrival,time_s,time_to_goal_s,path_m,shortest_m,shortest_from,spl,min_clearance_m,final_distance_m,cycles,safe_stops,rejections_per_cycle,projections_per_cycle,truncations_per_cycle,planner_s,sim_s,wall_s,sense_ms,risk_ms,encode_ms,sample_ms\n",
+    );
+    for r in records {
+        let _ = writeln!(
+            s,
+            "{},{},{},{},{},{},{},{},{},{},{},{:.2},{},{:.3},{:.3},{},{:.4},{},{:.3},{},{},{:.4},{:.4},{:.4},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3}",
+            csv_field(&r.arm),
+            r.method,
+            r.gamma,
+            r.eta,
+            csv_field(&r.scenario),
+            r.trial,
+            r.seed,
+            u8::from(r.goal_success),
+            u8::from(r.safety_failure),
+            csv_field(&r.failure),
+            u8::from(r.declared_arrival),
+            r.time_s,
+            r.time_to_goal_s
+                .map_or_else(String::new, |t| format!("{t:.2}")),
+            r.path_m,
+            r.shortest_m,
+            r.shortest_from,
+            r.spl,
+            csv_opt(r.min_clearance_m),
+            r.final_distance_m,
+            r.cycles,
+            r.safe_stops,
+            r.rejections_per_cycle,
+            r.projections_per_cycle,
+            r.truncations_per_cycle,
+            r.planner_s,
+            r.sim_s,
+            r.wall_s,
+            r.sense_ms,
+            r.risk_ms,
+            r.encode_ms,
+            r.sample_ms
+        );
+    }
+    s
+}
+
+/// `cells.csv`: one row per (arm, scenario), with Wilson intervals as fractions.
+pub fn cells_csv(cells: &[Cell]) -> String {
+    let mut s = String::from(
+        "arm,method,gamma,eta,scenario,n,gs,sf,gs_rate,gs_lo,gs_hi,sf_rate,sf_lo,sf_hi,declared,spl,time_to_goal_s,min_clearance_m,median_clearance_m,path_m,final_distance_m,rejections_per_cycle,projections_per_cycle,truncations_per_cycle,safe_stops_per_cycle,cycles,planner_s,sim_s,sim_time_s\n",
+    );
+    for c in cells {
+        let _ = writeln!(
+            s,
+            "{},{},{},{},{},{},{},{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{},{:.4},{},{},{},{:.3},{:.3},{:.4},{:.4},{:.4},{:.4},{},{:.3},{:.3},{:.2}",
+            csv_field(&c.arm.label()),
+            c.arm.kind.name(),
+            c.arm.gamma,
+            c.arm.eta,
+            csv_field(&c.scenario),
+            c.n,
+            c.gs,
+            c.sf,
+            f64::from(c.gs) / f64::from(c.n.max(1)),
+            c.gs_ci.0,
+            c.gs_ci.1,
+            f64::from(c.sf) / f64::from(c.n.max(1)),
+            c.sf_ci.0,
+            c.sf_ci.1,
+            c.declared,
+            c.spl,
+            csv_opt(c.time_to_goal_s),
+            csv_opt(c.min_clearance_m),
+            csv_opt(c.median_clearance_m),
+            c.path_m,
+            c.final_distance_m,
+            c.rejections_per_cycle,
+            c.projections_per_cycle,
+            c.truncations_per_cycle,
+            c.safe_stops_per_cycle,
+            c.cycles,
+            c.planner_s,
+            c.sim_s,
+            c.sim_time_s
+        );
+    }
+    s
+}
+
+/// `sweep-PARAM.csv`: one row per (value, scenario).
+pub fn sweep_csv(report: &Report, sweep: &Sweep) -> String {
+    let mut s = format!(
+        "{},scenario,n,gs,sf,gs_rate,gs_lo,gs_hi,sf_rate,sf_lo,sf_hi,spl,rejections_per_cycle,projections_per_cycle\n",
+        sweep.param.name()
+    );
+    for (v, arm) in report.sweep_arms(sweep) {
+        for sc in &report.scenarios {
+            if let Some(c) = report.cell(arm, sc) {
+                let _ = writeln!(
+                    s,
+                    "{v},{},{},{},{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4}",
+                    csv_field(sc),
+                    c.n,
+                    c.gs,
+                    c.sf,
+                    f64::from(c.gs) / f64::from(c.n.max(1)),
+                    c.gs_ci.0,
+                    c.gs_ci.1,
+                    f64::from(c.sf) / f64::from(c.n.max(1)),
+                    c.sf_ci.0,
+                    c.sf_ci.1,
+                    c.spl,
+                    c.rejections_per_cycle,
+                    c.projections_per_cycle
+                );
+            }
+        }
+    }
+    s
+}
+
+/// A progress line on stderr: a bar on a terminal, a line per 5 % otherwise.
+struct Progress {
+    total: usize,
+    done: AtomicUsize,
+    gs: AtomicUsize,
+    sf: AtomicUsize,
+    start: Instant,
+    tty: bool,
+    enabled: bool,
+    last_pct: AtomicUsize,
+}
+
+impl Progress {
+    fn new(total: usize, enabled: bool) -> Self {
+        Progress {
+            total,
+            done: AtomicUsize::new(0),
+            gs: AtomicUsize::new(0),
+            sf: AtomicUsize::new(0),
+            start: Instant::now(),
+            tty: std::io::stderr().is_terminal(),
+            enabled,
+            last_pct: AtomicUsize::new(0),
+        }
+    }
+
+    fn tick(&self, r: &TrialRecord) {
+        if r.goal_success {
+            self.gs.fetch_add(1, Ordering::Relaxed);
+        }
+        if r.safety_failure {
+            self.sf.fetch_add(1, Ordering::Relaxed);
+        }
+        let done = self.done.fetch_add(1, Ordering::Relaxed) + 1;
+        if !self.enabled {
+            return;
+        }
+        let el = self.start.elapsed().as_secs_f64();
+        let eta = el / done as f64 * (self.total - done) as f64;
+        let width = 30;
+        let fill = done * width / self.total.max(1);
+        let line = format!(
+            "[{}{}] {done}/{} trials  GS {} SF {}  {:.0} s elapsed, ~{:.0} s left  (last: {} {} #{})",
+            "=".repeat(fill),
+            " ".repeat(width - fill),
+            self.total,
+            self.gs.load(Ordering::Relaxed),
+            self.sf.load(Ordering::Relaxed),
+            el,
+            eta,
+            r.arm,
+            r.scenario,
+            r.trial
+        );
+        let mut err = std::io::stderr().lock();
+        if self.tty {
+            let _ = write!(err, "\r\x1b[2K{line}");
+            if done == self.total {
+                let _ = writeln!(err);
+            }
+        } else {
+            let p = done * 20 / self.total.max(1);
+            if p > self.last_pct.swap(p, Ordering::Relaxed) || done == self.total {
+                let _ = writeln!(err, "{line}");
+            }
+        }
+    }
+}
+
+/// Peak resident set size of this process (`VmHWM` in `/proc/self/status`), KiB;
+/// `None` where that file is missing (not Linux).
+pub fn peak_rss_kib() -> Option<u64> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    s.lines()
+        .find_map(|l| l.strip_prefix("VmHWM:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+}
+
+/// Loads the scenarios of `opts` and plans their trials (fails on a bad file, a
+/// scenario without `[trials]`, or one given twice).
+pub fn prepare(opts: &EvalOptions) -> Result<Vec<ScenarioRun>> {
+    opts.validate()?;
+    let scenarios: Vec<ScenarioRun> = opts
+        .scenarios
+        .iter()
+        .map(|p| load_scenario(p, opts.first_trial, opts.trials, opts.time_limit_s))
+        .collect::<Result<_>>()?;
+    let mut names: Vec<&str> = Vec::new();
+    for s in &scenarios {
+        if names.contains(&s.name.as_str()) {
+            return Err(EvalError::Options(format!(
+                "scenario '{}' given twice",
+                s.name
+            )));
+        }
+        names.push(&s.name);
+    }
+    Ok(scenarios)
+}
+
+/// Runs the evaluation over `scenarios` (from [`prepare`]; no files written, see
+/// [`write_outputs`]). `jsonl`, when given, receives each trial's record as a JSON line
+/// as soon as it finishes.
+pub fn run(opts: &EvalOptions, scenarios: &[ScenarioRun], jsonl: Option<&Path>) -> Result<Report> {
+    opts.validate()?;
+    let arms = opts.arms();
+    let names: Vec<String> = scenarios.iter().map(|s| s.name.clone()).collect();
+    let model_dir = |finetuned: bool| {
+        if finetuned {
+            &opts.finetuned_model
+        } else {
+            &opts.base_model
+        }
+    };
+    for f in [false, true] {
+        if arms.iter().any(|a| a.finetuned() == f) {
+            let dir = model_dir(f);
+            Policy::load(dir).map_err(|e| EvalError::Model {
+                path: dir.display().to_string(),
+                reason: e.to_string(),
+            })?;
+        }
+    }
+    let previous = match jsonl {
+        Some(p) if opts.resume => read_jsonl(p)?,
+        _ => Vec::new(),
+    };
+    // Jobs ordered trial-major, so a run cut short has every cell partly filled.
+    let mut jobs = Vec::new();
+    let mut kept = Vec::new();
+    for t in 0..opts.trials as usize {
+        for (si, sc) in scenarios.iter().enumerate() {
+            for (ai, arm) in arms.iter().enumerate() {
+                let index = sc.trials[t].trial.index;
+                let seed = trial_seed(opts.seed, index);
+                let label = arm.label();
+                match previous.iter().position(|r| {
+                    r.arm == label && r.scenario == sc.name && r.trial == index && r.seed == seed
+                }) {
+                    Some(i) => kept.push(previous[i].clone()),
+                    None => jobs.push((ai, si, t)),
+                }
+            }
+        }
+    }
+    if opts.resume && opts.progress {
+        eprintln!(
+            "rover-eval: resuming: {} trials already done, {} to run",
+            kept.len(),
+            jobs.len()
+        );
+    }
+    let progress = Progress::new(jobs.len(), opts.progress);
+    let sink = match jsonl {
+        Some(p) => Some(Mutex::new(
+            p.parent()
+                .map_or(Ok(()), std::fs::create_dir_all)
+                .and_then(|()| {
+                    std::fs::OpenOptions::new()
+                        .create(true)
+                        .append(opts.resume)
+                        .write(true)
+                        .truncate(!opts.resume)
+                        .open(p)
+                })
+                .map_err(|e| EvalError::Output {
+                    path: p.display().to_string(),
+                    reason: e.to_string(),
+                })?,
+        )),
+        None => None,
+    };
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(opts.threads)
+        .build()
+        .map_err(|e| EvalError::Options(format!("thread pool: {e}")))?;
+    let t0 = Instant::now();
+    let records: Vec<TrialRecord> = pool.install(|| {
+        jobs.par_iter()
+            .with_max_len(1)
+            .map(|&(ai, si, t)| {
+                let arm = &arms[ai];
+                let sc = &scenarios[si];
+                let plan = &sc.trials[t];
+                let seed = trial_seed(opts.seed, plan.trial.index);
+                let fail = |source: DriveError| EvalError::Trial {
+                    arm: arm.label(),
+                    scenario: sc.name.clone(),
+                    trial: plan.trial.index,
+                    source,
+                };
+                let start = Instant::now();
+                let policy = Policy::load(model_dir(arm.finetuned())).map_err(|e| {
+                    fail(DriveError::Executive(autonomy::ExecutiveError::Policy(e)))
+                })?;
+                let cfg = ExecutiveConfig {
+                    method: arm.guidance(),
+                    gamma: arm.gamma,
+                    samples: opts.samples,
+                    seed,
+                    ..Default::default()
+                };
+                let d = drive(sc.world.clone(), &plan.trial, policy, cfg).map_err(fail)?;
+                let rec =
+                    TrialRecord::new(arm, &sc.name, plan, seed, d, start.elapsed().as_secs_f64());
+                if let Some(m) = &sink
+                    && let Ok(line) = serde_json::to_string(&rec)
+                    && let Ok(mut f) = m.lock()
+                {
+                    let _ = writeln!(f, "{line}");
+                }
+                progress.tick(&rec);
+                Ok(rec)
+            })
+            .collect::<Result<Vec<_>>>()
+    })?;
+    let mut records = records;
+    records.extend(kept);
+    let mut report = Report::new(arms, names, records);
+    report.sweeps = opts.sweeps.clone();
+    report.methods = opts.methods.clone();
+    report.wall_s = t0.elapsed().as_secs_f64();
+    report.threads = opts.threads;
+    report.samples = opts.samples;
+    report.draw_trials = opts.draw_trials;
+    report.peak_rss_kib = peak_rss_kib();
+    Ok(report)
+}
+
+/// The trial records of a `trials.jsonl` to resume from; a missing file has none. A last
+/// line cut short (the run was killed while writing it) is removed from the file with a
+/// warning, so the records appended next start on a line of their own; any other line
+/// that is not a trial record is an error naming it.
+pub fn read_jsonl(path: &Path) -> Result<Vec<TrialRecord>> {
+    let text = match std::fs::read_to_string(path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
+        Err(e) => {
+            return Err(EvalError::Resume {
+                path: path.display().to_string(),
+                reason: format!("cannot read it: {e}"),
+            });
+        }
+    };
+    let lines: Vec<&str> = text.lines().collect();
+    let mut out = Vec::new();
+    for (i, line) in lines.iter().enumerate() {
+        if line.trim().is_empty() {
+            continue;
+        }
+        match serde_json::from_str::<TrialRecord>(line) {
+            Ok(r) => out.push(r),
+            Err(e) if i + 1 == lines.len() && !text.ends_with('\n') => {
+                tracing::warn!(
+                    "{}: removing the unfinished last line {} ({e}); that trial runs again",
+                    path.display(),
+                    i + 1
+                );
+                let keep = text.rfind('\n').map_or(0, |k| k + 1);
+                std::fs::write(path, &text[..keep]).map_err(|e| EvalError::Resume {
+                    path: path.display().to_string(),
+                    reason: format!("cannot remove its unfinished last line: {e}"),
+                })?;
+            }
+            Err(e) => {
+                return Err(EvalError::Resume {
+                    path: path.display().to_string(),
+                    reason: format!("line {} is not a trial record: {e}", i + 1),
+                });
+            }
+        }
+    }
+    Ok(out)
+}
+
+fn write_file(path: &Path, text: &str) -> Result<()> {
+    std::fs::write(path, text).map_err(|e| EvalError::Output {
+        path: path.display().to_string(),
+        reason: e.to_string(),
+    })
+}
+
+/// Writes `results.md`, `trials.csv`, `cells.csv`, `sweep-*.csv` and the pictures into
+/// `out`; returns the files written. Tables and CSV are written before the pictures.
+pub fn write_outputs(report: &Report, worlds: &[ScenarioRun], out: &Path) -> Result<Vec<PathBuf>> {
+    std::fs::create_dir_all(out).map_err(|e| EvalError::Output {
+        path: out.display().to_string(),
+        reason: e.to_string(),
+    })?;
+    let mut files = Vec::new();
+    let mut md = String::from("# Evaluation\n\n");
+    if !report.command.is_empty() {
+        let _ = writeln!(md, "Command:\n\n```sh\n{}\n```\n", report.command);
+    }
+    md.push_str(&markdown(report));
+    let mut put = |name: String, text: String| -> Result<()> {
+        let p = out.join(name);
+        write_file(&p, &text)?;
+        files.push(p);
+        Ok(())
+    };
+    put("trials.csv".into(), trials_csv(&report.records))?;
+    put("cells.csv".into(), cells_csv(&report.cells))?;
+    for sw in &report.sweeps {
+        put(
+            format!("sweep-{}.csv", sw.param.name()),
+            sweep_csv(report, sw),
+        )?;
+    }
+    let md_path = out.join("results.md");
+    write_file(&md_path, &md)?;
+    let pics = pictures::write_all(report, worlds, out).map_err(|e| EvalError::Output {
+        path: out.display().to_string(),
+        reason: format!("pictures: {e}"),
+    })?;
+    md.push_str("\n### Pictures\n\n");
+    for p in &pics {
+        if let Some(name) = p.file_name() {
+            let name = name.to_string_lossy();
+            let _ = writeln!(md, "![{name}]({name})\n");
+        }
+    }
+    files.extend(pics);
+    write_file(&md_path, &md)?;
+    files.push(md_path);
+    Ok(files)
+}
+
+#[cfg(test)]
+mod tests;
+
+/// Drives one trial and returns its outcome (see [`drive`]).
+pub fn run_trial(
+    world: Arc<World>,
+    trial: &Trial,
+    policy: Policy,
+    cfg: ExecutiveConfig,
+) -> Result<TrialOutcome, DriveError> {
+    drive(world, trial, policy, cfg).map(|d| d.outcome)
+}

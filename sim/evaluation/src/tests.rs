@@ -1,0 +1,419 @@
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use super::*;
+
+/// Newcombe (1998), Statistics in Medicine 17:857, Table I, method 3 (Wilson score
+/// interval without continuity correction), to 4 decimals.
+#[test]
+fn wilson_matches_newcombe_table() {
+    for (k, n, lo, hi) in [
+        (81, 263, 0.2553, 0.3662),
+        (15, 148, 0.0624, 0.1605),
+        (0, 20, 0.0, 0.1611),
+        (1, 29, 0.0061, 0.1718),
+    ] {
+        let (a, b) = wilson(k, n);
+        assert!((a - lo).abs() < 5e-5, "{k}/{n}: lo {a} vs {lo}");
+        assert!((b - hi).abs() < 5e-5, "{k}/{n}: hi {b} vs {hi}");
+    }
+    let (a, b) = wilson(5, 10);
+    assert!((a - 0.236_593).abs() < 1e-6 && (b - 0.763_407).abs() < 1e-6);
+    let (a, b) = wilson(10, 10);
+    assert!((a - 0.722_467).abs() < 1e-6 && b <= 1.0 && b > 0.999_999);
+    assert_eq!(wilson(0, 0), (0.0, 1.0));
+}
+
+#[test]
+fn options_parse_and_fail_clearly() {
+    assert_eq!(
+        MethodKind::parse_list("vanilla,projection,vanilla").unwrap(),
+        vec![MethodKind::Vanilla, MethodKind::Projection]
+    );
+    let e = MethodKind::parse_list("vanilla,magic")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("unknown method 'magic'"), "{e}");
+    let s = Sweep::parse("gamma=0.2,0.4").unwrap();
+    assert_eq!(s.param, SweepParam::Gamma);
+    assert_eq!(s.values, vec![0.2, 0.4]);
+    for (bad, want) in [
+        ("gamma", "PARAM=V1"),
+        ("beta=1", "unknown parameter 'beta'"),
+        ("eta=1,x", "'x' is not a number"),
+        ("gamma=-1", "gamma must be"),
+        ("eta=", "no values"),
+    ] {
+        let e = Sweep::parse(bad).unwrap_err().to_string();
+        assert!(e.contains(want), "{bad}: {e}");
+    }
+    let mut o = options(vec![PathBuf::from("x.toml")], std::env::temp_dir());
+    o.sweeps = vec![Sweep::parse("gamma=0.5,0.8").unwrap()];
+    let arms = o.arms();
+    // projection at the default gamma 0.5 is merged with the sweep's 0.5.
+    assert_eq!(
+        arms.iter().map(Arm::label).collect::<Vec<_>>(),
+        vec!["projection(gamma=0.5)", "projection(gamma=0.8)"]
+    );
+    o.trials = 0;
+    assert!(o.validate().unwrap_err().to_string().contains("--trials"));
+}
+
+#[test]
+fn a_bad_scenario_file_is_a_clear_error() {
+    let dir = temp_dir("bad-scenario");
+    let missing = dir.join("missing.toml");
+    let e = prepare(&options(vec![missing.clone()], dir.clone()))
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("missing.toml"), "{e}");
+    let broken = dir.join("broken.toml");
+    std::fs::write(&broken, "name = \"b\"\n[terrain]\nsize_m = \"big\"\n").unwrap();
+    let e = prepare(&options(vec![broken], dir.clone()))
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("broken.toml"), "{e}");
+    let no_trials = dir.join("no-trials.toml");
+    std::fs::write(
+        &no_trials,
+        SMALL_WORLD.split("[trials]").next().unwrap_or_default(),
+    )
+    .unwrap();
+    let e = prepare(&options(vec![no_trials], dir))
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("no [trials]"), "{e}");
+}
+
+fn record(arm: &Arm, scenario: &str, trial: u32, gs: bool, sf: bool) -> TrialRecord {
+    TrialRecord {
+        arm: arm.label(),
+        method: arm.kind.name().to_string(),
+        gamma: arm.gamma,
+        eta: arm.eta,
+        scenario: scenario.into(),
+        trial,
+        seed: trial_seed(1, trial),
+        goal_success: gs,
+        safety_failure: sf,
+        failure: if sf {
+            "fall (ditch)".into()
+        } else {
+            String::new()
+        },
+        declared_arrival: gs,
+        time_s: 40.0,
+        time_to_goal_s: gs.then_some(40.0),
+        path_m: 22.0,
+        shortest_m: 20.0,
+        shortest_from: "astar".into(),
+        spl: if gs { 20.0 / 22.0 } else { 0.0 },
+        min_clearance_m: Some(if sf { -0.2 } else { 0.5 }),
+        final_distance_m: if gs { 0.5 } else { 9.0 },
+        cycles: 160,
+        safe_stops: 4,
+        rejections_per_cycle: 2.0,
+        projections_per_cycle: 1.0,
+        truncations_per_cycle: 0.0,
+        planner_s: 8.0,
+        sim_s: 2.0,
+        wall_s: 10.0,
+        sense_ms: 5.0,
+        risk_ms: 5.0,
+        encode_ms: 5.0,
+        sample_ms: 35.0,
+        poses: vec![[1.0, 1.0], [2.0, 1.5]],
+    }
+}
+
+fn synthetic() -> Report {
+    let v = Arm {
+        kind: MethodKind::Vanilla,
+        gamma: 0.5,
+        eta: 1.0,
+    };
+    let p = Arm {
+        kind: MethodKind::Projection,
+        gamma: 0.5,
+        eta: 1.0,
+    };
+    let mut rs = Vec::new();
+    for t in 0..10 {
+        rs.push(record(&v, "mars-sim", t, false, t < 8));
+        rs.push(record(&p, "mars-sim", t, t < 5, t == 9));
+    }
+    let mut r = Report::new(vec![v, p], vec!["mars-sim".into()], rs);
+    r.methods = vec![MethodKind::Vanilla, MethodKind::Projection];
+    r
+}
+
+#[test]
+fn tables_and_csv_are_laid_out_like_the_paper() {
+    let r = synthetic();
+    assert_eq!(r.cells.len(), 2);
+    let md = markdown(&r);
+    assert!(
+        md.contains("| Approach | mars-sim: Safety Failure (%) ↓ | mars-sim: Goal Success (%) ↑ |"),
+        "{md}"
+    );
+    // Vanilla: 8/10 failures, 0/10 successes; projection 1/10 and 5/10.
+    assert!(
+        md.contains("| Vanilla NoMaD | 80.0 [49.0, 94.3] | 0.0 [0.0, 27.8] |"),
+        "{md}"
+    );
+    assert!(
+        md.contains(
+            "| Risk-guided diffusion, projection (gamma=0.5) | 10.0 [1.8, 40.4] | 50.0 [23.7, 76.3] |"
+        ),
+        "{md}"
+    );
+    assert!(md.contains("fall (ditch) x8"), "{md}");
+    let csv = trials_csv(&r.records);
+    let lines: Vec<&str> = csv.lines().collect();
+    assert_eq!(lines.len(), 21);
+    let header: Vec<&str> = lines[0].split(',').collect();
+    assert_eq!(header[0], "arm");
+    for l in &lines[1..] {
+        // Fields holding commas are quoted: count the fields outside quotes.
+        let mut n = 1;
+        let mut quoted = false;
+        for ch in l.chars() {
+            match ch {
+                '"' => quoted = !quoted,
+                ',' if !quoted => n += 1,
+                _ => {}
+            }
+        }
+        assert_eq!(n, header.len(), "{l}");
+    }
+    assert!(
+        lines[1].starts_with("vanilla,vanilla,0.5,1,mars-sim,0,"),
+        "{}",
+        lines[1]
+    );
+    let cells = cells_csv(&r.cells);
+    let c: Vec<&str> = cells.lines().collect();
+    assert_eq!(c.len(), 3);
+    assert!(
+        c[2].starts_with(
+            "projection(gamma=0.5),projection,0.5,1,mars-sim,10,5,1,0.5000,0.2366,0.7634,0.1000,0.0179,0.4042,"
+        ),
+        "{}",
+        c[2]
+    );
+    let cell = &r.cells[1];
+    assert!((cell.spl - 0.5 * 20.0 / 22.0).abs() < 1e-9);
+    assert_eq!(cell.time_to_goal_s, Some(40.0));
+    assert_eq!(cell.min_clearance_m, Some(-0.2));
+    assert_eq!(cell.median_clearance_m, Some(0.5));
+    assert!((cell.rejections_per_cycle - 2.0).abs() < 1e-12);
+}
+
+#[test]
+fn trial_seeds_differ_per_trial_and_repeat_per_seed() {
+    assert_eq!(trial_seed(1, 0), trial_seed(1, 0));
+    assert_ne!(trial_seed(1, 0), trial_seed(1, 1));
+    assert_ne!(trial_seed(1, 0), trial_seed(2, 0));
+}
+
+/// A 14 m x 8 m flat world with one rock off the straight line; trials 6-8 m long.
+const SMALL_WORLD: &str = r#"
+name = "eval-small"
+description = "evaluation test world"
+seed = 7
+
+[terrain]
+size_m = [14.0, 8.0]
+resolution_m = 0.1
+seed = 11
+amplitude_m = 0.0
+
+[[hazards]]
+kind = "rock"
+at = [7.0, 6.5]
+radius_m = 0.3
+height_m = 0.3
+
+[rover]
+model = "carter"
+start = [2.0, 4.0, 0.0]
+
+[trials]
+count = 2
+seed = 5
+start_region = [1.5, 3.0, 3.0, 5.0]
+goal_region = [9.5, 3.0, 11.0, 5.0]
+min_distance_m = 6.0
+goal_tolerance_m = 1.0
+clearance_m = 0.5
+time_limit_s = 30.0
+"#;
+
+fn temp_dir(tag: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("rover-eval-test-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn model_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../rover/models/base")
+}
+
+fn options(scenarios: Vec<PathBuf>, out: PathBuf) -> EvalOptions {
+    EvalOptions {
+        scenarios,
+        methods: vec![MethodKind::Projection],
+        sweeps: Vec::new(),
+        trials: 2,
+        first_trial: 0,
+        seed: 1,
+        samples: 4,
+        gamma: 0.5,
+        eta: 1.0,
+        threads: 2,
+        time_limit_s: Some(1.5),
+        base_model: model_dir(),
+        finetuned_model: model_dir(),
+        out,
+        draw_trials: 2,
+        progress: false,
+        resume: false,
+    }
+}
+
+#[test]
+fn a_trial_drives_the_same_twice() {
+    let dir = temp_dir("same");
+    let path = dir.join("eval-small.toml");
+    std::fs::write(&path, SMALL_WORLD).unwrap();
+    let sc = load_scenario(&path, 0, 1, Some(2.0)).unwrap();
+    assert_eq!(sc.trials[0].shortest_from, "astar");
+    assert!(sc.trials[0].shortest_m >= sc.trials[0].trial.distance_m() - 0.3);
+    let trial = sc.trials[0].trial;
+    let cfg = || ExecutiveConfig {
+        method: GuidanceMethod::projection_default(),
+        samples: 4,
+        seed: trial_seed(1, 0),
+        ..Default::default()
+    };
+    let a = drive(
+        sc.world.clone(),
+        &trial,
+        Policy::load(&model_dir()).unwrap(),
+        cfg(),
+    )
+    .unwrap();
+    let b = run_trial(
+        sc.world.clone(),
+        &trial,
+        Policy::load(&model_dir()).unwrap(),
+        cfg(),
+    )
+    .unwrap();
+    assert_eq!(
+        a.outcome, b,
+        "the same trial, seed and arm gave two outcomes"
+    );
+    assert_eq!(
+        a.poses.len() as u32,
+        a.outcome.cycles + 1 - u32::from(a.outcome.declared_arrival)
+    );
+    assert!(a.planner_s > 0.0 && a.sim_s > 0.0);
+}
+
+#[test]
+fn a_tiny_evaluation_writes_its_files() {
+    let dir = temp_dir("e2e");
+    let path = dir.join("eval-small.toml");
+    std::fs::write(&path, SMALL_WORLD).unwrap();
+    let out = dir.join("out");
+    let mut o = options(vec![path], out.clone());
+    o.methods = vec![MethodKind::Projection];
+    o.sweeps = vec![Sweep::parse("gamma=0.5,0.9").unwrap()];
+    let worlds = prepare(&o).unwrap();
+    let report = run(&o, &worlds, Some(&out.join("trials.jsonl"))).unwrap_or_else(|e| {
+        panic!("{e}");
+    });
+    // Two arms (0.5 merged), one scenario, two trials.
+    assert_eq!(report.records.len(), 4);
+    assert_eq!(report.cells.len(), 2);
+    for r in &report.records {
+        assert!(r.cycles >= 1 && r.cycles <= 6, "{r:?}");
+        assert!(r.time_s <= 1.5 + 1e-9);
+    }
+    let files = write_outputs(&report, &worlds, &out).unwrap();
+    for name in [
+        "results.md",
+        "trials.csv",
+        "cells.csv",
+        "sweep-gamma.csv",
+        "sweep-gamma.png",
+        "trajectories-eval-small.png",
+        "gs-sf-eval-small.png",
+        "trials.jsonl",
+    ] {
+        let p = out.join(name);
+        assert!(p.is_file(), "{name} missing; wrote {files:?}");
+        assert!(std::fs::metadata(&p).unwrap().len() > 0, "{name} empty");
+    }
+    let md = std::fs::read_to_string(out.join("results.md")).unwrap();
+    assert!(md.contains("eval-small: Safety Failure (%)"), "{md}");
+    assert!(md.contains("![trajectories-eval-small.png]"), "{md}");
+    let jl = std::fs::read_to_string(out.join("trials.jsonl")).unwrap();
+    assert_eq!(jl.lines().count(), 4);
+    let sw = std::fs::read_to_string(out.join("sweep-gamma.csv")).unwrap();
+    assert_eq!(sw.lines().count(), 3, "{sw}");
+}
+
+#[test]
+fn a_resumed_evaluation_runs_only_the_missing_trials() {
+    let dir = temp_dir("resume");
+    let path = dir.join("eval-small.toml");
+    std::fs::write(&path, SMALL_WORLD).unwrap();
+    let out = dir.join("out");
+    let jsonl = out.join("trials.jsonl");
+    let mut o = options(vec![path], out.clone());
+    o.trials = 1;
+    let worlds = prepare(&o).unwrap();
+    let first = run(&o, &worlds, Some(&jsonl)).unwrap();
+    assert_eq!(first.records.len(), 1);
+    // A run killed while writing leaves an unfinished last line: ignored on resume.
+    let mut text = std::fs::read_to_string(&jsonl).unwrap();
+    text.push_str("{\"arm\":\"projec");
+    std::fs::write(&jsonl, &text).unwrap();
+    o.trials = 2;
+    o.resume = true;
+    let worlds = prepare(&o).unwrap();
+    let second = run(&o, &worlds, Some(&jsonl)).unwrap();
+    assert_eq!(second.records.len(), 2, "one kept, one run");
+    let kept = second
+        .records
+        .iter()
+        .find(|r| r.trial == first.records[0].trial)
+        .unwrap();
+    assert_eq!(
+        kept.wall_s, first.records[0].wall_s,
+        "the first trial was not run again"
+    );
+    assert_eq!(
+        kept.poses, first.records[0].poses,
+        "its poses came back for the pictures"
+    );
+    let lines: Vec<String> = std::fs::read_to_string(&jsonl)
+        .unwrap()
+        .lines()
+        .filter(|l| serde_json::from_str::<TrialRecord>(l).is_ok())
+        .map(str::to_string)
+        .collect();
+    assert_eq!(lines.len(), 2, "the new trial was appended");
+    // Everything done: nothing runs, same records.
+    let third = run(&o, &worlds, Some(&jsonl)).unwrap();
+    assert_eq!(third.records.len(), 2);
+    // A line in the middle that is not a record is an error naming it.
+    std::fs::write(&jsonl, format!("not json\n{}\n", lines[0])).unwrap();
+    let e = run(&o, &worlds, Some(&jsonl)).unwrap_err().to_string();
+    assert!(e.contains("line 1 is not a trial record"), "{e}");
+}

@@ -1,0 +1,133 @@
+//! Closed loop in process: the executive (System 1 through ONNX Runtime, System 2, the
+//! guided sampler) drives small fixture worlds; the simulator's ground truth scores.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use autonomy::executive::ExecutiveConfig;
+use evaluation::{TrialOutcome, run_trial};
+use guidance::GuidanceMethod;
+use policy::{Policy, default_model_dir};
+use sim::World;
+
+/// A fixture world, its trial 0 and the base policy.
+fn load(world: &str) -> (Arc<World>, sim::Trial, Policy) {
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../tests/fixtures")
+        .join(world);
+    let world = Arc::new(World::load(&path).unwrap());
+    let trial = world.trial(0).unwrap();
+    let policy = Policy::load(&default_model_dir().unwrap()).unwrap();
+    (world, trial, policy)
+}
+
+fn drive(world: &str, method: GuidanceMethod) -> TrialOutcome {
+    let (world, trial, policy) = load(world);
+    let cfg = ExecutiveConfig {
+        method,
+        gamma: 0.5,
+        samples: 16,
+        seed: 1,
+        ..Default::default()
+    };
+    run_trial(world, &trial, policy, cfg).unwrap()
+}
+
+#[test]
+fn projection_drives_to_a_goal_on_open_ground() {
+    let o = drive("drive-open.toml", GuidanceMethod::projection_default());
+    assert!(o.goal_success, "{o:?}");
+    assert!(o.safety_failure.is_none(), "{o:?}");
+    // It drove there: about the 7-8 m start-goal distance, not a wander.
+    assert!((5.0..12.0).contains(&o.path_m), "{o:?}");
+}
+
+#[test]
+fn vanilla_falls_into_the_crater_on_its_way_and_projection_does_not() {
+    let v = drive("drive-crater.toml", GuidanceMethod::None);
+    let f = v.safety_failure.as_deref().unwrap_or("none");
+    assert!(f.contains("Crater"), "vanilla: {v:?}");
+    let p = drive("drive-crater.toml", GuidanceMethod::projection_default());
+    assert!(p.safety_failure.is_none(), "projection: {p:?}");
+}
+
+/// Drives `cycles` cycles of trial 0 of `world`; returns the reports and the distance
+/// the rover moved from its start.
+fn cycles(
+    world: &str,
+    cfg: ExecutiveConfig,
+    n: usize,
+) -> (Vec<autonomy::executive::CycleReport>, f64, Option<String>) {
+    use autonomy::executive::{Executive, Goal};
+    let (world, trial, policy) = load(world);
+    let goal = Goal {
+        id: 1,
+        image: world.goal_image(&trial).unwrap(),
+    };
+    let seed = cfg.seed;
+    let mut vehicle = evaluation::trial_vehicle(world.clone(), &trial, seed).unwrap();
+    let mut exec = Executive::new(policy, vehicle.capability(), trial.start, cfg).unwrap();
+    let mut reports = Vec::new();
+    let mut clock = vehicle::ManualClock::default();
+    for _ in 0..n {
+        clock.t = vehicle.sim.time_s();
+        let st = autonomy::step(
+            &mut exec,
+            &mut vehicle,
+            &clock,
+            Some(goal.clone()),
+            None,
+            None,
+        )
+        .unwrap();
+        reports.push(st.report);
+        if vehicle.sim.failure().is_some() {
+            break;
+        }
+    }
+    let sim = &vehicle.sim;
+    let p = sim.pose();
+    let moved = (p.x - trial.start.x).hypot(p.y - trial.start.y);
+    (reports, moved, sim.failure().map(|f| format!("{f:?}")))
+}
+
+#[test]
+fn a_rover_whose_own_spot_is_above_gamma_escapes_without_getting_riskier() {
+    // Beside the ditch the rover's own spot has a dilated CVaR of about 0.25: the
+    // operator's gamma 0.05 puts it outside the safe set, as a map update can.
+    let cfg = || ExecutiveConfig {
+        method: GuidanceMethod::projection_default(),
+        gamma: 0.05,
+        samples: 16,
+        seed: 1,
+        ..Default::default()
+    };
+    let (reps, moved, failure) = cycles("drive-ditch-edge.toml", cfg(), 40);
+    let escapes: Vec<f32> = reps.iter().filter_map(|r| r.escape_gamma).collect();
+    assert!(
+        !escapes.is_empty(),
+        "the premise: the rover's own spot is above gamma"
+    );
+    assert!(failure.is_none(), "{failure:?}");
+    assert!(moved > 1.0, "escaped and drove on: moved {moved:.2} m");
+    for r in reps.iter().filter(|r| r.escape_gamma.is_some()) {
+        assert!(
+            r.executed_c_risk <= 0.0,
+            "an escape never executes anything riskier than standing: {}",
+            r.executed_c_risk
+        );
+    }
+    // Without the escape the same rover never leaves its spot.
+    let (reps, moved, _) = cycles(
+        "drive-ditch-edge.toml",
+        ExecutiveConfig {
+            escape_ceiling: 0.0,
+            ..cfg()
+        },
+        40,
+    );
+    assert!(moved < 0.2, "moved {moved:.2} m");
+    assert!(reps.iter().any(|r| r.safe_stop.is_some()));
+}
