@@ -287,7 +287,7 @@ impl Executive {
             gamma: self.cfg.gamma,
             alpha: self.cfg.alpha,
             samples: self.cfg.samples,
-            method: self.cfg.method.clone(),
+            method: self.cfg.method,
         }
     }
 

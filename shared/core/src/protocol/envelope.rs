@@ -15,7 +15,7 @@ pub struct MessageId(#[serde(with = "serde_bytes")] pub [u8; 16]);
 /// Process tags mixed into a rehearsal seed for each process's own seeded streams.
 pub const SEED_GROUND: u64 = 0x6772_6f75_6e64;
 pub const SEED_LINK: u64 = 0x6c69_6e6b;
-pub const SEED_ROVER: u64 = 0x726f_7665_72;
+pub const SEED_ROVER: u64 = 0x0072_6f76_6572;
 
 /// Mixes two seeds (splitmix64 of their combination): the stream of `b` under `a`.
 pub fn mix_seed(a: u64, b: u64) -> u64 {
