@@ -352,6 +352,10 @@ pub fn start(opts: &RehearseOptions) -> anyhow::Result<Started> {
         common.extend(["--lockstep".to_string(), "--seed".into(), seed.to_string()]);
     }
     link_args.extend(common.clone());
+    if opts.lockstep.is_some() {
+        // A reproducible run keeps every cycle's inputs and decision.
+        common.extend(["--flight-decimation".to_string(), "1".into()]);
+    }
     let start = s.rover.as_ref().map(|r| r.start).unwrap_or([0.0, 0.0, 0.0]);
     let mut rover_args = vec![
         "--connect".to_string(),

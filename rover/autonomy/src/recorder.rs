@@ -40,8 +40,10 @@ use vehicle::Pose2;
 
 /// File name of the flight recording in the rover's state directory.
 pub const FLIGHT_FILE: &str = "rover-flight.mcap";
-/// Default decimation: every cycle.
-pub const DEFAULT_DECIMATION: u32 = 1;
+/// Default decimation of the rover process: every 40th cycle (one record each 10 s of
+/// driving; lock-step rehearsals record every cycle). See `docs/architecture.md` for the
+/// measured sizes.
+pub const DEFAULT_DECIMATION: u32 = 40;
 /// Default size bound of a flight recording, bytes (2 GiB).
 pub const DEFAULT_MAX_BYTES: u64 = 2 << 30;
 const CYCLE_TOPIC: &str = "/flight/cycle";

@@ -82,7 +82,8 @@ pub fn measurements<'a>(
     let level = scan.pitch == 0.0 && scan.roll == 0.0;
     let t2 = cfg.noise_slope.tan().powi(2);
     scan.returns.iter().filter_map(move |r| {
-        let p = r.point;
+        let p = r.point.map(f64::from);
+        let sigma = f64::from(r.sigma);
         // Rx(roll), then Ry(-pitch), then Rz(yaw).
         let b = if level {
             p
@@ -92,7 +93,7 @@ pub fn measurements<'a>(
         };
         let w = [cy * b[0] - sy * b[1], sy * b[0] + cy * b[1], b[2]];
         let range = (w[0] * w[0] + w[1] * w[1] + w[2] * w[2]).sqrt();
-        if !(range.is_finite() && r.sigma.is_finite() && r.sigma >= 0.0) {
+        if !(range.is_finite() && sigma.is_finite() && sigma >= 0.0) {
             return None;
         }
         let s2 = if range > 0.0 {
@@ -100,7 +101,7 @@ pub fn measurements<'a>(
         } else {
             1.0
         };
-        let sigma_z = r.sigma * (s2 + (1.0 - s2) * t2).sqrt();
+        let sigma_z = sigma * (s2 + (1.0 - s2) * t2).sqrt();
         Some(HeightMeasurement {
             x: origin[0] + w[0],
             y: origin[1] + w[1],

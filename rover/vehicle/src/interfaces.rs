@@ -82,13 +82,14 @@ impl PoseEstimate {
     }
 }
 
-/// One range return in the sensor frame.
+/// One range return in the sensor frame (single precision, as a range sensor reports:
+/// 0.5 micrometre resolution at 5 m).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct RangeReturn {
     /// Measured point, sensor frame, metres.
-    pub point: [f64; 3],
+    pub point: [f32; 3],
     /// One-sigma range noise of this return (the sensor's noise model), metres.
-    pub sigma: f64,
+    pub sigma: f32,
 }
 
 /// One scan of the range sensor.
@@ -100,7 +101,45 @@ pub struct RangeScan {
     /// attitude for a body-fixed sensor; zero for a levelled one).
     pub pitch: f64,
     pub roll: f64,
+    /// Serialised packed: 16 bytes a return (x, y, z, sigma as little-endian `f32`).
+    #[serde(with = "packed_returns")]
     pub returns: Vec<RangeReturn>,
+}
+
+/// Range returns as one byte string (16 bytes a return) instead of a list of maps.
+mod packed_returns {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    use super::RangeReturn;
+
+    pub fn serialize<S: Serializer>(v: &[RangeReturn], s: S) -> Result<S::Ok, S::Error> {
+        let mut b = Vec::with_capacity(v.len() * 16);
+        for r in v {
+            for x in [r.point[0], r.point[1], r.point[2], r.sigma] {
+                b.extend_from_slice(&x.to_le_bytes());
+            }
+        }
+        s.serialize_bytes(&b)
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<RangeReturn>, D::Error> {
+        let b: serde_bytes::ByteBuf = Deserialize::deserialize(d)?;
+        if !b.len().is_multiple_of(16) {
+            return Err(serde::de::Error::custom(format!(
+                "packed range returns: {} bytes is not a multiple of 16",
+                b.len()
+            )));
+        }
+        Ok(b.chunks_exact(16)
+            .map(|c| {
+                let f = |i: usize| f32::from_le_bytes([c[i], c[i + 1], c[i + 2], c[i + 3]]);
+                RangeReturn {
+                    point: [f(0), f(4), f(8)],
+                    sigma: f(12),
+                }
+            })
+            .collect())
+    }
 }
 
 /// What the autonomy reads from the vehicle each cycle.
@@ -136,5 +175,38 @@ pub struct ManualClock {
 impl Clock for ManualClock {
     fn now_s(&self) -> f64 {
         self.t
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn range_returns_pack_exactly_and_bad_packings_are_refused() {
+        let scan = RangeScan {
+            mount_height: 0.8,
+            pitch: 0.01,
+            roll: -0.02,
+            returns: vec![
+                RangeReturn {
+                    point: [1.5, -0.25, -0.8],
+                    sigma: 0.009,
+                },
+                RangeReturn {
+                    point: [f32::MIN_POSITIVE, 3.0e-7, 5.5],
+                    sigma: 0.0,
+                },
+            ],
+        };
+        let json = serde_json::to_string(&scan).unwrap();
+        let back: RangeScan = serde_json::from_str(&json).unwrap();
+        assert_eq!(back, scan);
+        let bad = json.replace("\"returns\":[", "\"returns\":[1,2,3,");
+        let e = serde_json::from_str::<RangeScan>(&bad)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("not a multiple of 16"), "{e}");
     }
 }

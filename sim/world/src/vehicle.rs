@@ -159,8 +159,8 @@ pub fn to_sensor_frame(scan: &Scan, mount_height: f64, attitude: [f64; 3]) -> Ra
             let a = [cp * b[0] - sp * b[2], b[1], sp * b[0] + cp * b[2]];
             let p = [a[0], cr * a[1] + sr * a[2], -sr * a[1] + cr * a[2]];
             RangeReturn {
-                point: p,
-                sigma: r.sigma,
+                point: [p[0] as f32, p[1] as f32, p[2] as f32],
+                sigma: r.sigma as f32,
             }
         })
         .collect();

@@ -43,18 +43,38 @@ fn risk(m: &ElevationMap) -> RiskMap {
 #[test]
 fn perceive_follows_the_rover_and_knows_the_ground_under_it() {
     let sensor = RangeSensor::new(RangeSensorConfig {
-        azimuth_rays: 120,
+        azimuth_rays: 240,
+        ring_spacing: 0.1,
         ..Default::default()
     })
     .unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(6);
     let mut map = ElevationMap::new(ElevationMapConfig::default(), 0.0, 0.0).unwrap();
-    perceive(&sensor, &Flat, Pose2::default(), &mut rng, &mut map, 0.25, 0.0, 0.45).unwrap();
+    perceive(
+        &sensor,
+        &Flat,
+        Pose2::default(),
+        &mut rng,
+        &mut map,
+        0.25,
+        0.0,
+        0.45,
+    )
+    .unwrap();
     assert!(map.at(0.0, 0.0).is_some());
     let before = map.known_count();
     // Drive 2 m east: the map recentres, keeps the overlap and sees new ground.
-    perceive(&sensor, &Flat, Pose2::new(2.0, 0.0, 0.0), &mut rng, &mut map, 0.25, 2.0, 0.45)
-        .unwrap();
+    perceive(
+        &sensor,
+        &Flat,
+        Pose2::new(2.0, 0.0, 0.0),
+        &mut rng,
+        &mut map,
+        0.25,
+        2.0,
+        0.45,
+    )
+    .unwrap();
     assert_eq!(map.cell_of(2.01, 0.01), Some((50, 50)));
     assert!(map.at(2.0, 0.0).is_some());
     assert!(map.at(6.5, 0.0).is_some());
@@ -137,9 +157,11 @@ fn capability_follows_the_body_profiles() {
     assert!(cw > 0.0 && cl <= 0.0, "wheeled {cw} legged {cl}");
 }
 
-
 /// Digest of `risk_maps_are_deterministic`'s maps (x86_64 Linux, this commit's model).
-const GOLDEN_DIGEST: u64 = 0xca0d_6ee3_a7bc_f47c; // after the one-pass level scan (2026-12-12)
+// Changed on 2026-12-16 from 0xca0d_6ee3_a7bc_f47c when the returns started to travel in
+// the sensor frame in single precision (placement within 2e-6 m of the simulator's, see
+// `sensor_frame_returns_fuse_where_the_simulator_measured_them`).
+const GOLDEN_DIGEST: u64 = 0x2121_ccd9_6964_f37e;
 
 #[test]
 fn risk_maps_are_deterministic() {
@@ -153,7 +175,10 @@ fn risk_maps_are_deterministic() {
         let mut map = ElevationMap::new(ElevationMapConfig::default(), 0.0, 0.0).unwrap();
         for k in 0..2 {
             let pose = Pose2::new(0.3 * k as f64, 0.0, 0.1);
-            perceive(&sensor, &WallWorld, pose, &mut rng, &mut map, 0.25, 0.3, 0.43).unwrap();
+            perceive(
+                &sensor, &WallWorld, pose, &mut rng, &mut map, 0.25, 0.3, 0.43,
+            )
+            .unwrap();
         }
         let r = risk(&map);
         (r.cvar().to_vec(), r.dilated().to_vec())
@@ -186,4 +211,51 @@ fn risk_maps_are_deterministic() {
             .zip(&b.1)
             .all(|(x, y)| x.to_bits() == y.to_bits())
     );
+}
+
+/// The interface's round trip: the simulator's world-frame returns, expressed in the
+/// sensor frame (tilted body included) and placed back by the autonomy's fusion with an
+/// exact pose estimate, land where the simulator measured them (to single precision),
+/// with the height variance of the simulator's own noise model.
+#[test]
+fn sensor_frame_returns_fuse_where_the_simulator_measured_them() {
+    use risk::fusion::{FusionConfig, measurements};
+    use sim::vehicle::to_sensor_frame;
+    use vehicle::PoseEstimate;
+    let sensor = RangeSensor::new(RangeSensorConfig::default()).unwrap();
+    let cfg = *sensor.config();
+    for (attitude, level) in [([0.7, 0.0, 0.0], true), ([0.7, 0.12, -0.08], false)] {
+        let origin = [1.0, -2.0, 0.8];
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let scan = if level {
+            sensor
+                .scan_from(&WallWorld, origin, attitude[0], &mut rng)
+                .unwrap()
+        } else {
+            sensor
+                .scan_attitude(&WallWorld, origin, attitude, &mut rng)
+                .unwrap()
+        };
+        assert!(scan.points.len() > 1000);
+        let rs = to_sensor_frame(&scan, cfg.mount_height, attitude);
+        let mut pose = PoseEstimate::exact(Pose2::new(1.0, -2.0, attitude[0]), 0.0);
+        pose.pitch = attitude[1];
+        pose.roll = attitude[2];
+        let fused: Vec<_> = measurements(&FusionConfig::default(), &pose, &rs).collect();
+        assert_eq!(fused.len(), scan.points.len());
+        for (m, p) in fused.iter().zip(&scan.points) {
+            let d = (m.x - p.point[0])
+                .abs()
+                .max((m.y - p.point[1]).abs())
+                .max((m.z - p.point[2]).abs());
+            assert!(d < 2e-6, "return placed {d} m from where it was measured");
+            let rel = (m.variance.sqrt() - p.sigma_z).abs() / p.sigma_z.max(1e-9);
+            assert!(
+                rel < 1e-4,
+                "height sigma {} against {}",
+                m.variance.sqrt(),
+                p.sigma_z
+            );
+        }
+    }
 }
