@@ -65,14 +65,8 @@ impl SimulatedRover {
             );
         }
         sim.set_flags(flags);
-        let vehicle = SimVehicle::new(
-            sim,
-            SimVehicleConfig {
-                seed,
-                ..SimVehicleConfig::default()
-            },
-        )
-        .map_err(scen)?;
+        let vehicle =
+            SimVehicle::new(sim, SimVehicleConfig::for_world(&world, seed)).map_err(scen)?;
         Ok(Self { vehicle, pose_file })
     }
 }

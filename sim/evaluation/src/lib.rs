@@ -517,23 +517,17 @@ pub struct Drive {
     pub stage_ms: [f64; 4],
 }
 
-/// The simulated vehicle of a trial: the trial's start and goal flag, sensor noise seeded
-/// from the executive's seed.
+/// The simulated vehicle of a trial: the trial's start and goal flag, the world's
+/// `[rover.estimation]` settings, sensor noise seeded from the executive's seed.
 pub fn trial_vehicle(
     world: Arc<World>,
     trial: &Trial,
     seed: u64,
 ) -> Result<SimVehicle, DriveError> {
     let setup = |e: String| DriveError::Executive(autonomy::ExecutiveError::Setup(e));
+    let cfg = SimVehicleConfig::for_world(&world, seed);
     let sim = Sim::for_trial(world, trial).map_err(|e| setup(e.to_string()))?;
-    SimVehicle::new(
-        sim,
-        SimVehicleConfig {
-            seed,
-            ..SimVehicleConfig::default()
-        },
-    )
-    .map_err(setup)
+    SimVehicle::new(sim, cfg).map_err(setup)
 }
 
 /// Drives one trial to its end with the closed-loop driver; `on_cycle` sees every cycle.

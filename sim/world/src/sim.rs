@@ -38,6 +38,8 @@ pub struct World {
     pub trials: Option<TrialsSpec>,
     /// `[rover] start`: the rehearsal's start pose.
     pub start: Pose2,
+    /// `[rover.estimation]`: odometry drift and sensor attitude of the simulated vehicle.
+    pub estimation: shared::scenario::world::EstimationSpec,
 }
 
 impl World {
@@ -72,6 +74,10 @@ impl World {
                 format!("must be finite [x, y, yaw], got {:?}", rover.start),
             ));
         }
+        rover
+            .estimation
+            .validate()
+            .map_err(|reason| invalid("rover.estimation", reason))?;
         let safety = SafetyCheck::new(&body, threshold);
         Ok(World {
             terrain,
@@ -81,6 +87,7 @@ impl World {
             safety,
             trials: trials.cloned(),
             start: Pose2::new(rover.start[0], rover.start[1], rover.start[2]),
+            estimation: rover.estimation,
         })
     }
 

@@ -1,9 +1,10 @@
 //! [`SimVehicle`]: the simulated rover behind the autonomy's interfaces.
 //!
-//! - **Pose estimate**: the body's true pose plus odometry drift ([`OdometryDrift`]): per
-//!   metre driven, the position error takes a Gaussian step of `xy_per_m` metres per axis
-//!   and the heading error one of `yaw_per_m` radians (a random walk; both 0 by default,
-//!   a setting, not a shortcut). The height is the terrain under the estimated position's
+//! - **Pose estimate**: the body's true pose plus odometry drift ([`OdometryDrift`], the
+//!   scenario's `[rover.estimation]`): after each cycle that drove `d` metres, the
+//!   position error takes a Gaussian step of `xy_per_m * sqrt(d)` metres per axis and the
+//!   heading error one of `yaw_per_m * sqrt(d)` radians (a random walk whose variance
+//!   grows with the distance driven; both 0 by default: a setting, not a shortcut). The height is the terrain under the estimated position's
 //!   true counterpart (what a state estimator on the ground would report); pitch and roll
 //!   are the body's attitude (an IMU measures them well).
 //! - **Range scan**: the [`RangeSensor`] marched through the true terrain from the true
@@ -62,6 +63,23 @@ pub struct SimVehicleConfig {
     pub sensor_attitude: bool,
     /// Seed of the sensor noise and the drift.
     pub seed: u64,
+}
+
+impl SimVehicleConfig {
+    /// The settings of a world's `[rover.estimation]` section, with the default range
+    /// sensor and `seed`.
+    pub fn for_world(world: &World, seed: u64) -> Self {
+        let e = world.estimation;
+        Self {
+            range: RangeSensorConfig::default(),
+            drift: OdometryDrift {
+                xy_per_m: e.drift_xy_per_m,
+                yaw_per_m: e.drift_yaw_per_m,
+            },
+            sensor_attitude: e.sensor_attitude,
+            seed,
+        }
+    }
 }
 
 impl Default for SimVehicleConfig {
@@ -260,4 +278,85 @@ pub fn perceive<H: crate::HeightField + ?Sized, R: Rng + ?Sized>(
         footprint_radius,
     )
     .map_err(|e| e.to_string())
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use shared::scenario::world::{BodyModel, RoverSpec, TerrainSpec};
+
+    fn world(estimation: shared::scenario::world::EstimationSpec) -> Arc<World> {
+        let terrain: TerrainSpec =
+            toml::from_str("size_m = [30.0, 12.0]\nseed = 3\namplitude_m = 0.05\n").unwrap();
+        let mut rover: RoverSpec =
+            toml::from_str("model = \"carter\"\nstart = [3.0, 6.0, 0.0]\n").unwrap();
+        assert_eq!(rover.model, BodyModel::Carter);
+        rover.estimation = estimation;
+        Arc::new(World::build(&terrain, &[], &rover, None).unwrap())
+    }
+
+    /// Drives 40 cycles straight ahead; returns the final estimate and truth.
+    fn drive(v: &mut SimVehicle) -> (PoseEstimate, Pose2) {
+        let path: Vec<[f32; 2]> = (1..=8).map(|i| [0.15 * i as f32, 0.0]).collect();
+        for _ in 0..40 {
+            v.track(&path, 0.25).unwrap();
+        }
+        (v.pose_estimate().unwrap(), v.sim.pose())
+    }
+
+    #[test]
+    fn zero_drift_is_exact_and_drift_moves_the_estimate_off_the_truth() {
+        let exact = world(Default::default());
+        let mut v = SimVehicle::new(
+            Sim::new(exact.clone(), exact.start).unwrap(),
+            SimVehicleConfig::for_world(&exact, 1),
+        )
+        .unwrap();
+        let (e, t) = drive(&mut v);
+        assert!(t.x > exact.start.x + 3.0, "the body drove: {t:?}");
+        assert_eq!((e.pose.x, e.pose.y, e.pose.yaw), (t.x, t.y, t.yaw));
+        assert_eq!((e.sigma_xy, e.sigma_yaw), (0.0, 0.0));
+
+        let drifting = world(shared::scenario::world::EstimationSpec {
+            drift_xy_per_m: 0.05,
+            drift_yaw_per_m: 0.02,
+            sensor_attitude: false,
+        });
+        let mut v = SimVehicle::new(
+            Sim::new(drifting.clone(), drifting.start).unwrap(),
+            SimVehicleConfig::for_world(&drifting, 1),
+        )
+        .unwrap();
+        let (e, t) = drive(&mut v);
+        let err = (e.pose.x - t.x).hypot(e.pose.y - t.y);
+        assert!(err > 1e-3, "a drifting estimate stays off the truth: {err}");
+        assert!(err < 1.0, "within reason for 0.05 m per sqrt(m): {err}");
+        assert!(e.sigma_xy > 0.05 && e.sigma_yaw > 0.0, "{e:?}");
+    }
+
+    #[test]
+    fn a_body_fixed_sensor_reports_the_body_attitude() {
+        let w = world(shared::scenario::world::EstimationSpec {
+            sensor_attitude: true,
+            ..Default::default()
+        });
+        let mut v = SimVehicle::new(
+            Sim::new(w.clone(), w.start).unwrap(),
+            SimVehicleConfig::for_world(&w, 1),
+        )
+        .unwrap();
+        let st = *v.sim.state();
+        let scan = v.range_scan().unwrap();
+        assert_eq!((scan.pitch, scan.roll), (st.pitch, st.roll));
+        assert!(scan.returns.len() > 1000);
+        let level = world(Default::default());
+        let mut v = SimVehicle::new(
+            Sim::new(level.clone(), level.start).unwrap(),
+            SimVehicleConfig::for_world(&level, 1),
+        )
+        .unwrap();
+        let scan = v.range_scan().unwrap();
+        assert_eq!((scan.pitch, scan.roll), (0.0, 0.0));
+    }
 }

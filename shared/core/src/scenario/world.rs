@@ -199,6 +199,43 @@ pub struct RoverSpec {
     /// `[rover.camera]`: the RGB camera.
     #[serde(default)]
     pub camera: CameraSpec,
+    /// `[rover.estimation]`: how the simulated vehicle's pose estimate and range sensor
+    /// differ from the simulator's truth (default: exact pose, levelled sensor).
+    #[serde(default)]
+    pub estimation: EstimationSpec,
+}
+
+/// `[rover.estimation]`: model mismatch between the simulator and what the autonomy is
+/// given. The autonomy never reads the truth; these say how far its inputs are from it.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EstimationSpec {
+    /// Odometry drift of the pose estimate: one-sigma position random walk per square
+    /// root of metre driven (per axis), metres. Default 0 (exact position).
+    #[serde(default)]
+    pub drift_xy_per_m: f64,
+    /// Heading random walk per square root of metre driven, radians. Default 0.
+    #[serde(default)]
+    pub drift_yaw_per_m: f64,
+    /// The range sensor is body-fixed: its rays tilt with the body's pitch and roll (and
+    /// the scan reports that attitude). Default false: a levelled (gimballed) sensor.
+    #[serde(default)]
+    pub sensor_attitude: bool,
+}
+
+impl EstimationSpec {
+    /// Checks every field; names the first bad one.
+    pub fn validate(&self) -> Result<(), String> {
+        for (name, v) in [
+            ("rover.estimation.drift_xy_per_m", self.drift_xy_per_m),
+            ("rover.estimation.drift_yaw_per_m", self.drift_yaw_per_m),
+        ] {
+            if !(v.is_finite() && (0.0..=1.0).contains(&v)) {
+                return Err(format!("{name}: must be in [0, 1], got {v}"));
+            }
+        }
+        Ok(())
+    }
 }
 
 fn default_camera_px() -> u32 {
