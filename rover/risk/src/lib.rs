@@ -26,6 +26,7 @@ pub mod cvar;
 pub mod elevation_map;
 pub mod fusion;
 pub mod risk_map;
+pub mod testing;
 pub mod trajectory;
 
 #[cfg(test)]

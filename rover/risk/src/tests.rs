@@ -12,29 +12,7 @@ use crate::constraint::RiskConstraint;
 use crate::elevation_map::{CellBelief, ElevationMap, ElevationMapConfig};
 use vehicle::Pose2;
 
-const VAR: f32 = 2.5e-5; // 5 mm height standard deviation
-
-/// A map filled from a height function (`None` = unknown), centred at the origin.
-fn map_from(f: impl Fn(f64, f64) -> Option<f64>) -> ElevationMap {
-    let mut m = ElevationMap::new(ElevationMapConfig::default(), 0.0, 0.0).unwrap();
-    for iy in 0..m.cells() {
-        for ix in 0..m.cells() {
-            let c = m.cell_center(ix, iy);
-            let b = f(c[0], c[1]).map(|z| CellBelief {
-                mean: z as f32,
-                variance: VAR,
-            });
-            m.set_cell(ix, iy, b);
-        }
-    }
-    m
-}
-
-fn straight(len: f64) -> Vec<[f32; 2]> {
-    (1..=8)
-        .map(|k| [(len * k as f64 / 8.0) as f32, 0.0])
-        .collect()
-}
+use crate::testing::{map_from, straight};
 
 fn risk(m: &ElevationMap) -> RiskMap {
     RiskMap::from_elevation(m, RiskParams::default()).unwrap()

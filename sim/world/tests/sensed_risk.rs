@@ -6,35 +6,14 @@
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use risk::constraint::RiskConstraint;
-use risk::elevation_map::{CellBelief, ElevationMap, ElevationMapConfig};
+use risk::elevation_map::{ElevationMap, ElevationMapConfig};
 use risk::{CostModel, RiskMap, RiskParams, RoverCapability, TrajectoryRisk};
 use sim::range::{RangeSensor, RangeSensorConfig};
 use sim::vehicle::perceive;
 use sim::{BodyProfile, HeightField, capability_of};
 use vehicle::Pose2;
 
-const VAR: f32 = 2.5e-5;
-
-fn map_from(f: impl Fn(f64, f64) -> Option<f64>) -> ElevationMap {
-    let mut m = ElevationMap::new(ElevationMapConfig::default(), 0.0, 0.0).unwrap();
-    for iy in 0..m.cells() {
-        for ix in 0..m.cells() {
-            let c = m.cell_center(ix, iy);
-            let b = f(c[0], c[1]).map(|z| CellBelief {
-                mean: z as f32,
-                variance: VAR,
-            });
-            m.set_cell(ix, iy, b);
-        }
-    }
-    m
-}
-
-fn straight(len: f64) -> Vec<[f32; 2]> {
-    (1..=8)
-        .map(|k| [(len * k as f64 / 8.0) as f32, 0.0])
-        .collect()
-}
+use risk::testing::{map_from, straight};
 
 fn risk(m: &ElevationMap) -> RiskMap {
     RiskMap::from_elevation(m, RiskParams::default()).unwrap()
