@@ -537,6 +537,16 @@ pub fn run(
                     settings: st.settings.clone(),
                 },
             };
+            // In lock-step the compute times (wall clock) stay on board: they would make
+            // the telemetry's size, and with it the link's timing, differ between runs.
+            let tel = if cfg.lockstep {
+                Telemetry {
+                    compute: ComputeTimes::default(),
+                    ..tel
+                }
+            } else {
+                tel
+            };
             // Fit the budget: full, else without the sampled trajectories, else skip
             // (but never longer than a heartbeat period).
             let mut payload = Payload::Telemetry(Box::new(tel));
