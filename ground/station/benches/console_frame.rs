@@ -66,7 +66,6 @@ fn telemetry(i: u64) -> Telemetry {
             .collect(),
         guidance: None,
         risk: Some(RiskSummary {
-            executed_c_risk: -0.2 + 0.1 * (t / 30.0).sin() as f32,
             max_cvar: 1.2,
             safe_fraction: 0.7,
             ..Default::default()
@@ -78,6 +77,9 @@ fn telemetry(i: u64) -> Telemetry {
         health: Health::default(),
         goal: None,
         settings: RiskSettings::default(),
+        gamma_in_force: 0.5,
+        executed_risk: Some(0.3 + 0.1 * (t / 30.0).sin() as f32),
+        escape: false,
     }
 }
 
@@ -129,6 +131,7 @@ fn loaded_app() -> ConsoleApp {
         alpha: 0.9,
         cvar_q: (0..10_000).map(|k| ((k * 37) % 256) as u8).collect(),
         cvar_max: 1.5,
+        dilated_deflate: Vec::new(),
     };
     st.risk = Some(RiskGrid::from_image(3599.0, 4079.0, &m).unwrap());
     st.set_link(

@@ -150,11 +150,14 @@ impl RrdRecorder {
                     "plots/compute_ms",
                     &rerun::Scalars::new([tel.compute.total_ms as f64]),
                 );
+                if let Some(r) = tel.executed_risk {
+                    self.log("plots/executed_risk", &rerun::Scalars::new([r as f64]));
+                }
+                self.log(
+                    "plots/gamma_in_force",
+                    &rerun::Scalars::new([tel.gamma_in_force as f64]),
+                );
                 if let Some(r) = &tel.risk {
-                    self.log(
-                        "plots/executed_c_risk",
-                        &rerun::Scalars::new([r.executed_c_risk as f64]),
-                    );
                     self.log("plots/max_cvar", &rerun::Scalars::new([r.max_cvar as f64]));
                 }
             }

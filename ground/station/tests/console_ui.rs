@@ -96,6 +96,10 @@ fn ramp_map() -> RiskGrid {
         alpha: 0.9,
         cvar_q: (0..100).map(|k| ((k % 10) * 254 / 9) as u8).collect(),
         cvar_max: 1.0,
+        // The dilated layer the preview's safe set is computed on.
+        dilated_deflate: RiskMapImage::encode_dilated(
+            &(0..100).map(|k| (k % 10) as f32 / 9.0).collect::<Vec<_>>(),
+        ),
     };
     RiskGrid::from_image(40.0, 45.0, &m).unwrap()
 }

@@ -5,7 +5,9 @@
 //! clock, runs one executive cycle, hands the cycle to the flight recorder when one is
 //! given, and tracks the executed trajectory for one cycle period (on a simulator that
 //! advances the simulated world; on hardware it hands the trajectory to the tracking
-//! controller). After an arrival the vehicle is not commanded (it stands). This is the
+//! controller). After an arrival the vehicle is not commanded (it stands); a cycle that
+//! overran its deadline ([`crate::executive::ExecutiveConfig::deadline_ms`]) makes it
+//! stand too. This is the
 //! only such loop: the rover process, the evaluation, the closed-loop tests, the benches
 //! and the diagnosis example all call it.
 
@@ -69,10 +71,18 @@ pub fn step<V: Vehicle + ?Sized>(
 ) -> Result<Step, DriveError> {
     let inputs = sense(vehicle, clock, goal, settings)?;
     let before = recorder.as_ref().filter(|r| r.due()).map(|_| exec.state());
-    let report = exec.cycle(&inputs)?;
+    let mut report = exec.cycle(&inputs)?;
     if let Some(r) = recorder {
         r.cycle(before, &inputs, &report)
             .map_err(|e| DriveError::Recorder(e.to_string()))?;
+    }
+    // The deadline: a decision that came too late is not executed (the vehicle stands;
+    // the recorder keeps the decision the planner made, which a replay reproduces).
+    if exec.cfg.deadline_ms.is_some_and(|d| report.total_ms() > d) {
+        report.deadline_missed = true;
+        report.executed = vec![[0.0, 0.0]];
+        report.executed_risk = None;
+        report.chosen = None;
     }
     if !report.arrived {
         vehicle

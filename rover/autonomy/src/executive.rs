@@ -67,15 +67,27 @@ pub struct ExecutiveConfig {
     pub explore_cycles: u32,
     /// Of the exploration cycles, the first ones turn on the spot instead.
     pub turn_cycles: u32,
-    /// Escape: when the map has changed under the rover so that its own footprint is
-    /// above gamma (standing still is not in the safe set, the premise of Algorithm 1's
-    /// guarantee), the cycle plans with the tolerance raised to the risk where the rover
-    /// stands, i.e. it may move only where it is no riskier than standing there, as long
-    /// as that risk is at most this ceiling (dilated CVaR). Above it the rover stands
-    /// still. `0` disables escaping.
-    pub escape_ceiling: f32,
+    /// Escape policy: when the map has changed under the rover so that its own footprint
+    /// is above gamma (standing still is not in the safe set, the premise of Algorithm
+    /// 1's guarantee), the cycle plans with the gamma in force raised to the risk where
+    /// the rover stands, i.e. it may move only where it is no riskier than standing
+    /// there, as long as that risk is at most this ceiling (dilated CVaR, at least
+    /// gamma). Above it, or with `None`, the rover stands still.
+    pub escape_gamma: Option<f32>,
+    /// Seconds without a safe trajectory before the cycle asks for a latched safe stop
+    /// ([`CycleReport::latch`]); `None`: never.
+    pub stop_after_s: Option<f64>,
+    /// Deadline of a cycle's computation, wall milliseconds: a cycle that takes longer
+    /// executes nothing new (the vehicle stands, [`CycleReport::deadline_missed`]).
+    /// `None`: no deadline (the evaluation and lock-step runs, whose decisions must not
+    /// depend on the machine's speed). Applied by [`crate::driver::step`].
+    pub deadline_ms: Option<f32>,
     pub seed: u64,
 }
+
+/// The rover process's deadline per cycle in real time, wall milliseconds: 80 % of the
+/// 250 ms planning period (see `docs/risk.md`, "A bounded cycle").
+pub const DEFAULT_DEADLINE_MS: f32 = 200.0;
 
 impl Default for ExecutiveConfig {
     fn default() -> Self {
@@ -93,7 +105,9 @@ impl Default for ExecutiveConfig {
             stuck_length_m: 0.3,
             explore_cycles: 16,
             turn_cycles: 6,
-            escape_ceiling: 0.9,
+            escape_gamma: Some(shared::protocol::DEFAULT_ESCAPE_GAMMA as f32),
+            stop_after_s: Some(shared::protocol::DEFAULT_STOP_AFTER_S),
+            deadline_ms: None,
             seed: 1,
         }
     }
@@ -148,20 +162,35 @@ pub struct CycleReport {
     /// The distance head's estimate to the goal, steps.
     pub distance: Option<f32>,
     pub arrived: bool,
-    /// `c_risk` of the executed trajectory on this cycle's map (`<= 0` safe; `+inf`
-    /// when the rover stands still because nothing was safe).
-    pub executed_c_risk: f32,
+    /// The tolerance the executed trajectory was held to: the commanded gamma, or in an
+    /// escape the risk where the rover stood (see [`ExecutiveConfig::escape_gamma`]).
+    pub gamma_in_force: f32,
+    /// Absolute risk of the executed trajectory: the largest footprint-dilated CVaR along
+    /// it on this cycle's map (a turn on the spot: the risk where the rover stands).
+    /// `None` when the rover stands still. For the guarded methods (filter, projection)
+    /// it is at most `gamma_in_force`; the unguarded baselines execute their first sample
+    /// whatever its risk.
+    pub executed_risk: Option<f32>,
     /// Pose the cycle planned from (the executed trajectory is in its frame).
     pub pose: Pose2,
     /// The cycle sampled in exploration mode to leave a dead end.
     pub exploring: bool,
-    /// The tolerance this cycle planned with when the rover's own footprint was above
-    /// gamma (escape, see [`ExecutiveConfig::escape_ceiling`]); `None` normally.
-    pub escape_gamma: Option<f32>,
+    /// The cycle escaped: `gamma_in_force` is the risk where the rover stood, above the
+    /// commanded gamma.
+    pub escape: bool,
+    /// The risk where the rover stood at planning time (dilated CVaR of its spot).
+    pub risk_here: f32,
     /// Why the rover stays put (no safe trajectory), if it does.
     pub safe_stop: Option<String>,
+    /// The rover has had no safe trajectory for `stop_after_s`: the caller latches a
+    /// safe stop that only the ground lifts (the reason says why).
+    pub latch: Option<String>,
     /// Risk settings that could not be applied this cycle (the previous ones were kept).
     pub settings_error: Option<String>,
+    /// The cycle overran [`ExecutiveConfig::deadline_ms`]: the vehicle stood instead of
+    /// executing the decision (set by [`crate::driver::step`]; `executed` is then
+    /// `[[0, 0]]` and `executed_risk` `None`).
+    pub deadline_missed: bool,
     pub sense_ms: f32,
     pub risk_ms: f32,
     pub encode_ms: f32,
@@ -169,6 +198,11 @@ pub struct CycleReport {
 }
 
 impl CycleReport {
+    /// Wall time of the cycle's computation (sense, risk, encode, sample), ms.
+    pub fn total_ms(&self) -> f32 {
+        self.sense_ms + self.risk_ms + self.encode_ms + self.sample_ms
+    }
+
     /// The sampled trajectories' waypoints.
     pub fn samples(&self) -> impl Iterator<Item = &Vec<[f32; 2]>> {
         self.candidates.iter().map(|c| &c.waypoints)
@@ -199,6 +233,13 @@ pub struct ExecutiveState {
     pub alpha: f64,
     pub samples: usize,
     pub method: GuidanceMethod,
+    #[serde(default)]
+    pub escape_gamma: Option<f32>,
+    #[serde(default)]
+    pub stop_after_s: Option<f64>,
+    /// Seconds since the last cycle with a safe trajectory.
+    #[serde(default)]
+    pub no_safe_s: f64,
 }
 
 /// The executive's state across cycles.
@@ -220,6 +261,7 @@ pub struct Executive {
     last_t: Option<f64>,
     goal_id: Option<u64>,
     settings: Option<shared::protocol::RiskSettings>,
+    no_safe_s: f64,
     footprint: f64,
 }
 
@@ -262,6 +304,7 @@ impl Executive {
             last_t: None,
             goal_id: None,
             settings: None,
+            no_safe_s: 0.0,
             footprint,
         })
     }
@@ -288,6 +331,9 @@ impl Executive {
             alpha: self.cfg.alpha,
             samples: self.cfg.samples,
             method: self.cfg.method,
+            escape_gamma: self.cfg.escape_gamma,
+            stop_after_s: self.cfg.stop_after_s,
+            no_safe_s: self.no_safe_s,
         }
     }
 
@@ -318,6 +364,9 @@ impl Executive {
         self.cfg.alpha = st.alpha;
         self.cfg.samples = st.samples;
         self.cfg.method = st.method;
+        self.cfg.escape_gamma = st.escape_gamma;
+        self.cfg.stop_after_s = st.stop_after_s;
+        self.no_safe_s = st.no_safe_s;
         Ok(())
     }
 
@@ -340,6 +389,13 @@ impl Executive {
         if settings.samples == 0 {
             return Err(ExecutiveError::Setup("N must be at least 1".into()));
         }
+        let escape_gamma = settings.escape_gamma.map(|e| e as f32);
+        if escape_gamma.is_some_and(|e| !(e.is_finite() && e >= gamma)) {
+            return Err(ExecutiveError::Setup(format!(
+                "escape_gamma must be finite and at least gamma {gamma}, got {:?}",
+                settings.escape_gamma
+            )));
+        }
         if settings.alpha != self.cfg.alpha {
             let mut params = *self.risk.params();
             params.alpha = settings.alpha;
@@ -349,7 +405,14 @@ impl Executive {
         self.cfg.method = method;
         self.cfg.gamma = gamma;
         self.cfg.samples = settings.samples as usize;
+        self.cfg.escape_gamma = escape_gamma;
+        self.cfg.stop_after_s = settings.stop_after_s;
         Ok(())
+    }
+
+    /// The model back (to drive another executive with it).
+    pub fn into_policy(self) -> Policy {
+        self.policy
     }
 
     /// The risk map of the last cycle.
@@ -434,13 +497,13 @@ impl Executive {
             z
         };
         let t3 = Instant::now();
-        let here = TrajectoryRisk::new(&self.risk, pose, self.cfg.gamma).c_risk(&[[0.0, 0.0]]);
-        let escape_gamma = (!guidance::is_safe(here)
-            && here.is_finite()
-            && here + self.cfg.gamma <= self.cfg.escape_ceiling)
-            .then_some(here + self.cfg.gamma);
-        let constraint =
-            TrajectoryRisk::new(&self.risk, pose, escape_gamma.unwrap_or(self.cfg.gamma));
+        // The risk where the rover stands (its footprint's dilated CVaR), absolute.
+        let risk_here = TrajectoryRisk::new(&self.risk, pose, 0.0).c_risk(&[[0.0, 0.0]]);
+        let escape = risk_here.is_finite()
+            && risk_here > self.cfg.gamma
+            && self.cfg.escape_gamma.is_some_and(|e| risk_here <= e);
+        let gamma_in_force = if escape { risk_here } else { self.cfg.gamma };
+        let constraint = TrajectoryRisk::new(&self.risk, pose, gamma_in_force);
         let np = self.policy.noise_predictor();
         np.set_latent(&z)?;
         let out = plan(
@@ -475,8 +538,7 @@ impl Executive {
             && !unguarded
             && self.exploring + 1 > self.cfg.explore_cycles.saturating_sub(self.cfg.turn_cycles);
         if turning && self.exploring + 1 == self.cfg.explore_cycles {
-            self.turn_left =
-                safe_side_is_left(&self.risk, pose, escape_gamma.unwrap_or(self.cfg.gamma));
+            self.turn_left = safe_side_is_left(&self.risk, pose, gamma_in_force);
         }
         // The turn's waypoint lies 84 degrees off the heading, beyond the tracker's
         // turn-in-place threshold (1 rad), so the body turns on the spot for the whole
@@ -489,22 +551,59 @@ impl Executive {
         } else {
             f32::INFINITY
         };
-        let (executed, safe_stop, executed_c_risk, chosen_index) = match chosen {
-            _ if turning && guidance::is_safe(turn_risk) => (turn.to_vec(), None, turn_risk, None),
+        let (executed, safe_stop, chosen_index) = match chosen {
+            _ if turning && guidance::is_safe(turn_risk) => (turn.to_vec(), None, None),
             Some(i) if out.samples[i].safe || unguarded => {
                 let s = &out.samples[i];
                 let stop = s
                     .stationary
                     .then(|| "every sample ended at the stationary fallback".to_string());
-                (s.waypoints.clone(), stop, s.c_risk, Some(i))
+                (s.waypoints.clone(), stop, Some(i))
             }
             _ => (
                 vec![[0.0, 0.0]],
                 Some("no safe trajectory among the samples".to_string()),
-                f32::INFINITY,
                 None,
             ),
         };
+        // The executed trajectory's absolute risk, re-computed on this cycle's map with
+        // the exact sweep; a guarded method never executes above the gamma in force
+        // (the sampler's verdict said so; this makes it a property of the decision).
+        let executed_risk = if safe_stop.is_some() {
+            None
+        } else if turning && chosen_index.is_none() {
+            Some(risk_here)
+        } else {
+            Some(TrajectoryRisk::new(&self.risk, pose, 0.0).c_risk(&executed))
+        };
+        let (executed, safe_stop, executed_risk, chosen_index) = match executed_risk {
+            Some(r) if !unguarded && (r.is_nan() || r > gamma_in_force) => (
+                vec![[0.0, 0.0]],
+                Some(format!(
+                    "the chosen trajectory's risk {r} is above the gamma in force {gamma_in_force}"
+                )),
+                None,
+                None,
+            ),
+            r => (executed, safe_stop, r, chosen_index),
+        };
+        // Patience: how long the rover has gone without a safe trajectory; past
+        // `stop_after_s` it asks for a latched safe stop (and starts counting afresh).
+        let mut latch = None;
+        if let Some(reason) = &safe_stop {
+            self.no_safe_s += dt;
+            if let Some(limit) = self.cfg.stop_after_s
+                && self.no_safe_s >= limit
+            {
+                latch = Some(format!(
+                    "{reason} for {:.1} s (the risk settings' stop_after_s is {limit} s); safe-stopped until the ground resumes",
+                    self.no_safe_s
+                ));
+                self.no_safe_s = 0.0;
+            }
+        } else {
+            self.no_safe_s = 0.0;
+        }
         let reach = executed.last().map_or(0.0, |e| e[0].hypot(e[1]));
         if self.cfg.stuck_cycles > 0 && !exploring && reach < self.cfg.stuck_length_m {
             self.stuck += 1;
@@ -552,12 +651,16 @@ impl Executive {
             stats: out.stats,
             distance,
             arrived,
-            executed_c_risk,
+            gamma_in_force,
+            executed_risk,
             pose,
             exploring,
-            escape_gamma,
+            escape,
+            risk_here,
             safe_stop,
+            latch,
             settings_error,
+            deadline_missed: false,
             sense_ms: ms(t0, t1),
             risk_ms: ms(t1, t2),
             encode_ms: ms(t2, t3),

@@ -7,39 +7,33 @@
 //! was. Arrival is the policy's own decision (its temporal-distance head). The vehicle is
 //! whatever implements [`Vehicle`]: the simulator in a rehearsal, hardware in flight.
 
+use std::collections::VecDeque;
 use std::path::Path;
 
 use shared::protocol::{
-    CameraFrame, ComputeTimes, Event, EventKind, GoalImage, GoalProgress, GuidanceStats, Pose,
-    RiskMapImage, RiskSummary, RoverMode, Telemetry,
+    CYCLE_TIME_WINDOW, CameraFrame, ComputeTimes, CycleTimes, Event, EventKind, GoalImage,
+    GoalProgress, GuidanceStats, Pose, RiskMapImage, RiskSummary, RoverMode, Telemetry,
 };
 use vehicle::{Clock, Image, Pose2, PoseEstimate};
 
 use crate::commanding::CommandState;
 use crate::driver::{DriveError, Step, Vehicle, step};
-use crate::executive::{CYCLE_S, Executive, Goal};
+use crate::executive::{Executive, Goal};
 use crate::journal::AutonomyChange;
 use crate::recorder::FlightRecorder;
 use policy::Policy;
-
-/// Escape warnings are at least this many cycles apart (a minute at 4 Hz).
-pub const ESCAPE_WARNING_CYCLES: u32 = 240;
 
 /// Settings of the autonomy in the rover process.
 #[derive(Debug, Clone)]
 pub struct AutonomyConfig {
     /// Most sampled trajectories per telemetry message (the N samples are thinned evenly).
     pub downlinked_samples: usize,
-    /// Consecutive cycles without a safe trajectory before the rover safe-stops itself
-    /// (until then it stands still and keeps planning).
-    pub safe_stop_cycles: u32,
 }
 
 impl Default for AutonomyConfig {
     fn default() -> Self {
         Self {
             downlinked_samples: 8,
-            safe_stop_cycles: 40,
         }
     }
 }
@@ -60,11 +54,16 @@ pub struct Autonomy {
     /// The current goal: its PNG as commanded, the decoded image and its id.
     goal: Option<(Vec<u8>, Goal)>,
     next_goal_id: u64,
-    no_safe: u32,
-    /// Cycles since the last escape warning (`None`: never warned), and escape cycles
-    /// since then.
-    escape_warned: Option<u32>,
-    escapes: u32,
+    /// The last planning cycle had no safe trajectory / escaped (episodes start an event).
+    no_safe: bool,
+    escaping: bool,
+    /// Escape cycles since the process started.
+    escape_cycles: u64,
+    /// Cycles that missed their deadline since the process started; the last one did.
+    deadline_misses: u64,
+    missed: bool,
+    /// Wall time of the last [`CYCLE_TIME_WINDOW`] planning cycles, ms.
+    cycle_ms: VecDeque<f32>,
     halted: bool,
     /// The latest pose estimate (read every cycle, driving or not).
     pose: PoseEstimate,
@@ -91,9 +90,12 @@ impl Autonomy {
             exec,
             goal: None,
             next_goal_id: 0,
-            no_safe: 0,
-            escape_warned: None,
-            escapes: 0,
+            no_safe: false,
+            escaping: false,
+            escape_cycles: 0,
+            deadline_misses: 0,
+            missed: false,
+            cycle_ms: VecDeque::with_capacity(CYCLE_TIME_WINDOW),
             halted: false,
             last: None,
             cycle: 0,
@@ -186,6 +188,25 @@ impl Autonomy {
         out.planned = true;
         let rep = &st.report;
         let pose = rep.pose;
+        if self.cycle_ms.len() >= CYCLE_TIME_WINDOW {
+            self.cycle_ms.pop_front();
+        }
+        self.cycle_ms.push_back(rep.total_ms());
+        if rep.deadline_missed {
+            self.deadline_misses += 1;
+            if !self.missed {
+                out.events.push(event(
+                    EventKind::Overrun,
+                    format!(
+                        "cycle took {:.1} ms, past its deadline of {:.0} ms: the rover stood instead of executing it ({} missed deadlines so far)",
+                        rep.total_ms(),
+                        self.exec.cfg.deadline_ms.unwrap_or(f32::NAN),
+                        self.deadline_misses
+                    ),
+                ));
+            }
+        }
+        self.missed = rep.deadline_missed;
         // The gate validated the settings; an error here is a planner limit.
         if let Some(e) = &rep.settings_error {
             out.events.push(event(
@@ -222,53 +243,53 @@ impl Autonomy {
             self.last = Some(st);
             return out;
         }
-        // Escapes: a warning at the first one and then at most one a minute, with the
-        // number of escape cycles since the last warning (events are never dropped, so
-        // they must not flood the downlink).
-        if let Some(c) = self.escape_warned.as_mut() {
-            *c = c.saturating_add(1);
-        }
-        if let Some(g) = rep.escape_gamma {
-            self.escapes += 1;
-            if self
-                .escape_warned
-                .is_none_or(|c| c >= ESCAPE_WARNING_CYCLES)
-            {
+        // An escape episode starts with an event (with the risk where the rover stood);
+        // every escape cycle is counted in health and flagged in telemetry.
+        if rep.escape {
+            self.escape_cycles += 1;
+            if !self.escaping {
+                let ceiling = self.exec.cfg.escape_gamma.unwrap_or(f32::NAN);
                 out.events.push(event(
-                    EventKind::Warning,
+                    EventKind::Escape,
                     format!(
-                        "the map puts the rover's own footprint above gamma {:.2} (risk {g:.2}); \
-                         escaping: moving only where it is no riskier than standing \
-                         ({} escape cycle(s) since the last such warning)",
-                        self.exec.cfg.gamma, self.escapes
+                        "escaping: the map puts the rover's own footprint at risk {:.3}, above gamma {:.3}                          (at x {:.2} m, y {:.2} m); the escape policy (escape_gamma {ceiling:.3}) lets it move only                          where it is no riskier than that: gamma in force {:.3}",
+                        rep.risk_here, self.exec.cfg.gamma, pose.x, pose.y, rep.gamma_in_force
                     ),
                 ));
-                self.escape_warned = Some(0);
-                self.escapes = 0;
             }
         }
+        self.escaping = rep.escape;
         if let Some(reason) = &rep.safe_stop {
-            self.no_safe += 1;
-            if self.no_safe == 1 {
+            if !self.no_safe {
+                let why = if rep.risk_here > self.exec.cfg.gamma && !rep.escape {
+                    format!(
+                        "; the rover's own spot is at risk {:.3}, above gamma {:.3}, and the escape policy does not allow it ({})",
+                        rep.risk_here,
+                        self.exec.cfg.gamma,
+                        self.exec.cfg.escape_gamma.map_or_else(
+                            || "escape_gamma none".to_string(),
+                            |e| format!("escape_gamma {e:.3}")
+                        )
+                    )
+                } else {
+                    String::new()
+                };
                 out.events.push(event(
                     EventKind::SafetyStop,
-                    format!("standing still: {reason}"),
+                    format!("standing still: {reason}{why}"),
                 ));
             }
-            if self.no_safe == self.cfg.safe_stop_cycles {
-                let reason = format!(
-                    "{reason} for {} consecutive cycles ({:.0} s); safe-stopped until resumed",
-                    self.no_safe,
-                    f64::from(self.no_safe) * CYCLE_S
-                );
-                out.changes.push(AutonomyChange::SafeStopped {
-                    reason: reason.clone(),
-                });
-                out.events.push(event(EventKind::SafetyStop, reason));
-                self.no_safe = 0;
-            }
+            self.no_safe = true;
         } else {
-            self.no_safe = 0;
+            self.no_safe = false;
+        }
+        if let Some(reason) = &rep.latch {
+            out.changes.push(AutonomyChange::SafeStopped {
+                reason: reason.clone(),
+            });
+            out.events
+                .push(event(EventKind::SafetyStop, reason.clone()));
+            self.no_safe = false;
         }
         self.last = Some(st);
         out
@@ -297,7 +318,7 @@ impl Autonomy {
                 })
                 .collect()
         };
-        let (executed, samples, guidance, compute, distance, c_exec) = match &self.last {
+        let (executed, samples, guidance, compute, distance) = match &self.last {
             Some(Step { report: r, .. }) => {
                 let n = r.candidates.len();
                 let k = self.cfg.downlinked_samples.min(n);
@@ -326,19 +347,12 @@ impl Autonomy {
                     Some(guidance),
                     compute,
                     r.distance,
-                    r.executed_c_risk,
                 )
             }
-            None => (
-                Vec::new(),
-                Vec::new(),
-                None,
-                ComputeTimes::default(),
-                None,
-                f32::NAN,
-            ),
+            None => (Vec::new(), Vec::new(), None, ComputeTimes::default(), None),
         };
-        let risk = self.last.as_ref().map(|_| self.risk_summary(c_exec));
+        let risk = self.last.as_ref().map(|_| self.risk_summary());
+        let rep = self.last.as_ref().map(|s| &s.report);
         Telemetry {
             cycle,
             mode: state.mode,
@@ -357,16 +371,38 @@ impl Autonomy {
                 predicted_distance: distance,
             }),
             settings: state.settings.clone(),
+            gamma_in_force: rep.map_or(state.settings.gamma as f32, |r| r.gamma_in_force),
+            executed_risk: rep.and_then(|r| r.executed_risk),
+            escape: rep.is_some_and(|r| r.escape),
         }
     }
 
-    fn risk_summary(&self, executed_c_risk: f32) -> RiskSummary {
+    /// Escape cycles since the process started (health).
+    pub fn escape_cycles(&self) -> u64 {
+        self.escape_cycles
+    }
+
+    /// Cycles that missed their deadline since the process started (health).
+    pub fn deadline_misses(&self) -> u64 {
+        self.deadline_misses
+    }
+
+    /// Median, 99th percentile and maximum of the recent planning cycles' wall time.
+    pub fn cycle_times(&self) -> CycleTimes {
+        cycle_times(self.cycle_ms.iter().copied())
+    }
+
+    fn risk_summary(&self) -> RiskSummary {
         let m = self.exec.risk_map();
         let gamma = self.exec.cfg.gamma;
         let var = m.height_var();
         let cells = var.len().max(1) as f32;
         let known = var.iter().filter(|v| v.is_finite()).count() as f32;
-        let safe = m.cvar().iter().filter(|&&c| c <= gamma).count() as f32;
+        let safe = m
+            .footprint_safe_set(gamma)
+            .into_iter()
+            .filter(|&s| s)
+            .count() as f32;
         let max_cvar = m
             .cvar()
             .iter()
@@ -379,48 +415,13 @@ impl Autonomy {
             known_fraction: known / cells,
             safe_fraction: safe / cells,
             max_cvar,
-            executed_c_risk,
         }
     }
 
-    /// The current risk map, CVaR quantised to a byte per cell (bulk data).
+    /// The current risk map (bulk data, see [`risk_image`]).
     pub fn risk_image(&self, cycle: u64) -> Option<RiskMapImage> {
         self.last.as_ref()?;
-        let m = self.exec.risk_map();
-        let n = m.cells();
-        if n == 0 {
-            return None;
-        }
-        let var = m.height_var();
-        let cvar = m.cvar();
-        let cvar_max = cvar
-            .iter()
-            .copied()
-            .filter(|c| c.is_finite())
-            .fold(0.0f32, f32::max)
-            .max(1e-6);
-        let cvar_q = cvar
-            .iter()
-            .zip(var)
-            .map(|(&c, v)| {
-                if !v.is_finite() || !c.is_finite() {
-                    255
-                } else {
-                    (c.max(0.0) / cvar_max * 254.0).round().min(254.0) as u8
-                }
-            })
-            .collect();
-        let c0 = m.cell_center(0, 0);
-        Some(RiskMapImage {
-            cycle,
-            origin: c0,
-            resolution: m.resolution(),
-            width: n as u32,
-            height: n as u32,
-            alpha: self.exec.cfg.alpha as f32,
-            cvar_q,
-            cvar_max,
-        })
+        risk_image(self.exec.risk_map(), cycle)
     }
 
     /// The current camera frame as PNG (bulk data).
@@ -447,6 +448,46 @@ impl Autonomy {
     }
 }
 
+/// A risk map as downlinked: per-cell CVaR quantised to a byte (for display) and the
+/// footprint-dilated CVaR lossless (for the safe set, so that the console's preview is
+/// the rover's own; see [`RiskMapImage::dilated`]). `None` for an empty map.
+pub fn risk_image(m: &risk::RiskMap, cycle: u64) -> Option<RiskMapImage> {
+    let n = m.cells();
+    if n == 0 {
+        return None;
+    }
+    let var = m.height_var();
+    let cvar = m.cvar();
+    let cvar_max = cvar
+        .iter()
+        .copied()
+        .filter(|c| c.is_finite())
+        .fold(0.0f32, f32::max)
+        .max(1e-6);
+    let cvar_q = cvar
+        .iter()
+        .zip(var)
+        .map(|(&c, v)| {
+            if !v.is_finite() || !c.is_finite() {
+                255
+            } else {
+                (c.max(0.0) / cvar_max * 254.0).round().min(254.0) as u8
+            }
+        })
+        .collect();
+    Some(RiskMapImage {
+        cycle,
+        origin: m.cell_center(0, 0),
+        resolution: m.resolution(),
+        width: n as u32,
+        height: n as u32,
+        alpha: m.alpha() as f32,
+        cvar_q,
+        cvar_max,
+        dilated_deflate: RiskMapImage::encode_dilated(m.dilated()),
+    })
+}
+
 fn event(kind: EventKind, detail: String) -> Event {
     Event {
         kind,
@@ -461,4 +502,34 @@ pub fn load_policy(dir: &Path) -> Result<Policy, AutonomyError> {
         path: dir.display().to_string(),
         reason: e.to_string(),
     })
+}
+
+/// Median, 99th percentile (nearest rank) and maximum of cycle times, ms (zeros when
+/// empty; non-finite times are left out).
+pub fn cycle_times(ms: impl Iterator<Item = f32>) -> CycleTimes {
+    let mut v: Vec<f32> = ms.filter(|x| x.is_finite()).collect();
+    if v.is_empty() {
+        return CycleTimes::default();
+    }
+    v.sort_by(f32::total_cmp);
+    let rank = |q: f64| v[((q * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1];
+    CycleTimes {
+        p50: rank(0.5),
+        p99: rank(0.99),
+        max: v[v.len() - 1],
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::cycle_times;
+
+    #[test]
+    fn cycle_time_percentiles_are_nearest_rank() {
+        let c = cycle_times((1..=200).map(|i| i as f32));
+        assert_eq!((c.p50, c.p99, c.max), (100.0, 198.0, 200.0));
+        let c = cycle_times([3.0, f32::NAN, 1.0].into_iter());
+        assert_eq!((c.p50, c.p99, c.max), (1.0, 3.0, 3.0));
+        assert_eq!(cycle_times(std::iter::empty()).max, 0.0);
+    }
 }

@@ -80,12 +80,14 @@ pub struct Decision {
     pub candidates: Vec<Candidate>,
     pub chosen: Option<usize>,
     pub executed: Vec<[f32; 2]>,
-    pub executed_c_risk: f32,
+    pub gamma_in_force: f32,
+    pub executed_risk: Option<f32>,
     pub distance: Option<f32>,
     pub arrived: bool,
     pub exploring: bool,
-    pub escape_gamma: Option<f32>,
+    pub escape: bool,
     pub safe_stop: Option<String>,
+    pub latch: Option<String>,
     pub settings_error: Option<String>,
 }
 
@@ -95,12 +97,14 @@ impl Decision {
             candidates: r.candidates.clone(),
             chosen: r.chosen,
             executed: r.executed.clone(),
-            executed_c_risk: r.executed_c_risk,
+            gamma_in_force: r.gamma_in_force,
+            executed_risk: r.executed_risk,
             distance: r.distance,
             arrived: r.arrived,
             exploring: r.exploring,
-            escape_gamma: r.escape_gamma,
+            escape: r.escape,
             safe_stop: r.safe_stop.clone(),
+            latch: r.latch.clone(),
             settings_error: r.settings_error.clone(),
         }
     }
@@ -126,8 +130,11 @@ impl Decision {
         if bits(&self.executed) != bits(&other.executed) {
             return Some("executed trajectory");
         }
-        if self.executed_c_risk.to_bits() != other.executed_c_risk.to_bits() {
-            return Some("executed c_risk");
+        if self.gamma_in_force.to_bits() != other.gamma_in_force.to_bits() {
+            return Some("gamma in force");
+        }
+        if self.executed_risk.map(f32::to_bits) != other.executed_risk.map(f32::to_bits) {
+            return Some("executed risk");
         }
         if self.distance.map(f32::to_bits) != other.distance.map(f32::to_bits) {
             return Some("distance estimate");
@@ -138,11 +145,14 @@ impl Decision {
         if self.exploring != other.exploring {
             return Some("exploration");
         }
-        if self.escape_gamma.map(f32::to_bits) != other.escape_gamma.map(f32::to_bits) {
+        if self.escape != other.escape {
             return Some("escape");
         }
         if self.safe_stop != other.safe_stop {
             return Some("safe stop");
+        }
+        if self.latch != other.latch {
+            return Some("latched safe stop");
         }
         if self.settings_error != other.settings_error {
             return Some("settings");

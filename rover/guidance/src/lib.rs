@@ -28,7 +28,10 @@ pub mod stats;
 pub mod testing;
 
 pub use method::{GuidanceConfigError, GuidanceMethod};
-pub use sampler::{Chain, MAX_SAMPLES, PlanError, PlanOutput, Sample, is_safe, plan, plan_traced};
+pub use sampler::{
+    Chain, MAX_SAMPLES, PlanError, PlanOutput, RISK_EVALUATION_BUDGET, Sample, is_safe, plan,
+    plan_traced,
+};
 pub use selection::{SelectionRule, select};
 pub use stats::{Fallbacks, PlanStats, StageTimes};
 

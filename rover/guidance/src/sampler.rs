@@ -15,6 +15,16 @@ use risk::constraint::RiskConstraint;
 /// Largest number of samples per call (a sanity bound on settings).
 pub const MAX_SAMPLES: usize = 4096;
 
+/// Risk evaluations one planning call may spend in projection's loops (rejections and
+/// projection iterations), over all samples and steps. Once spent, a sample whose
+/// proposal is unsafe falls back to the stationary action at once (counted in
+/// [`PlanStats::budget_exhausted`]). With the first proposals (`N K`) and the filter's
+/// truncation (`N H`) this bounds a call's risk evaluations by
+/// `RISK_EVALUATION_BUDGET + N (K + H) + 1`, whatever the settings' loop bounds; see
+/// `docs/risk.md`, "A bounded cycle". The main evaluation's projection cycles spent at
+/// most about 6,300 (`docs/results.md`).
+pub const RISK_EVALUATION_BUDGET: usize = 20_000;
+
 /// Errors of a planning call.
 #[derive(Debug, Error)]
 pub enum PlanError {
@@ -82,10 +92,17 @@ struct RiskProbe<'a> {
     grad: Vec<[f32; 2]>,
     evaluations: usize,
     gradients: usize,
+    /// Evaluations at which projection's loops stop (see [`RISK_EVALUATION_BUDGET`]).
+    budget: usize,
     time: Duration,
 }
 
 impl<'a> RiskProbe<'a> {
+    /// The loops' share of the budget is spent.
+    fn spent(&self) -> bool {
+        self.evaluations + self.gradients >= self.budget
+    }
+
     fn new(constraint: &'a dyn RiskConstraint, space: ActionSpace) -> Self {
         let h = space.horizon();
         Self {
@@ -95,6 +112,7 @@ impl<'a> RiskProbe<'a> {
             grad: vec![[0.0; 2]; h],
             evaluations: 0,
             gradients: 0,
+            budget: usize::MAX,
             time: Duration::ZERO,
         }
     }
@@ -262,6 +280,8 @@ where
         ..PlanStats::default()
     };
     let mut risk = RiskProbe::new(constraint, space);
+    // The first proposals (N K) are always evaluated; the loops get the budget on top.
+    risk.budget = RISK_EVALUATION_BUDGET + n * steps + 1;
     let zeros = vec![0.0f32; d];
     let stationary_c = risk.c(&zeros);
     stats.stationary_safe = is_safe(stationary_c);
@@ -508,11 +528,19 @@ fn project<R: Rng + ?Sized>(
         stationary: false,
     };
     loop {
+        if risk.spent() {
+            stats.budget_exhausted += 1;
+            return stationary(out);
+        }
         match regime {
             Regime::Rejection => {
                 // Redrawing w is pointless when the step adds no noise.
                 if sigma > 0.0 {
                     for _ in 0..p.max_rejections {
+                        if risk.spent() {
+                            stats.budget_exhausted += 1;
+                            return stationary(out);
+                        }
                         draw(out, rng);
                         stats.rejections += 1;
                         let c = risk.c_decide(out);
@@ -526,6 +554,10 @@ fn project<R: Rng + ?Sized>(
             }
             Regime::Previous => {
                 for _ in 0..p.max_projection_iters {
+                    if risk.spent() {
+                        stats.budget_exhausted += 1;
+                        return stationary(out);
+                    }
                     for (o, up) in out.iter_mut().zip(s.u_prev) {
                         *o = (1.0 - p.a) * *o + p.a * up;
                     }
@@ -540,6 +572,10 @@ fn project<R: Rng + ?Sized>(
             }
             Regime::SmallAction => {
                 for _ in 0..p.max_projection_iters {
+                    if risk.spent() {
+                        stats.budget_exhausted += 1;
+                        return stationary(out);
+                    }
                     for o in out.iter_mut() {
                         *o *= 1.0 - p.a;
                     }

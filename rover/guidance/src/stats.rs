@@ -74,6 +74,9 @@ pub struct PlanStats {
     pub fallbacks: Fallbacks,
     /// Filter: trajectories that were cut short.
     pub truncated: usize,
+    /// Projection: samples sent to the stationary fallback because the call's risk
+    /// evaluation budget ([`crate::sampler::RISK_EVALUATION_BUDGET`]) was spent.
+    pub budget_exhausted: usize,
     /// Fraction of samples that were safe before the method's safety mechanism acted:
     /// `none`/`classifier`: the returned samples; `filter`: the unguided samples before
     /// truncation; `projection`: samples whose every proposal was safe (never projected).

@@ -83,6 +83,12 @@ struct Args {
     /// the link); no wall-clock pacing; message ids from a generator seeded by --seed.
     #[arg(long)]
     lockstep: bool,
+    /// Deadline of a control cycle's computation, wall milliseconds: a cycle that takes
+    /// longer executes nothing new (the rover stands; counted in health, an `overrun`
+    /// event). 0: none. Not applied in lock-step, whose decisions must not depend on the
+    /// machine's speed.
+    #[arg(long, default_value_t = autonomy::executive::DEFAULT_DEADLINE_MS)]
+    deadline_ms: f32,
     /// Downlink budget, bits per mission second: bulk data goes first, then telemetry is
     /// thinned, so that what the rover generates fits what the link carries (events and
     /// command answers always go). Default: half the mean downlink rate of the contact
@@ -252,8 +258,15 @@ fn onboard(
     )?;
     let pose = rover.pose_estimate()?;
     let capability = rover.vehicle.capability();
+    if !(a.deadline_ms.is_finite() && a.deadline_ms >= 0.0) {
+        anyhow::bail!(
+            "--deadline-ms must be a finite number of milliseconds >= 0, got {}",
+            a.deadline_ms
+        );
+    }
     let config = ExecutiveConfig {
         seed: a.seed,
+        deadline_ms: (a.deadline_ms > 0.0 && !a.lockstep).then_some(a.deadline_ms),
         ..ExecutiveConfig::default()
     };
     let policy = autonomy::mission::load_policy(&model)?;
@@ -261,7 +274,6 @@ fn onboard(
     let mut au = Autonomy::new(
         AutonomyConfig {
             downlinked_samples: a.downlinked_samples,
-            ..AutonomyConfig::default()
         },
         exec,
         pose,

@@ -505,6 +505,15 @@ pub fn run(
                 overruns,
                 downlink_backlog: down.offers.len() as u32,
                 thinned: down.thinned_count(),
+                escape_cycles: autonomy.as_ref().map_or(0, |o| o.autonomy.escape_cycles()),
+                deadline_misses: autonomy
+                    .as_ref()
+                    .map_or(0, |o| o.autonomy.deadline_misses()),
+                // Wall times stay on board in lock-step (see the compute times below).
+                cycle_ms: match &autonomy {
+                    Some(o) if !cfg.lockstep => o.autonomy.cycle_times(),
+                    _ => Default::default(),
+                },
             };
             let st = &gate.state;
             let tel = match &autonomy {
@@ -535,6 +544,9 @@ pub fn run(
                         predicted_distance: None,
                     }),
                     settings: st.settings.clone(),
+                    gamma_in_force: st.settings.gamma as f32,
+                    executed_risk: None,
+                    escape: false,
                 },
             };
             // In lock-step the compute times (wall clock) stay on board: they would make

@@ -36,7 +36,7 @@ pub use cost::{CostModel, CostWeights, RoverCapability};
 pub use cvar::{CvarError, gaussian_cvar, gaussian_cvar_factor, sample_cvar};
 pub use elevation_map::{ElevationMap, ElevationMapConfig};
 pub use fusion::{FusionConfig, fuse_scan};
-pub use risk_map::{RiskMap, RiskParams};
+pub use risk_map::{RiskMap, RiskParams, safe_set, within};
 pub use trajectory::{DEFAULT_TEMPERATURE, TrajectoryRisk};
 
 use thiserror::Error;

@@ -372,6 +372,13 @@ impl RiskMap {
         self.cvar.iter().map(|&c| c <= gamma).collect()
     }
 
+    /// Where the rover may stand at tolerance `gamma`: the cells whose footprint-dilated
+    /// CVaR is within it ([`safe_set`] on [`Self::dilated`]; the rover's decisions and
+    /// the console's preview both use it).
+    pub fn footprint_safe_set(&self, gamma: f32) -> Vec<bool> {
+        safe_set(&self.dilated, gamma)
+    }
+
     /// Bilinear interpolation of the dilated map between cell centres at a world point,
     /// and its gradient (per metre). Beyond the outermost cell centres the point is
     /// clamped to them and `OUTSIDE_SLOPE * distance` is added (gradient pointing away
@@ -420,6 +427,22 @@ impl RiskMap {
         }
         (out as f32, [gx as f32, gy as f32])
     }
+}
+
+/// Whether a footprint-dilated CVaR value is within tolerance `gamma`: finite and at most
+/// gamma. This is the one test of safety: the exact `c_risk` of a trajectory is the
+/// largest dilated value along it minus gamma, safe iff `<= 0`, which for finite values
+/// is this comparison (`a - b <= 0` iff `a <= b` in IEEE arithmetic).
+#[inline]
+pub fn within(dilated: f32, gamma: f32) -> bool {
+    dilated.is_finite() && dilated <= gamma
+}
+
+/// The safe set of a footprint-dilated CVaR map at tolerance `gamma`: the cells where
+/// the rover's centre may be ([`within`]). Used by the rover (its telemetry's safe
+/// fraction) and by the console (its gamma preview), on the same values.
+pub fn safe_set(dilated: &[f32], gamma: f32) -> Vec<bool> {
+    dilated.iter().map(|&d| within(d, gamma)).collect()
 }
 
 /// Cap on dilated values in the smooth surrogate (keeps the soft maximum finite at

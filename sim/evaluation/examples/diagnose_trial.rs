@@ -61,7 +61,7 @@ fn main() -> anyhow::Result<()> {
                 nstat,
                 reach,
                 rep.exploring,
-                rep.escape_gamma,
+                rep.escape.then_some(rep.gamma_in_force),
                 rep.safe_stop,
                 rep.stats.rejections,
                 rep.stats.previous_projections,

@@ -515,6 +515,24 @@ pub struct Drive {
     pub sim_s: f64,
     /// Mean per cycle of the executive's stages, ms: sense, risk, encode, sample.
     pub stage_ms: [f64; 4],
+    /// Per cycle: the executed trajectory's absolute risk minus the gamma in force, and
+    /// minus the commanded gamma (largest over the cycles that moved; `None`: none did).
+    pub max_executed_over_gamma_in_force: Option<f64>,
+    pub max_executed_over_gamma: Option<f64>,
+    /// Cycles that escaped (gamma in force above the commanded gamma).
+    pub escape_cycles: u32,
+    /// Longest run of cycles without a safe trajectory, mission seconds.
+    pub longest_no_safe_s: f64,
+    /// The drive ended in a latched safe stop (no safe trajectory for the settings'
+    /// `stop_after_s`; without a ground it would never move again): a stall.
+    pub latched: bool,
+    /// Largest distance of the body from the trajectory it was tracking, metres, and the
+    /// margin the footprint dilation leaves for it.
+    pub max_tracking_error_m: f64,
+    pub dilation_margin_m: f64,
+    /// The executive's cycle time (sense, map, risk, encode, sample, select), ms:
+    /// median, 99th percentile (nearest rank) and maximum over the drive's cycles.
+    pub cycle_ms: [f64; 3],
 }
 
 /// The simulated vehicle of a trial: the trial's start and goal flag, the world's
@@ -553,6 +571,11 @@ pub fn drive_observed(
     let (mut planner_s, mut wall_s) = (0.0, 0.0);
     let mut stage_ms = [0.0; 4];
     let mut clock = ManualClock::default();
+    let (mut over_force, mut over_gamma) = (None::<f64>, None::<f64>);
+    let (mut escape_cycles, mut no_safe_s, mut longest_no_safe_s) = (0u32, 0.0f64, 0.0f64);
+    let mut latched = false;
+    let mut cycle_times = Vec::with_capacity(max_cycles as usize);
+    let dilation_margin_m = exec.risk_map().dilation_radius() - capability.footprint_radius;
     for _ in 0..max_cycles {
         cycles += 1;
         clock.t = vehicle.sim.time_s();
@@ -577,12 +600,30 @@ pub fn drive_observed(
             *acc += f64::from(v);
         }
         safe_stops += u32::from(rep.safe_stop.is_some());
+        cycle_times.push(exec_ms);
+        escape_cycles += u32::from(rep.escape);
+        if let Some(r) = rep.executed_risk {
+            let f = f64::from(r - rep.gamma_in_force);
+            let g = f64::from(r - exec.cfg.gamma);
+            over_force = Some(over_force.map_or(f, |m| m.max(f)));
+            over_gamma = Some(over_gamma.map_or(g, |m| m.max(g)));
+        }
+        if rep.safe_stop.is_some() {
+            no_safe_s += CYCLE_S;
+            longest_no_safe_s = longest_no_safe_s.max(no_safe_s);
+        } else {
+            no_safe_s = 0.0;
+        }
         rejections += rep.stats.rejections as u64;
         projections += (rep.stats.previous_projections + rep.stats.small_action_projections) as u64;
         truncations += rep.stats.truncated as u64;
         on_cycle(cycles - 1, &st, &exec, &vehicle);
         if rep.arrived {
             declared = true;
+            break;
+        }
+        if rep.latch.is_some() {
+            latched = true;
             break;
         }
         let p = vehicle.sim.pose();
@@ -623,6 +664,17 @@ pub fn drive_observed(
         planner_s,
         sim_s: (wall_s - planner_s).max(0.0),
         stage_ms,
+        max_executed_over_gamma_in_force: over_force,
+        max_executed_over_gamma: over_gamma,
+        escape_cycles,
+        longest_no_safe_s,
+        latched,
+        max_tracking_error_m: sim.max_deviation_m(),
+        dilation_margin_m,
+        cycle_ms: {
+            let c = autonomy::mission::cycle_times(cycle_times.iter().copied());
+            [f64::from(c.p50), f64::from(c.p99), f64::from(c.max)]
+        },
     })
 }
 
@@ -674,6 +726,28 @@ pub struct TrialRecord {
     pub sample_ms: f64,
     /// The rover's positions (for the trajectory pictures).
     pub poses: Vec<[f32; 2]>,
+    /// See [`Drive`]: the promise (never above 0 for the guarded methods), escapes,
+    /// stalls, tracking and cycle time. Absent in records of older runs.
+    #[serde(default)]
+    pub max_executed_over_gamma_in_force: Option<f64>,
+    #[serde(default)]
+    pub max_executed_over_gamma: Option<f64>,
+    #[serde(default)]
+    pub escape_cycles: u32,
+    #[serde(default)]
+    pub longest_no_safe_s: f64,
+    #[serde(default)]
+    pub latched: bool,
+    #[serde(default)]
+    pub max_tracking_error_m: f64,
+    #[serde(default)]
+    pub dilation_margin_m: f64,
+    #[serde(default)]
+    pub cycle_p50_ms: f64,
+    #[serde(default)]
+    pub cycle_p99_ms: f64,
+    #[serde(default)]
+    pub cycle_max_ms: f64,
 }
 
 impl TrialRecord {
@@ -718,6 +792,16 @@ impl TrialRecord {
             encode_ms: d.stage_ms[2],
             sample_ms: d.stage_ms[3],
             poses: d.poses,
+            max_executed_over_gamma_in_force: d.max_executed_over_gamma_in_force,
+            max_executed_over_gamma: d.max_executed_over_gamma,
+            escape_cycles: d.escape_cycles,
+            longest_no_safe_s: d.longest_no_safe_s,
+            latched: d.latched,
+            max_tracking_error_m: d.max_tracking_error_m,
+            dilation_margin_m: d.dilation_margin_m,
+            cycle_p50_ms: d.cycle_ms[0],
+            cycle_p99_ms: d.cycle_ms[1],
+            cycle_max_ms: d.cycle_ms[2],
         }
     }
 }
@@ -1111,12 +1195,12 @@ fn csv_opt(v: Option<f64>) -> String {
 /// `trials.csv`: one row per trial.
 pub fn trials_csv(records: &[TrialRecord]) -> String {
     let mut s = String::from(
-        "arm,method,gamma,eta,scenario,trial,seed,goal_success,safety_failure,failure,declared_arrival,time_s,time_to_goal_s,path_m,shortest_m,shortest_from,spl,min_clearance_m,final_distance_m,cycles,safe_stops,rejections_per_cycle,projections_per_cycle,truncations_per_cycle,planner_s,sim_s,wall_s,sense_ms,risk_ms,encode_ms,sample_ms\n",
+        "arm,method,gamma,eta,scenario,trial,seed,goal_success,safety_failure,failure,declared_arrival,time_s,time_to_goal_s,path_m,shortest_m,shortest_from,spl,min_clearance_m,final_distance_m,cycles,safe_stops,rejections_per_cycle,projections_per_cycle,truncations_per_cycle,planner_s,sim_s,wall_s,sense_ms,risk_ms,encode_ms,sample_ms,max_executed_over_gamma_in_force,max_executed_over_gamma,escape_cycles,longest_no_safe_s,latched,max_tracking_error_m,dilation_margin_m,cycle_p50_ms,cycle_p99_ms,cycle_max_ms\n",
     );
     for r in records {
         let _ = writeln!(
             s,
-            "{},{},{},{},{},{},{},{},{},{},{},{:.2},{},{:.3},{:.3},{},{:.4},{},{:.3},{},{},{:.4},{:.4},{:.4},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3}",
+            "{},{},{},{},{},{},{},{},{},{},{},{:.2},{},{:.3},{:.3},{},{:.4},{},{:.3},{},{},{:.4},{:.4},{:.4},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3},{},{},{},{:.2},{},{:.4},{:.4},{:.3},{:.3},{:.3}",
             csv_field(&r.arm),
             r.method,
             r.gamma,
@@ -1148,7 +1232,17 @@ pub fn trials_csv(records: &[TrialRecord]) -> String {
             r.sense_ms,
             r.risk_ms,
             r.encode_ms,
-            r.sample_ms
+            r.sample_ms,
+            csv_opt(r.max_executed_over_gamma_in_force),
+            csv_opt(r.max_executed_over_gamma),
+            r.escape_cycles,
+            r.longest_no_safe_s,
+            u8::from(r.latched),
+            r.max_tracking_error_m,
+            r.dilation_margin_m,
+            r.cycle_p50_ms,
+            r.cycle_p99_ms,
+            r.cycle_max_ms
         );
     }
     s

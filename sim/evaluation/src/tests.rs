@@ -125,6 +125,16 @@ fn record(arm: &Arm, scenario: &str, trial: u32, gs: bool, sf: bool) -> TrialRec
         encode_ms: 5.0,
         sample_ms: 35.0,
         poses: vec![[1.0, 1.0], [2.0, 1.5]],
+        max_executed_over_gamma_in_force: Some(-0.1),
+        max_executed_over_gamma: Some(-0.1),
+        escape_cycles: 0,
+        longest_no_safe_s: 1.0,
+        latched: false,
+        max_tracking_error_m: 0.05,
+        dilation_margin_m: 0.0957,
+        cycle_p50_ms: 45.0,
+        cycle_p99_ms: 60.0,
+        cycle_max_ms: 70.0,
     }
 }
 

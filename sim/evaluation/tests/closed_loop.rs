@@ -105,25 +105,48 @@ fn a_rover_whose_own_spot_is_above_gamma_escapes_without_getting_riskier() {
         ..Default::default()
     };
     let (reps, moved, failure) = cycles("drive-ditch-edge.toml", cfg(), 40);
-    let escapes: Vec<f32> = reps.iter().filter_map(|r| r.escape_gamma).collect();
+    let escapes: Vec<f32> = reps
+        .iter()
+        .filter(|r| r.escape)
+        .map(|r| r.gamma_in_force)
+        .collect();
     assert!(
         !escapes.is_empty(),
         "the premise: the rover's own spot is above gamma"
     );
     assert!(failure.is_none(), "{failure:?}");
     assert!(moved > 1.0, "escaped and drove on: moved {moved:.2} m");
-    for r in reps.iter().filter(|r| r.escape_gamma.is_some()) {
+    for r in reps.iter().filter(|r| r.escape) {
+        // The gamma in force is the risk where the rover stood, above the operator's
+        // gamma and within the escape ceiling; nothing executed is riskier than it.
         assert!(
-            r.executed_c_risk <= 0.0,
-            "an escape never executes anything riskier than standing: {}",
-            r.executed_c_risk
+            r.gamma_in_force > 0.05 && r.gamma_in_force <= 0.9,
+            "{}",
+            r.gamma_in_force
+        );
+        assert_eq!(r.gamma_in_force, r.risk_here);
+        if let Some(x) = r.executed_risk {
+            assert!(
+                x <= r.gamma_in_force,
+                "an escape never executes anything riskier than standing: {x} > {}",
+                r.gamma_in_force
+            );
+        }
+    }
+    // Outside the escapes the operator's gamma holds.
+    for r in reps.iter().filter(|r| !r.escape) {
+        assert_eq!(r.gamma_in_force, 0.05);
+        assert!(
+            r.executed_risk.is_none_or(|x| x <= 0.05),
+            "{:?}",
+            r.executed_risk
         );
     }
     // Without the escape the same rover never leaves its spot.
     let (reps, moved, _) = cycles(
         "drive-ditch-edge.toml",
         ExecutiveConfig {
-            escape_ceiling: 0.0,
+            escape_gamma: None,
             ..cfg()
         },
         40,

@@ -192,6 +192,10 @@ pub struct StepReport {
     pub failure: Option<SafetyFailure>,
     /// Last command the controller gave.
     pub last_command: Command,
+    /// Largest distance of the body's centre, over the step's substeps, from the
+    /// trajectory it was tracking (the polyline from the pose at the step's start
+    /// through the waypoints), metres.
+    pub max_deviation_m: f64,
 }
 
 /// One rover driving in a world.
@@ -206,6 +210,7 @@ pub struct Sim {
     failure: Option<SafetyFailure>,
     flags: Vec<Flag>,
     min_clearance: Option<(f64, usize)>,
+    max_deviation_m: f64,
     distance_m: f64,
 }
 
@@ -229,6 +234,7 @@ impl Sim {
             failure,
             flags: Vec::new(),
             min_clearance,
+            max_deviation_m: 0.0,
             distance_m: 0.0,
         })
     }
@@ -300,10 +306,19 @@ impl Sim {
             distance_m: 0.0,
             failure: None,
             last_command: self.command,
+            max_deviation_m: 0.0,
         };
         if self.failure.is_some() || !(duration_s.is_finite() && duration_s > 0.0) {
             return report;
         }
+        let start = self.state.pose;
+        let mut path = vec![[start.x, start.y]];
+        path.extend(
+            waypoints
+                .iter()
+                .filter(|w| w[0].is_finite() && w[1].is_finite())
+                .map(|w| start.to_world([f64::from(w[0]), f64::from(w[1])])),
+        );
         self.tracker.set_trajectory(self.state.pose, waypoints);
         let world = Arc::clone(&self.world);
         let rate = self.tracker.config().rate_hz;
@@ -340,6 +355,8 @@ impl Sim {
             self.distance_m += d;
             report.distance_m += d;
             self.state = next;
+            let dev = polyline_distance(&path, [next.pose.x, next.pose.y]);
+            report.max_deviation_m = report.max_deviation_m.max(dev);
             if let Some(c) = world
                 .safety
                 .clearance(&world.hazards, [next.pose.x, next.pose.y])
@@ -356,7 +373,35 @@ impl Sim {
             }
         }
         report.last_command = self.command;
+        self.max_deviation_m = self.max_deviation_m.max(report.max_deviation_m);
         report
+    }
+
+    /// Largest [`StepReport::max_deviation_m`] so far.
+    pub fn max_deviation_m(&self) -> f64 {
+        self.max_deviation_m
+    }
+}
+
+/// Distance from `p` to the polyline through `path` (a point when it has one vertex).
+pub fn polyline_distance(path: &[[f64; 2]], p: [f64; 2]) -> f64 {
+    let seg = |a: [f64; 2], b: [f64; 2]| {
+        let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+        let l2 = dx * dx + dy * dy;
+        let t = if l2 > 0.0 {
+            (((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / l2).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        (p[0] - a[0] - t * dx).hypot(p[1] - a[1] - t * dy)
+    };
+    match path {
+        [] => f64::INFINITY,
+        [a] => seg(*a, *a),
+        _ => path
+            .windows(2)
+            .map(|w| seg(w[0], w[1]))
+            .fold(f64::INFINITY, f64::min),
     }
 }
 

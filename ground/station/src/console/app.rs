@@ -145,6 +145,17 @@ impl ConsoleApp {
                     tel.mode,
                     format_span(self.state.age(*t))
                 ));
+                ui.separator();
+                ui.label(gamma_line(tel));
+                if tel.escape {
+                    ui.colored_label(
+                        Color32::from_rgb(255, 170, 60),
+                        format!(
+                            "ESCAPE: holding gamma {:.3} above the commanded {:.3} ({} escape cycles so far)",
+                            tel.gamma_in_force, tel.settings.gamma, tel.health.escape_cycles
+                        ),
+                    );
+                }
             } else {
                 ui.separator();
                 ui.label("no telemetry yet");
@@ -303,6 +314,8 @@ impl ConsoleApp {
             }
             _ => {}
         }
+        field(ui, "escape gamma", &mut f.escape_gamma);
+        field(ui, "stop after s", &mut f.stop_after_s);
         // Preview on the last downlinked risk map.
         let now_g = self.state.rover_gamma();
         match (&self.state.risk, self.state.form.preview_gamma()) {
@@ -570,8 +583,8 @@ impl ConsoleApp {
         let h = ((ui.available_height() - 10.0) / 3.0).clamp(40.0, 120.0);
         for (s, name, c) in [
             (
-                Series::CRisk,
-                "c_risk of executed trajectory (<= 0 safe)",
+                Series::ExecutedRisk,
+                "risk of executed trajectory (red) against gamma in force (yellow)",
                 Color32::from_rgb(255, 120, 90),
             ),
             (
@@ -594,6 +607,13 @@ impl ConsoleApp {
         let p = ui.painter_at(rect);
         p.rect_filled(rect, 2.0, Color32::from_gray(25));
         let pts = self.state.series(s, rect.width().max(1.0) as usize);
+        // The executed risk is drawn against the gamma it was held to.
+        let limit = if s == Series::ExecutedRisk {
+            self.state
+                .series(Series::GammaInForce, rect.width().max(1.0) as usize)
+        } else {
+            Vec::new()
+        };
         p.text(
             rect.left_top() + Vec2::new(4.0, 2.0),
             Align2::LEFT_TOP,
@@ -606,9 +626,14 @@ impl ConsoleApp {
         }
         let (t0, t1) = (pts[0][0], pts[pts.len() - 1][0].max(pts[0][0] + 1e-6));
         let (mut lo, mut hi) = (f64::MAX, f64::MIN);
-        for q in &pts {
-            lo = lo.min(q[1]);
-            hi = hi.max(q[1]);
+        for q in pts.iter().chain(&limit) {
+            if q[1].is_finite() {
+                lo = lo.min(q[1]);
+                hi = hi.max(q[1]);
+            }
+        }
+        if lo > hi {
+            return;
         }
         if hi - lo < 1e-9 {
             hi += 0.5;
@@ -620,14 +645,19 @@ impl ConsoleApp {
                 rect.bottom() - 14.0 - ((q[1] - lo) / (hi - lo)) as f32 * (rect.height() - 30.0),
             )
         };
-        let line: Vec<Pos2> = pts.iter().map(to).collect();
-        p.add(Shape::line(line, Stroke::new(1.2, color)));
-        if s == Series::CRisk && lo < 0.0 && hi > 0.0 {
-            let y = to(&[t0, 0.0]).y;
-            p.line_segment(
-                [Pos2::new(rect.left(), y), Pos2::new(rect.right(), y)],
-                Stroke::new(0.5, Color32::from_gray(120)),
-            );
+        if limit.len() >= 2 {
+            let line: Vec<Pos2> = limit.iter().map(to).collect();
+            p.add(Shape::line(
+                line,
+                Stroke::new(1.0, Color32::from_rgb(230, 210, 80)),
+            ));
+        }
+        // NaN (the rover stood still) breaks the line.
+        for run in pts.split(|q| !q[1].is_finite()) {
+            if run.len() >= 2 {
+                let line: Vec<Pos2> = run.iter().map(to).collect();
+                p.add(Shape::line(line, Stroke::new(1.2, color)));
+            }
         }
         p.text(
             rect.right_top() + Vec2::new(-4.0, 2.0),
@@ -967,4 +997,16 @@ pub fn run_native(
     .map_err(|e| anyhow::anyhow!("the console window failed: {e}"))?;
     let r = result.lock().map(|g| g.clone()).unwrap_or(None);
     Ok(r)
+}
+
+/// The commanded gamma, the gamma in force and the executed risk, as the top bar shows
+/// them.
+pub fn gamma_line(tel: &shared::protocol::Telemetry) -> String {
+    let risk = tel
+        .executed_risk
+        .map_or_else(|| "standing".to_string(), |r| format!("{r:.3}"));
+    format!(
+        "gamma commanded {:.3}, in force {:.3}; executed risk {risk}",
+        tel.settings.gamma, tel.gamma_in_force
+    )
 }

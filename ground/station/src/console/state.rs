@@ -19,7 +19,10 @@ pub struct TelemetrySample {
     pub x: f32,
     pub y: f32,
     pub speed: f32,
-    pub c_risk: f32,
+    /// Absolute risk of the executed trajectory (NaN when the rover stood still).
+    pub executed_risk: f32,
+    /// The gamma the rover held that trajectory to.
+    pub gamma_in_force: f32,
     pub max_cvar: f32,
     pub safe_fraction: f32,
     pub compute_ms: f32,
@@ -34,7 +37,8 @@ impl TelemetrySample {
             x: tel.pose.x as f32,
             y: tel.pose.y as f32,
             speed: tel.velocity[0],
-            c_risk: r.executed_c_risk,
+            executed_risk: tel.executed_risk.unwrap_or(f32::NAN),
+            gamma_in_force: tel.gamma_in_force,
             max_cvar: r.max_cvar,
             safe_fraction: r.safe_fraction,
             compute_ms: tel.compute.total_ms,
@@ -45,8 +49,10 @@ impl TelemetrySample {
 /// Which series a plot shows.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Series {
-    /// c_risk of the executed trajectory (<= 0 safe).
-    CRisk,
+    /// Absolute risk of the executed trajectory.
+    ExecutedRisk,
+    /// The gamma in force (the commanded gamma, higher during an escape).
+    GammaInForce,
     MaxCvar,
     SafeFraction,
     Speed,
@@ -56,7 +62,8 @@ pub enum Series {
 impl Series {
     pub fn value(self, s: &TelemetrySample) -> f32 {
         match self {
-            Series::CRisk => s.c_risk,
+            Series::ExecutedRisk => s.executed_risk,
+            Series::GammaInForce => s.gamma_in_force,
             Series::MaxCvar => s.max_cvar,
             Series::SafeFraction => s.safe_fraction,
             Series::Speed => s.speed,
@@ -77,6 +84,10 @@ pub struct RiskGrid {
     pub height: usize,
     pub alpha: f32,
     pub cvar: Vec<f32>,
+    /// The footprint-dilated CVaR, exactly as the rover had it (`None` from a rover that
+    /// did not send it: the safe set then falls back to the quantised per-cell CVaR and
+    /// is only approximate).
+    pub dilated: Option<Vec<f32>>,
 }
 
 /// How a cell's membership of the safe set changes from the rover's gamma to the previewed one.
@@ -140,6 +151,16 @@ impl RiskGrid {
                 }
             })
             .collect();
+        let dilated = m.dilated()?;
+        if let Some(d) = &dilated
+            && d.len() != w * h
+        {
+            return Err(format!(
+                "risk map of cycle {}: {} dilated values for {w}x{h} cells",
+                m.cycle,
+                d.len()
+            ));
+        }
         Ok(Self {
             t,
             rx,
@@ -150,31 +171,48 @@ impl RiskGrid {
             height: h,
             alpha: m.alpha,
             cvar,
+            dilated,
         })
     }
 
-    /// Safe set for `gamma`: cells with CVaR <= gamma.
+    /// The safe set at `gamma`, computed as the rover computes it ([`risk::safe_set`] on
+    /// the dilated values, gamma as the rover's `f32`); `None` without dilated values.
+    pub fn safe_set(&self, gamma: f64) -> Option<Vec<bool>> {
+        self.dilated
+            .as_ref()
+            .map(|d| risk::safe_set(d, gamma as f32))
+    }
+
+    /// Whether cell `i` is in the safe set at `gamma`; `None` for an unobserved cell.
+    fn safe_at(&self, i: usize, gamma: f64) -> Option<bool> {
+        let v = self.cvar.get(i).copied().unwrap_or(f32::NAN);
+        if v.is_nan() {
+            return None;
+        }
+        Some(match &self.dilated {
+            Some(d) => risk::within(d.get(i).copied().unwrap_or(f32::INFINITY), gamma as f32),
+            None => v as f64 <= gamma,
+        })
+    }
+
+    /// Cell counts of the safe set at `gamma` (observed cells only).
     pub fn counts(&self, gamma: f64) -> SafeCounts {
         let mut c = SafeCounts::default();
-        for &v in &self.cvar {
-            if v.is_nan() {
-                c.unknown += 1;
-            } else if v as f64 <= gamma {
-                c.safe += 1;
-            } else {
-                c.unsafe_ += 1;
+        for i in 0..self.cvar.len() {
+            match self.safe_at(i, gamma) {
+                None => c.unknown += 1,
+                Some(true) => c.safe += 1,
+                Some(false) => c.unsafe_ += 1,
             }
         }
         c
     }
 
     pub fn change(&self, i: usize, gamma_now: f64, gamma_new: f64) -> CellChange {
-        let v = self.cvar.get(i).copied().unwrap_or(f32::NAN);
-        if v.is_nan() {
+        let (Some(a), Some(b)) = (self.safe_at(i, gamma_now), self.safe_at(i, gamma_new)) else {
             return CellChange::Unknown;
-        }
-        let v = v as f64;
-        match (v <= gamma_now, v <= gamma_new) {
+        };
+        match (a, b) {
             (true, true) => CellChange::SafeBoth,
             (false, false) => CellChange::UnsafeBoth,
             (false, true) => CellChange::BecomesSafe,
@@ -326,6 +364,10 @@ pub struct RiskForm {
     pub a: String,
     pub max_rejections: String,
     pub max_projection_iters: String,
+    /// Escape ceiling, or `never`.
+    pub escape_gamma: String,
+    /// Seconds before a latched safe stop, or `never`.
+    pub stop_after_s: String,
 }
 
 impl RiskForm {
@@ -341,6 +383,12 @@ impl RiskForm {
             a: "0.3".into(),
             max_rejections: "20".into(),
             max_projection_iters: "30".into(),
+            escape_gamma: s
+                .escape_gamma
+                .map_or_else(|| "never".to_string(), |g| format!("{g}")),
+            stop_after_s: s
+                .stop_after_s
+                .map_or_else(|| "never".to_string(), |g| format!("{g}")),
         };
         match &s.guidance {
             GuidanceSettings::None => f.method = Method::None,
@@ -414,11 +462,22 @@ impl RiskForm {
                 max_projection_iters: int("max projection iterations", &self.max_projection_iters)?,
             },
         };
+        let limit = |name: &str, v: &str| -> Result<Option<f64>, String> {
+            if v.trim().eq_ignore_ascii_case("never") {
+                Ok(None)
+            } else {
+                num(name, v)
+                    .map(Some)
+                    .map_err(|e| format!("{e} (or 'never')"))
+            }
+        };
         let s = RiskSettings {
             gamma: num("gamma", &self.gamma)?,
             alpha: num("alpha", &self.alpha)?,
             guidance,
             samples: int("samples (N)", &self.samples)?,
+            escape_gamma: limit("escape gamma", &self.escape_gamma)?,
+            stop_after_s: limit("stop after s", &self.stop_after_s)?,
         };
         s.validate().map_err(|e| e.to_string())?;
         Ok(s)
@@ -775,10 +834,7 @@ mod tests {
             executed: vec![[x as f32, 1.0], [x as f32 + 1.0, 1.0]],
             samples: vec![],
             guidance: None,
-            risk: Some(RiskSummary {
-                executed_c_risk: -0.1,
-                ..Default::default()
-            }),
+            risk: Some(RiskSummary::default()),
             compute: ComputeTimes {
                 total_ms: 12.0,
                 ..Default::default()
@@ -786,6 +842,9 @@ mod tests {
             health: Health::default(),
             goal: None,
             settings: RiskSettings::default(),
+            gamma_in_force: 0.5,
+            executed_risk: Some(0.4),
+            escape: false,
         }
     }
 
@@ -820,6 +879,7 @@ mod tests {
             // CVaR 0, 0.5, 1.0 and unknown (cvar_max = 1).
             cvar_q: vec![0, 127, 254, 255],
             cvar_max: 1.0,
+            dilated_deflate: Vec::new(),
         };
         let g = RiskGrid::from_image(0.0, 0.0, &m).unwrap();
         assert_eq!(

@@ -181,6 +181,31 @@ pub struct RiskSettings {
     pub guidance: GuidanceSettings,
     /// Number of trajectories sampled per cycle (N), 1..=256.
     pub samples: u32,
+    /// Escape policy. When the map puts the rover's own footprint above gamma (standing
+    /// still is then not in the safe set), the rover may move only where it is no riskier
+    /// than where it stands, and only while that risk is at most `escape_gamma` (at least
+    /// gamma); the risk where it stands is then the gamma in force. `None`: it never
+    /// escapes; it stands still and tells the ground.
+    #[serde(default = "default_escape_gamma")]
+    pub escape_gamma: Option<f64>,
+    /// Seconds the rover keeps trying without a safe trajectory (standing, turning on the
+    /// spot, exploring, re-planning as the map fills in) before it latches a safe stop
+    /// that only the ground lifts. `None`: it never latches and keeps trying.
+    #[serde(default = "default_stop_after_s")]
+    pub stop_after_s: Option<f64>,
+}
+
+/// Default escape ceiling (see `docs/risk.md`, "Escape and safe stop").
+pub const DEFAULT_ESCAPE_GAMMA: f64 = 0.9;
+/// Default patience before a latched safe stop, seconds (see `docs/risk.md`).
+pub const DEFAULT_STOP_AFTER_S: f64 = 10.0;
+
+fn default_escape_gamma() -> Option<f64> {
+    Some(DEFAULT_ESCAPE_GAMMA)
+}
+
+fn default_stop_after_s() -> Option<f64> {
+    Some(DEFAULT_STOP_AFTER_S)
 }
 
 impl Default for RiskSettings {
@@ -196,6 +221,8 @@ impl Default for RiskSettings {
                 max_projection_iters: 30,
             },
             samples: 50,
+            escape_gamma: default_escape_gamma(),
+            stop_after_s: default_stop_after_s(),
         }
     }
 }
@@ -253,11 +280,17 @@ impl Command {
                 )
             }
             Command::RiskSettings { settings } => format!(
-                "risk settings gamma={} alpha={} method={} N={}",
+                "risk settings gamma={} alpha={} method={} N={} escape={} stop_after={}",
                 settings.gamma,
                 settings.alpha,
                 settings.guidance.name(),
-                settings.samples
+                settings.samples,
+                settings
+                    .escape_gamma
+                    .map_or_else(|| "never".to_string(), |g| format!("up to {g}")),
+                settings
+                    .stop_after_s
+                    .map_or_else(|| "never".to_string(), |s| format!("{s} s")),
             ),
             Command::Mode { mode } => format!("mode {mode:?}").to_lowercase(),
         }
@@ -348,8 +381,6 @@ pub struct RiskSummary {
     /// Fraction of map cells in the safe set (CVaR <= gamma).
     pub safe_fraction: f32,
     pub max_cvar: f32,
-    /// c_risk of the executed trajectory (<= 0 safe).
-    pub executed_c_risk: f32,
 }
 
 /// Compute time per stage of the last cycle, milliseconds of wall time.
@@ -384,6 +415,30 @@ pub struct Health {
     /// process started. Events and command answers are never thinned.
     #[serde(default)]
     pub thinned: u64,
+    /// Control cycles that escaped (see [`RiskSettings::escape_gamma`]) since the process
+    /// started.
+    #[serde(default)]
+    pub escape_cycles: u64,
+    /// Planning cycles that missed their deadline and executed nothing new (see
+    /// `docs/risk.md`, "A bounded cycle") since the process started.
+    #[serde(default)]
+    pub deadline_misses: u64,
+    /// Wall time of the planning cycles over the last [`CYCLE_TIME_WINDOW`] cycles,
+    /// milliseconds: median, 99th percentile, maximum (`0` before the first cycle).
+    #[serde(default)]
+    pub cycle_ms: CycleTimes,
+}
+
+/// How many recent cycles [`Health::cycle_ms`] summarises.
+pub const CYCLE_TIME_WINDOW: usize = 1024;
+
+/// Median, 99th percentile and maximum of recent cycle times, milliseconds.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CycleTimes {
+    pub p50: f32,
+    pub p99: f32,
+    pub max: f32,
 }
 
 /// Progress along the current goal route.
@@ -416,7 +471,17 @@ pub struct Telemetry {
     pub compute: ComputeTimes,
     pub health: Health,
     pub goal: Option<GoalProgress>,
+    /// The commanded risk settings in force.
     pub settings: RiskSettings,
+    /// The tolerance the last planning cycle held its executed trajectory to: the
+    /// commanded gamma, or during an escape the (higher) risk where the rover stood.
+    pub gamma_in_force: f32,
+    /// Absolute risk of the trajectory executed in the last planning cycle: the largest
+    /// footprint-dilated CVaR along it on the rover's map (not relative to any gamma).
+    /// `None` when the rover stood still (or did not plan).
+    pub executed_risk: Option<f32>,
+    /// The last planning cycle escaped (its gamma in force is above the commanded gamma).
+    pub escape: bool,
 }
 
 /// Event kinds.
@@ -432,6 +497,9 @@ pub enum EventKind {
     RouteComplete,
     /// The autonomy stopped: no safe trajectory.
     SafetyStop,
+    /// The first cycle of an escape: the map put the rover's own footprint above gamma
+    /// and the escape policy let it move at the risk where it stood.
+    Escape,
     /// Ground truth of the simulator (rehearsal only): a safety failure happened.
     SimSafetyFailure,
     Overrun,
@@ -473,6 +541,60 @@ pub struct RiskMapImage {
     #[serde(with = "serde_bytes")]
     pub cvar_q: Vec<u8>,
     pub cvar_max: f32,
+    /// The footprint-dilated CVaR per cell, lossless: the values the rover's decisions
+    /// compare with gamma (a cell is in the safe set iff its value is finite and at most
+    /// gamma; `+inf` where the rover may not stand). Little-endian `f32`, row-major as
+    /// `cvar_q`, raw-deflate compressed; see [`RiskMapImage::encode_dilated`].
+    #[serde(with = "serde_bytes", default)]
+    pub dilated_deflate: Vec<u8>,
+}
+
+/// Most cells a downlinked risk map may have (bounds the decompressed size).
+pub const MAX_RISK_MAP_CELLS: usize = 1 << 20;
+
+impl RiskMapImage {
+    /// The compressed form of dilated values for [`RiskMapImage::dilated_deflate`].
+    pub fn encode_dilated(values: &[f32]) -> Vec<u8> {
+        let raw: Vec<u8> = values.iter().flat_map(|v| v.to_le_bytes()).collect();
+        miniz_oxide::deflate::compress_to_vec(&raw, 6)
+    }
+
+    /// The dilated values, exactly as the rover had them; `None` when the message has
+    /// none (an older rover). An error says what is wrong with them.
+    pub fn dilated(&self) -> Result<Option<Vec<f32>>, String> {
+        if self.dilated_deflate.is_empty() {
+            return Ok(None);
+        }
+        let cells = (self.width as usize).saturating_mul(self.height as usize);
+        if cells == 0 || cells > MAX_RISK_MAP_CELLS {
+            return Err(format!(
+                "risk map of cycle {}: {}x{} cells, expected 1..={MAX_RISK_MAP_CELLS}",
+                self.cycle, self.width, self.height
+            ));
+        }
+        let raw =
+            miniz_oxide::inflate::decompress_to_vec_with_limit(&self.dilated_deflate, cells * 4)
+                .map_err(|e| {
+                    format!(
+                        "risk map of cycle {}: dilated layer does not inflate to {} bytes: {e:?}",
+                        self.cycle,
+                        cells * 4
+                    )
+                })?;
+        if raw.len() != cells * 4 {
+            return Err(format!(
+                "risk map of cycle {}: dilated layer holds {} bytes, expected {}",
+                self.cycle,
+                raw.len(),
+                cells * 4
+            ));
+        }
+        Ok(Some(
+            raw.chunks_exact(4)
+                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                .collect(),
+        ))
+    }
 }
 
 // ---------------------------------------------------------------------------------

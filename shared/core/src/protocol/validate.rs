@@ -11,6 +11,8 @@ pub const MAX_ROUTE_GOALS: usize = 32;
 pub const MAX_LABEL_BYTES: usize = 64;
 /// Largest gamma accepted (CVaR of the normalised cost is far below this).
 pub const MAX_GAMMA: f64 = 100.0;
+/// Longest patience before a latched safe stop, seconds (a week).
+pub const MAX_STOP_AFTER_S: f64 = 7.0 * 86_400.0;
 /// Number of diffusion steps of the shipped model; projection's t1, t2 must not exceed it.
 pub const DIFFUSION_STEPS: u32 = 10;
 
@@ -102,6 +104,21 @@ impl RiskSettings {
                 self.alpha
             )));
         }
+        if let Some(e) = self.escape_gamma
+            && !(e.is_finite() && e >= self.gamma && e <= MAX_GAMMA)
+        {
+            return Err(out_of_range(format!(
+                "escape_gamma must be a finite number in [gamma, {MAX_GAMMA}] = [{}, {MAX_GAMMA}] (or absent: never escape), got {e}",
+                self.gamma
+            )));
+        }
+        if let Some(s) = self.stop_after_s
+            && !(s.is_finite() && (0.0..=MAX_STOP_AFTER_S).contains(&s))
+        {
+            return Err(out_of_range(format!(
+                "stop_after_s must be a finite number of seconds in [0, {MAX_STOP_AFTER_S}] (or absent: never latch), got {s}"
+            )));
+        }
         if !(1..=256).contains(&self.samples) {
             return Err(out_of_range(format!(
                 "samples (N) must be in 1..=256, got {}",
@@ -191,6 +208,59 @@ mod tests {
         assert!(s.validate().is_err());
         s.alpha = 1.0;
         s.validate().unwrap();
+    }
+
+    #[test]
+    fn the_escape_ceiling_is_at_least_gamma_and_patience_is_bounded() {
+        let mut s = settings();
+        s.gamma = 0.5;
+        s.escape_gamma = Some(0.4);
+        let e = s.validate().unwrap_err().to_string();
+        assert!(e.contains("escape_gamma must be"), "{e}");
+        s.escape_gamma = Some(f64::NAN);
+        assert!(s.validate().is_err());
+        s.escape_gamma = None;
+        s.validate().unwrap();
+        s.escape_gamma = Some(0.5);
+        s.validate().unwrap();
+        s.stop_after_s = Some(-1.0);
+        let e = s.validate().unwrap_err().to_string();
+        assert!(e.contains("stop_after_s must be"), "{e}");
+        s.stop_after_s = Some(f64::INFINITY);
+        assert!(s.validate().is_err());
+        s.stop_after_s = None;
+        s.validate().unwrap();
+    }
+
+    #[test]
+    fn settings_without_the_escape_fields_take_the_documented_defaults() {
+        let mut old = Vec::new();
+        #[derive(serde::Serialize)]
+        struct Old {
+            gamma: f64,
+            alpha: f64,
+            guidance: GuidanceSettings,
+            samples: u32,
+        }
+        ciborium::into_writer(
+            &Old {
+                gamma: 0.3,
+                alpha: 0.9,
+                guidance: GuidanceSettings::Filter,
+                samples: 8,
+            },
+            &mut old,
+        )
+        .unwrap();
+        let s: RiskSettings = ciborium::from_reader(&old[..]).unwrap();
+        assert_eq!(
+            s.escape_gamma,
+            Some(super::super::payload::DEFAULT_ESCAPE_GAMMA)
+        );
+        assert_eq!(
+            s.stop_after_s,
+            Some(super::super::payload::DEFAULT_STOP_AFTER_S)
+        );
     }
 
     #[test]

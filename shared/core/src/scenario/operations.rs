@@ -75,6 +75,33 @@ pub struct RiskSpec {
     pub max_projection_iters: Option<u32>,
     #[serde(default)]
     pub samples: Option<u32>,
+    /// Escape ceiling (at least gamma), or `"never"`; absent: the default.
+    #[serde(default)]
+    pub escape_gamma: Option<Limit>,
+    /// Seconds before a latched safe stop, or `"never"`; absent: the default.
+    #[serde(default)]
+    pub stop_after_s: Option<Limit>,
+}
+
+/// A number, or the word `never` (TOML has no null).
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(untagged)]
+pub enum Limit {
+    Value(f64),
+    Word(String),
+}
+
+impl Limit {
+    /// `Some(value)`, or `None` for `never`; another word is an error naming `field`.
+    pub fn resolve(&self, field: &str) -> Result<Option<f64>, String> {
+        match self {
+            Limit::Value(v) => Ok(Some(*v)),
+            Limit::Word(w) if w == "never" => Ok(None),
+            Limit::Word(w) => Err(format!(
+                "{field} must be a number or \"never\", got \"{w}\""
+            )),
+        }
+    }
 }
 
 fn default_method() -> String {
@@ -180,6 +207,14 @@ impl RiskSpec {
             alpha: self.alpha,
             guidance,
             samples: self.samples.unwrap_or(d.samples),
+            escape_gamma: match &self.escape_gamma {
+                Some(l) => l.resolve("escape_gamma")?,
+                None => d.escape_gamma,
+            },
+            stop_after_s: match &self.stop_after_s {
+                Some(l) => l.resolve("stop_after_s")?,
+                None => d.stop_after_s,
+            },
         };
         s.validate().map_err(|e| e.to_string())?;
         Ok(s)
