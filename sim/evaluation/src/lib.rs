@@ -329,9 +329,13 @@ pub struct EvalOptions {
     /// Trajectories per method drawn on each scenario's picture.
     pub draw_trials: usize,
     pub progress: bool,
-    /// Keep the trials already in the output's `trials.jsonl` (same arm, scenario, trial
-    /// and seed) and run only the missing ones, appending to it.
+    /// Keep the trials already in the output's `trials.jsonl` (same arm, scenario, trial,
+    /// seed and escape and stop settings) and run only the missing ones, appending to it.
     pub resume: bool,
+    /// The risk settings' escape ceiling (`None`: never escape) and patience before a
+    /// latched safe stop, which ends the drive as a stall (`None`: never latch).
+    pub escape_gamma: Option<f32>,
+    pub stop_after_s: Option<f64>,
 }
 
 impl EvalOptions {
@@ -533,6 +537,9 @@ pub struct Drive {
     /// The executive's cycle time (sense, map, risk, encode, sample, select), ms:
     /// median, 99th percentile (nearest rank) and maximum over the drive's cycles.
     pub cycle_ms: [f64; 3],
+    /// The escape and stop settings the drive ran with.
+    pub escape_gamma: Option<f32>,
+    pub stop_after_s: Option<f64>,
 }
 
 /// The simulated vehicle of a trial: the trial's start and goal flag, the world's
@@ -675,6 +682,8 @@ pub fn drive_observed(
             let c = autonomy::mission::cycle_times(cycle_times.iter().copied());
             [f64::from(c.p50), f64::from(c.p99), f64::from(c.max)]
         },
+        escape_gamma: exec.cfg.escape_gamma,
+        stop_after_s: exec.cfg.stop_after_s,
     })
 }
 
@@ -748,6 +757,16 @@ pub struct TrialRecord {
     pub cycle_p99_ms: f64,
     #[serde(default)]
     pub cycle_max_ms: f64,
+    /// The escape and stop settings of the drive (records of runs before they existed:
+    /// escape up to 0.9, never latched, as those runs drove).
+    #[serde(default = "legacy_escape_gamma")]
+    pub escape_gamma: Option<f32>,
+    #[serde(default)]
+    pub stop_after_s: Option<f64>,
+}
+
+fn legacy_escape_gamma() -> Option<f32> {
+    Some(0.9)
 }
 
 impl TrialRecord {
@@ -802,6 +821,8 @@ impl TrialRecord {
             cycle_p50_ms: d.cycle_ms[0],
             cycle_p99_ms: d.cycle_ms[1],
             cycle_max_ms: d.cycle_ms[2],
+            escape_gamma: d.escape_gamma,
+            stop_after_s: d.stop_after_s,
         }
     }
 }
@@ -1460,7 +1481,12 @@ pub fn run(opts: &EvalOptions, scenarios: &[ScenarioRun], jsonl: Option<&Path>) 
                 let seed = trial_seed(opts.seed, index);
                 let label = arm.label();
                 match previous.iter().position(|r| {
-                    r.arm == label && r.scenario == sc.name && r.trial == index && r.seed == seed
+                    r.arm == label
+                        && r.scenario == sc.name
+                        && r.trial == index
+                        && r.seed == seed
+                        && r.escape_gamma == opts.escape_gamma
+                        && r.stop_after_s == opts.stop_after_s
                 }) {
                     Some(i) => kept.push(previous[i].clone()),
                     None => jobs.push((ai, si, t)),
@@ -1523,6 +1549,8 @@ pub fn run(opts: &EvalOptions, scenarios: &[ScenarioRun], jsonl: Option<&Path>) 
                     gamma: arm.gamma,
                     samples: opts.samples,
                     seed,
+                    escape_gamma: opts.escape_gamma,
+                    stop_after_s: opts.stop_after_s,
                     ..Default::default()
                 };
                 let d = drive(sc.world.clone(), &plan.trial, policy, cfg).map_err(fail)?;

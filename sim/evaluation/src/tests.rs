@@ -135,6 +135,8 @@ fn record(arm: &Arm, scenario: &str, trial: u32, gs: bool, sf: bool) -> TrialRec
         cycle_p50_ms: 45.0,
         cycle_p99_ms: 60.0,
         cycle_max_ms: 70.0,
+        escape_gamma: Some(0.9),
+        stop_after_s: Some(10.0),
     }
 }
 
@@ -291,6 +293,8 @@ fn options(scenarios: Vec<PathBuf>, out: PathBuf) -> EvalOptions {
         draw_trials: 2,
         progress: false,
         resume: false,
+        escape_gamma: Some(0.9),
+        stop_after_s: Some(10.0),
     }
 }
 

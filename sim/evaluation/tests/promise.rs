@@ -27,7 +27,7 @@ use sim::World;
 fn random_world(seed: u64) -> Arc<World> {
     let mut r = ChaCha8Rng::seed_from_u64(seed);
     let mut text = format!(
-        "name = \"random-{seed}\"\nseed = {seed}\n[terrain]\nsize_m = [14.0, 10.0]\nresolution_m = 0.1\n\
+        "name = \"random-{seed}\"\ndescription = \"random test world\"\nseed = {seed}\n[terrain]\nsize_m = [14.0, 10.0]\nresolution_m = 0.1\n\
          seed = {}\namplitude_m = {:.3}\nwavelength_m = 8.0\noctaves = 4\npersistence = 0.45\n",
         r.random_range(1..1_000_000u32),
         r.random_range(0.02..0.25f64)

@@ -73,6 +73,26 @@ struct Args {
     /// trials before) and run only the missing ones; the outputs cover all of them.
     #[arg(long)]
     resume: bool,
+    /// Escape ceiling of the risk settings (at least gamma), or `never` (default: the
+    /// protocol's default).
+    #[arg(long)]
+    escape_gamma: Option<String>,
+    /// Seconds without a safe trajectory before the rover latches a safe stop (which
+    /// ends the drive as a stall), or `never` (default: the protocol's default).
+    #[arg(long)]
+    stop_after: Option<String>,
+}
+
+/// A number, or `never` (`None`); absent: `default`.
+fn limit(name: &str, v: Option<&str>, default: Option<f64>) -> anyhow::Result<Option<f64>> {
+    match v.map(str::trim) {
+        None => Ok(default),
+        Some("never") => Ok(None),
+        Some(t) => match t.parse::<f64>() {
+            Ok(x) if x.is_finite() && x >= 0.0 => Ok(Some(x)),
+            _ => anyhow::bail!("--{name} must be a number >= 0 or 'never', got '{t}'"),
+        },
+    }
 }
 
 fn main() {
@@ -117,7 +137,23 @@ fn real_main(a: Args) -> anyhow::Result<()> {
         draw_trials: a.draw_trials,
         progress: !a.quiet,
         resume: a.resume,
+        escape_gamma: limit(
+            "escape-gamma",
+            a.escape_gamma.as_deref(),
+            shared::protocol::RiskSettings::default().escape_gamma,
+        )?
+        .map(|g| g as f32),
+        stop_after_s: limit(
+            "stop-after",
+            a.stop_after.as_deref(),
+            shared::protocol::RiskSettings::default().stop_after_s,
+        )?,
     };
+    if let Some(e) = opts.escape_gamma
+        && e < opts.gamma
+    {
+        anyhow::bail!("--escape-gamma {e} is below --gamma {}", opts.gamma);
+    }
     let worlds = evaluation::prepare(&opts)?;
     std::fs::create_dir_all(&a.out)?;
     let arms = opts.arms();
