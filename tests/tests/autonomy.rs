@@ -23,6 +23,7 @@ fn goal_of(world: &str) -> GoalImage {
     GoalImage {
         label: "flag".into(),
         png: img.encode_png().unwrap(),
+        at: None,
     }
 }
 

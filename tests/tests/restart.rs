@@ -29,6 +29,7 @@ fn killed_rover_restarts_with_its_accepted_commands() {
             goal: GoalImage {
                 label: "flag-red".into(),
                 png,
+                at: None,
             },
         },
         Command::Mode {

@@ -51,6 +51,7 @@ fn the_consoles_safe_set_is_the_rovers_in_every_cell() {
                 &clock,
                 Some(goal.clone()),
                 None,
+                &[],
                 None,
             )
             .unwrap();

@@ -80,6 +80,7 @@ fn telemetry(i: u64) -> Telemetry {
         gamma_in_force: 0.5,
         executed_risk: Some(0.3 + 0.1 * (t / 30.0).sin() as f32),
         escape: false,
+        keep_out: Vec::new(),
     }
 }
 

@@ -176,6 +176,7 @@ pub fn goal_image(
             Ok(GoalImage {
                 label: g.label.clone(),
                 png,
+                at: None,
             })
         }
         (None, Some(p)) => {
@@ -197,6 +198,8 @@ pub fn goal_image(
             Ok(GoalImage {
                 label: g.label.clone(),
                 png,
+                // Where the goal view was taken: the rover arrives there.
+                at: Some([p[0], p[1]]),
             })
         }
         (None, None) => bail!("goal '{}': no image", g.label),
@@ -279,8 +282,24 @@ pub fn start(opts: &RehearseOptions) -> anyhow::Result<Started> {
         ),
         _ => None,
     };
-    // Check the timeline before starting anything.
+    // Check the timeline before starting anything. The mission's orbital knowledge
+    // (the scenario's keep-out zones) goes first, with the first operation.
     let mut actions = Vec::new();
+    if !s.keep_out.is_empty() {
+        let first = s
+            .operations
+            .iter()
+            .map(|o| o.at_s)
+            .fold(f64::INFINITY, f64::min);
+        actions.push((
+            if first.is_finite() { first } else { 0.0 },
+            shared::scenario::operations::DEFAULT_COMMAND_LIFETIME_S,
+            Some(Cmd::KeepOut {
+                zones: s.keep_out.clone(),
+            }),
+            None,
+        ));
+    }
     for (i, op) in s.operations.iter().enumerate() {
         let a = op
             .action()
@@ -297,6 +316,9 @@ pub fn start(opts: &RehearseOptions) -> anyhow::Result<Started> {
             }),
             OpsAction::Risk(settings) => Some(Cmd::RiskSettings { settings }),
             OpsAction::Mode(mode) => Some(Cmd::Mode { mode }),
+            OpsAction::KeepOut(zones) => Some(Cmd::KeepOut {
+                zones: zones.to_vec(),
+            }),
             OpsAction::Inject(_) => None,
         };
         actions.push((op.at_s, op.lifetime(), cmd, op.inject));

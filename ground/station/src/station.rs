@@ -430,6 +430,7 @@ impl Station {
                     goal: shared::protocol::GoalImage {
                         label: "oversized".into(),
                         png: vec![0u8; shared::protocol::MAX_ENVELOPE_BYTES + 16],
+                        at: None,
                     },
                 });
                 (

@@ -21,8 +21,8 @@ use std::path::Path;
 
 use sha2::{Digest, Sha256};
 use shared::protocol::{
-    AckStatus, Command, CommandAck, Envelope, Event, EventKind, GoalImage, MessageId, MissionKey,
-    ModeCommand, Payload, ProtocolError, RiskSettings, RoverMode, Sender,
+    AckStatus, Command, CommandAck, Envelope, Event, EventKind, GoalImage, KeepOutZone, MessageId,
+    MissionKey, ModeCommand, Payload, ProtocolError, RiskSettings, RoverMode, Sender,
 };
 
 use crate::journal::{AutonomyChange, Journal, JournalError, Record};
@@ -101,6 +101,8 @@ pub struct CommandState {
     pub route: Vec<GoalImage>,
     /// Index of the current subgoal.
     pub route_index: usize,
+    /// The commanded keep-out zones (each applies until its expiry).
+    pub keep_out: Vec<KeepOutZone>,
 }
 
 impl Default for CommandState {
@@ -110,6 +112,7 @@ impl Default for CommandState {
             settings: RiskSettings::default(),
             route: Vec::new(),
             route_index: 0,
+            keep_out: Vec::new(),
         }
     }
 }
@@ -127,6 +130,7 @@ impl CommandState {
                 self.route_index = 0;
             }
             Command::RiskSettings { settings } => self.settings = settings.clone(),
+            Command::KeepOut { zones } => self.keep_out = zones.clone(),
             Command::Mode { mode } => {
                 self.mode = match (mode, self.mode) {
                     (ModeCommand::Start, RoverMode::SafeStopped) => RoverMode::SafeStopped,
@@ -159,6 +163,33 @@ impl CommandState {
     pub fn current_goal(&self) -> Option<&GoalImage> {
         self.route.get(self.route_index)
     }
+
+    /// Names of the keep-out zones active at mission time `t`.
+    pub fn keep_out_names(&self, t: f64) -> Vec<String> {
+        self.keep_out
+            .iter()
+            .filter(|z| z.active(t))
+            .map(|z| z.name.clone())
+            .collect()
+    }
+}
+
+/// The first goal of `goals` whose known position lies inside one of `zones` active at
+/// `t`: the reason a command with it is refused.
+pub fn goal_in_keep_out(goals: &[GoalImage], zones: &[KeepOutZone], t: f64) -> Option<String> {
+    for g in goals {
+        let Some(at) = g.at else { continue };
+        if let Some(z) = zones
+            .iter()
+            .find(|z| z.active(t) && risk::keep_out::contains(&z.polygon, at))
+        {
+            return Some(format!(
+                "goal '{}' at ({:.2}, {:.2}) lies inside keep-out zone '{}'",
+                g.label, at[0], at[1], z.name
+            ));
+        }
+    }
+    None
 }
 
 /// Something the rover must send after handling a bundle.
@@ -371,6 +402,17 @@ impl CommandGate {
             );
             return self.reject(now, Some(id), Some(seq), dig, "expired", reason, true);
         }
+        if let Some(reason) = self.conflict(&command, now) {
+            return self.reject(
+                now,
+                Some(id),
+                Some(seq),
+                dig,
+                "goal_in_keep_out",
+                reason,
+                true,
+            );
+        }
         self.journal.append(&Record::Accepted {
             t: now,
             envelope: bytes.to_vec(),
@@ -399,6 +441,25 @@ impl CommandGate {
                 command_id: Some(id),
             }),
         ])
+    }
+
+    /// Why `command` cannot be accepted in the state it will meet (the applied state
+    /// with the accepted, not yet applied commands): a goal inside a keep-out zone.
+    fn conflict(&self, command: &Command, now: f64) -> Option<String> {
+        let zones = self
+            .pending
+            .iter()
+            .rev()
+            .find_map(|(_, c)| match c {
+                Command::KeepOut { zones } => Some(zones.as_slice()),
+                _ => None,
+            })
+            .unwrap_or(&self.state.keep_out);
+        match command {
+            Command::Goal { goal } => goal_in_keep_out(std::slice::from_ref(goal), zones, now),
+            Command::Route { goals } => goal_in_keep_out(goals, zones, now),
+            _ => None,
+        }
     }
 
     /// Applies every accepted command not yet applied (called at the start of a

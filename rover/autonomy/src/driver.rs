@@ -46,6 +46,7 @@ pub fn sense<V: Sensors + ?Sized>(
     clock: &dyn Clock,
     goal: Option<Goal>,
     settings: Option<shared::protocol::RiskSettings>,
+    keep_out: &[shared::protocol::KeepOutZone],
 ) -> Result<CycleInputs, DriveError> {
     let pose = vehicle.pose_estimate().map_err(DriveError::Sensor)?;
     let camera = vehicle.camera_frame().map_err(DriveError::Sensor)?;
@@ -57,6 +58,7 @@ pub fn sense<V: Sensors + ?Sized>(
         scan,
         goal,
         settings,
+        keep_out: keep_out.to_vec(),
     })
 }
 
@@ -67,9 +69,10 @@ pub fn step<V: Vehicle + ?Sized>(
     clock: &dyn Clock,
     goal: Option<Goal>,
     settings: Option<shared::protocol::RiskSettings>,
+    keep_out: &[shared::protocol::KeepOutZone],
     recorder: Option<&mut FlightRecorder>,
 ) -> Result<Step, DriveError> {
-    let inputs = sense(vehicle, clock, goal, settings)?;
+    let inputs = sense(vehicle, clock, goal, settings, keep_out)?;
     let before = recorder.as_ref().filter(|r| r.due()).map(|_| exec.state());
     let mut report = exec.cycle(&inputs)?;
     if let Some(r) = recorder {

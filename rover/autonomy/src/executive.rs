@@ -136,6 +136,9 @@ pub struct CycleInputs {
     /// The operator's risk settings in force (applied when they differ from the last
     /// cycle's).
     pub settings: Option<shared::protocol::RiskSettings>,
+    /// The commanded keep-out zones (those active at `t` apply: never safe).
+    #[serde(default)]
+    pub keep_out: Vec<shared::protocol::KeepOutZone>,
 }
 
 /// One candidate trajectory of a cycle and System 2's verdict on it.
@@ -176,7 +179,9 @@ pub struct CycleReport {
     /// The cycle sampled in exploration mode to leave a dead end.
     pub exploring: bool,
     /// The cycle escaped: `gamma_in_force` is the risk where the rover stood, above the
-    /// commanded gamma.
+    /// commanded gamma (within the escape policy's ceiling, or, for a rover standing in a
+    /// keep-out zone's margin, a retreat: `risk_here` at least
+    /// [`risk::keep_out::KEEP_OUT_RISK`]).
     pub escape: bool,
     /// The risk where the rover stood at planning time (dilated CVaR of its spot).
     pub risk_here: f32,
@@ -482,6 +487,13 @@ impl Executive {
         }
         let t1 = Instant::now();
         self.risk.update(&self.map);
+        self.risk.apply_keep_out(
+            inputs
+                .keep_out
+                .iter()
+                .filter(|z| z.active(inputs.t))
+                .map(|z| z.polygon.as_slice()),
+        );
         let t2 = Instant::now();
         let ctx: Vec<Image> = self.context.iter().cloned().collect();
         let z = self.policy.encode(&ctx, goal)?;
@@ -499,9 +511,12 @@ impl Executive {
         let t3 = Instant::now();
         // The risk where the rover stands (its footprint's dilated CVaR), absolute.
         let risk_here = TrajectoryRisk::new(&self.risk, pose, 0.0).c_risk(&[[0.0, 0.0]]);
+        // A rover standing in a keep-out zone's margin may always retreat (the marked
+        // values grow towards the zone, so it can only move away; see risk::keep_out).
+        let retreat = risk::keep_out::is_keep_out(risk_here);
         let escape = risk_here.is_finite()
             && risk_here > self.cfg.gamma
-            && self.cfg.escape_gamma.is_some_and(|e| risk_here <= e);
+            && (retreat || self.cfg.escape_gamma.is_some_and(|e| risk_here <= e));
         let gamma_in_force = if escape { risk_here } else { self.cfg.gamma };
         let constraint = TrajectoryRisk::new(&self.risk, pose, gamma_in_force);
         let np = self.policy.noise_predictor();

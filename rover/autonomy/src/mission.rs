@@ -166,6 +166,7 @@ impl Autonomy {
             clock,
             goal,
             Some(state.settings.clone()),
+            &state.keep_out,
             self.recorder.as_mut(),
         );
         let st = match stepped {
@@ -247,7 +248,16 @@ impl Autonomy {
         // every escape cycle is counted in health and flagged in telemetry.
         if rep.escape {
             self.escape_cycles += 1;
-            if !self.escaping {
+            if !self.escaping && risk::keep_out::is_keep_out(rep.risk_here) {
+                out.events.push(event(
+                    EventKind::Escape,
+                    format!(
+                        "keep-out retreat: the rover stands within the margin of a keep-out zone \
+                         (at x {:.2} m, y {:.2} m); it may only move away from the zone",
+                        pose.x, pose.y
+                    ),
+                ));
+            } else if !self.escaping {
                 let ceiling = self.exec.cfg.escape_gamma.unwrap_or(f32::NAN);
                 out.events.push(event(
                     EventKind::Escape,
@@ -374,6 +384,8 @@ impl Autonomy {
             gamma_in_force: rep.map_or(state.settings.gamma as f32, |r| r.gamma_in_force),
             executed_risk: rep.and_then(|r| r.executed_risk),
             escape: rep.is_some_and(|r| r.escape),
+            keep_out: state
+                .keep_out_names(self.last.as_ref().map_or(f64::NEG_INFINITY, |s| s.inputs.t)),
         }
     }
 

@@ -547,6 +547,7 @@ pub fn run(
                     gamma_in_force: st.settings.gamma as f32,
                     executed_risk: None,
                     escape: false,
+                    keep_out: st.keep_out_names(now),
                 },
             };
             // In lock-step the compute times (wall clock) stay on board: they would make

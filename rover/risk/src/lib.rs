@@ -3,6 +3,7 @@
 //! - [`elevation_map`]: the rolling 2.5D map (mean and variance per cell);
 //! - [`fusion`]: range returns (sensor frame, with the sensor's attitude) placed with the
 //!   pose estimate and fused into the map, with process noise and the footprint prior;
+//! - [`keep_out`]: keep-out zones applied to the dilated map as never safe;
 //! - [`constraint`]: the seam to the sampler ([`constraint::RiskConstraint`]).
 //!
 //! The reference is STEP (Dixit, Fan, Otsu, Dey, Agha-Mohammadi, Burdick, "STEP:
@@ -25,6 +26,7 @@ pub mod cost;
 pub mod cvar;
 pub mod elevation_map;
 pub mod fusion;
+pub mod keep_out;
 pub mod risk_map;
 pub mod testing;
 pub mod trajectory;

@@ -355,6 +355,10 @@ impl RiskMap {
         &self.dilated
     }
 
+    pub(crate) fn dilated_mut(&mut self) -> &mut [f32] {
+        &mut self.dilated
+    }
+
     /// CVaR at a world point; `+inf` outside the map.
     pub fn cvar_at(&self, x: f64, y: f64) -> f32 {
         self.cell_of(x, y)

@@ -28,6 +28,7 @@ fn goal_payload(bytes: usize) -> Payload {
         goal: GoalImage {
             label: "g".into(),
             png: vec![7u8; bytes],
+            at: None,
         },
     })
 }

@@ -62,7 +62,7 @@ proptest! {
     #[test]
     fn goal_payloads_with_random_image_bytes_are_refused(png in proptest::collection::vec(any::<u8>(), 0..256)) {
         let h = Header { id: MessageId::random(), seq: 1, sender: Sender::Ground, t: 0.0, prio: Priority::Command, life: 1.0 };
-        let p = Payload::Command(Command::Goal { goal: GoalImage { label: "x".into(), png } });
+        let p = Payload::Command(Command::Goal { goal: GoalImage { label: "x".into(), png, at: None } });
         let bytes = Envelope::seal(h, &p, &key());
         prop_assert!(Envelope::open(&bytes, &key()).is_err());
     }

@@ -129,6 +129,7 @@ fn planner_cycle(bencher: divan::Bencher) {
         &vehicle::ManualClock::default(),
         Some(goal),
         None,
+        &[],
     ) {
         Ok(i) => i,
         Err(e) => panic!("evaluation bench: {e}"),

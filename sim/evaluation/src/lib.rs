@@ -593,6 +593,7 @@ pub fn drive_observed(
             &clock,
             Some(goal.clone()),
             None,
+            &world.keep_out,
             None,
         )?;
         wall_s += t0.elapsed().as_secs_f64();

@@ -79,6 +79,7 @@ fn cycles(
             &clock,
             Some(goal.clone()),
             None,
+            &[],
             None,
         )
         .unwrap();
@@ -153,4 +154,47 @@ fn a_rover_whose_own_spot_is_above_gamma_escapes_without_getting_riskier() {
     );
     assert!(moved < 0.2, "moved {moved:.2} m");
     assert!(reps.iter().any(|r| r.safe_stop.is_some()));
+}
+
+#[test]
+fn a_keep_out_zone_across_the_straight_line_makes_projection_go_around_it() {
+    let zone = shared::protocol::KeepOutZone {
+        name: "orbital sand".into(),
+        polygon: vec![[5.5, 4.6], [7.0, 4.6], [7.0, 7.4], [5.5, 7.4]],
+        expires_at: None,
+    };
+    let (world, trial, policy) = load("drive-open.toml");
+    let cfg = || ExecutiveConfig {
+        method: GuidanceMethod::projection_default(),
+        gamma: 0.5,
+        samples: 16,
+        seed: 1,
+        ..Default::default()
+    };
+    // Unmarked, the rover drives through where the zone will be.
+    let open = evaluation::drive(world.clone(), &trial, policy, cfg()).unwrap();
+    let dist =
+        |p: &[f32; 2]| risk::keep_out::distance(&zone.polygon, [f64::from(p[0]), f64::from(p[1])]);
+    assert!(
+        open.poses.iter().any(|p| dist(p) == 0.0),
+        "the premise: the straight drive crosses the zone"
+    );
+    let mut marked = (*world).clone();
+    marked.keep_out = vec![zone.clone()];
+    let policy = Policy::load(&default_model_dir().unwrap()).unwrap();
+    let d = evaluation::drive(Arc::new(marked), &trial, policy, cfg()).unwrap();
+    let radius = sim::capability_of(&world.body).footprint_radius;
+    let closest = d.poses.iter().map(dist).fold(f64::INFINITY, f64::min);
+    assert!(
+        closest >= radius,
+        "the footprint (radius {radius:.2} m) never enters the zone: closest centre {closest:.2} m"
+    );
+    assert!(
+        d.outcome.goal_success,
+        "it went around and arrived: {:?} latched {} longest no-safe {} s; poses {:?}",
+        d.outcome,
+        d.latched,
+        d.longest_no_safe_s,
+        d.poses.iter().step_by(8).collect::<Vec<_>>()
+    );
 }

@@ -190,6 +190,7 @@ fn every_executed_trajectory_is_within_the_gamma_in_force_on_hundreds_of_random_
                 &clock,
                 Some(goal.clone()),
                 None,
+                &[],
                 None,
             )
             .unwrap();
@@ -198,7 +199,10 @@ fn every_executed_trajectory_is_within_the_gamma_in_force_on_hundreds_of_random_
             if rep.escape {
                 escapes += 1;
                 assert!(rep.gamma_in_force > gamma, "world {seed}: {rep:?}");
-                assert!(rep.gamma_in_force <= exec.cfg.escape_gamma.unwrap());
+                assert!(
+                    rep.gamma_in_force <= exec.cfg.escape_gamma.unwrap()
+                        || risk::keep_out::is_keep_out(rep.risk_here)
+                );
             } else {
                 assert_eq!(
                     rep.gamma_in_force, gamma,

@@ -40,6 +40,8 @@ pub struct World {
     pub start: Pose2,
     /// `[rover.estimation]`: odometry drift and sensor attitude of the simulated vehicle.
     pub estimation: shared::scenario::world::EstimationSpec,
+    /// The scenario's `[[keep_out]]` zones (the mission's orbital knowledge).
+    pub keep_out: Vec<shared::protocol::KeepOutZone>,
 }
 
 impl World {
@@ -88,6 +90,7 @@ impl World {
             trials: trials.cloned(),
             start: Pose2::new(rover.start[0], rover.start[1], rover.start[2]),
             estimation: rover.estimation,
+            keep_out: Vec::new(),
         })
     }
 
@@ -101,7 +104,9 @@ impl World {
             .rover
             .as_ref()
             .ok_or_else(|| invalid("rover", "the scenario has no [rover] section"))?;
-        Self::build(terrain, &s.hazards, rover, s.trials.as_ref())
+        let mut w = Self::build(terrain, &s.hazards, rover, s.trials.as_ref())?;
+        w.keep_out = s.keep_out.clone();
+        Ok(w)
     }
 
     /// Reads a scenario file and builds its world.

@@ -89,6 +89,7 @@ pub fn load_goal_dir(dir: &Path) -> anyhow::Result<(Vec<GoalEntry>, Vec<String>)
                 let g = shared::protocol::GoalImage {
                     label: label.clone(),
                     png,
+                    at: None,
                 };
                 match g.validate() {
                     Ok(()) => goals.push(GoalEntry {

@@ -268,6 +268,7 @@ impl GoalEntry {
         GoalImage {
             label: self.label.clone(),
             png: self.png.clone(),
+            at: self.pose,
         }
     }
 }
@@ -845,6 +846,7 @@ mod tests {
             gamma_in_force: 0.5,
             executed_risk: Some(0.4),
             escape: false,
+            keep_out: Vec::new(),
         }
     }
 

@@ -21,6 +21,7 @@ pub use envelope::{
     SEED_LINK, SEED_ROVER, Sender, mix_seed,
 };
 pub use payload::*;
+pub use validate::{MAX_KEEP_OUT_ZONES, validate_zones};
 
 /// Schema version of the envelope and payloads. A receiver refuses other versions.
 pub const SCHEMA_VERSION: u16 = 1;

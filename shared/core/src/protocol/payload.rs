@@ -135,6 +135,32 @@ pub struct GoalImage {
     /// PNG file bytes (8-bit RGB or RGBA, at most 1024 x 1024).
     #[serde(with = "serde_bytes")]
     pub png: Vec<u8>,
+    /// Where the goal is in the world frame, when the ground knows it (from orbital
+    /// imagery or a rendered goal): the rover refuses a goal inside a keep-out zone.
+    #[serde(default)]
+    pub at: Option<[f64; 2]>,
+}
+
+/// A keep-out zone: a named polygon in the world frame (from orbital imagery) that the
+/// rover's footprint may not enter, until `expires_at` (mission time) if given.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct KeepOutZone {
+    /// Unique within the set, 1..=64 bytes.
+    pub name: String,
+    /// Vertices in order (3..=64, world frame, metres), a simple polygon; the last
+    /// vertex joins the first.
+    pub polygon: Vec<[f64; 2]>,
+    /// Mission time at which the zone stops applying; `None`: never.
+    #[serde(default)]
+    pub expires_at: Option<f64>,
+}
+
+impl KeepOutZone {
+    /// Whether the zone applies at mission time `t`.
+    pub fn active(&self, t: f64) -> bool {
+        self.expires_at.is_none_or(|e| t < e)
+    }
 }
 
 /// How System 1 and System 2 are combined (the guidance method and its parameters).
@@ -253,6 +279,8 @@ pub enum Command {
     RiskSettings { settings: RiskSettings },
     /// Change mode.
     Mode { mode: ModeCommand },
+    /// Replace the set of keep-out zones (an empty set clears them all).
+    KeepOut { zones: Vec<KeepOutZone> },
 }
 
 impl Command {
@@ -262,6 +290,7 @@ impl Command {
             Command::Route { .. } => "route",
             Command::RiskSettings { .. } => "risk_settings",
             Command::Mode { .. } => "mode",
+            Command::KeepOut { .. } => "keep_out",
         }
     }
     /// A one-line human description for logs and reports.
@@ -293,6 +322,18 @@ impl Command {
                     .map_or_else(|| "never".to_string(), |s| format!("{s} s")),
             ),
             Command::Mode { mode } => format!("mode {mode:?}").to_lowercase(),
+            Command::KeepOut { zones } if zones.is_empty() => "keep-out zones cleared".into(),
+            Command::KeepOut { zones } => format!(
+                "keep-out zones [{}]",
+                zones
+                    .iter()
+                    .map(|z| match z.expires_at {
+                        Some(e) => format!("{} (until t = {e} s)", z.name),
+                        None => z.name.clone(),
+                    })
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
         }
     }
 }
@@ -482,6 +523,9 @@ pub struct Telemetry {
     pub executed_risk: Option<f32>,
     /// The last planning cycle escaped (its gamma in force is above the commanded gamma).
     pub escape: bool,
+    /// Names of the keep-out zones in force (commanded and not expired).
+    #[serde(default)]
+    pub keep_out: Vec<String>,
 }
 
 /// Event kinds.

@@ -1,7 +1,101 @@
 //! Range checks on command values. A command that fails is rejected with the reason.
 
 use super::envelope::ProtocolError;
-use super::payload::{Command, GoalImage, GuidanceSettings, RiskSettings};
+use super::payload::{Command, GoalImage, GuidanceSettings, KeepOutZone, RiskSettings};
+
+/// Most keep-out zones in force at once.
+pub const MAX_KEEP_OUT_ZONES: usize = 16;
+/// Most vertices of a keep-out polygon.
+pub const MAX_ZONE_VERTICES: usize = 64;
+/// Largest coordinate of a keep-out vertex, metres.
+pub const MAX_ZONE_COORD_M: f64 = 1.0e6;
+
+/// Checks a set of keep-out zones: count, unique names, polygons (3..=64 finite
+/// vertices, a simple polygon with an area), finite expiry.
+pub fn validate_zones(zones: &[KeepOutZone]) -> Result<(), ProtocolError> {
+    if zones.len() > MAX_KEEP_OUT_ZONES {
+        return Err(out_of_range(format!(
+            "{} keep-out zones, at most {MAX_KEEP_OUT_ZONES}",
+            zones.len()
+        )));
+    }
+    for (i, z) in zones.iter().enumerate() {
+        z.validate()?;
+        if zones[..i].iter().any(|o| o.name == z.name) {
+            return Err(out_of_range(format!(
+                "keep-out zone name '{}' is used twice",
+                z.name
+            )));
+        }
+    }
+    Ok(())
+}
+
+impl KeepOutZone {
+    pub fn validate(&self) -> Result<(), ProtocolError> {
+        let name = &self.name;
+        if name.is_empty() || name.len() > MAX_LABEL_BYTES {
+            return Err(out_of_range(format!(
+                "keep-out zone name must be 1..={MAX_LABEL_BYTES} bytes, got {}",
+                name.len()
+            )));
+        }
+        let n = self.polygon.len();
+        if !(3..=MAX_ZONE_VERTICES).contains(&n) {
+            return Err(out_of_range(format!(
+                "keep-out zone '{name}' has {n} vertices, needs 3..={MAX_ZONE_VERTICES}"
+            )));
+        }
+        if let Some(p) = self.polygon.iter().find(|p| {
+            !p.iter()
+                .all(|v| v.is_finite() && v.abs() <= MAX_ZONE_COORD_M)
+        }) {
+            return Err(out_of_range(format!(
+                "keep-out zone '{name}': vertex {p:?} must be finite and within {MAX_ZONE_COORD_M} m"
+            )));
+        }
+        let v = &self.polygon;
+        // Simple: no two non-adjacent edges cross.
+        let cross = |o: [f64; 2], a: [f64; 2], b: [f64; 2]| {
+            (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+        };
+        for i in 0..n {
+            for j in i + 1..n {
+                if j == i + 1 || (i == 0 && j == n - 1) {
+                    continue;
+                }
+                let (a, b) = (v[i], v[(i + 1) % n]);
+                let (c, d) = (v[j], v[(j + 1) % n]);
+                let (d1, d2) = (cross(a, b, c), cross(a, b, d));
+                let (d3, d4) = (cross(c, d, a), cross(c, d, b));
+                if d1 * d2 < 0.0 && d3 * d4 < 0.0 {
+                    return Err(out_of_range(format!(
+                        "keep-out zone '{name}': edges {i} and {j} cross (the polygon must be simple)"
+                    )));
+                }
+            }
+        }
+        let area2: f64 = (0..n)
+            .map(|i| {
+                let (a, b) = (v[i], v[(i + 1) % n]);
+                a[0] * b[1] - b[0] * a[1]
+            })
+            .sum();
+        if area2.abs() < 2.0e-4 {
+            return Err(out_of_range(format!(
+                "keep-out zone '{name}' has no area (its vertices are in a line or repeated)"
+            )));
+        }
+        if let Some(e) = self.expires_at
+            && !e.is_finite()
+        {
+            return Err(out_of_range(format!(
+                "keep-out zone '{name}': expires_at must be a finite mission time, got {e}"
+            )));
+        }
+        Ok(())
+    }
+}
 
 /// Largest goal image side, pixels.
 pub const MAX_GOAL_IMAGE_SIDE: u32 = 1024;
@@ -43,12 +137,23 @@ impl Command {
             }
             Command::RiskSettings { settings } => settings.validate(),
             Command::Mode { .. } => Ok(()),
+            Command::KeepOut { zones } => validate_zones(zones),
         }
     }
 }
 
 impl GoalImage {
     pub fn validate(&self) -> Result<(), ProtocolError> {
+        if let Some(p) = self.at
+            && !p
+                .iter()
+                .all(|v| v.is_finite() && v.abs() <= MAX_ZONE_COORD_M)
+        {
+            return Err(out_of_range(format!(
+                "goal '{}': position {p:?} must be finite and within {MAX_ZONE_COORD_M} m",
+                self.label
+            )));
+        }
         if self.label.len() > MAX_LABEL_BYTES {
             return Err(out_of_range(format!(
                 "goal label is {} bytes, at most {MAX_LABEL_BYTES}",
@@ -286,11 +391,65 @@ mod tests {
         assert!(s.validate().is_err());
     }
 
+    fn zone(name: &str, polygon: Vec<[f64; 2]>) -> KeepOutZone {
+        KeepOutZone {
+            name: name.into(),
+            polygon,
+            expires_at: None,
+        }
+    }
+
+    #[test]
+    fn keep_out_zones_are_checked_and_named() {
+        let square = vec![[0.0, 0.0], [2.0, 0.0], [2.0, 2.0], [0.0, 2.0]];
+        validate_zones(&[zone("sand", square.clone())]).unwrap();
+        let e = validate_zones(&[zone("a", square.clone()), zone("a", square.clone())])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("used twice"), "{e}");
+        let bow = vec![[0.0, 0.0], [2.0, 2.0], [2.0, 0.0], [0.0, 2.0]];
+        let e = validate_zones(&[zone("bow", bow)]).unwrap_err().to_string();
+        assert!(e.contains("cross"), "{e}");
+        let line = vec![[0.0, 0.0], [1.0, 1.0], [2.0, 2.0]];
+        let e = validate_zones(&[zone("line", line)])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("no area"), "{e}");
+        let e = validate_zones(&[zone("two", vec![[0.0, 0.0], [1.0, 1.0]])])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("3..=64"), "{e}");
+        let e = validate_zones(&[zone("nan", vec![[0.0, 0.0], [1.0, f64::NAN], [1.0, 1.0]])])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("finite"), "{e}");
+        let e = validate_zones(&[zone("", square.clone())])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("name must be"), "{e}");
+        let many: Vec<_> = (0..17)
+            .map(|i| zone(&format!("z{i}"), square.clone()))
+            .collect();
+        assert!(validate_zones(&many).is_err());
+        let mut z = zone("t", square);
+        z.expires_at = Some(f64::INFINITY);
+        assert!(z.validate().is_err());
+    }
+
+    #[test]
+    fn zone_expiry() {
+        let mut z = zone("sq", vec![[0.0, 0.0], [2.0, 0.0], [2.0, 2.0], [0.0, 2.0]]);
+        assert!(z.active(1e9));
+        z.expires_at = Some(10.0);
+        assert!(z.active(9.9) && !z.active(10.0));
+    }
+
     #[test]
     fn goal_image_must_be_png() {
         let g = GoalImage {
             label: "g".into(),
             png: b"not a png".to_vec(),
+            at: None,
         };
         assert!(g.validate().unwrap_err().to_string().contains("not a PNG"));
     }

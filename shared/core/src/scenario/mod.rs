@@ -94,6 +94,11 @@ pub struct Scenario {
     pub trials: Option<world::TrialsSpec>,
     #[serde(default)]
     pub operations: Vec<OpsEntry>,
+    /// The mission's orbital knowledge: keep-out zones known before the drive. A
+    /// rehearsal's ground sends them first (a keep-out command); the evaluation applies
+    /// them to every trial.
+    #[serde(default)]
+    pub keep_out: Vec<crate::protocol::KeepOutZone>,
 }
 
 /// A scenario with the directory it was loaded from (relative paths resolve there).
@@ -169,6 +174,7 @@ impl Scenario {
                 r.duration_s
             ));
         }
+        crate::protocol::validate_zones(&self.keep_out).map_err(|e| format!("keep_out: {e}"))?;
         for (i, op) in self.operations.iter().enumerate() {
             op.validate()
                 .map_err(|e| format!("operations[{i}] (at_s = {}): {e}", op.at_s))?;

@@ -31,7 +31,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::protocol::{GuidanceSettings, ModeCommand, RiskSettings};
+use crate::protocol::{GuidanceSettings, KeepOutZone, ModeCommand, RiskSettings};
 
 /// Default lifetime of a commanded bundle, mission seconds (one day).
 pub const DEFAULT_COMMAND_LIFETIME_S: f64 = 86_400.0;
@@ -143,6 +143,9 @@ pub struct OpsEntry {
     pub mode: Option<ModeCommand>,
     #[serde(default)]
     pub inject: Option<Injection>,
+    /// Replace the keep-out zones (an empty list clears them).
+    #[serde(default)]
+    pub keep_out: Option<Vec<KeepOutZone>>,
 }
 
 /// The action of an entry.
@@ -153,6 +156,7 @@ pub enum OpsAction<'a> {
     Risk(RiskSettings),
     Mode(ModeCommand),
     Inject(Injection),
+    KeepOut(&'a [KeepOutZone]),
 }
 
 impl GoalSpec {
@@ -230,13 +234,14 @@ impl OpsEntry {
             self.risk.is_some(),
             self.mode.is_some(),
             self.inject.is_some(),
+            self.keep_out.is_some(),
         ]
         .iter()
         .filter(|b| **b)
         .count();
         if n != 1 {
             return Err(format!(
-                "needs exactly one of goal, route, risk, mode, inject; has {n}"
+                "needs exactly one of goal, route, risk, mode, inject, keep_out; has {n}"
             ));
         }
         if let Some(g) = &self.goal {
@@ -259,6 +264,10 @@ impl OpsEntry {
         }
         if let Some(m) = self.mode {
             return Ok(OpsAction::Mode(m));
+        }
+        if let Some(z) = &self.keep_out {
+            crate::protocol::validate_zones(z).map_err(|e| format!("keep_out: {e}"))?;
+            return Ok(OpsAction::KeepOut(z));
         }
         match self.inject {
             Some(i) => Ok(OpsAction::Inject(i)),
