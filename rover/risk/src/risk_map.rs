@@ -7,14 +7,16 @@
 //!   are replaced by `+inf` (unsafe).
 //! - safe set: `{ i : cvar_i <= gamma }` (eq. 4, per cell).
 //! - dilation: `D_i = max_{o in F} cvar_{i + o}`, `F` the cell offsets `o` whose vector
-//!   `o * res` lies in a parry [`Ball`] of radius `R_d = footprint_radius + res (1/4 +
-//!   1/sqrt 2)`; cells outside the map count as unknown (`unknown_cvar`). The margin makes
-//!   the sweep conservative: a point `q` sampled on a segment at spacing `<= res / 2` is
-//!   within `res / 4` of any point `p` of the segment near it, and `q` is within
-//!   `res / sqrt 2` of the centre of its own cell `g`; so every cell centre `c` with
-//!   `|c - p| <= footprint_radius` has `|c - g| <= R_d` and `cvar_c <= D_g`. Hence the
-//!   maximum of `D` over the samples bounds the CVaR of every cell whose centre lies in the
-//!   footprint swept along the segment (a parry capsule).
+//!   `o * res` lies in a parry [`Ball`] of radius `R_d = footprint_radius + m_t + res (1/4
+//!   + 1/sqrt 2)`, `m_t` the tracking margin ([`RiskParams::tracking_margin_m`]); cells
+//!   outside the map count as unknown (`unknown_cvar`). The margin makes the sweep
+//!   conservative: a point `q` sampled on a segment at spacing `<= res / 2` is within
+//!   `res / 4` of any point `p` of the segment near it, and `q` is within `res / sqrt 2`
+//!   of the centre of its own cell `g`; the body's centre `b` is within `m_t` of the
+//!   segment; so every cell centre `c` with `|c - b| <= footprint_radius` has
+//!   `|c - g| <= R_d` and `cvar_c <= D_g`. Hence the maximum of `D` over the samples
+//!   bounds the CVaR of every cell whose centre lies in the footprint swept by a body
+//!   that tracks the segment to within `m_t`.
 //! - The dilation is a separable, incremental max filter: the disc is a stack of
 //!   horizontal spans (one per row offset `dy`, half-width `w(dy)` decided by parry's
 //!   `contains_local_point`); each distinct span width is one van Herk / Gil-Werman
@@ -41,6 +43,20 @@ pub struct RiskParams {
     /// Gap filling: an unknown cell with at least this many known 8-neighbours is filled
     /// from them before the cost is computed (see [`fill_gaps`]). Default 6; 9 disables.
     pub gap_fill_neighbours: usize,
+    /// How far the body may stray from the trajectory it tracks, metres: added to the
+    /// dilation radius, so that the bound holds for the body's tracked path, not only
+    /// for the planned one. Default [`DEFAULT_TRACKING_MARGIN_M`].
+    #[serde(default = "default_tracking_margin")]
+    pub tracking_margin_m: f64,
+}
+
+/// Default tracking margin, metres: above the largest distance (0.133 m) between the
+/// simulated body and its planned trajectory over the validation worlds' drives
+/// (`docs/risk.md`, "Tracking margin").
+pub const DEFAULT_TRACKING_MARGIN_M: f64 = 0.15;
+
+fn default_tracking_margin() -> f64 {
+    DEFAULT_TRACKING_MARGIN_M
 }
 
 impl Default for RiskParams {
@@ -49,6 +65,7 @@ impl Default for RiskParams {
             alpha: 0.9,
             cost: CostModel::default(),
             gap_fill_neighbours: 6,
+            tracking_margin_m: DEFAULT_TRACKING_MARGIN_M,
         }
     }
 }
@@ -58,6 +75,12 @@ impl RiskParams {
     pub fn validate(&self) -> Result<(), RiskError> {
         if !(self.alpha > 0.0 && self.alpha <= 1.0) {
             return Err(RiskError::invalid("alpha", "must be in (0, 1]"));
+        }
+        if !(self.tracking_margin_m.is_finite() && (0.0..=1.0).contains(&self.tracking_margin_m)) {
+            return Err(RiskError::invalid(
+                "tracking_margin_m",
+                "must be a finite number of metres in [0, 1]",
+            ));
         }
         if self.gap_fill_neighbours == 0 {
             return Err(RiskError::invalid(
@@ -173,6 +196,7 @@ impl RiskMap {
             self.n = n;
             self.res = res;
             let radius = self.params.cost.capability.footprint_radius
+                + self.params.tracking_margin_m
                 + res * (0.25 + std::f64::consts::FRAC_1_SQRT_2);
             self.disc = Some(DiscSpans::new(radius, res));
         }

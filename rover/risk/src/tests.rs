@@ -55,7 +55,7 @@ fn step_above_capability_is_unsafe_and_small_step_is_safe() {
     assert!(c > 1.0, "c_risk {c}");
     // Truncation: the first unsafe waypoint is before the step (footprint reaches it).
     let k = t.first_unsafe(&straight(2.4)).unwrap();
-    assert!((2..=5).contains(&k), "first unsafe {k}");
+    assert!((1..=5).contains(&k), "first unsafe {k}");
     // Driving away from the step is safe.
     let away: Vec<[f32; 2]> = straight(2.4).iter().map(|p| [-p[0], p[1]]).collect();
     assert!(t.c_risk(&away) <= 0.0);

@@ -531,9 +531,9 @@ pub struct Drive {
     /// `stop_after_s`; without a ground it would never move again): a stall.
     pub latched: bool,
     /// Largest distance of the body from the trajectory it was tracking, metres, and the
-    /// margin the footprint dilation leaves for it.
+    /// margin the footprint dilation leaves for it (`risk::RiskParams::tracking_margin_m`).
     pub max_tracking_error_m: f64,
-    pub dilation_margin_m: f64,
+    pub tracking_margin_m: f64,
     /// The executive's cycle time (sense, map, risk, encode, sample, select), ms:
     /// median, 99th percentile (nearest rank) and maximum over the drive's cycles.
     pub cycle_ms: [f64; 3],
@@ -582,7 +582,6 @@ pub fn drive_observed(
     let (mut escape_cycles, mut no_safe_s, mut longest_no_safe_s) = (0u32, 0.0f64, 0.0f64);
     let mut latched = false;
     let mut cycle_times = Vec::with_capacity(max_cycles as usize);
-    let dilation_margin_m = exec.risk_map().dilation_radius() - capability.footprint_radius;
     for _ in 0..max_cycles {
         cycles += 1;
         clock.t = vehicle.sim.time_s();
@@ -678,7 +677,7 @@ pub fn drive_observed(
         longest_no_safe_s,
         latched,
         max_tracking_error_m: sim.max_deviation_m(),
-        dilation_margin_m,
+        tracking_margin_m: exec.risk_map().params().tracking_margin_m,
         cycle_ms: {
             let c = autonomy::mission::cycle_times(cycle_times.iter().copied());
             [f64::from(c.p50), f64::from(c.p99), f64::from(c.max)]
@@ -751,7 +750,7 @@ pub struct TrialRecord {
     #[serde(default)]
     pub max_tracking_error_m: f64,
     #[serde(default)]
-    pub dilation_margin_m: f64,
+    pub tracking_margin_m: f64,
     #[serde(default)]
     pub cycle_p50_ms: f64,
     #[serde(default)]
@@ -818,7 +817,7 @@ impl TrialRecord {
             longest_no_safe_s: d.longest_no_safe_s,
             latched: d.latched,
             max_tracking_error_m: d.max_tracking_error_m,
-            dilation_margin_m: d.dilation_margin_m,
+            tracking_margin_m: d.tracking_margin_m,
             cycle_p50_ms: d.cycle_ms[0],
             cycle_p99_ms: d.cycle_ms[1],
             cycle_max_ms: d.cycle_ms[2],
@@ -1217,7 +1216,7 @@ fn csv_opt(v: Option<f64>) -> String {
 /// `trials.csv`: one row per trial.
 pub fn trials_csv(records: &[TrialRecord]) -> String {
     let mut s = String::from(
-        "arm,method,gamma,eta,scenario,trial,seed,goal_success,safety_failure,failure,declared_arrival,time_s,time_to_goal_s,path_m,shortest_m,shortest_from,spl,min_clearance_m,final_distance_m,cycles,safe_stops,rejections_per_cycle,projections_per_cycle,truncations_per_cycle,planner_s,sim_s,wall_s,sense_ms,risk_ms,encode_ms,sample_ms,max_executed_over_gamma_in_force,max_executed_over_gamma,escape_cycles,longest_no_safe_s,latched,max_tracking_error_m,dilation_margin_m,cycle_p50_ms,cycle_p99_ms,cycle_max_ms\n",
+        "arm,method,gamma,eta,scenario,trial,seed,goal_success,safety_failure,failure,declared_arrival,time_s,time_to_goal_s,path_m,shortest_m,shortest_from,spl,min_clearance_m,final_distance_m,cycles,safe_stops,rejections_per_cycle,projections_per_cycle,truncations_per_cycle,planner_s,sim_s,wall_s,sense_ms,risk_ms,encode_ms,sample_ms,max_executed_over_gamma_in_force,max_executed_over_gamma,escape_cycles,longest_no_safe_s,latched,max_tracking_error_m,tracking_margin_m,cycle_p50_ms,cycle_p99_ms,cycle_max_ms\n",
     );
     for r in records {
         let _ = writeln!(
@@ -1261,7 +1260,7 @@ pub fn trials_csv(records: &[TrialRecord]) -> String {
             r.longest_no_safe_s,
             u8::from(r.latched),
             r.max_tracking_error_m,
-            r.dilation_margin_m,
+            r.tracking_margin_m,
             r.cycle_p50_ms,
             r.cycle_p99_ms,
             r.cycle_max_ms

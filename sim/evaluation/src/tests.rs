@@ -131,7 +131,7 @@ fn record(arm: &Arm, scenario: &str, trial: u32, gs: bool, sf: bool) -> TrialRec
         longest_no_safe_s: 1.0,
         latched: false,
         max_tracking_error_m: 0.05,
-        dilation_margin_m: 0.0957,
+        tracking_margin_m: 0.15,
         cycle_p50_ms: 45.0,
         cycle_p99_ms: 60.0,
         cycle_max_ms: 70.0,

@@ -151,6 +151,7 @@ fn every_executed_trajectory_is_within_the_gamma_in_force_on_hundreds_of_random_
     let mut policy: Option<Policy> = Some(Policy::load(&default_model_dir().unwrap()).unwrap());
     let (mut checked, mut moved, mut escapes, mut stood) = (0usize, 0usize, 0usize, 0usize);
     let mut worst_margin = f32::NEG_INFINITY;
+    let mut worst_tracking = 0.0f64;
     for seed in 0..WORLDS {
         let world = random_world(1000 + seed);
         let trial = world.trial(0).unwrap();
@@ -242,11 +243,21 @@ fn every_executed_trajectory_is_within_the_gamma_in_force_on_hundreds_of_random_
                 break;
             }
         }
+        // The body tracked each executed trajectory within the margin the dilation
+        // leaves for it (else the swept footprint above is not the body's).
+        let margin = exec.risk_map().params().tracking_margin_m;
+        let dev = vehicle.sim.max_deviation_m();
+        worst_tracking = worst_tracking.max(dev);
+        assert!(
+            dev <= margin,
+            "world {seed}: the body strayed {dev:.3} m from its trajectory, margin {margin} m"
+        );
         policy = Some(exec.into_policy());
     }
     eprintln!(
         "{WORLDS} worlds, {checked} cycles: {moved} moved, {stood} stood, {escapes} escaped; \
-         largest swept CVaR minus gamma in force {worst_margin:.4}"
+         largest swept CVaR minus gamma in force {worst_margin:.4}; largest tracking error \
+         {worst_tracking:.3} m"
     );
     assert!(
         checked >= WORLDS as usize * 4,

@@ -139,8 +139,10 @@ fn capability_follows_the_body_profiles() {
 /// Digest of `risk_maps_are_deterministic`'s maps (x86_64 Linux, this commit's model).
 // Changed on 2026-12-16 from 0xca0d_6ee3_a7bc_f47c when the returns started to travel in
 // the sensor frame in single precision (placement within 2e-6 m of the simulator's, see
-// `sensor_frame_returns_fuse_where_the_simulator_measured_them`).
-const GOLDEN_DIGEST: u64 = 0x2121_ccd9_6964_f37e;
+// `sensor_frame_returns_fuse_where_the_simulator_measured_them`), and again from
+// 0x2121_ccd9_6964_f37e when the dilation radius gained the 0.15 m tracking margin
+// (risk::RiskParams::tracking_margin_m).
+const GOLDEN_DIGEST: u64 = 0xdeab_a74e_8769_2fe9;
 
 #[test]
 fn risk_maps_are_deterministic() {
