@@ -172,3 +172,114 @@ fn a_rover_on_a_tight_downlink_budget_thins_what_it_sends_and_keeps_every_answer
         "the start event was dropped"
     );
 }
+
+/// Sends `settings`, the fixture's goal and `start` to a rover on `world`.
+fn start_on(
+    name: &str,
+    world: &str,
+    settings: shared::protocol::RiskSettings,
+) -> (Mission, ground::station::Station) {
+    let m = Mission::start_with(
+        name,
+        &simple_profile((0.0, 1e9), (0.0, 1e9), 0.2, 0.0, 0.0),
+        2.0,
+        rover_args(world),
+    );
+    let mut st = m.station();
+    let cmds = [
+        Command::RiskSettings { settings },
+        Command::Goal {
+            goal: goal_of(world),
+        },
+        Command::Mode {
+            mode: ModeCommand::Start,
+        },
+    ];
+    for c in cmds {
+        st.send_command(c, 3600.0);
+    }
+    (m, st)
+}
+
+#[test]
+fn an_escape_shows_in_telemetry_and_events_and_without_the_policy_the_rover_stands() {
+    // Beside the ditch the rover's own spot is above gamma 0.05.
+    // The first scans leave the map around the rover unknown (its own spot then is
+    // above the escape ceiling too); no latched stop, so that it keeps trying while the
+    // map fills in.
+    let mut s = shared::protocol::RiskSettings {
+        gamma: 0.05,
+        samples: 16,
+        stop_after_s: None,
+        ..Default::default()
+    };
+    let (m, mut st) = start_on("autonomy_escape", "drive-ditch-edge.toml", s.clone());
+    assert!(
+        wait_for(&mut st, Duration::from_secs(90), |s2| s2
+            .heard
+            .telemetry
+            .iter()
+            .any(|t| t.escape)),
+        "no escape in telemetry; see {}",
+        m.dir.display()
+    );
+    let t = st.heard.telemetry.iter().find(|t| t.escape).unwrap();
+    assert_eq!(t.settings.gamma, 0.05);
+    assert!(
+        t.gamma_in_force > 0.05 && t.gamma_in_force <= 0.9,
+        "raised gamma in force within the escape ceiling: {}",
+        t.gamma_in_force
+    );
+    if let Some(r) = t.executed_risk {
+        assert!(r <= t.gamma_in_force, "{r} > {}", t.gamma_in_force);
+    }
+    // Outside escapes the telemetry's gamma in force is the commanded gamma.
+    for t in st
+        .heard
+        .telemetry
+        .iter()
+        .filter(|t| !t.escape && t.risk.is_some())
+    {
+        assert_eq!(t.gamma_in_force, 0.05);
+    }
+    assert!(
+        wait_for(&mut st, Duration::from_secs(20), |s2| s2
+            .heard
+            .events
+            .iter()
+            .any(
+                |(_, e)| e.kind == EventKind::Escape && e.detail.contains("above gamma 0.050")
+            )),
+        "no escape event; events {:?}",
+        st.heard.events
+    );
+    assert!(
+        wait_for(&mut st, Duration::from_secs(20), |s2| s2
+            .heard
+            .telemetry
+            .last()
+            .is_some_and(|t| t.health.escape_cycles > 0)),
+        "escape cycles counted in health"
+    );
+    drop(m);
+    // Without an escape policy the same rover stands still and says why.
+    s.escape_gamma = None;
+    let (m, mut st) = start_on("autonomy_no_escape", "drive-ditch-edge.toml", s);
+    assert!(
+        wait_for(&mut st, Duration::from_secs(90), |s2| s2
+            .heard
+            .events
+            .iter()
+            .any(|(_, e)| e.kind == EventKind::SafetyStop
+                && e.detail.contains("the escape policy does not allow it"))),
+        "no safety-stop event naming the escape policy; events {:?}; see {}",
+        st.heard.events,
+        m.dir.display()
+    );
+    assert!(st.heard.telemetry.iter().all(|t| !t.escape));
+    assert!(
+        moved(&st, [3.83, 3.0]) < 0.2,
+        "it stood: moved {:.2} m",
+        moved(&st, [3.83, 3.0])
+    );
+}
