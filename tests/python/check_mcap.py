@@ -25,6 +25,7 @@ REQUIRED = {
 def main():
     counts = {}
     kinds = {}
+    commands = {}
     with open(sys.argv[1], "rb") as f:
         reader = make_reader(f)
         summary = reader.get_summary()
@@ -36,8 +37,10 @@ def main():
             if channel.message_encoding == "cbor":
                 env = cbor2.loads(message.data)
                 assert set(env) == ENVELOPE_KEYS, (topic, set(env))
-                cbor2.loads(env["body"])
+                body = cbor2.loads(env["body"])
                 kinds[env["kind"]] = kinds.get(env["kind"], 0) + 1
+                if env["kind"] == "command" and isinstance(body, dict):
+                    commands[body.get("type")] = commands.get(body.get("type"), 0) + 1
             elif channel.message_encoding == "json":
                 assert schema is not None and schema.encoding == "jsonschema", topic
                 json.loads(schema.data)
@@ -51,6 +54,7 @@ def main():
                      for t, c in channels.items()},
         "counts": counts,
         "envelope_kinds": kinds,
+        "command_types": commands,
     }))
 
 

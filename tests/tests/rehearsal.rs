@@ -30,9 +30,10 @@ fn short_rehearsal_writes_a_report_with_every_command_settled() {
     let report: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
     let s = &report["summary"];
-    assert_eq!(s["sent"], 5);
-    assert_eq!(s["accepted"], 3);
-    assert_eq!(s["applied"], 3);
+    // The scenario's keep-out zone, then the timeline's four commands and two faults.
+    assert_eq!(s["sent"], 6);
+    assert_eq!(s["accepted"], 4);
+    assert_eq!(s["applied"], 4);
     assert_eq!(s["rejected"], 2);
     assert_eq!(s["rejected_as_expected"], 2);
     assert_eq!(s["unsettled"], 0);
@@ -79,10 +80,11 @@ fn short_rehearsal_writes_a_report_with_every_command_settled() {
     );
     assert_eq!(v["channels"]["/events"]["schema"], "foxglove.Log");
     assert_eq!(
-        v["counts"]["/wire/uplink"], 5,
+        v["counts"]["/wire/uplink"], 6,
         "every command sent is recorded: {v}"
     );
-    assert!(v["envelope_kinds"]["ack"].as_u64().unwrap() >= 5, "{v}");
+    assert_eq!(v["command_types"]["keep_out"], 1, "the keep-out zones: {v}");
+    assert!(v["envelope_kinds"]["ack"].as_u64().unwrap() >= 6, "{v}");
     assert!(v["counts"]["/rover/pose"].as_u64().unwrap() >= 1, "{v}");
     // The rerun recording, checked by `rerun rrd verify` of the PyPI rerun-sdk (same minor
     // version as the Rust SDK).
@@ -116,6 +118,19 @@ fn short_rehearsal_writes_a_report_with_every_command_settled() {
         String::from_utf8_lossy(&o.stderr)
     );
     assert!(o.status.success(), "rerun rrd stats failed: {stats}");
+    // The keep-out zones are in it.
+    let o = Command::new(format!("{root}/.venv/bin/rerun"))
+        .args(["rrd", "print"])
+        .arg(&rrd)
+        .env("RERUN_ANALYTICS", "0")
+        .output()
+        .unwrap();
+    let printed = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success() && printed.contains("/map/keep_out"),
+        "the .rrd has no keep-out zones: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
     // run.json lets a console join the rehearsal while it runs.
     let info: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("run.json")).unwrap()).unwrap();

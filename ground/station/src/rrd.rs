@@ -101,6 +101,34 @@ impl RrdRecorder {
         }
     }
 
+    /// Logs the keep-out zones the ground commanded at mission time `t` (the set that
+    /// replaces the rover's; an empty set clears the entity).
+    pub fn keep_out(&mut self, t: f64, zones: &[shared::protocol::KeepOutZone]) {
+        self.rec.set_duration_secs("mission_time", t.max(0.0));
+        let strips: Vec<Vec<[f32; 2]>> = zones
+            .iter()
+            .map(|z| {
+                let mut v: Vec<[f32; 2]> = z
+                    .polygon
+                    .iter()
+                    .map(|p| [p[0] as f32, p[1] as f32])
+                    .collect();
+                if let Some(first) = v.first().copied() {
+                    v.push(first);
+                }
+                v
+            })
+            .collect();
+        let labels: Vec<String> = zones.iter().map(|z| z.name.clone()).collect();
+        self.log(
+            "map/keep_out",
+            &rerun::LineStrips2D::new(strips)
+                .with_labels(labels)
+                .with_colors([rerun::Color::from_rgb(255, 140, 0)])
+                .with_radii([0.08]),
+        );
+    }
+
     /// Logs what a distinct downlink envelope carries (received at mission time `rx`).
     pub fn received(&mut self, rx: f64, o: &Opened) {
         // rerun durations cannot be negative: what the rover sends before mission time 0

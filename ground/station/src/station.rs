@@ -338,6 +338,9 @@ impl Station {
             life,
         };
         let description = c.describe();
+        if let (Some(r), Command::KeepOut { zones }) = (self.rrd.as_mut(), &c) {
+            r.keep_out(h.t, zones);
+        }
         let bytes = Envelope::seal(h, &Payload::Command(c), &self.key);
         self.last_sent = Some((seq, bytes.clone()));
         self.publish(id, bytes, life, description, None, seq)

@@ -157,6 +157,11 @@ impl FormValue for ConsoleState {
         match label {
             "gamma" => self.form.gamma.clone(),
             "alpha" => self.form.alpha.clone(),
+            "escape gamma" => self.form.escape_gamma.clone(),
+            "stop after s" => self.form.stop_after_s.clone(),
+            "zone name" => self.keep_out.name.clone(),
+            "vertices x, y; ..." => self.keep_out.vertices.clone(),
+            "expires at t (s)" => self.keep_out.expires_at.clone(),
             _ => String::new(),
         }
     }
@@ -188,8 +193,10 @@ fn pick_a_goal_set_gamma_send_and_see_both_in_the_queue_with_eta() {
     // (now 50 s + 480 s light time, uplink in contact).
     assert!(h.query_by_label("goal 'flag'").is_some());
     assert!(
-        h.query_by_label("risk settings gamma=0.6 alpha=0.9 method=projection N=50")
-            .is_some(),
+        h.query_by_label(
+            "risk settings gamma=0.6 alpha=0.9 method=projection N=50 escape=up to 0.9 stop_after=10 s"
+        )
+        .is_some(),
         "the queue row of the risk settings"
     );
     assert_eq!(h.query_all_by_label("queued at link").count(), 2);
@@ -324,4 +331,97 @@ fn a_route_is_built_in_order_and_sent() {
         }
         c => panic!("expected a route, got {c:?}"),
     }
+}
+
+#[test]
+fn the_operator_names_draws_sends_and_clears_keep_out_zones() {
+    let (mut h, sent) = harness();
+    h.run();
+    set_field(&mut h, "zone name", "sand trap");
+    set_field(&mut h, "vertices x, y; ...", "10, 10; 12, 10; 12, 12");
+    // A click on the map while drawing adds a vertex where the operator clicked.
+    h.get_by_label("draw on map").click();
+    h.run();
+    assert!(h.state().state.keep_out.drawing);
+    h.state_mut().state.keep_out.push_point([10.0, 12.0]);
+    set_field(&mut h, "expires at t (s)", "900");
+    h.get_by_label("Add zone").click();
+    h.run();
+    assert_eq!(h.state().state.keep_out.zones.len(), 1);
+    assert!(
+        h.query_by_label_contains("sand trap (4 vertices, until t = 900 s)")
+            .is_some()
+    );
+    // A zone with a typo is refused with the reason, nothing added.
+    set_field(&mut h, "zone name", "bad");
+    set_field(&mut h, "vertices x, y; ...", "1, 1; 2; 3, 3");
+    h.get_by_label("Add zone").click();
+    h.run();
+    assert_eq!(h.state().state.keep_out.zones.len(), 1);
+    assert!(
+        h.query_all_by_label_contains("keep-out vertices must be")
+            .count()
+            >= 1
+    );
+    h.get_by_label("Send keep-out zones").click();
+    h.run();
+    h.get_by_label("Clear all zones").click();
+    h.run();
+    let s = sent.lock().unwrap().clone();
+    assert_eq!(s.len(), 2);
+    match &s[0].0 {
+        Command::KeepOut { zones } => {
+            assert_eq!(zones.len(), 1);
+            assert_eq!(zones[0].name, "sand trap");
+            assert_eq!(
+                zones[0].polygon,
+                vec![[10.0, 10.0], [12.0, 10.0], [12.0, 12.0], [10.0, 12.0]]
+            );
+            assert_eq!(zones[0].expires_at, Some(900.0));
+        }
+        c => panic!("expected keep-out zones, got {c:?}"),
+    }
+    assert!(matches!(&s[1].0, Command::KeepOut { zones } if zones.is_empty()));
+    assert!(h.query_by_label("keep-out zones cleared").is_some());
+}
+
+#[test]
+fn the_top_bar_shows_the_gamma_in_force_and_an_escape_as_a_warning() {
+    let (mut h, _) = harness();
+    h.run();
+    let mut t = shared::protocol::Telemetry {
+        cycle: 3,
+        mode: shared::protocol::RoverMode::Driving,
+        pose: Default::default(),
+        velocity: [0.4, 0.0],
+        executed: vec![[0.0, 0.0], [1.0, 0.0]],
+        samples: Vec::new(),
+        guidance: None,
+        risk: None,
+        compute: Default::default(),
+        health: Default::default(),
+        goal: None,
+        settings: Default::default(),
+        gamma_in_force: 0.05,
+        executed_risk: None,
+        escape: false,
+        keep_out: Vec::new(),
+    };
+    t.settings.gamma = 0.05;
+    t.gamma_in_force = 0.25;
+    t.executed_risk = Some(0.21);
+    t.escape = true;
+    t.health.escape_cycles = 7;
+    h.state_mut().state.ingest_telemetry(60.0, 61.0, &t);
+    h.run();
+    assert!(
+        h.query_by_label_contains("gamma commanded 0.050, in force 0.250; executed risk 0.210")
+            .is_some()
+    );
+    assert!(
+        h.query_by_label_contains(
+            "ESCAPE: holding gamma 0.250 above the commanded 0.050 (7 escape cycles so far)"
+        )
+        .is_some()
+    );
 }

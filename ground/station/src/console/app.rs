@@ -106,6 +106,8 @@ impl ConsoleApp {
                         ui.separator();
                         self.risk_controls(ui);
                         ui.separator();
+                        self.keep_out_controls(ui);
+                        ui.separator();
                         self.mode_buttons(ui);
                     });
             });
@@ -345,6 +347,66 @@ impl ConsoleApp {
             let c = self.state.risk_command();
             self.send(c);
         }
+    }
+
+    fn keep_out_controls(&mut self, ui: &mut egui::Ui) {
+        ui.heading("Keep-out zones");
+        if let Some((_, _, tel)) = &self.state.latest {
+            ui.label(if tel.keep_out.is_empty() {
+                "in force on the rover: none".to_string()
+            } else {
+                format!("in force on the rover: {}", tel.keep_out.join(", "))
+            });
+        }
+        let mut remove = None;
+        for (i, z) in self.state.keep_out.zones.iter().enumerate() {
+            ui.horizontal(|ui| {
+                ui.label(format!(
+                    "{} ({} vertices{})",
+                    z.name,
+                    z.polygon.len(),
+                    z.expires_at
+                        .map_or_else(String::new, |e| format!(", until t = {e:.0} s"))
+                ));
+                if ui.button(format!("remove {}", z.name)).clicked() {
+                    remove = Some(i);
+                }
+            });
+        }
+        if let Some(i) = remove {
+            self.state.keep_out.zones.remove(i);
+        }
+        let field = |ui: &mut egui::Ui, name: &str, v: &mut String, w: f32| {
+            ui.horizontal(|ui| {
+                let l = ui.label(name);
+                ui.add(egui::TextEdit::singleline(v).id_salt(name).desired_width(w))
+                    .labelled_by(l.id);
+            });
+        };
+        let d = &mut self.state.keep_out;
+        field(ui, "zone name", &mut d.name, 140.0);
+        field(ui, "vertices x, y; ...", &mut d.vertices, 200.0);
+        field(ui, "expires at t (s)", &mut d.expires_at, 80.0);
+        let mut add = false;
+        ui.horizontal(|ui| {
+            ui.toggle_value(&mut d.drawing, "draw on map");
+            add = ui.button("Add zone").clicked();
+        });
+        if add && let Err(e) = self.state.keep_out.finish() {
+            let now = self.state.now;
+            self.state.note_error(now, format!("keep-out zone: {e}"));
+        }
+        ui.horizontal(|ui| {
+            if ui.button("Send keep-out zones").clicked() {
+                let c = self.state.keep_out.command();
+                self.send(c);
+            }
+            if ui.button("Clear all zones").clicked() {
+                self.state.keep_out.zones.clear();
+                let c = self.state.keep_out.command();
+                self.send(c);
+            }
+        });
     }
 
     fn mode_buttons(&mut self, ui: &mut egui::Ui) {
@@ -770,6 +832,48 @@ impl ConsoleApp {
                     egui::StrokeKind::Outside,
                 );
             }
+        }
+        // Keep-out zones: the set to send (orange), the one being drawn (dashed).
+        for z in &self.state.keep_out.zones {
+            let pts: Vec<Pos2> = z.polygon.iter().map(|q| to(q[0], q[1])).collect();
+            p.add(Shape::closed_line(
+                pts.clone(),
+                Stroke::new(2.0, Color32::from_rgb(255, 140, 0)),
+            ));
+            if let Some(first) = pts.first() {
+                p.text(
+                    *first,
+                    Align2::LEFT_BOTTOM,
+                    &z.name,
+                    FontId::proportional(11.0),
+                    Color32::from_rgb(255, 170, 60),
+                );
+            }
+        }
+        let drawn: Vec<Pos2> = self
+            .state
+            .keep_out
+            .points()
+            .iter()
+            .map(|q| to(q[0], q[1]))
+            .collect();
+        if drawn.len() >= 2 {
+            p.add(Shape::dashed_line(
+                &drawn,
+                Stroke::new(1.5, Color32::from_rgb(255, 200, 120)),
+                6.0,
+                4.0,
+            ));
+        }
+        if self.state.keep_out.drawing
+            && resp.clicked()
+            && let Some(pos) = resp.interact_pointer_pos()
+        {
+            let w = [
+                centre[0] + f64::from(pos.x - c.x) / scale,
+                centre[1] - f64::from(pos.y - c.y) / scale,
+            ];
+            self.state.keep_out.push_point(w);
         }
         // Track.
         let track: Vec<Pos2> = self

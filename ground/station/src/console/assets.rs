@@ -17,6 +17,8 @@ pub struct ScenarioAssets {
     pub terrain: Option<TerrainView>,
     pub goals: Vec<GoalEntry>,
     pub world: Option<sim::World>,
+    /// The scenario's keep-out zones (the mission's orbital knowledge).
+    pub keep_out: Vec<shared::protocol::KeepOutZone>,
 }
 
 /// Loads a scenario's terrain and the goals of its operations timeline.
@@ -61,6 +63,7 @@ pub fn load_scenario(path: &Path) -> anyhow::Result<ScenarioAssets> {
         terrain,
         goals,
         world,
+        keep_out: s.keep_out.clone(),
     })
 }
 

@@ -27,6 +27,7 @@ pub fn initial_state(
         let a = assets::load_scenario(p)?;
         st.terrain = a.terrain;
         st.goals.extend(a.goals);
+        st.keep_out.zones = a.keep_out;
         st.note(format!("scenario '{}' loaded from {}", a.name, p.display()));
     }
     for d in goal_dirs {

@@ -3,8 +3,8 @@
 //! No drawing here, so all of it is unit-tested without a window.
 
 use shared::protocol::{
-    CameraFrame, Command, GoalImage, GuidanceSettings, LinkStatus, Opened, Payload, RiskMapImage,
-    RiskSettings, Telemetry,
+    CameraFrame, Command, GoalImage, GuidanceSettings, KeepOutZone, LinkStatus, Opened, Payload,
+    RiskMapImage, RiskSettings, Telemetry,
 };
 
 use crate::station::CommandRecord;
@@ -546,6 +546,102 @@ pub struct ConsoleState {
     pub plot_window_s: Option<f64>,
     pub map: MapView,
     pub problems: u64,
+    pub keep_out: KeepOutDraft,
+}
+
+/// The keep-out zones the operator is preparing: the set to send (it replaces the
+/// rover's), and the zone being drawn.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct KeepOutDraft {
+    /// The set that "Send keep-out zones" sends (starts as the scenario's orbital
+    /// knowledge, when the console has a scenario).
+    pub zones: Vec<KeepOutZone>,
+    /// The zone being drawn: its name, its vertices as text (`x, y; x, y; ...`, world
+    /// metres; map clicks append to it while `drawing`), and an optional expiry (mission
+    /// time, empty: never).
+    pub name: String,
+    pub vertices: String,
+    pub expires_at: String,
+    pub drawing: bool,
+}
+
+impl KeepOutDraft {
+    /// The vertices typed or clicked so far (what does not parse is left out).
+    pub fn points(&self) -> Vec<[f64; 2]> {
+        self.vertices
+            .split(';')
+            .filter_map(|p| {
+                let mut it = p.split(',').map(|v| v.trim().parse::<f64>());
+                match (it.next(), it.next(), it.next()) {
+                    (Some(Ok(x)), Some(Ok(y)), None) if x.is_finite() && y.is_finite() => {
+                        Some([x, y])
+                    }
+                    _ => None,
+                }
+            })
+            .collect()
+    }
+
+    /// Appends a vertex (a click on the map).
+    pub fn push_point(&mut self, p: [f64; 2]) {
+        if !self.vertices.trim().is_empty() {
+            self.vertices.push_str("; ");
+        }
+        self.vertices.push_str(&format!("{:.2}, {:.2}", p[0], p[1]));
+    }
+
+    /// Adds the zone being drawn to the set (replacing one of the same name); the error
+    /// says what is wrong with it.
+    pub fn finish(&mut self) -> Result<(), String> {
+        let bad = self
+            .vertices
+            .split(';')
+            .filter(|p| !p.trim().is_empty())
+            .count()
+            != self.points().len();
+        if bad {
+            return Err(format!(
+                "keep-out vertices must be 'x, y; x, y; ...' in metres, got '{}'",
+                self.vertices.trim()
+            ));
+        }
+        let expires_at = match self.expires_at.trim() {
+            "" => None,
+            t => Some(
+                t.parse::<f64>()
+                    .map_err(|_| format!("keep-out expiry: '{t}' is not a mission time"))?,
+            ),
+        };
+        let zone = KeepOutZone {
+            name: self.name.trim().to_string(),
+            polygon: self.points(),
+            expires_at,
+        };
+        zone.validate().map_err(|e| e.to_string())?;
+        self.zones.retain(|z| z.name != zone.name);
+        self.zones.push(zone);
+        if self.zones.len() > shared::protocol::MAX_KEEP_OUT_ZONES {
+            self.zones.pop();
+            return Err(format!(
+                "at most {} keep-out zones",
+                shared::protocol::MAX_KEEP_OUT_ZONES
+            ));
+        }
+        self.vertices.clear();
+        self.name.clear();
+        self.expires_at.clear();
+        self.drawing = false;
+        Ok(())
+    }
+
+    /// The command that replaces the rover's zones with the set.
+    pub fn command(&self) -> Result<Command, String> {
+        let c = Command::KeepOut {
+            zones: self.zones.clone(),
+        };
+        c.validate().map_err(|e| e.to_string())?;
+        Ok(c)
+    }
 }
 
 impl Default for RiskForm {
