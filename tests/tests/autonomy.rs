@@ -283,3 +283,49 @@ fn an_escape_shows_in_telemetry_and_events_and_without_the_policy_the_rover_stan
         moved(&st, [3.83, 3.0])
     );
 }
+
+#[test]
+fn cycles_that_miss_their_deadline_stand_and_are_counted_in_health() {
+    let mut args = rover_args("drive-open.toml");
+    args.extend(["--deadline-ms".into(), "0.001".into()]);
+    let m = Mission::start_with(
+        "autonomy_deadline",
+        &simple_profile((0.0, 1e9), (0.0, 1e9), 0.2, 0.0, 0.0),
+        2.0,
+        args,
+    );
+    let mut st = m.station();
+    st.send_command(
+        Command::Goal {
+            goal: goal_of("drive-open.toml"),
+        },
+        3600.0,
+    );
+    st.send_command(
+        Command::Mode {
+            mode: ModeCommand::Start,
+        },
+        3600.0,
+    );
+    assert!(
+        wait_for(&mut st, Duration::from_secs(60), |s| s
+            .heard
+            .telemetry
+            .last()
+            .is_some_and(|t| t.health.deadline_misses >= 8)),
+        "no missed deadlines in health; see {}",
+        m.dir.display()
+    );
+    let t = st.heard.telemetry.last().unwrap();
+    assert!(t.health.cycle_ms.p50 > 0.0 && t.health.cycle_ms.p99 >= t.health.cycle_ms.p50);
+    assert!(t.health.cycle_ms.max >= t.health.cycle_ms.p99);
+    assert!(moved(&st, [2.0, 6.0]) < 0.1, "the rover stood");
+    assert!(
+        st.heard
+            .events
+            .iter()
+            .any(|(_, e)| e.kind == EventKind::Overrun && e.detail.contains("past its deadline")),
+        "{:?}",
+        st.heard.events
+    );
+}

@@ -5,6 +5,8 @@
 //!   (40 cycles at 4 Hz): simulated seconds per wall second per core = 10 s / time;
 //! - `planner_cycle`: one executive cycle (sense, map, risk, encode, N = 50 projection
 //!   sampling, select) from trial 0's start;
+//! - `worst_case_cycle`: one cycle at the largest settings the protocol accepts (the
+//!   bounded cycle of `docs/risk.md`);
 //! - `simulator_cycle`: the simulator's share of a cycle: camera render plus tracking a
 //!   straight 1 m trajectory for 0.25 s.
 //!
@@ -90,6 +92,23 @@ fn main() {
         }
         Err(e) => panic!("evaluation bench: {e}"),
     }
+    let (mut exec, inputs) = worst_case();
+    match exec.cycle(&inputs) {
+        Ok(r) => println!(
+            "worst case (N = 256, projection t1 = t2 = 0, 1000/1000 loop bounds, gamma 0): \
+             {:.0} ms (sense {:.1}, risk {:.1}, encode {:.1}, sample {:.1}); {} risk evaluations \
+             (budget {} + N(K + H)), {} samples sent to the stationary fallback by the budget",
+            r.total_ms(),
+            r.sense_ms,
+            r.risk_ms,
+            r.encode_ms,
+            r.sample_ms,
+            r.stats.risk_evaluations,
+            guidance::RISK_EVALUATION_BUDGET,
+            r.stats.budget_exhausted
+        ),
+        Err(e) => panic!("evaluation bench: {e}"),
+    }
     divan::main();
     println!(
         "peak RSS (VmHWM) of the benchmark process: {} MiB",
@@ -134,6 +153,56 @@ fn planner_cycle(bencher: divan::Bencher) {
         Ok(i) => i,
         Err(e) => panic!("evaluation bench: {e}"),
     };
+    bencher.bench_local(|| black_box(exec.cycle(&inputs).map(|r| r.executed.len())));
+}
+
+/// The worst case the protocol accepts (`docs/risk.md`, "A bounded cycle"): N = 256,
+/// projection with every step in the rejection regime (t1 = t2 = 0) and the loop bounds
+/// at their maximum (1000 rejections, 1000 projection iterations), gamma 0 so that every
+/// proposal is unsafe: the loops run until the call's risk evaluation budget is spent.
+fn worst_case() -> (Executive, autonomy::executive::CycleInputs) {
+    let w = world();
+    let t = trial(&w, 10.0);
+    let mut vehicle = match evaluation::trial_vehicle(w.clone(), &t, 1) {
+        Ok(v) => v,
+        Err(e) => panic!("evaluation bench: {e}"),
+    };
+    let image = match w.goal_image(&t) {
+        Ok(g) => g,
+        Err(e) => panic!("evaluation bench: {e}"),
+    };
+    let worst = ExecutiveConfig {
+        method: GuidanceMethod::Projection {
+            t1: 0,
+            t2: 0,
+            a: 0.3,
+            max_rejections: 1000,
+            max_projection_iters: 1000,
+        },
+        gamma: 0.0,
+        samples: 256,
+        ..cfg()
+    };
+    let exec = match Executive::new(policy(), vehicle.capability(), t.start, worst) {
+        Ok(e) => e,
+        Err(e) => panic!("evaluation bench: {e}"),
+    };
+    let goal = autonomy::executive::Goal { id: 1, image };
+    match autonomy::driver::sense(
+        &mut vehicle,
+        &vehicle::ManualClock::default(),
+        Some(goal),
+        None,
+        &[],
+    ) {
+        Ok(i) => (exec, i),
+        Err(e) => panic!("evaluation bench: {e}"),
+    }
+}
+
+#[divan::bench(sample_count = 5, sample_size = 1)]
+fn worst_case_cycle(bencher: divan::Bencher) {
+    let (mut exec, inputs) = worst_case();
     bencher.bench_local(|| black_box(exec.cycle(&inputs).map(|r| r.executed.len())));
 }
 

@@ -198,3 +198,35 @@ fn a_keep_out_zone_across_the_straight_line_makes_projection_go_around_it() {
         d.poses.iter().step_by(8).collect::<Vec<_>>()
     );
 }
+
+#[test]
+fn the_deadline_watchdog_stops_a_rover_whose_cycles_come_too_late() {
+    // A deadline far below any cycle's time: as if every cycle were too slow.
+    let cfg = ExecutiveConfig {
+        method: GuidanceMethod::projection_default(),
+        gamma: 0.5,
+        samples: 8,
+        seed: 1,
+        deadline_ms: Some(0.001),
+        ..Default::default()
+    };
+    let (reps, moved, _) = cycles("drive-open.toml", cfg.clone(), 12);
+    assert!(reps.iter().all(|r| r.deadline_missed), "every cycle missed");
+    assert!(
+        reps.iter()
+            .all(|r| r.executed == [[0.0, 0.0]] && r.executed_risk.is_none()),
+        "a late decision is not executed"
+    );
+    assert!(moved < 0.05, "the rover stood: moved {moved:.3} m");
+    // With a deadline it meets, the same rover drives.
+    let (reps, moved, _) = cycles(
+        "drive-open.toml",
+        ExecutiveConfig {
+            deadline_ms: Some(60_000.0),
+            ..cfg
+        },
+        12,
+    );
+    assert!(reps.iter().all(|r| !r.deadline_missed));
+    assert!(moved > 0.5, "moved {moved:.2} m");
+}
