@@ -18,9 +18,11 @@ pub const MAX_SAMPLES: usize = 4096;
 /// Risk evaluations one planning call may spend in projection's loops (rejections and
 /// projection iterations), over all samples and steps. Once spent, a sample whose
 /// proposal is unsafe falls back to the stationary action at once (counted in
-/// [`PlanStats::budget_exhausted`]). With the first proposals (`N K`) and the filter's
-/// truncation (`N H`) this bounds a call's risk evaluations by
-/// `RISK_EVALUATION_BUDGET + N (K + H) + 1`, whatever the settings' loop bounds; see
+/// [`PlanStats::budget_exhausted`]). The loops stop once the call has made
+/// `RISK_EVALUATION_BUDGET + N K + 1` evaluations; the first proposals (`N K`, always
+/// evaluated) and the filter's truncation (`N (H + 1)`) come on top, so a call makes at
+/// most `RISK_EVALUATION_BUDGET + 2 N K + N (H + 1) + 1` whatever the settings' loop
+/// bounds (27,425 at N = 256, K = 10, H = 8); see
 /// `docs/risk.md`, "A bounded cycle". The main evaluation's projection cycles spent at
 /// most about 6,300 (`docs/results.md`).
 pub const RISK_EVALUATION_BUDGET: usize = 20_000;
