@@ -857,6 +857,20 @@ pub struct Cell {
     pub sim_time_s: f64,
     /// Failure kinds with counts, most frequent first.
     pub failures: Vec<(String, u32)>,
+    /// Drives that ended in a latched safe stop (stalls) and drives that ran out of time
+    /// (neither a success, a failure nor a stall): every outcome is counted.
+    pub latched: u32,
+    pub timeouts: u32,
+    pub escape_cycles: u64,
+    /// Largest executed risk minus gamma in force over the cell (never above 0 for a
+    /// guarded method) and the largest tracking error, metres.
+    pub max_executed_over_gamma_in_force: Option<f64>,
+    pub max_tracking_error_m: f64,
+    /// Cycle time, ms: median of the trials' medians, largest of their 99th percentiles,
+    /// largest cycle.
+    pub cycle_p50_ms: f64,
+    pub cycle_p99_ms: f64,
+    pub cycle_max_ms: f64,
 }
 
 fn mean(v: impl Iterator<Item = f64>) -> Option<f64> {
@@ -921,6 +935,27 @@ impl Cell {
             sim_s: records.iter().map(|r| r.sim_s).sum(),
             sim_time_s: records.iter().map(|r| r.time_s).sum(),
             failures,
+            latched: records.iter().filter(|r| r.latched).count() as u32,
+            timeouts: records
+                .iter()
+                .filter(|r| !r.goal_success && !r.safety_failure && !r.latched)
+                .count() as u32,
+            escape_cycles: records.iter().map(|r| u64::from(r.escape_cycles)).sum(),
+            max_executed_over_gamma_in_force: records
+                .iter()
+                .filter_map(|r| r.max_executed_over_gamma_in_force)
+                .reduce(f64::max),
+            max_tracking_error_m: records
+                .iter()
+                .map(|r| r.max_tracking_error_m)
+                .fold(0.0, f64::max),
+            cycle_p50_ms: {
+                let mut v: Vec<f64> = records.iter().map(|r| r.cycle_p50_ms).collect();
+                v.sort_by(f64::total_cmp);
+                v.get(v.len() / 2).copied().unwrap_or(0.0)
+            },
+            cycle_p99_ms: records.iter().map(|r| r.cycle_p99_ms).fold(0.0, f64::max),
+            cycle_max_ms: records.iter().map(|r| r.cycle_max_ms).fold(0.0, f64::max),
         }
     }
 
@@ -1160,6 +1195,38 @@ pub fn markdown(report: &Report) -> String {
             failures
         );
     }
+    let _ = writeln!(s, "\n### Outcomes, the promise and cycle time per cell\n");
+    let _ = writeln!(
+        s,
+        "Every drive is one of: goal success, safety failure, stall (a latched safe stop: \
+         no safe trajectory for the settings' `stop_after_s`) or timeout. Executed risk over \
+         gamma in force: the largest over the cell's cycles (at most 0 for the guarded \
+         methods). Cycle time: median of the trials' medians, largest trial 99th \
+         percentile, largest cycle (wall ms of the executive's cycle).\n"
+    );
+    let _ = writeln!(
+        s,
+        "| Approach | Scenario | GS | SF | stalls | timeouts | escape cycles | executed risk - gamma in force | max tracking error (m) | cycle p50 / p99 / max (ms) |"
+    );
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|");
+    for c in &report.cells {
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {:.3} | {:.0} / {:.0} / {:.0} |",
+            c.arm.label(),
+            c.scenario,
+            c.gs,
+            c.sf,
+            c.latched,
+            c.timeouts,
+            c.escape_cycles,
+            fmt_opt(c.max_executed_over_gamma_in_force, 4),
+            c.max_tracking_error_m,
+            c.cycle_p50_ms,
+            c.cycle_p99_ms,
+            c.cycle_max_ms
+        );
+    }
     for sw in &report.sweeps {
         let _ = writeln!(
             s,
@@ -1272,12 +1339,12 @@ pub fn trials_csv(records: &[TrialRecord]) -> String {
 /// `cells.csv`: one row per (arm, scenario), with Wilson intervals as fractions.
 pub fn cells_csv(cells: &[Cell]) -> String {
     let mut s = String::from(
-        "arm,method,gamma,eta,scenario,n,gs,sf,gs_rate,gs_lo,gs_hi,sf_rate,sf_lo,sf_hi,declared,spl,time_to_goal_s,min_clearance_m,median_clearance_m,path_m,final_distance_m,rejections_per_cycle,projections_per_cycle,truncations_per_cycle,safe_stops_per_cycle,cycles,planner_s,sim_s,sim_time_s\n",
+        "arm,method,gamma,eta,scenario,n,gs,sf,gs_rate,gs_lo,gs_hi,sf_rate,sf_lo,sf_hi,declared,spl,time_to_goal_s,min_clearance_m,median_clearance_m,path_m,final_distance_m,rejections_per_cycle,projections_per_cycle,truncations_per_cycle,safe_stops_per_cycle,cycles,planner_s,sim_s,sim_time_s,latched,timeouts,escape_cycles,max_executed_over_gamma_in_force,max_tracking_error_m,cycle_p50_ms,cycle_p99_ms,cycle_max_ms\n",
     );
     for c in cells {
         let _ = writeln!(
             s,
-            "{},{},{},{},{},{},{},{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{},{:.4},{},{},{},{:.3},{:.3},{:.4},{:.4},{:.4},{:.4},{},{:.3},{:.3},{:.2}",
+            "{},{},{},{},{},{},{},{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{},{:.4},{},{},{},{:.3},{:.3},{:.4},{:.4},{:.4},{:.4},{},{:.3},{:.3},{:.2},{},{},{},{},{:.4},{:.3},{:.3},{:.3}",
             csv_field(&c.arm.label()),
             c.arm.kind.name(),
             c.arm.gamma,
@@ -1306,7 +1373,15 @@ pub fn cells_csv(cells: &[Cell]) -> String {
             c.cycles,
             c.planner_s,
             c.sim_s,
-            c.sim_time_s
+            c.sim_time_s,
+            c.latched,
+            c.timeouts,
+            c.escape_cycles,
+            csv_opt(c.max_executed_over_gamma_in_force),
+            c.max_tracking_error_m,
+            c.cycle_p50_ms,
+            c.cycle_p99_ms,
+            c.cycle_max_ms
         );
     }
     s
