@@ -305,8 +305,9 @@ impl Autonomy {
         out
     }
 
-    /// Telemetry of the last cycle.
-    pub fn telemetry(&self, state: &CommandState, cycle: u64) -> Telemetry {
+    /// Telemetry of the last cycle, at mission time `now` (which keep-out zones are in
+    /// force).
+    pub fn telemetry(&self, state: &CommandState, cycle: u64, now: f64) -> Telemetry {
         let p = match &self.last {
             Some(s) => &s.inputs.pose,
             None => &self.pose,
@@ -384,8 +385,7 @@ impl Autonomy {
             gamma_in_force: rep.map_or(state.settings.gamma as f32, |r| r.gamma_in_force),
             executed_risk: rep.and_then(|r| r.executed_risk),
             escape: rep.is_some_and(|r| r.escape),
-            keep_out: state
-                .keep_out_names(self.last.as_ref().map_or(f64::NEG_INFINITY, |s| s.inputs.t)),
+            keep_out: state.keep_out_names(now),
         }
     }
 

@@ -519,7 +519,7 @@ pub fn run(
             let tel = match &autonomy {
                 Some(ob) => Telemetry {
                     health,
-                    ..ob.autonomy.telemetry(st, cycle)
+                    ..ob.autonomy.telemetry(st, cycle, now)
                 },
                 None => Telemetry {
                     cycle,

@@ -49,19 +49,21 @@ pub fn distance(v: &[[f64; 2]], p: [f64; 2]) -> f64 {
     if contains(v, p) {
         return 0.0;
     }
-    let mut d = f64::INFINITY;
-    for i in 0..v.len() {
-        let (a, b) = (v[i], v[(i + 1) % v.len()]);
-        let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
-        let l2 = dx * dx + dy * dy;
-        let t = if l2 > 0.0 {
-            (((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / l2).clamp(0.0, 1.0)
-        } else {
-            0.0
-        };
-        d = d.min((p[0] - a[0] - t * dx).hypot(p[1] - a[1] - t * dy));
-    }
-    d
+    (0..v.len())
+        .map(|i| segment_distance(v[i], v[(i + 1) % v.len()], p))
+        .fold(f64::INFINITY, f64::min)
+}
+
+/// Distance from `p` to the segment `a b` (to `a` when the segment is a point).
+pub fn segment_distance(a: [f64; 2], b: [f64; 2], p: [f64; 2]) -> f64 {
+    let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+    let l2 = dx * dx + dy * dy;
+    let t = if l2 > 0.0 {
+        (((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / l2).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    (p[0] - a[0] - t * dx).hypot(p[1] - a[1] - t * dy)
 }
 
 impl RiskMap {

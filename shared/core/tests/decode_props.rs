@@ -17,6 +17,8 @@ fn key() -> MissionKey {
 fn valid(seq: u64, gamma: f64) -> Vec<u8> {
     let mut s = RiskSettings::default();
     s.gamma = gamma;
+    // The escape ceiling is at least gamma.
+    s.escape_gamma = s.escape_gamma.map(|e| e.max(gamma));
     s.guidance = GuidanceSettings::Classifier { eta: 2.0 };
     let h = Header {
         id: MessageId([seq as u8; 16]),

@@ -127,40 +127,13 @@ fn loop_10s(bencher: divan::Bencher) {
 
 #[divan::bench(sample_count = 20, sample_size = 1)]
 fn planner_cycle(bencher: divan::Bencher) {
-    let w = world();
-    let t = trial(&w, 10.0);
-    let mut vehicle = match evaluation::trial_vehicle(w.clone(), &t, 1) {
-        Ok(v) => v,
-        Err(e) => panic!("evaluation bench: {e}"),
-    };
-    let image = match w.goal_image(&t) {
-        Ok(g) => g,
-        Err(e) => panic!("evaluation bench: {e}"),
-    };
-    let mut exec = match Executive::new(policy(), vehicle.capability(), t.start, cfg()) {
-        Ok(e) => e,
-        Err(e) => panic!("evaluation bench: {e}"),
-    };
     // One cycle's sensor readings (as the driver takes them), planned on again and again.
-    let goal = autonomy::executive::Goal { id: 1, image };
-    let inputs = match autonomy::driver::sense(
-        &mut vehicle,
-        &vehicle::ManualClock::default(),
-        Some(goal),
-        None,
-        &[],
-    ) {
-        Ok(i) => i,
-        Err(e) => panic!("evaluation bench: {e}"),
-    };
+    let (mut exec, inputs) = cycle_setup(cfg());
     bencher.bench_local(|| black_box(exec.cycle(&inputs).map(|r| r.executed.len())));
 }
 
-/// The worst case the protocol accepts (`docs/risk.md`, "A bounded cycle"): N = 256,
-/// projection with every step in the rejection regime (t1 = t2 = 0) and the loop bounds
-/// at their maximum (1000 rejections, 1000 projection iterations), gamma 0 so that every
-/// proposal is unsafe: the loops run until the call's risk evaluation budget is spent.
-fn worst_case() -> (Executive, autonomy::executive::CycleInputs) {
+/// An executive with `cfg` at trial 0's start and its first cycle's inputs.
+fn cycle_setup(cfg: ExecutiveConfig) -> (Executive, autonomy::executive::CycleInputs) {
     let w = world();
     let t = trial(&w, 10.0);
     let mut vehicle = match evaluation::trial_vehicle(w.clone(), &t, 1) {
@@ -171,19 +144,7 @@ fn worst_case() -> (Executive, autonomy::executive::CycleInputs) {
         Ok(g) => g,
         Err(e) => panic!("evaluation bench: {e}"),
     };
-    let worst = ExecutiveConfig {
-        method: GuidanceMethod::Projection {
-            t1: 0,
-            t2: 0,
-            a: 0.3,
-            max_rejections: 1000,
-            max_projection_iters: 1000,
-        },
-        gamma: 0.0,
-        samples: 256,
-        ..cfg()
-    };
-    let exec = match Executive::new(policy(), vehicle.capability(), t.start, worst) {
+    let exec = match Executive::new(policy(), vehicle.capability(), t.start, cfg) {
         Ok(e) => e,
         Err(e) => panic!("evaluation bench: {e}"),
     };
@@ -198,6 +159,25 @@ fn worst_case() -> (Executive, autonomy::executive::CycleInputs) {
         Ok(i) => (exec, i),
         Err(e) => panic!("evaluation bench: {e}"),
     }
+}
+
+/// The worst case the protocol accepts (`docs/risk.md`, "A bounded cycle"): N = 256,
+/// projection with every step in the rejection regime (t1 = t2 = 0) and the loop bounds
+/// at their maximum (1000 rejections, 1000 projection iterations), gamma 0 so that every
+/// proposal is unsafe: the loops run until the call's risk evaluation budget is spent.
+fn worst_case() -> (Executive, autonomy::executive::CycleInputs) {
+    cycle_setup(ExecutiveConfig {
+        method: GuidanceMethod::Projection {
+            t1: 0,
+            t2: 0,
+            a: 0.3,
+            max_rejections: 1000,
+            max_projection_iters: 1000,
+        },
+        gamma: 0.0,
+        samples: 256,
+        ..cfg()
+    })
 }
 
 #[divan::bench(sample_count = 5, sample_size = 1)]

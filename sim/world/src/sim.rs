@@ -390,22 +390,13 @@ impl Sim {
 
 /// Distance from `p` to the polyline through `path` (a point when it has one vertex).
 pub fn polyline_distance(path: &[[f64; 2]], p: [f64; 2]) -> f64 {
-    let seg = |a: [f64; 2], b: [f64; 2]| {
-        let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
-        let l2 = dx * dx + dy * dy;
-        let t = if l2 > 0.0 {
-            (((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / l2).clamp(0.0, 1.0)
-        } else {
-            0.0
-        };
-        (p[0] - a[0] - t * dx).hypot(p[1] - a[1] - t * dy)
-    };
+    use risk::keep_out::segment_distance;
     match path {
         [] => f64::INFINITY,
-        [a] => seg(*a, *a),
+        [a] => segment_distance(*a, *a, p),
         _ => path
             .windows(2)
-            .map(|w| seg(w[0], w[1]))
+            .map(|w| segment_distance(w[0], w[1], p))
             .fold(f64::INFINITY, f64::min),
     }
 }

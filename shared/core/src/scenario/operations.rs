@@ -75,7 +75,8 @@ pub struct RiskSpec {
     pub max_projection_iters: Option<u32>,
     #[serde(default)]
     pub samples: Option<u32>,
-    /// Escape ceiling (at least gamma), or `"never"`; absent: the default.
+    /// Escape ceiling (at least gamma), or `"never"`; absent: the default (or gamma, when
+    /// gamma is above the default).
     #[serde(default)]
     pub escape_gamma: Option<Limit>,
     /// Seconds before a latched safe stop, or `"never"`; absent: the default.
@@ -211,9 +212,11 @@ impl RiskSpec {
             alpha: self.alpha,
             guidance,
             samples: self.samples.unwrap_or(d.samples),
+            // Absent: the default ceiling, or gamma itself when gamma is above it (an
+            // escape ceiling at gamma never escapes).
             escape_gamma: match &self.escape_gamma {
                 Some(l) => l.resolve("escape_gamma")?,
-                None => d.escape_gamma,
+                None => d.escape_gamma.map(|e| e.max(self.gamma)),
             },
             stop_after_s: match &self.stop_after_s {
                 Some(l) => l.resolve("stop_after_s")?,
