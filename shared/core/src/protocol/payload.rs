@@ -221,9 +221,9 @@ pub struct RiskSettings {
     pub stop_after_s: Option<f64>,
 }
 
-/// Default escape ceiling (see `docs/risk.md`, "Escape and safe stop").
+/// Default escape ceiling (chosen on the validation worlds: `docs/risk.md`, section 11).
 pub const DEFAULT_ESCAPE_GAMMA: f64 = 0.9;
-/// Default patience before a latched safe stop, seconds (see `docs/risk.md`).
+/// Default patience before a latched safe stop, seconds (`docs/risk.md`, section 11).
 pub const DEFAULT_STOP_AFTER_S: f64 = 10.0;
 
 fn default_escape_gamma() -> Option<f64> {
