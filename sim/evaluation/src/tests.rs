@@ -408,9 +408,13 @@ fn a_resumed_evaluation_runs_only_the_missing_trials() {
         .iter()
         .find(|r| r.trial == first.records[0].trial)
         .unwrap();
-    assert_eq!(
-        kept.wall_s, first.records[0].wall_s,
-        "the first trial was not run again"
+    // (Equal to the JSON's precision: serde_json's float parsing is not an exact round
+    // trip; a re-run's wall time would differ by milliseconds.)
+    assert!(
+        (kept.wall_s - first.records[0].wall_s).abs() < 1e-9,
+        "the first trial was not run again: {} against {}",
+        kept.wall_s,
+        first.records[0].wall_s
     );
     assert_eq!(
         kept.poses, first.records[0].poses,
