@@ -2,7 +2,7 @@
 //! of valid envelopes. Everything that is not a valid, correctly signed envelope is an
 //! error, never accepted.
 
-#![allow(clippy::unwrap_used)]
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use proptest::prelude::*;
 use shared::protocol::{
@@ -85,4 +85,41 @@ fn mode_command_round_trips_through_the_wire() {
     });
     let o = Envelope::open(&Envelope::seal(h, &p, &key()), &key()).unwrap();
     assert_eq!(o.payload, p);
+}
+
+/// The decoder takes exactly one canonical item: trailing bytes after the envelope or
+/// after its body, and byte-string map keys (a flipped bit in a key's major type), are
+/// refused with the reason (issue 12, item 8).
+#[test]
+fn trailing_bytes_and_byte_string_keys_are_refused() {
+    let good = valid(7, 0.4);
+    Envelope::open(&good, &key()).unwrap();
+    let mut trailing = good.clone();
+    trailing.extend_from_slice(&[0x00, 0x01]);
+    let e = Envelope::open(&trailing, &key()).unwrap_err().to_string();
+    assert!(e.contains("2 trailing bytes"), "{e}");
+    // The key "v" (text, 0x61 0x76) as a byte string (0x41 0x76).
+    let i = good
+        .windows(2)
+        .position(|w| w == [0x61, b'v'])
+        .expect("the envelope has a text key v");
+    let mut bytekey = good.clone();
+    bytekey[i] = 0x41;
+    let e = Envelope::open(&bytekey, &key()).unwrap_err().to_string();
+    assert!(e.contains("map keys must be text"), "{e}");
+    // A body with a trailing byte, sealed with the right key: refused as a payload.
+    let env = Envelope::decode_unverified(&good).unwrap();
+    let mut body = env.body.clone();
+    body.push(0xf6);
+    let h = shared::protocol::Header {
+        id: env.id,
+        seq: env.seq,
+        sender: env.sender,
+        t: env.t,
+        prio: env.prio,
+        life: env.life,
+    };
+    let resealed = Envelope::seal_body(h, env.kind, body, &key());
+    let e = Envelope::open(&resealed, &key()).unwrap_err().to_string();
+    assert!(e.contains("1 trailing bytes"), "{e}");
 }

@@ -205,7 +205,46 @@ pub struct Envelope {
     pub tag: Vec<u8>,
 }
 
-/// Just the version, decoded leniently first so an unknown version is reported as such.
+/// Decodes exactly one CBOR item from `bytes` into `T`: nothing may follow it, and every
+/// map key in it must be text (what the schema's encoders write; a byte-string or integer
+/// key that serde would otherwise accept for a field name is refused).
+pub fn strict_cbor<T: for<'de> Deserialize<'de>>(bytes: &[u8]) -> Result<T, String> {
+    let mut cur = std::io::Cursor::new(bytes);
+    let v: ciborium::Value = ciborium::from_reader(&mut cur).map_err(|e| e.to_string())?;
+    let used = cur.position() as usize;
+    if used != bytes.len() {
+        return Err(format!(
+            "{} trailing bytes after the CBOR item of {used} bytes",
+            bytes.len() - used
+        ));
+    }
+    text_keys(&v)?;
+    v.deserialized().map_err(|e| e.to_string())
+}
+
+/// Every map key in `v` is text.
+fn text_keys(v: &ciborium::Value) -> Result<(), String> {
+    use ciborium::Value;
+    let mut stack = vec![v];
+    while let Some(v) = stack.pop() {
+        match v {
+            Value::Map(m) => {
+                for (k, x) in m {
+                    if !k.is_text() {
+                        return Err(format!("map keys must be text, found {k:?}"));
+                    }
+                    stack.push(x);
+                }
+            }
+            Value::Array(a) => stack.extend(a.iter()),
+            Value::Tag(_, x) => stack.push(x),
+            _ => {}
+        }
+    }
+    Ok(())
+}
+
+/// Just the version, decoded first so an unknown version is reported as such.
 #[derive(Deserialize)]
 struct VersionProbe {
     v: u16,
@@ -225,8 +264,7 @@ impl RoutingHeader {
     /// Reads the routing header of an encoded envelope (of any size: the caller
     /// decides what to do with oversized bundles).
     pub fn read(bytes: &[u8]) -> Result<RoutingHeader, ProtocolError> {
-        let h: RoutingHeader =
-            ciborium::from_reader(bytes).map_err(|e| ProtocolError::Malformed(e.to_string()))?;
+        let h: RoutingHeader = strict_cbor(bytes).map_err(ProtocolError::Malformed)?;
         if !(h.t.is_finite() && h.life.is_finite() && h.life > 0.0) {
             return Err(ProtocolError::Malformed(format!(
                 "t and life must be finite, life > 0 (t={}, life={})",
@@ -276,6 +314,17 @@ impl Envelope {
 
     /// Builds and signs an envelope around `payload`, returning the encoded bytes.
     pub fn seal(header: Header, payload: &Payload, key: &MissionKey) -> Vec<u8> {
+        Self::seal_body(header, payload.kind(), payload.encode_body(), key)
+    }
+
+    /// Builds and signs an envelope around an already encoded `body` of `kind` (what a
+    /// sender that encodes its own payloads, or a fault injection, signs).
+    pub fn seal_body(
+        header: Header,
+        kind: PayloadKind,
+        body: Vec<u8>,
+        key: &MissionKey,
+    ) -> Vec<u8> {
         let mut env = Envelope {
             v: SCHEMA_VERSION,
             id: header.id,
@@ -284,8 +333,8 @@ impl Envelope {
             t: header.t,
             prio: header.prio,
             life: header.life,
-            kind: payload.kind(),
-            body: payload.encode_body(),
+            kind,
+            body,
             tag: Vec::new(),
         };
         env.tag = key.tag(&env.signed_fields()).to_vec();
@@ -311,13 +360,12 @@ impl Envelope {
                 limit: MAX_ENVELOPE_BYTES,
             });
         }
-        let probe: VersionProbe = ciborium::from_reader(bytes)
+        let probe: VersionProbe = strict_cbor(bytes)
             .map_err(|e| ProtocolError::Malformed(format!("not a CBOR envelope map: {e}")))?;
         if probe.v != SCHEMA_VERSION {
             return Err(ProtocolError::UnknownVersion { got: probe.v });
         }
-        let env: Envelope =
-            ciborium::from_reader(bytes).map_err(|e| ProtocolError::Malformed(e.to_string()))?;
+        let env: Envelope = strict_cbor(bytes).map_err(ProtocolError::Malformed)?;
         if env.tag.len() != TAG_LEN {
             return Err(ProtocolError::Malformed(format!(
                 "tag must be {TAG_LEN} bytes, got {}",

@@ -65,9 +65,9 @@ fn decode<T: for<'de> Deserialize<'de>>(
     kind: PayloadKind,
     body: &[u8],
 ) -> Result<T, ProtocolError> {
-    ciborium::from_reader(body).map_err(|e| ProtocolError::MalformedPayload {
+    super::envelope::strict_cbor(body).map_err(|detail| ProtocolError::MalformedPayload {
         kind: kind.as_str().to_string(),
-        detail: e.to_string(),
+        detail,
     })
 }
 
