@@ -262,7 +262,7 @@ impl Autonomy {
                 out.events.push(event(
                     EventKind::Escape,
                     format!(
-                        "escaping: the map puts the rover's own footprint at risk {:.3}, above gamma {:.3}                          (at x {:.2} m, y {:.2} m); the escape policy (escape_gamma {ceiling:.3}) lets it move only                          where it is no riskier than that: gamma in force {:.3}",
+                        "escaping: the map puts the rover's own footprint at risk {:.3}, above gamma {:.3} (at x {:.2} m, y {:.2} m); the escape policy (escape_gamma {ceiling:.3}) lets it move only where it is no riskier than that: gamma in force {:.3}",
                         rep.risk_here, self.exec.cfg.gamma, pose.x, pose.y, rep.gamma_in_force
                     ),
                 ));
