@@ -103,6 +103,12 @@ pub struct CommandState {
     pub route_index: usize,
     /// The commanded keep-out zones (each applies until its expiry).
     pub keep_out: Vec<KeepOutZone>,
+    /// Planner-state downlinks asked for (each `prediction_state` command adds one; the
+    /// autonomy sends one at the next planning cycle after the count grows).
+    pub prediction_requests: u64,
+    /// The commanded period of the planner-state downlink, mission seconds (`None`: on
+    /// request only).
+    pub prediction_period_s: Option<f64>,
 }
 
 impl Default for CommandState {
@@ -113,6 +119,8 @@ impl Default for CommandState {
             route: Vec::new(),
             route_index: 0,
             keep_out: Vec::new(),
+            prediction_requests: 0,
+            prediction_period_s: None,
         }
     }
 }
@@ -131,6 +139,10 @@ impl CommandState {
             }
             Command::RiskSettings { settings } => self.settings = settings.clone(),
             Command::KeepOut { zones } => self.keep_out = zones.clone(),
+            Command::PredictionState { period_s } => {
+                self.prediction_requests += 1;
+                self.prediction_period_s = *period_s;
+            }
             Command::Mode { mode } => {
                 self.mode = match (mode, self.mode) {
                     (ModeCommand::Start, RoverMode::SafeStopped) => RoverMode::SafeStopped,

@@ -141,6 +141,32 @@ pub struct CycleInputs {
     pub keep_out: Vec<shared::protocol::KeepOutZone>,
 }
 
+/// What the planning half of a cycle ([`Executive::plan`]) takes besides the
+/// executive's state: the sensing half's output.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PlanInputs {
+    /// Mission time of the cycle, seconds.
+    pub t: f64,
+    /// The pose estimate the cycle plans from.
+    pub pose: Pose2,
+    /// Seconds since the previous cycle.
+    pub dt: f64,
+    pub goal: Option<Goal>,
+    pub keep_out: Vec<shared::protocol::KeepOutZone>,
+    /// Risk settings the sensing half could not apply.
+    pub settings_error: Option<String>,
+}
+
+/// A cycle after its sensing: the executive's state (the map with this cycle's scan
+/// fused, the camera context with this cycle's frame, the settings in force, the
+/// generator) and the planning inputs. What the ground needs to re-run the cycle's
+/// planning exactly ([`Executive::plan_from`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PlanState {
+    pub state: ExecutiveState,
+    pub inputs: PlanInputs,
+}
+
 /// One candidate trajectory of a cycle and System 2's verdict on it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Candidate {
@@ -268,6 +294,9 @@ pub struct Executive {
     settings: Option<shared::protocol::RiskSettings>,
     no_safe_s: f64,
     footprint: f64,
+    /// Capture the next cycle's [`PlanState`] ([`Executive::capture_plan_state`]).
+    capture: bool,
+    captured: Option<PlanState>,
 }
 
 impl Executive {
@@ -311,6 +340,8 @@ impl Executive {
             settings: None,
             no_safe_s: 0.0,
             footprint,
+            capture: false,
+            captured: None,
         })
     }
 
@@ -415,6 +446,31 @@ impl Executive {
         Ok(())
     }
 
+    /// Takes the settings in force when they differ from the last ones taken (applied
+    /// from this cycle); returns why the planner cannot use them (the previous ones are
+    /// kept then).
+    pub fn take_settings(&mut self, st: &shared::protocol::RiskSettings) -> Option<String> {
+        if self.settings.as_ref() == Some(st) {
+            return None;
+        }
+        let error = self.set_settings(st).err().map(|e| e.to_string());
+        self.settings = Some(st.clone());
+        error
+    }
+
+    /// Takes the goal's id: a new goal forgets the arrival state.
+    pub fn take_goal(&mut self, goal_id: Option<u64>) {
+        if goal_id != self.goal_id {
+            self.reset_goal();
+            self.goal_id = goal_id;
+        }
+    }
+
+    /// The rover capability the risk map was built for.
+    pub fn capability(&self) -> RoverCapability {
+        self.risk.params().cost.capability
+    }
+
     /// The model back (to drive another executive with it).
     pub fn into_policy(self) -> Policy {
         self.policy
@@ -437,24 +493,52 @@ impl Executive {
         self.receding = 0;
     }
 
-    /// One control cycle on `inputs` (see [`CycleInputs`]).
+    /// One control cycle on `inputs` (see [`CycleInputs`]): [`Executive::sense`], then
+    /// [`Executive::plan`].
     pub fn cycle(&mut self, inputs: &CycleInputs) -> Result<CycleReport, ExecutiveError> {
         let t0 = Instant::now();
-        let mut settings_error = None;
-        if let Some(st) = &inputs.settings
-            && self.settings.as_ref() != Some(st)
-        {
-            if let Err(e) = self.set_settings(st) {
-                settings_error = Some(e.to_string());
-            }
-            self.settings = Some(st.clone());
+        let plan_inputs = self.sense(inputs)?;
+        let sense_ms = t0.elapsed().as_secs_f32() * 1e3;
+        if self.capture {
+            self.captured = Some(PlanState {
+                state: self.state(),
+                inputs: plan_inputs.clone(),
+            });
         }
-        let goal_id = inputs.goal.as_ref().map(|g| g.id);
-        if goal_id != self.goal_id {
-            self.reset_goal();
-            self.goal_id = goal_id;
+        let mut report = self.plan(&plan_inputs)?;
+        report.sense_ms = sense_ms;
+        Ok(report)
+    }
+
+    /// Asks for the [`PlanState`] of the next cycle (for the ground's prediction); take it
+    /// with [`Executive::take_plan_state`] after the cycle.
+    pub fn capture_plan_state(&mut self) {
+        self.capture = true;
+    }
+
+    /// The [`PlanState`] captured by the last cycle, if one was asked for.
+    pub fn take_plan_state(&mut self) -> Option<PlanState> {
+        let s = self.captured.take();
+        if s.is_some() {
+            self.capture = false;
         }
-        let goal = inputs.goal.as_ref().map(|g| &g.image);
+        s
+    }
+
+    /// Re-runs the planning half of a cycle from a captured [`PlanState`]: restores its
+    /// state and plans on its inputs. With the same model and configuration the report's
+    /// decision is the one the captured cycle made, bit for bit.
+    pub fn plan_from(&mut self, ps: &PlanState) -> Result<CycleReport, ExecutiveError> {
+        self.restore(ps.state.clone())?;
+        self.plan(&ps.inputs)
+    }
+
+    /// The sensing half of a cycle: takes new risk settings and goal, fuses the range
+    /// scan into the map, adds the camera frame to the context. Returns what the planning
+    /// half needs besides the executive's state.
+    pub fn sense(&mut self, inputs: &CycleInputs) -> Result<PlanInputs, ExecutiveError> {
+        let settings_error = inputs.settings.as_ref().and_then(|st| self.take_settings(st));
+        self.take_goal(inputs.goal.as_ref().map(|g| g.id));
         let pose = inputs.pose.pose;
         let travelled = self
             .last_pose
@@ -485,6 +569,24 @@ impl Executive {
             let first = self.context[0].clone();
             self.context.push_front(first);
         }
+        Ok(PlanInputs {
+            t: inputs.t,
+            pose,
+            dt,
+            goal: inputs.goal.clone(),
+            keep_out: inputs.keep_out.clone(),
+            settings_error,
+        })
+    }
+
+    /// The planning half of a cycle, on the state [`Executive::sense`] left: the risk
+    /// map, System 1's encoding, guided sampling, selection, arrival. A function of the
+    /// executive's state and `inputs` only.
+    pub fn plan(&mut self, inputs: &PlanInputs) -> Result<CycleReport, ExecutiveError> {
+        let settings_error = inputs.settings_error.clone();
+        let goal = inputs.goal.as_ref().map(|g| &g.image);
+        let pose = inputs.pose;
+        let dt = inputs.dt;
         let t1 = Instant::now();
         self.risk.update(&self.map);
         self.risk.apply_keep_out(
@@ -676,7 +778,7 @@ impl Executive {
             latch,
             settings_error,
             deadline_missed: false,
-            sense_ms: ms(t0, t1),
+            sense_ms: 0.0,
             risk_ms: ms(t1, t2),
             encode_ms: ms(t2, t3),
             sample_ms: ms(t3, t4),

@@ -12,6 +12,8 @@
 //!   telemetry shaping.
 //! - [`commanding`], [`journal`]: the command gate (authentication, replay window,
 //!   validation, staging) and its crash-safe journal.
+//! - [`prediction`]: the planner's state for the ground's prediction, and the
+//!   prediction of a cycle (the rover's own decision, or a draft command's).
 //! - [`recorder`]: the flight recorder (per-cycle inputs and decisions in MCAP) and its
 //!   replay.
 
@@ -20,6 +22,7 @@ pub mod driver;
 pub mod executive;
 pub mod journal;
 pub mod mission;
+pub mod prediction;
 pub mod recorder;
 
 pub use driver::{DriveError, Step, Vehicle, step};

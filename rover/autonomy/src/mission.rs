@@ -12,7 +12,8 @@ use std::path::Path;
 
 use shared::protocol::{
     CYCLE_TIME_WINDOW, CameraFrame, ComputeTimes, CycleTimes, Event, EventKind, GoalImage,
-    GoalProgress, GuidanceStats, Pose, RiskMapImage, RiskSummary, RoverMode, Telemetry,
+    GoalProgress, GuidanceStats, Pose, PredictionState, RiskMapImage, RiskSummary, RoverMode,
+    Telemetry,
 };
 use vehicle::{Clock, Image, Pose2, PoseEstimate};
 
@@ -20,7 +21,8 @@ use crate::commanding::CommandState;
 use crate::driver::{DriveError, Step, Vehicle, step};
 use crate::executive::{Executive, Goal};
 use crate::journal::AutonomyChange;
-use crate::recorder::FlightRecorder;
+use crate::prediction::PredictionSnapshot;
+use crate::recorder::{Decision, FlightRecorder};
 use policy::Policy;
 
 /// Settings of the autonomy in the rover process.
@@ -28,12 +30,24 @@ use policy::Policy;
 pub struct AutonomyConfig {
     /// Most sampled trajectories per telemetry message (the N samples are thinned evenly).
     pub downlinked_samples: usize,
+    /// Period of the planner-state downlink ([`PredictionState`]) while driving, mission
+    /// seconds, unless a `prediction_state` command set one; `None`: on request only.
+    pub prediction_period_s: Option<f64>,
+    /// SHA-256 of the model files ([`crate::recorder::model_digest`]), sent with the
+    /// planner state so the ground plans with the same model.
+    pub model_digest: String,
 }
+
+/// After a planner state did not fit the downlink budget, the next try is this many
+/// mission seconds later.
+pub const PREDICTION_RETRY_S: f64 = 10.0;
 
 impl Default for AutonomyConfig {
     fn default() -> Self {
         Self {
             downlinked_samples: 8,
+            prediction_period_s: None,
+            model_digest: String::new(),
         }
     }
 }
@@ -70,6 +84,13 @@ pub struct Autonomy {
     last: Option<Step>,
     cycle: u64,
     recorder: Option<FlightRecorder>,
+    /// Planner-state requests served (compared with the command state's count), when
+    /// the last one was sent, when to try again after one did not fit, and the one of
+    /// the last cycle waiting for the downlink.
+    prediction_served: u64,
+    prediction_sent_t: f64,
+    prediction_retry_t: f64,
+    prediction: Option<PredictionState>,
 }
 
 /// Errors of the autonomy's setup.
@@ -100,6 +121,40 @@ impl Autonomy {
             last: None,
             cycle: 0,
             recorder: None,
+            prediction_served: 0,
+            prediction_sent_t: f64::NEG_INFINITY,
+            prediction_retry_t: f64::NEG_INFINITY,
+            prediction: None,
+        }
+    }
+
+    /// Whether a planner state is due at mission time `now`: a request not yet served,
+    /// or the period (the commanded one, else the configured one) has passed.
+    fn prediction_due(&self, state: &CommandState, now: f64) -> bool {
+        if now < self.prediction_retry_t {
+            return false;
+        }
+        state.prediction_requests > self.prediction_served
+            || state
+                .prediction_period_s
+                .or(self.cfg.prediction_period_s)
+                .is_some_and(|p| now - self.prediction_sent_t >= p)
+    }
+
+    /// The planner state captured by the last cycle, for the downlink (once).
+    pub fn take_prediction(&mut self) -> Option<PredictionState> {
+        self.prediction.take()
+    }
+
+    /// The host says whether the planner state it took went out: sent, the request is
+    /// served and the period starts again; not sent (the budget), it is tried again
+    /// [`PREDICTION_RETRY_S`] later with a fresh state.
+    pub fn prediction_sent(&mut self, state: &CommandState, sent: bool, now: f64) {
+        if sent {
+            self.prediction_served = state.prediction_requests;
+            self.prediction_sent_t = now;
+        } else {
+            self.prediction_retry_t = now + PREDICTION_RETRY_S;
         }
     }
 
@@ -160,6 +215,9 @@ impl Autonomy {
             // Route complete: nothing to do (the mode is idle then).
             None => return out,
         };
+        if self.prediction_due(state, clock.now_s()) {
+            self.exec.capture_plan_state();
+        }
         let stepped = step(
             &mut self.exec,
             vehicle,
@@ -187,6 +245,17 @@ impl Autonomy {
             }
         };
         out.planned = true;
+        if let Some(plan) = self.exec.take_plan_state() {
+            let snap = PredictionSnapshot {
+                cycle: self.cycle,
+                config: self.exec.cfg.clone(),
+                capability: self.exec.capability(),
+                plan,
+                decision: Decision::of(&st.report),
+                deadline_missed: st.report.deadline_missed,
+            };
+            self.prediction = Some(snap.to_message(&self.cfg.model_digest));
+        }
         let rep = &st.report;
         let pose = rep.pose;
         if self.cycle_ms.len() >= CYCLE_TIME_WINDOW {

@@ -68,6 +68,11 @@ struct Args {
     /// Sampled trajectories per telemetry message (of the N planned).
     #[arg(long, default_value_t = 8)]
     downlinked_samples: usize,
+    /// Period of the planner-state downlink while driving (for the ground's prediction),
+    /// mission seconds; without it, only on request (a `prediction_state` command). Bulk
+    /// data: sent within the downlink budget's bulk share.
+    #[arg(long)]
+    prediction_period_s: Option<f64>,
     /// Seed of the rover's sampling (and of the simulated vehicle's sensor noise).
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -269,11 +274,21 @@ fn onboard(
         deadline_ms: (a.deadline_ms > 0.0 && !a.lockstep).then_some(a.deadline_ms),
         ..ExecutiveConfig::default()
     };
+    if let Some(p) = a.prediction_period_s
+        && !(p.is_finite() && p >= shared::protocol::MIN_PREDICTION_PERIOD_S)
+    {
+        anyhow::bail!(
+            "--prediction-period-s must be a number of mission seconds >= {}, got {p}",
+            shared::protocol::MIN_PREDICTION_PERIOD_S
+        );
+    }
     let policy = autonomy::mission::load_policy(&model)?;
     let exec = Executive::new(policy, capability, pose.pose, config.clone())?;
     let mut au = Autonomy::new(
         AutonomyConfig {
             downlinked_samples: a.downlinked_samples,
+            prediction_period_s: a.prediction_period_s,
+            model_digest: model_digest(&model),
         },
         exec,
         pose,

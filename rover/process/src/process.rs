@@ -4,7 +4,8 @@
 //!
 //! Downlink rates (mission time): telemetry every `telemetry_period_s` while driving
 //! and every `heartbeat_s` otherwise, a camera frame and a risk map every
-//! `bulk_period_s` while driving; events and command answers as they happen. Every
+//! `bulk_period_s` while driving, the planner state for the ground's prediction on
+//! request or every `prediction_period_s`; events and command answers as they happen. Every
 //! message goes to the link, which takes custody, stores it through outages and sends
 //! it by priority (answers, events, telemetry, bulk) within the contact's data rate,
 //! evicting bulk data first when its queue is full.
@@ -598,6 +599,19 @@ pub fn run(
                     down.thinned();
                 }
             }
+        }
+        // The planner state, when the autonomy captured one (on request or at its period).
+        if let Some(ob) = autonomy.as_mut()
+            && let Some(p) = ob.autonomy.take_prediction()
+        {
+            let payload = Payload::PredictionState(p);
+            let sent = down.fits(&payload, Priority::Bulk);
+            if sent {
+                down.send(&mut gate, &payload, Priority::Bulk, TELEMETRY_LIFETIME_S)?;
+            } else {
+                down.thinned();
+            }
+            ob.autonomy.prediction_sent(&gate.state, sent, now);
         }
         answer(&mut done_tick);
     }

@@ -21,6 +21,7 @@ pub enum PayloadKind {
     LinkStatus,
     LinkReport,
     HopAck,
+    PredictionState,
 }
 
 impl PayloadKind {
@@ -35,6 +36,7 @@ impl PayloadKind {
             PayloadKind::LinkStatus => "link_status",
             PayloadKind::LinkReport => "link_report",
             PayloadKind::HopAck => "hop_ack",
+            PayloadKind::PredictionState => "prediction_state",
         }
     }
 }
@@ -51,6 +53,7 @@ pub enum Payload {
     LinkStatus(Box<LinkStatus>),
     LinkReport(LinkReport),
     HopAck(HopAck),
+    PredictionState(PredictionState),
 }
 
 fn encode<T: Serialize>(v: &T) -> Vec<u8> {
@@ -83,6 +86,7 @@ impl Payload {
             Payload::LinkStatus(_) => PayloadKind::LinkStatus,
             Payload::LinkReport(_) => PayloadKind::LinkReport,
             Payload::HopAck(_) => PayloadKind::HopAck,
+            Payload::PredictionState(_) => PayloadKind::PredictionState,
         }
     }
 
@@ -97,6 +101,7 @@ impl Payload {
             Payload::LinkStatus(v) => encode(v),
             Payload::LinkReport(v) => encode(v),
             Payload::HopAck(v) => encode(v),
+            Payload::PredictionState(v) => encode(v),
         }
     }
 
@@ -111,6 +116,7 @@ impl Payload {
             PayloadKind::LinkStatus => Payload::LinkStatus(Box::new(decode(kind, body)?)),
             PayloadKind::LinkReport => Payload::LinkReport(decode(kind, body)?),
             PayloadKind::HopAck => Payload::HopAck(decode(kind, body)?),
+            PayloadKind::PredictionState => Payload::PredictionState(decode(kind, body)?),
         })
     }
 
@@ -118,6 +124,7 @@ impl Payload {
     pub fn validate(&self) -> Result<(), ProtocolError> {
         match self {
             Payload::Command(c) => c.validate(),
+            Payload::PredictionState(p) => p.validate(),
             _ => Ok(()),
         }
     }
@@ -281,6 +288,14 @@ pub enum Command {
     Mode { mode: ModeCommand },
     /// Replace the set of keep-out zones (an empty set clears them all).
     KeepOut { zones: Vec<KeepOutZone> },
+    /// Downlink the planner's state ([`PredictionState`]) at the next planning cycle,
+    /// and from then on every `period_s` mission seconds while driving (`None`: this
+    /// one only; it also ends an earlier period). Bulk data: sent only within the
+    /// downlink budget's bulk share.
+    PredictionState {
+        #[serde(default)]
+        period_s: Option<f64>,
+    },
 }
 
 impl Command {
@@ -291,6 +306,7 @@ impl Command {
             Command::RiskSettings { .. } => "risk_settings",
             Command::Mode { .. } => "mode",
             Command::KeepOut { .. } => "keep_out",
+            Command::PredictionState { .. } => "prediction_state",
         }
     }
     /// A one-line human description for logs and reports.
@@ -322,6 +338,10 @@ impl Command {
                     .map_or_else(|| "never".to_string(), |s| format!("{s} s")),
             ),
             Command::Mode { mode } => format!("mode {mode:?}").to_lowercase(),
+            Command::PredictionState { period_s: None } => "downlink the planner state once".into(),
+            Command::PredictionState {
+                period_s: Some(p),
+            } => format!("downlink the planner state every {p} s"),
             Command::KeepOut { zones } if zones.is_empty() => "keep-out zones cleared".into(),
             Command::KeepOut { zones } => format!(
                 "keep-out zones [{}]",
@@ -591,6 +611,54 @@ pub struct RiskMapImage {
     /// `cvar_q`, raw-deflate compressed; see [`RiskMapImage::encode_dilated`].
     #[serde(with = "serde_bytes", default)]
     pub dilated_deflate: Vec<u8>,
+}
+
+/// The planner's state of one cycle (bulk, on request or at a period): what the ground
+/// needs to re-run the cycle's planning exactly and to predict the next minutes of
+/// driving. `state` is the autonomy's `PredictionSnapshot` (format `format`) as CBOR,
+/// raw-deflate compressed; the ground decodes it with the autonomy's own types
+/// (`autonomy::prediction`), bounded by [`MAX_PREDICTION_STATE_BYTES`] inflated.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PredictionState {
+    /// The rover's cycle number.
+    pub cycle: u64,
+    /// Mission time of the cycle, seconds.
+    pub t: f64,
+    /// Format of `state` (e.g. `rgd-prediction-v1`).
+    pub format: String,
+    /// SHA-256 of the rover's System 1 model files: the ground must plan with the same.
+    pub model_digest: String,
+    #[serde(with = "serde_bytes")]
+    pub state: Vec<u8>,
+}
+
+/// Most bytes a prediction state may inflate to (16 MiB).
+pub const MAX_PREDICTION_STATE_BYTES: usize = 16 << 20;
+/// Shortest period of the planner-state downlink, mission seconds.
+pub const MIN_PREDICTION_PERIOD_S: f64 = 10.0;
+
+impl PredictionState {
+    pub fn validate(&self) -> Result<(), ProtocolError> {
+        if !self.t.is_finite() || self.format.len() > 64 || self.model_digest.len() > 128 {
+            return Err(ProtocolError::OutOfRange(format!(
+                "prediction state of cycle {}: time {} must be finite, format and digest short",
+                self.cycle, self.t
+            )));
+        }
+        Ok(())
+    }
+
+    /// The inflated `state`, refusing more than [`MAX_PREDICTION_STATE_BYTES`].
+    pub fn inflated(&self) -> Result<Vec<u8>, ProtocolError> {
+        miniz_oxide::inflate::decompress_to_vec_with_limit(&self.state, MAX_PREDICTION_STATE_BYTES)
+            .map_err(|e| {
+                ProtocolError::OutOfRange(format!(
+                    "prediction state of cycle {}: does not inflate within {MAX_PREDICTION_STATE_BYTES} bytes: {e:?}",
+                    self.cycle
+                ))
+            })
+    }
 }
 
 /// Most cells a downlinked risk map may have (bounds the decompressed size).

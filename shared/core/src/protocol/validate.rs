@@ -1,7 +1,9 @@
 //! Range checks on command values. A command that fails is rejected with the reason.
 
 use super::envelope::ProtocolError;
-use super::payload::{Command, GoalImage, GuidanceSettings, KeepOutZone, RiskSettings};
+use super::payload::{
+    Command, GoalImage, GuidanceSettings, KeepOutZone, MIN_PREDICTION_PERIOD_S, RiskSettings,
+};
 
 /// Most keep-out zones in force at once.
 pub const MAX_KEEP_OUT_ZONES: usize = 16;
@@ -138,6 +140,16 @@ impl Command {
             Command::RiskSettings { settings } => settings.validate(),
             Command::Mode { .. } => Ok(()),
             Command::KeepOut { zones } => validate_zones(zones),
+            Command::PredictionState { period_s: None } => Ok(()),
+            Command::PredictionState { period_s: Some(p) } => {
+                if p.is_finite() && (MIN_PREDICTION_PERIOD_S..=MAX_STOP_AFTER_S).contains(p) {
+                    Ok(())
+                } else {
+                    Err(out_of_range(format!(
+                        "prediction_state period_s must be in [{MIN_PREDICTION_PERIOD_S}, {MAX_STOP_AFTER_S}] s, got {p}"
+                    )))
+                }
+            }
         }
     }
 }
