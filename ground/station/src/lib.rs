@@ -2,6 +2,8 @@
 //! and rover processes), the operator console (`console`) and the recordings (MCAP, rerun).
 
 pub mod console;
+pub mod predict;
+pub mod predict_report;
 pub mod recording;
 pub mod rehearse;
 pub mod rrd;

@@ -90,6 +90,32 @@ enum Sub {
         #[command(flatten)]
         window: WindowArgs,
     },
+    /// Predict from the planner states in a recording: each state's cycle re-planned and
+    /// compared with the rover's decision, the next minutes predicted and compared with
+    /// what the rover did, and a gamma sweep (prediction.csv, check.csv, gamma.png,
+    /// summary.md in --out).
+    Predict {
+        /// The MCAP file written by the ground (logs/<run>/recording.mcap).
+        recording: PathBuf,
+        /// Output directory.
+        #[arg(long)]
+        out: PathBuf,
+        /// System 1 model directory (default: the shipped model); must be the rover's.
+        #[arg(long)]
+        model: Option<PathBuf>,
+        /// Scenario for the rover body (default: the run.json beside the recording).
+        #[arg(long)]
+        scenario: Option<PathBuf>,
+        /// Gammas of the sweep, comma-separated.
+        #[arg(long, value_delimiter = ',', default_values_t = ground::predict_report::DEFAULT_GAMMAS)]
+        gammas: Vec<f64>,
+        /// Mission seconds predicted from each state.
+        #[arg(long, default_value_t = ground::predict::DEFAULT_HORIZON_S)]
+        horizon_s: f64,
+        /// Predict from the last this many states only (0: all).
+        #[arg(long, default_value_t = 0)]
+        states: usize,
+    },
     /// Open a recording (logs/<run>/recording.mcap) in the console, with a time slider.
     Replay {
         /// The MCAP file written by the ground.
@@ -239,6 +265,31 @@ fn main() {
                     r.summary.unsettled
                 );
             }
+        }),
+        Some(Sub::Predict {
+            recording,
+            out,
+            model,
+            scenario,
+            gammas,
+            horizon_s,
+            states,
+        }) => ground::predict_report::run(&ground::predict_report::PredictOptions {
+            recording,
+            out,
+            model,
+            scenario,
+            gammas,
+            horizon_s,
+            states,
+        })
+        .map(|s| {
+            println!(
+                "{} planner state(s): the ground's cycle is the rover's decision bit for bit in {}; outputs in {}",
+                s.states,
+                s.identical,
+                s.out.display()
+            );
         }),
         Some(Sub::Replay { file, window }) => (|| {
             let size = parse_size(&window.size)?;

@@ -319,6 +319,7 @@ pub fn start(opts: &RehearseOptions) -> anyhow::Result<Started> {
             OpsAction::KeepOut(zones) => Some(Cmd::KeepOut {
                 zones: zones.to_vec(),
             }),
+            OpsAction::Prediction(period_s) => Some(Cmd::PredictionState { period_s }),
             OpsAction::Inject(_) => None,
         };
         actions.push((op.at_s, op.lifetime(), cmd, op.inject));

@@ -253,6 +253,8 @@ impl Autonomy {
                 plan,
                 decision: Decision::of(&st.report),
                 deadline_missed: st.report.deadline_missed,
+                goal_label: state.current_goal().map(|g| g.label.clone()),
+                goal_at: state.current_goal().and_then(|g| g.at),
             };
             self.prediction = Some(snap.to_message(&self.cfg.model_digest));
         }
@@ -577,7 +579,15 @@ fn event(kind: EventKind, detail: String) -> Event {
     }
 }
 
-/// Loads the System 1 model of `dir`.
+/// The shipped System 1 model's directory (or `$RGD_MODEL_DIR`).
+pub fn default_model_dir() -> Result<std::path::PathBuf, AutonomyError> {
+    policy::default_model_dir().map_err(|e| AutonomyError::Model {
+        path: String::new(),
+        reason: e.to_string(),
+    })
+}
+
+/// Loads the System 1 model in `dir`.
 pub fn load_policy(dir: &Path) -> Result<Policy, AutonomyError> {
     Policy::load(dir).map_err(|e| AutonomyError::Model {
         path: dir.display().to_string(),

@@ -40,6 +40,9 @@ pub struct PredictionSnapshot {
     pub decision: Decision,
     /// The cycle overran its deadline: the rover stood instead of executing `decision`.
     pub deadline_missed: bool,
+    /// The current goal's label and, when the ground gave it, its world position.
+    pub goal_label: Option<String>,
+    pub goal_at: Option<[f64; 2]>,
 }
 
 impl PredictionSnapshot {

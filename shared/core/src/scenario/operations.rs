@@ -147,6 +147,18 @@ pub struct OpsEntry {
     /// Replace the keep-out zones (an empty list clears them).
     #[serde(default)]
     pub keep_out: Option<Vec<KeepOutZone>>,
+    /// Ask for the planner state (for the ground's prediction): `{}` once, `{ period_s =
+    /// 60 }` now and every 60 mission seconds while driving.
+    #[serde(default)]
+    pub prediction: Option<PredictionSpec>,
+}
+
+/// `prediction = { period_s = ... }` of a timeline entry.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PredictionSpec {
+    #[serde(default)]
+    pub period_s: Option<f64>,
 }
 
 /// The action of an entry.
@@ -158,6 +170,8 @@ pub enum OpsAction<'a> {
     Mode(ModeCommand),
     Inject(Injection),
     KeepOut(&'a [KeepOutZone]),
+    /// The `prediction_state` command with this period.
+    Prediction(Option<f64>),
 }
 
 impl GoalSpec {
@@ -238,13 +252,14 @@ impl OpsEntry {
             self.mode.is_some(),
             self.inject.is_some(),
             self.keep_out.is_some(),
+            self.prediction.is_some(),
         ]
         .iter()
         .filter(|b| **b)
         .count();
         if n != 1 {
             return Err(format!(
-                "needs exactly one of goal, route, risk, mode, inject, keep_out; has {n}"
+                "needs exactly one of goal, route, risk, mode, inject, keep_out, prediction; has {n}"
             ));
         }
         if let Some(g) = &self.goal {
@@ -271,6 +286,13 @@ impl OpsEntry {
         if let Some(z) = &self.keep_out {
             crate::protocol::validate_zones(z).map_err(|e| format!("keep_out: {e}"))?;
             return Ok(OpsAction::KeepOut(z));
+        }
+        if let Some(p) = self.prediction {
+            let c = crate::protocol::Command::PredictionState {
+                period_s: p.period_s,
+            };
+            c.validate().map_err(|e| format!("prediction: {e}"))?;
+            return Ok(OpsAction::Prediction(p.period_s));
         }
         match self.inject {
             Some(i) => Ok(OpsAction::Inject(i)),

@@ -1,0 +1,500 @@
+//! `ground predict RECORDING.mcap --out DIR`: the ground's prediction on a recorded
+//! mission, for each planner state the rover downlinked.
+//!
+//! For every state (or the last `--states` of them):
+//! 1. the state's cycle re-planned with the rover's own settings, compared with the
+//!    decision the rover made (identical bit for bit, or the first field that differs);
+//! 2. the next `--horizon-s` of driving predicted with the rover's settings, compared with
+//!    what the rover then did (its downlinked poses at the same mission times);
+//! 3. a gamma sweep: the same prediction for each gamma of `--gammas`.
+//!
+//! Writes `DIR/prediction.csv` (one row per state and gamma, with a `gamma` column),
+//! `DIR/check.csv` (per state: identical?, position errors, outcomes), `DIR/gamma.png`
+//! (progress, risk and safe stops against gamma for the last state) and
+//! `DIR/summary.md`.
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, bail};
+use autonomy::prediction::{Draft, PredictionSnapshot};
+use autonomy::recorder::Decision;
+use plotters::prelude::*;
+use shared::protocol::{Envelope, EventKind, Payload, PredictionState};
+use shared::scenario::Scenario;
+use shared::scenario::world::RoverSpec;
+
+use crate::predict::{Outcome, Predictor, Rollout};
+
+/// Default gammas of the sweep.
+pub const DEFAULT_GAMMAS: [f64; 8] = [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.8, 1.0];
+
+/// Options of `ground predict`.
+#[derive(Debug, Clone)]
+pub struct PredictOptions {
+    pub recording: PathBuf,
+    pub out: PathBuf,
+    /// The System 1 model (default: the shipped one; must be the rover's).
+    pub model: Option<PathBuf>,
+    /// The scenario (for the rover body; default: the run's `run.json` beside the
+    /// recording).
+    pub scenario: Option<PathBuf>,
+    pub gammas: Vec<f64>,
+    pub horizon_s: f64,
+    /// Predict from the last this many states (0: all).
+    pub states: usize,
+}
+
+/// What the rover did, from the recording: downlinked poses and events by mission time.
+#[derive(Debug, Default)]
+pub struct Observed {
+    /// (mission time, x, y), sorted.
+    pub poses: Vec<(f64, f64, f64)>,
+    /// (mission time, kind).
+    pub events: Vec<(f64, EventKind)>,
+}
+
+impl Observed {
+    /// The rover's downlinked position at mission time `t` (linear between telemetry).
+    pub fn at(&self, t: f64) -> Option<[f64; 2]> {
+        let i = self.poses.partition_point(|p| p.0 < t);
+        let b = self.poses.get(i)?;
+        if i == 0 {
+            return (b.0 - t <= 1.0).then_some([b.1, b.2]);
+        }
+        let a = self.poses[i - 1];
+        if b.0 - a.0 > 30.0 {
+            return None;
+        }
+        let w = if b.0 > a.0 {
+            (t - a.0) / (b.0 - a.0)
+        } else {
+            0.0
+        };
+        Some([a.1 + w * (b.1 - a.1), a.2 + w * (b.2 - a.2)])
+    }
+}
+
+/// The planner states and what the rover did, read from a ground recording.
+pub fn read_recording(path: &Path) -> anyhow::Result<(Vec<PredictionState>, Observed)> {
+    let buf =
+        std::fs::read(path).with_context(|| format!("opening recording {}", path.display()))?;
+    let name = path.display();
+    let stream =
+        mcap::MessageStream::new_with_options(&buf, mcap::read::Options::IgnoreEndMagic.into())
+            .map_err(|e| anyhow::anyhow!("{name} is not an MCAP file: {e}"))?;
+    let mut states = Vec::new();
+    let mut obs = Observed::default();
+    let mut seen = std::collections::HashSet::new();
+    for m in stream {
+        let m = match m {
+            Ok(m) => m,
+            Err(e) if !states.is_empty() || !obs.poses.is_empty() => {
+                tracing::warn!("{name} ends early ({e}); using what it holds");
+                break;
+            }
+            Err(e) => bail!("{name} is not an MCAP file (or is damaged from the start): {e}"),
+        };
+        if m.channel.topic != "/wire/downlink" {
+            continue;
+        }
+        let Ok(env) = Envelope::decode_unverified(&m.data) else {
+            continue;
+        };
+        if !seen.insert(env.id) {
+            continue;
+        }
+        match Payload::decode_body(env.kind, &env.body) {
+            Ok(Payload::PredictionState(p)) => states.push(p),
+            Ok(Payload::Telemetry(t)) => obs.poses.push((env.t, t.pose.x, t.pose.y)),
+            Ok(Payload::Event(e)) => obs.events.push((env.t, e.kind)),
+            _ => {}
+        }
+    }
+    states.sort_by(|a, b| a.t.total_cmp(&b.t));
+    obs.poses.sort_by(|a, b| a.0.total_cmp(&b.0));
+    obs.events.sort_by(|a, b| a.0.total_cmp(&b.0));
+    Ok((states, obs))
+}
+
+/// The rover body of the run: `--scenario`, else the scenario in `run.json` beside the
+/// recording.
+fn rover_spec(opts: &PredictOptions) -> anyhow::Result<RoverSpec> {
+    let path = match &opts.scenario {
+        Some(p) => p.clone(),
+        None => {
+            let run = opts
+                .recording
+                .parent()
+                .map(|d| d.join("run.json"))
+                .filter(|p| p.is_file())
+                .ok_or_else(|| {
+                    anyhow::anyhow!(
+                        "no run.json beside {}: pass --scenario (for the rover body)",
+                        opts.recording.display()
+                    )
+                })?;
+            let text = std::fs::read_to_string(&run)
+                .with_context(|| format!("reading {}", run.display()))?;
+            let info: crate::rehearse::RunInfo = serde_json::from_str(&text)
+                .with_context(|| format!("{} is not a rehearsal's run.json", run.display()))?;
+            info.scenario
+        }
+    };
+    let sc = Scenario::load(&path)?.scenario;
+    sc.rover
+        .ok_or_else(|| anyhow::anyhow!("{}: the scenario has no [rover] section", path.display()))
+}
+
+/// Per state: how the prediction compared with the rover.
+#[derive(Debug, Clone)]
+pub struct Check {
+    pub cycle: u64,
+    pub t: f64,
+    /// `None`: the prediction of the cycle is the rover's decision bit for bit.
+    pub difference: Option<String>,
+    pub rollout: Rollout,
+    /// Predicted minus observed position error at +10 s, +30 s, +60 s and at the
+    /// rollout's end, metres (`None` where either is missing).
+    pub errors: [Option<f64>; 4],
+    /// The rover reported an arrival / a safe stop within the rollout's span.
+    pub observed_arrival: bool,
+    pub observed_safe_stop: bool,
+}
+
+/// The figures of a `ground predict` run.
+#[derive(Debug, Clone)]
+pub struct PredictSummary {
+    pub states: usize,
+    pub identical: usize,
+    pub checks: Vec<Check>,
+    /// (state cycle, gamma, rollout).
+    pub sweep: Vec<(u64, f64, Rollout)>,
+    pub out: PathBuf,
+}
+
+/// Runs `ground predict` (see the module documentation).
+pub fn run(opts: &PredictOptions) -> anyhow::Result<PredictSummary> {
+    if !(opts.horizon_s.is_finite() && opts.horizon_s > 0.0) {
+        bail!(
+            "--horizon-s must be a positive number of seconds, got {}",
+            opts.horizon_s
+        );
+    }
+    if opts.gammas.is_empty() || opts.gammas.len() > 64 {
+        bail!("--gammas: give 1 to 64 values");
+    }
+    for g in &opts.gammas {
+        if !(g.is_finite() && *g >= 0.0 && *g <= shared::protocol::validate::MAX_GAMMA) {
+            bail!(
+                "--gammas: {g} is outside [0, {}]",
+                shared::protocol::validate::MAX_GAMMA
+            );
+        }
+    }
+    let (states, obs) = read_recording(&opts.recording)?;
+    if states.is_empty() {
+        bail!(
+            "{} holds no planner state: ask the rover for one (a `prediction` entry in the scenario's operations, the console's Predict panel, or rover --prediction-period-s)",
+            opts.recording.display()
+        );
+    }
+    let rover = rover_spec(opts)?;
+    let model = match &opts.model {
+        Some(m) => m.clone(),
+        None => policy_dir()?,
+    };
+    std::fs::create_dir_all(&opts.out)
+        .with_context(|| format!("creating {}", opts.out.display()))?;
+    let skip = if opts.states == 0 {
+        0
+    } else {
+        states.len().saturating_sub(opts.states)
+    };
+    let mut predictor: Option<Predictor> = None;
+    let mut checks = Vec::new();
+    let mut sweep = Vec::new();
+    for msg in &states[skip..] {
+        let snap = PredictionSnapshot::decode(msg)?;
+        let p = match &mut predictor {
+            Some(p) => p,
+            None => predictor.insert(Predictor::new(
+                &model,
+                &msg.model_digest,
+                &snap,
+                rover.clone(),
+            )?),
+        };
+        let mine = Decision::of(&p.cycle(&snap, &Draft::default())?);
+        let difference = if snap.deadline_missed {
+            Some("the rover's cycle overran its deadline (it stood)".to_string())
+        } else {
+            mine.first_difference(&snap.decision).map(str::to_string)
+        };
+        let rollout = p.rollout(&snap, &Draft::default(), opts.horizon_s);
+        let t0 = snap.plan.inputs.t;
+        let err_at = |dt: f64| -> Option<f64> {
+            let c = rollout
+                .cycles
+                .iter()
+                .find(|c| c.t >= t0 + dt - 1e-9)
+                .filter(|_| rollout.duration_s() >= dt)?;
+            let o = obs.at(c.t)?;
+            Some((c.pose.x - o[0]).hypot(c.pose.y - o[1]))
+        };
+        let end_err = rollout.cycles.last().and_then(|c| {
+            let o = obs.at(c.t)?;
+            Some((c.pose.x - o[0]).hypot(c.pose.y - o[1]))
+        });
+        let t_end = t0 + rollout.duration_s().max(CYCLE_MIN);
+        let within = |k: EventKind| {
+            obs.events
+                .iter()
+                .any(|(t, e)| *e == k && *t >= t0 && *t <= t_end)
+        };
+        checks.push(Check {
+            cycle: msg.cycle,
+            t: msg.t,
+            difference,
+            errors: [err_at(10.0), err_at(30.0), err_at(60.0), end_err],
+            observed_arrival: within(EventKind::GoalReached),
+            observed_safe_stop: within(EventKind::SafetyStop),
+            rollout,
+        });
+        for (g, r) in p.sweep(&snap, &Draft::default(), &opts.gammas, opts.horizon_s) {
+            sweep.push((msg.cycle, g, r));
+        }
+    }
+    let summary = PredictSummary {
+        states: checks.len(),
+        identical: checks.iter().filter(|c| c.difference.is_none()).count(),
+        checks,
+        sweep,
+        out: opts.out.clone(),
+    };
+    write_outputs(&summary, opts)?;
+    Ok(summary)
+}
+
+const CYCLE_MIN: f64 = autonomy::executive::CYCLE_S;
+
+fn policy_dir() -> anyhow::Result<PathBuf> {
+    autonomy::mission::default_model_dir().map_err(|e| anyhow::anyhow!("{e}"))
+}
+
+fn fmt_opt(v: Option<f64>, digits: usize) -> String {
+    v.map_or_else(String::new, |v| format!("{v:.digits$}"))
+}
+
+fn write_outputs(s: &PredictSummary, opts: &PredictOptions) -> anyhow::Result<()> {
+    let mut csv = String::from(
+        "state_cycle,state_t,gamma,outcome,predicted_s,driven_m,progress_m,goal_distance_end_m,max_executed_risk,escape_cycles,safe_stop_cycles,detail\n",
+    );
+    for (cycle, g, r) in &s.sweep {
+        let _ = writeln!(
+            csv,
+            "{cycle},{:.2},{g},{},{:.2},{:.3},{},{},{},{},{},\"{}\"",
+            r.t0,
+            r.outcome.as_str(),
+            r.duration_s(),
+            r.driven_m,
+            fmt_opt(r.progress_m(), 3),
+            fmt_opt(r.goal_distance.map(|d| d[1]), 3),
+            fmt_opt(r.max_risk().map(f64::from), 4),
+            r.escape_cycles(),
+            r.safe_stop_cycles(),
+            r.detail.replace('"', "'")
+        );
+    }
+    std::fs::write(opts.out.join("prediction.csv"), csv).context("writing prediction.csv")?;
+    let mut check = String::from(
+        "state_cycle,state_t,identical,first_difference,outcome,predicted_s,err_10s_m,err_30s_m,err_60s_m,err_end_m,observed_arrival,observed_safe_stop\n",
+    );
+    for c in &s.checks {
+        let _ = writeln!(
+            check,
+            "{},{:.2},{},{},{},{:.2},{},{},{},{},{},{}",
+            c.cycle,
+            c.t,
+            c.difference.is_none(),
+            c.difference.as_deref().unwrap_or(""),
+            c.rollout.outcome.as_str(),
+            c.rollout.duration_s(),
+            fmt_opt(c.errors[0], 3),
+            fmt_opt(c.errors[1], 3),
+            fmt_opt(c.errors[2], 3),
+            fmt_opt(c.errors[3], 3),
+            c.observed_arrival,
+            c.observed_safe_stop
+        );
+    }
+    std::fs::write(opts.out.join("check.csv"), check).context("writing check.csv")?;
+    if let Some(last) = s.checks.last() {
+        let rows: Vec<&(u64, f64, Rollout)> =
+            s.sweep.iter().filter(|r| r.0 == last.cycle).collect();
+        plot_gamma(&opts.out.join("gamma.png"), last.cycle, last.t, &rows)?;
+    }
+    let mut md = String::new();
+    let _ = writeln!(md, "# Prediction on {}\n", opts.recording.display());
+    let _ = writeln!(
+        md,
+        "{} planner state(s); the ground's re-planned cycle is the rover's decision bit for bit in {} of them. Horizon {:.0} s.\n",
+        s.states, s.identical, opts.horizon_s
+    );
+    let _ = writeln!(
+        md,
+        "| state (cycle, t) | identical | predicted outcome | predicted s | error +10 s | +30 s | +60 s | end | rover arrived | rover stopped |\n|---|---|---|---|---|---|---|---|---|---|"
+    );
+    for c in &s.checks {
+        let _ = writeln!(
+            md,
+            "| {} at {:.0} s | {} | {} | {:.1} | {} | {} | {} | {} | {} | {} |",
+            c.cycle,
+            c.t,
+            if c.difference.is_none() { "yes" } else { "no" },
+            c.rollout.outcome.as_str(),
+            c.rollout.duration_s(),
+            fmt_opt(c.errors[0], 2),
+            fmt_opt(c.errors[1], 2),
+            fmt_opt(c.errors[2], 2),
+            fmt_opt(c.errors[3], 2),
+            c.observed_arrival,
+            c.observed_safe_stop
+        );
+    }
+    let mut by_gamma: BTreeMap<String, Vec<&Rollout>> = BTreeMap::new();
+    for (_, g, r) in &s.sweep {
+        by_gamma.entry(format!("{g:.3}")).or_default().push(r);
+    }
+    let _ = writeln!(
+        md,
+        "\n## Gamma sweep (over the states)\n\n| gamma | arrived | safe stop | out of map | horizon | error | mean progress m | max executed risk |\n|---|---|---|---|---|---|---|---|"
+    );
+    for (g, rs) in &by_gamma {
+        let count = |o: Outcome| rs.iter().filter(|r| r.outcome == o).count();
+        let prog: Vec<f64> = rs.iter().filter_map(|r| r.progress_m()).collect();
+        let mean = (!prog.is_empty()).then(|| prog.iter().sum::<f64>() / prog.len() as f64);
+        let risk = rs.iter().filter_map(|r| r.max_risk()).reduce(f32::max);
+        let _ = writeln!(
+            md,
+            "| {g} | {} | {} | {} | {} | {} | {} | {} |",
+            count(Outcome::Arrived),
+            count(Outcome::SafeStop),
+            count(Outcome::OutOfMap),
+            count(Outcome::Horizon),
+            count(Outcome::Error),
+            fmt_opt(mean, 2),
+            fmt_opt(risk.map(f64::from), 3)
+        );
+    }
+    std::fs::write(opts.out.join("summary.md"), md).context("writing summary.md")?;
+    Ok(())
+}
+
+/// Progress toward the goal (or distance driven), the largest executed risk and the
+/// cycles without a safe trajectory, against gamma.
+fn plot_gamma(
+    path: &Path,
+    cycle: u64,
+    t: f64,
+    rows: &[&(u64, f64, Rollout)],
+) -> anyhow::Result<()> {
+    pictures::traverse::register_font().map_err(|e| anyhow::anyhow!("font: {e}"))?;
+    let root = BitMapBackend::new(path, (900, 600)).into_drawing_area();
+    let err = |e: &dyn std::fmt::Display| anyhow::anyhow!("plotting {}: {e}", path.display());
+    root.fill(&WHITE).map_err(|e| err(&e))?;
+    let gmax = rows.iter().map(|r| r.1).fold(0.1, f64::max) * 1.05;
+    let prog = |r: &Rollout| r.progress_m().unwrap_or(r.driven_m);
+    let pmax = rows
+        .iter()
+        .map(|r| prog(&r.2))
+        .fold(0.5, f64::max)
+        .max(0.5)
+        * 1.1;
+    let pmin = rows.iter().map(|r| prog(&r.2)).fold(0.0, f64::min) * 1.1;
+    let areas = root.split_evenly((2, 1));
+    let mut top = ChartBuilder::on(&areas[0])
+        .caption(
+            format!("prediction from cycle {cycle} (t = {t:.0} s): progress toward the goal, m"),
+            ("sans-serif", 18),
+        )
+        .margin(10)
+        .x_label_area_size(30)
+        .y_label_area_size(50)
+        .build_cartesian_2d(0.0..gmax, pmin..pmax)
+        .map_err(|e| err(&e))?;
+    top.configure_mesh()
+        .x_desc("gamma")
+        .draw()
+        .map_err(|e| err(&e))?;
+    top.draw_series(LineSeries::new(
+        rows.iter().map(|r| (r.1, prog(&r.2))),
+        &BLUE,
+    ))
+    .map_err(|e| err(&e))?;
+    top.draw_series(rows.iter().map(|r| {
+        let c = match r.2.outcome {
+            Outcome::Arrived => GREEN,
+            Outcome::SafeStop => RED,
+            Outcome::Error => BLACK,
+            _ => BLUE,
+        };
+        Circle::new((r.1, prog(&r.2)), 5, c.filled())
+    }))
+    .map_err(|e| err(&e))?;
+    let rmax = rows
+        .iter()
+        .filter_map(|r| r.2.max_risk())
+        .fold(0.1f32, f32::max) as f64
+        * 1.1;
+    let smax = rows
+        .iter()
+        .map(|r| r.2.safe_stop_cycles() as f64 * autonomy::executive::CYCLE_S)
+        .fold(1.0, f64::max)
+        * 1.1;
+    let mut bottom = ChartBuilder::on(&areas[1])
+        .caption(
+            "largest executed risk (blue) and seconds standing without a safe trajectory (red, right)",
+            ("sans-serif", 16),
+        )
+        .margin(10)
+        .x_label_area_size(30)
+        .y_label_area_size(50)
+        .right_y_label_area_size(50)
+        .build_cartesian_2d(0.0..gmax, 0.0..rmax)
+        .map_err(|e| err(&e))?
+        .set_secondary_coord(0.0..gmax, 0.0..smax);
+    bottom
+        .configure_mesh()
+        .x_desc("gamma")
+        .draw()
+        .map_err(|e| err(&e))?;
+    bottom
+        .configure_secondary_axes()
+        .draw()
+        .map_err(|e| err(&e))?;
+    bottom
+        .draw_series(LineSeries::new(
+            rows.iter()
+                .filter_map(|r| r.2.max_risk().map(|m| (r.1, f64::from(m)))),
+            &BLUE,
+        ))
+        .map_err(|e| err(&e))?;
+    bottom
+        .draw_series(LineSeries::new([(0.0, 0.0), (gmax, gmax)], &BLACK.mix(0.3)))
+        .map_err(|e| err(&e))?;
+    bottom
+        .draw_secondary_series(LineSeries::new(
+            rows.iter().map(|r| {
+                (
+                    r.1,
+                    r.2.safe_stop_cycles() as f64 * autonomy::executive::CYCLE_S,
+                )
+            }),
+            &RED,
+        ))
+        .map_err(|e| err(&e))?;
+    root.present().map_err(|e| err(&e))?;
+    Ok(())
+}
