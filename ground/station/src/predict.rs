@@ -32,6 +32,25 @@ pub const MAX_ROLLOUT_CYCLES: usize = 2400;
 /// Default horizon of a rollout, mission seconds.
 pub const DEFAULT_HORIZON_S: f64 = 120.0;
 
+/// The body the world model drives when the ground has no scenario: the default Carter.
+pub fn default_rover() -> RoverSpec {
+    RoverSpec {
+        model: shared::scenario::world::BodyModel::Carter,
+        start: [0.0, 0.0, 0.0],
+        length_m: None,
+        width_m: None,
+        max_speed_mps: None,
+        max_turn_rate_rps: None,
+        max_accel_mps2: None,
+        max_step_m: None,
+        max_tilt_deg: None,
+        camera_height_m: None,
+        severity_threshold: 0.7,
+        camera: Default::default(),
+        estimation: Default::default(),
+    }
+}
+
 /// How a rollout ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Outcome {
@@ -170,12 +189,7 @@ impl Predictor {
 
     /// The next `horizon_s` of driving from `snap` with `draft` (see the module
     /// documentation).
-    pub fn rollout(
-        &mut self,
-        snap: &PredictionSnapshot,
-        draft: &Draft,
-        horizon_s: f64,
-    ) -> Rollout {
+    pub fn rollout(&mut self, snap: &PredictionSnapshot, draft: &Draft, horizon_s: f64) -> Rollout {
         let t0 = snap.plan.inputs.t;
         let known = &snap.plan.state.map;
         let goal_at = match &draft.goal {

@@ -406,12 +406,7 @@ fn plot_gamma(
     root.fill(&WHITE).map_err(|e| err(&e))?;
     let gmax = rows.iter().map(|r| r.1).fold(0.1, f64::max) * 1.05;
     let prog = |r: &Rollout| r.progress_m().unwrap_or(r.driven_m);
-    let pmax = rows
-        .iter()
-        .map(|r| prog(&r.2))
-        .fold(0.5, f64::max)
-        .max(0.5)
-        * 1.1;
+    let pmax = rows.iter().map(|r| prog(&r.2)).fold(0.5, f64::max).max(0.5) * 1.1;
     let pmin = rows.iter().map(|r| prog(&r.2)).fold(0.0, f64::min) * 1.1;
     let areas = root.split_evenly((2, 1));
     let mut top = ChartBuilder::on(&areas[0])

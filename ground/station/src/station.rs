@@ -7,6 +7,7 @@ use std::time::Duration;
 
 use serde::Serialize;
 use shared::clock::MissionClock;
+use shared::link::stages::{self, StagePrediction};
 use shared::protocol::keys::Keys;
 use shared::protocol::{
     AckStatus, BundleEvent, Command, Envelope, Event, Header, HopAck, LinkStatus, MessageId,
@@ -45,6 +46,9 @@ pub struct CommandRecord {
     /// The link's last word when it was not a delivery: expired | refused | unconfirmed.
     pub link_outcome: Option<String>,
     pub link_detail: Option<String>,
+    /// The stage times predicted when it was sent, from the contact plans and light
+    /// times the link last reported (`shared::link::stages`).
+    pub predicted: Option<StagePrediction>,
 }
 
 impl CommandRecord {
@@ -318,6 +322,11 @@ impl Station {
             description,
             expect_rejection: expect,
             sent: now,
+            predicted: self
+                .heard
+                .link_status
+                .as_ref()
+                .map(|l| stages::predict(&l.uplink.contacts, &l.downlink.contacts, now)),
             ..Default::default()
         });
         self.by_id.insert(id, index);

@@ -537,7 +537,10 @@ impl Executive {
     /// scan into the map, adds the camera frame to the context. Returns what the planning
     /// half needs besides the executive's state.
     pub fn sense(&mut self, inputs: &CycleInputs) -> Result<PlanInputs, ExecutiveError> {
-        let settings_error = inputs.settings.as_ref().and_then(|st| self.take_settings(st));
+        let settings_error = inputs
+            .settings
+            .as_ref()
+            .and_then(|st| self.take_settings(st));
         self.take_goal(inputs.goal.as_ref().map(|g| g.id));
         let pose = inputs.pose.pose;
         let travelled = self

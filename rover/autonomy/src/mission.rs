@@ -141,6 +141,11 @@ impl Autonomy {
                 .is_some_and(|p| now - self.prediction_sent_t >= p)
     }
 
+    /// A planner state is asked for and not yet sent (it waits for the downlink budget).
+    pub fn prediction_waiting(&self) -> bool {
+        self.prediction_retry_t > self.prediction_sent_t
+    }
+
     /// The planner state captured by the last cycle, for the downlink (once).
     pub fn take_prediction(&mut self) -> Option<PredictionState> {
         self.prediction.take()
@@ -153,6 +158,7 @@ impl Autonomy {
         if sent {
             self.prediction_served = state.prediction_requests;
             self.prediction_sent_t = now;
+            self.prediction_retry_t = f64::NEG_INFINITY;
         } else {
             self.prediction_retry_t = now + PREDICTION_RETRY_S;
         }

@@ -20,7 +20,9 @@ pub const PREDICTION_FORMAT: &str = "rgd-prediction-v1";
 /// Errors decoding a prediction state.
 #[derive(Debug, thiserror::Error)]
 pub enum PredictionError {
-    #[error("prediction state of cycle {cycle}: format '{got}', this ground reads '{PREDICTION_FORMAT}'")]
+    #[error(
+        "prediction state of cycle {cycle}: format '{got}', this ground reads '{PREDICTION_FORMAT}'"
+    )]
     Format { cycle: u64, got: String },
     #[error("{0}")]
     Protocol(#[from] shared::protocol::ProtocolError),

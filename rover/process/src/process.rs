@@ -583,8 +583,13 @@ pub fn run(
                 )?;
             }
         }
+        // A planner state waiting for the budget goes before routine bulk data.
+        let state_waiting = autonomy
+            .as_ref()
+            .is_some_and(|ob| ob.autonomy.prediction_waiting());
         if planned
             && now >= next_bulk
+            && !state_waiting
             && let Some(ob) = &autonomy
         {
             next_bulk = now + cfg.bulk_period_s;
@@ -606,9 +611,15 @@ pub fn run(
         {
             let payload = Payload::PredictionState(p);
             let sent = down.fits(&payload, Priority::Bulk);
+            let bytes = downlink_bytes(&payload);
             if sent {
+                tracing::info!("planner state of cycle {cycle} sent: {bytes} bytes");
                 down.send(&mut gate, &payload, Priority::Bulk, TELEMETRY_LIFETIME_S)?;
             } else {
+                tracing::info!(
+                    "planner state of cycle {cycle} ({bytes} bytes) does not fit the bulk budget now; trying again in {} s",
+                    autonomy::mission::PREDICTION_RETRY_S
+                );
                 down.thinned();
             }
             ob.autonomy.prediction_sent(&gate.state, sent, now);

@@ -9,7 +9,9 @@ use egui::{
 use shared::protocol::{Command, ModeCommand};
 
 use super::backend::Backend;
-use super::state::{CellChange, ConsoleState, Eta, Method, Series, format_span};
+use super::prediction::{Job, PredictWorker};
+use super::state::{CellChange, ConsoleState, Method, Series, format_span};
+use crate::predict::Outcome;
 
 /// Most track points drawn (the track is thinned to this).
 pub const TRACK_DRAW_POINTS: usize = 1500;
@@ -44,6 +46,10 @@ pub struct ConsoleApp {
     /// Set when the screenshot was written (or failed): (ok, message).
     pub screenshot_result: Option<(bool, String)>,
     shot: std::sync::Arc<std::sync::Mutex<Option<std::sync::Arc<ColorImage>>>>,
+    /// The prediction worker (started at the first prediction).
+    pub predictor: Option<PredictWorker>,
+    /// The model the prediction uses (default: the shipped one).
+    pub model: Option<std::path::PathBuf>,
 }
 
 fn stage_color(stage: &str) -> Color32 {
@@ -68,6 +74,221 @@ impl ConsoleApp {
             started: std::time::Instant::now(),
             screenshot_result: None,
             shot: Default::default(),
+            predictor: None,
+            model: None,
+        }
+    }
+
+    /// Starts a prediction on the newest planner state with the Predict panel's draft
+    /// (and a gamma sweep when `sweep`).
+    pub fn start_prediction(&mut self, sweep: bool) {
+        let now = self.state.now;
+        let Some((_, state)) = self.state.planner_state.clone() else {
+            self.state.note_error(
+                now,
+                "predict: no planner state downlinked yet (request one)",
+            );
+            return;
+        };
+        let (draft, label) = match self.state.prediction_draft() {
+            Ok(d) => d,
+            Err(e) => {
+                self.state.note_error(now, format!("predict: {e}"));
+                return;
+            }
+        };
+        let rover = self
+            .state
+            .rover
+            .clone()
+            .unwrap_or_else(crate::predict::default_rover);
+        let model = self.model.clone();
+        let w = self
+            .predictor
+            .get_or_insert_with(|| PredictWorker::start(model, rover));
+        let job = Job {
+            state,
+            draft,
+            label,
+            sweep,
+            horizon_s: self.state.predict.horizon_s,
+        };
+        match w.submit(job) {
+            Ok(()) => self.state.note("prediction started".to_string()),
+            Err(e) => self.state.note_error(now, format!("predict: {e}")),
+        }
+    }
+
+    /// Takes a finished prediction into the state.
+    fn poll_prediction(&mut self) {
+        let Some(w) = &mut self.predictor else {
+            return;
+        };
+        match w.poll() {
+            Some(Ok(v)) => {
+                self.state.note(format!(
+                    "predicted ({}): {} after {:.1} s",
+                    v.label,
+                    v.outcome.as_str(),
+                    v.duration_s
+                ));
+                self.state.prediction = Some(v);
+            }
+            Some(Err(e)) => {
+                let now = self.state.now;
+                self.state.note_error(now, format!("predict: {e}"));
+            }
+            None => {}
+        }
+    }
+
+    /// Whether a prediction is running.
+    pub fn predicting(&self) -> bool {
+        self.predictor.as_ref().is_some_and(|w| w.busy)
+    }
+
+    fn predict_controls(&mut self, ui: &mut egui::Ui) {
+        ui.heading("Predict");
+        match &self.state.planner_state {
+            Some((rx, p)) => ui.label(format!(
+                "planner state of cycle {} from t = {:.1} s ({} old, received {} ago)",
+                p.cycle,
+                p.t,
+                format_span(self.state.age(p.t)),
+                format_span(self.state.age(*rx))
+            )),
+            None => ui.label("no planner state downlinked yet"),
+        };
+        if ui.button("Request planner state").clicked() {
+            self.send(Ok(Command::PredictionState { period_s: None }));
+        }
+        ui.checkbox(
+            &mut self.state.predict.draft_settings,
+            "with the draft risk settings",
+        );
+        ui.checkbox(
+            &mut self.state.predict.draft_keep_out,
+            "with the draft keep-out zones",
+        );
+        let busy = self.predicting();
+        ui.horizontal(|ui| {
+            let ready = !busy && self.state.planner_state.is_some();
+            if ui
+                .add_enabled(ready, egui::Button::new("Predict"))
+                .clicked()
+            {
+                self.start_prediction(false);
+            }
+            if ui
+                .add_enabled(ready, egui::Button::new("Gamma sweep"))
+                .clicked()
+            {
+                self.start_prediction(true);
+            }
+            if busy {
+                ui.spinner();
+            }
+        });
+        let Some(v) = &self.state.prediction else {
+            return;
+        };
+        ui.label(format!(
+            "prediction ({}) from the state of t = {:.1} s, {} old now:",
+            v.label,
+            v.state_t,
+            format_span(self.state.age(v.state_t))
+        ));
+        let col = match v.outcome {
+            Outcome::SafeStop | Outcome::Error => Color32::from_rgb(255, 120, 90),
+            Outcome::Arrived => Color32::from_rgb(120, 230, 120),
+            _ => Color32::LIGHT_GRAY,
+        };
+        ui.colored_label(
+            col,
+            format!(
+                "{}: {} (max executed risk {}, {} escape cycles)",
+                v.outcome.as_str(),
+                v.detail,
+                v.max_risk.map_or_else(|| "-".into(), |r| format!("{r:.3}")),
+                v.escape_cycles
+            ),
+        );
+        if let Some(same) = v.identical {
+            ui.label(if same {
+                "first cycle: identical to the rover's decision"
+            } else {
+                "first cycle: differs from the rover's decision"
+            });
+        }
+        if !v.sweep.is_empty() {
+            self.gamma_plot(ui);
+        }
+    }
+
+    /// The gamma sweep: progress (blue) and seconds stopped (red) against gamma.
+    fn gamma_plot(&self, ui: &mut egui::Ui) {
+        let Some(v) = &self.state.prediction else {
+            return;
+        };
+        let (rect, _) = ui.allocate_exact_size(
+            Vec2::new(ui.available_width().min(320.0), 120.0),
+            Sense::hover(),
+        );
+        let p = ui.painter_at(rect);
+        p.rect_filled(rect, 2.0, Color32::from_gray(25));
+        p.text(
+            rect.left_top() + Vec2::new(4.0, 2.0),
+            Align2::LEFT_TOP,
+            "gamma sweep: progress m (blue), stopped s (red)",
+            FontId::proportional(11.0),
+            Color32::GRAY,
+        );
+        let gmax = v.sweep.iter().map(|r| r.gamma).fold(0.1, f64::max);
+        let pmax = v
+            .sweep
+            .iter()
+            .map(|r| r.progress_m.abs())
+            .fold(0.5, f64::max);
+        let smax = v.sweep.iter().map(|r| r.stopped_s).fold(1.0, f64::max);
+        let x = |g: f64| rect.left() + 8.0 + (g / gmax) as f32 * (rect.width() - 16.0);
+        let y = |f: f64| rect.bottom() - 14.0 - f.clamp(-1.0, 1.0) as f32 * (rect.height() - 34.0);
+        for (vals, col) in [
+            (
+                v.sweep
+                    .iter()
+                    .map(|r| Pos2::new(x(r.gamma), y(r.progress_m / pmax)))
+                    .collect::<Vec<_>>(),
+                Color32::from_rgb(90, 160, 255),
+            ),
+            (
+                v.sweep
+                    .iter()
+                    .map(|r| Pos2::new(x(r.gamma), y(r.stopped_s / smax)))
+                    .collect::<Vec<_>>(),
+                Color32::from_rgb(255, 110, 80),
+            ),
+        ] {
+            for q in &vals {
+                p.circle_filled(*q, 3.0, col);
+            }
+            p.add(Shape::line(vals, Stroke::new(1.2, col)));
+        }
+        p.text(
+            rect.right_bottom() + Vec2::new(-4.0, -2.0),
+            Align2::RIGHT_BOTTOM,
+            format!("gamma 0..{gmax:.2}; progress up to {pmax:.1} m, stopped up to {smax:.0} s"),
+            FontId::monospace(10.0),
+            Color32::GRAY,
+        );
+        for r in &v.sweep {
+            ui.label(format!(
+                "gamma {:.2}: {} , progress {:.1} m, stopped {:.1} s, max risk {}",
+                r.gamma,
+                r.outcome.as_str(),
+                r.progress_m,
+                r.stopped_s,
+                r.max_risk.map_or_else(|| "-".into(), |m| format!("{m:.3}"))
+            ));
         }
     }
 
@@ -94,6 +315,7 @@ impl ConsoleApp {
     pub fn frame(&mut self, ui: &mut egui::Ui) {
         self.frames += 1;
         self.backend.poll(&mut self.state);
+        self.poll_prediction();
         egui::Panel::top("top").show(ui, |ui| self.top_bar(ui));
         egui::Panel::left("left")
             .default_size(330.0)
@@ -107,6 +329,8 @@ impl ConsoleApp {
                         self.risk_controls(ui);
                         ui.separator();
                         self.keep_out_controls(ui);
+                        ui.separator();
+                        self.predict_controls(ui);
                         ui.separator();
                         self.mode_buttons(ui);
                     });
@@ -587,16 +811,23 @@ impl ConsoleApp {
             ui.label("no commands sent");
             return;
         }
-        let now = self.state.now;
         egui::ScrollArea::both()
             .id_salt("queue")
             .stick_to_bottom(true)
             .show(ui, |ui| {
                 egui::Grid::new("queue_grid")
                     .striped(true)
-                    .num_columns(6)
+                    .num_columns(7)
                     .show(ui, |ui| {
-                        for h in ["#", "command", "stage", "sent", "at the rover", "answer"] {
+                        for h in [
+                            "#",
+                            "command",
+                            "stage",
+                            "sent",
+                            "at the rover",
+                            "answer on the ground",
+                            "answer",
+                        ] {
                             ui.strong(h);
                         }
                         ui.end_row();
@@ -606,16 +837,18 @@ impl ConsoleApp {
                             let stage = c.stage();
                             ui.colored_label(stage_color(stage), stage);
                             ui.label(format!("{:.1}", c.sent));
-                            ui.label(match self.state.eta(c) {
-                                Eta::Arrived(t) => format!("received t = {t:.1}"),
-                                Eta::Link(t) => {
-                                    format!("ETA t = {t:.1} (in {})", format_span(t - now))
-                                }
-                                Eta::Estimate(t) => {
-                                    format!("ETA ~t = {t:.1} (in {})", format_span(t - now))
-                                }
-                                Eta::None => "-".into(),
-                            });
+                            let v = self.state.stage_view(c);
+                            let warn = Color32::from_rgb(255, 110, 80);
+                            if v.at_rover_overdue {
+                                ui.colored_label(warn, &v.at_rover);
+                            } else {
+                                ui.label(&v.at_rover);
+                            }
+                            if v.answer_overdue {
+                                ui.colored_label(warn, &v.answer);
+                            } else {
+                                ui.label(&v.answer);
+                            }
                             let answer = match (stage, &c.reason, &c.link_detail) {
                                 ("rejected", Some(r), _) => format!(
                                     "rejected ({}): {r}",
@@ -919,6 +1152,44 @@ impl ConsoleApp {
                 Stroke::new(2.5, Color32::BLACK),
             );
         }
+        // The prediction: candidates (pale magenta: unsafe dimmer), the executed
+        // trajectory (magenta) and the predicted path (dashed magenta).
+        if let Some(v) = &self.state.prediction {
+            for (c, safe) in &v.candidates {
+                let l: Vec<Pos2> = c.iter().map(|q| to(q[0] as f64, q[1] as f64)).collect();
+                if l.len() >= 2 {
+                    let a = if *safe { 120 } else { 45 };
+                    p.add(Shape::line(
+                        l,
+                        Stroke::new(1.0, Color32::from_rgba_unmultiplied(255, 120, 255, a)),
+                    ));
+                }
+            }
+            let ex: Vec<Pos2> = v
+                .executed
+                .iter()
+                .map(|q| to(q[0] as f64, q[1] as f64))
+                .collect();
+            if ex.len() >= 2 {
+                p.add(Shape::line(
+                    ex,
+                    Stroke::new(3.0, Color32::from_rgb(255, 60, 230)),
+                ));
+            }
+            let path: Vec<Pos2> = v
+                .path
+                .iter()
+                .map(|q| to(q[0] as f64, q[1] as f64))
+                .collect();
+            if path.len() >= 2 {
+                p.extend(Shape::dashed_line(
+                    &path,
+                    Stroke::new(2.0, Color32::from_rgb(255, 60, 230)),
+                    6.0,
+                    4.0,
+                ));
+            }
+        }
         // Goals with known positions.
         for (i, g) in self.state.goals.iter().enumerate() {
             let Some(q) = g.pose else { continue };
@@ -945,7 +1216,7 @@ impl ConsoleApp {
         }
         // Legend.
         let mut legend = vec![
-            "track (yellow), executed (blue), samples (pale)".to_string(),
+            "track (yellow), executed (blue), samples (pale); predicted (magenta)".to_string(),
             format!(
                 "safe set: green; gamma {now_g} -> {new_g}: cyan becomes safe, orange becomes unsafe"
             ),

@@ -10,6 +10,7 @@
 pub mod app;
 pub mod assets;
 pub mod backend;
+pub mod prediction;
 pub mod state;
 
 pub use app::{ConsoleApp, ScreenshotPlan, run_native};
@@ -28,6 +29,7 @@ pub fn initial_state(
         st.terrain = a.terrain;
         st.goals.extend(a.goals);
         st.keep_out.zones = a.keep_out;
+        st.rover = shared::scenario::Scenario::load(p)?.scenario.rover;
         st.note(format!("scenario '{}' loaded from {}", a.name, p.display()));
     }
     for d in goal_dirs {

@@ -2,12 +2,17 @@
 //! derived views the panels draw (safe-set preview, ETAs, staleness, downsampled series).
 //! No drawing here, so all of it is unit-tested without a window.
 
+use shared::link::stages;
 use shared::protocol::{
     CameraFrame, Command, GoalImage, GuidanceSettings, KeepOutZone, LinkStatus, Opened, Payload,
     RiskMapImage, RiskSettings, Telemetry,
 };
 
+use crate::console::prediction::PredictionView;
 use crate::station::CommandRecord;
+use autonomy::prediction::Draft;
+use shared::protocol::PredictionState;
+use shared::scenario::world::RoverSpec;
 
 /// One telemetry message, reduced to what tracks and plots need.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -498,6 +503,15 @@ pub enum Eta {
     None,
 }
 
+/// A command's next stages as the queue shows them ([`ConsoleState::stage_view`]).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct StageView {
+    pub at_rover: String,
+    pub at_rover_overdue: bool,
+    pub answer: String,
+    pub answer_overdue: bool,
+}
+
 /// Map view state (pan and zoom).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct MapView {
@@ -547,6 +561,33 @@ pub struct ConsoleState {
     pub map: MapView,
     pub problems: u64,
     pub keep_out: KeepOutDraft,
+    /// The newest downlinked planner state: (receive time, message).
+    pub planner_state: Option<(f64, PredictionState)>,
+    /// The last prediction shown, and the outcome of the last request.
+    pub prediction: Option<PredictionView>,
+    pub predict: PredictOptions,
+    /// The rover body (the scenario's `[rover]`) the prediction's world model drives.
+    pub rover: Option<RoverSpec>,
+}
+
+/// What the Predict panel's next prediction uses.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PredictOptions {
+    /// Predict with the risk form's settings (else the rover's in force).
+    pub draft_settings: bool,
+    /// Predict with the draft keep-out zones (else the rover's in force).
+    pub draft_keep_out: bool,
+    pub horizon_s: f64,
+}
+
+impl Default for PredictOptions {
+    fn default() -> Self {
+        Self {
+            draft_settings: true,
+            draft_keep_out: false,
+            horizon_s: 60.0,
+        }
+    }
 }
 
 /// The keep-out zones the operator is preparing: the set to send (it replaces the
@@ -680,8 +721,36 @@ impl ConsoleState {
                 }
             },
             Payload::LinkStatus(st) => self.link = Some((rx, (**st).clone())),
+            Payload::PredictionState(p) => {
+                let newer = self.planner_state.as_ref().is_none_or(|(_, q)| p.t >= q.t);
+                if newer {
+                    self.planner_state = Some((rx, p.clone()));
+                }
+            }
             _ => {}
         }
+    }
+
+    /// The draft the Predict panel's options make: the risk form's settings and/or the
+    /// draft keep-out zones.
+    pub fn prediction_draft(&self) -> Result<(Draft, String), String> {
+        let mut d = Draft::default();
+        let mut what = Vec::new();
+        if self.predict.draft_settings {
+            let st = self.form.parse()?;
+            what.push(format!("gamma {}", st.gamma));
+            d.settings = Some(st);
+        }
+        if self.predict.draft_keep_out {
+            what.push(format!("{} keep-out zone(s)", self.keep_out.zones.len()));
+            d.keep_out = Some(self.keep_out.zones.clone());
+        }
+        let label = if what.is_empty() {
+            "the rover's settings in force".to_string()
+        } else {
+            format!("draft: {}", what.join(", "))
+        };
+        Ok((d, label))
     }
 
     pub fn ingest_telemetry(&mut self, t: f64, rx: f64, tel: &Telemetry) {
@@ -770,6 +839,92 @@ impl ConsoleState {
             }
         };
         Eta::Estimate(start + up.light_time_s)
+    }
+
+    /// When command `c`'s next stages are expected and whether they are overdue: at the
+    /// rover (the link's ETA once radiated, else the contact-plan prediction) and its
+    /// answer on the ground (the first downlink contact after it reached the rover, plus
+    /// the downlink light time); see `shared::link::stages`.
+    pub fn stage_view(&self, c: &CommandRecord) -> StageView {
+        let now = self.now;
+        let live = self
+            .link
+            .as_ref()
+            .map(|(_, l)| stages::predict(&l.uplink.contacts, &l.downlink.contacts, c.sent));
+        let predicted = c.predicted.or(live).unwrap_or_default();
+        let settled_early = c.status.as_deref().is_some_and(|s| s != "accepted")
+            || matches!(
+                c.link_outcome.as_deref(),
+                Some("expired" | "refused" | "unconfirmed")
+            );
+        let mut v = StageView::default();
+        let at_rover = match self.eta(c) {
+            Eta::Arrived(t) => {
+                v.at_rover = format!("received t = {t:.1}");
+                Some(t)
+            }
+            _ if settled_early => {
+                v.at_rover = "-".into();
+                None
+            }
+            eta => {
+                let expected = match eta {
+                    Eta::Link(t) => Some(t),
+                    Eta::Estimate(t) => predicted.at_rover.or(Some(t)),
+                    _ => predicted.at_rover,
+                };
+                if let Some(t) = expected {
+                    if now > stages::overdue_after(t, c.sent) {
+                        v.at_rover_overdue = true;
+                        v.at_rover = format!(
+                            "OVERDUE: expected t = {t:.1} ({} ago)",
+                            format_span(now - t)
+                        );
+                    } else {
+                        v.at_rover = format!("ETA t = {t:.1} (in {})", format_span(t - now));
+                    }
+                } else {
+                    v.at_rover = "-".into();
+                }
+                expected
+            }
+        };
+        if let Some(t) = c.answered {
+            v.answer = format!("on the ground t = {t:.1}");
+        } else if settled_early {
+            v.answer = "-".into();
+        } else if let Some(base) = at_rover {
+            let next = self
+                .link
+                .as_ref()
+                .and_then(|(_, l)| stages::next_open(&l.downlink.contacts, base));
+            match next {
+                Some((open, lt)) => {
+                    let t = open + lt;
+                    let pass = if open > base + 1.0 {
+                        format!(", waits for the downlink pass at t = {open:.0}")
+                    } else {
+                        String::new()
+                    };
+                    if now > stages::overdue_after(t, base) {
+                        v.answer_overdue = true;
+                        v.answer = format!(
+                            "OVERDUE: expected t = {t:.1} ({} ago{pass})",
+                            format_span(now - t)
+                        );
+                    } else {
+                        v.answer =
+                            format!("expected t = {t:.1} (in {}{pass})", format_span(t - now));
+                    }
+                }
+                None => v.answer = "no downlink contact left in the plan".into(),
+            }
+        } else {
+            v.answer = predicted
+                .answered
+                .map_or_else(|| "-".into(), |t| format!("expected t = {t:.1}"));
+        }
+        v
     }
 
     /// The track, at most `max` points (evenly thinned, with the last point).

@@ -30,6 +30,7 @@
 
 pub mod contact_plan;
 pub mod model;
+pub mod stages;
 
 pub use contact_plan::{Contact, ContactPlan, ContactPlanError};
 pub use model::{Direction, DirectionConfig, LinkAction, LinkModel, Offer};

@@ -339,9 +339,9 @@ impl Command {
             ),
             Command::Mode { mode } => format!("mode {mode:?}").to_lowercase(),
             Command::PredictionState { period_s: None } => "downlink the planner state once".into(),
-            Command::PredictionState {
-                period_s: Some(p),
-            } => format!("downlink the planner state every {p} s"),
+            Command::PredictionState { period_s: Some(p) } => {
+                format!("downlink the planner state every {p} s")
+            }
             Command::KeepOut { zones } if zones.is_empty() => "keep-out zones cleared".into(),
             Command::KeepOut { zones } => format!(
                 "keep-out zones [{}]",
