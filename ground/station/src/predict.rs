@@ -7,8 +7,9 @@
 //! - [`Predictor::rollout`]: the next minutes of driving, rolled forward in the ground's
 //!   copy of the rover's world model: the downlinked elevation map (no simulator truth).
 //!   Each cycle the executive sees a camera frame rendered from that map (and the goal's
-//!   survey flag where the goal's position is known) and no new range returns (the map is
-//!   all the ground knows); the body follows the executed trajectory with the simulator's
+//!   survey flag where the goal's position is known) and range returns at the map's known
+//!   cells (the map is all the ground knows: nothing is invented where it is unknown);
+//!   the body follows the executed trajectory with the simulator's
 //!   tracking controller on the map's surface. It ends at arrival (the policy's own
 //!   decision), a latched safe stop, when the rover leaves the downlinked map's known
 //!   cells, or at the horizon.
@@ -25,7 +26,9 @@ use risk::elevation_map::ElevationMap;
 use shared::protocol::{KeepOutZone, RiskSettings};
 use shared::scenario::world::RoverSpec;
 use sim::{BodyProfile, SafetyCheck, Sim, Terrain, World};
-use vehicle::{Actuators, Clock, Image, Pose2, PoseEstimate, RangeScan, SensorError, Sensors};
+use vehicle::{
+    Actuators, Clock, Image, Pose2, PoseEstimate, RangeReturn, RangeScan, SensorError, Sensors,
+};
 
 /// Most cycles of one rollout (bounds the work of a request): 10 minutes of driving.
 pub const MAX_ROLLOUT_CYCLES: usize = 2400;
@@ -215,7 +218,8 @@ impl Predictor {
                 return ro;
             }
         };
-        let world = match world_model(known, &self.rover) {
+        let frame = snap.plan.state.context.back();
+        let world = match world_model(known, &self.rover, frame.map(|f| (f, start))) {
             Ok(w) => Arc::new(w),
             Err(e) => {
                 ro.outcome = Outcome::Error;
@@ -233,7 +237,12 @@ impl Predictor {
                 return ro;
             }
         };
-        let mut v = ModelVehicle { sim };
+        let mut v = ModelVehicle {
+            sim,
+            known: known.clone(),
+        };
+        // The goal's survey flag where the goal was taken (measured: the 10 s position
+        // error is smaller with it than without; docs/prediction.md).
         if let Some(g) = goal_at {
             v.sim.set_flags(vec![world.goal_flag(g)]);
         }
@@ -297,6 +306,31 @@ impl Predictor {
                     report.distance.unwrap_or(f32::NAN)
                 );
                 break;
+            }
+            // Standing because the candidates run into what the ground does not know:
+            // the prediction ends there (the rover itself would be seeing new ground).
+            if report.safe_stop.is_some() {
+                let unknown = report
+                    .candidates
+                    .iter()
+                    .filter(|c| {
+                        c.waypoints.iter().any(|q| {
+                            let w = p.to_world([f64::from(q[0]), f64::from(q[1])]);
+                            known
+                                .cell_of(w[0], w[1])
+                                .is_none_or(|(i, j)| !known.is_known(i, j))
+                        })
+                    })
+                    .count();
+                if unknown > 0 {
+                    ro.outcome = Outcome::OutOfMap;
+                    ro.detail = format!(
+                        "after {:.1} s the rover stands at the edge of the known map: {unknown} of {} candidates run into cells the downlinked map does not know",
+                        t - t0,
+                        report.candidates.len()
+                    );
+                    break;
+                }
             }
             if let Some(l) = &report.latch {
                 ro.outcome = Outcome::SafeStop;
@@ -382,10 +416,18 @@ impl Clock for FixedClock {
 }
 
 /// The rover in the ground's world model: exact pose on the map's surface, camera frames
-/// rendered from the map, no range returns (the map is all the ground knows).
+/// rendered from the map, range returns from the map's known cells.
 struct ModelVehicle {
     sim: Sim,
+    known: ElevationMap,
 }
+
+/// The world model's range sensor: mount height, blind zone and range (the simulated
+/// sensor's defaults) and the least noise it reports, metres.
+const MODEL_MOUNT_M: f64 = 0.8;
+const MODEL_MIN_RANGE_M: f64 = 0.3;
+const MODEL_MAX_RANGE_M: f64 = 5.5;
+const MODEL_MIN_SIGMA_M: f32 = 0.005;
 
 impl Sensors for ModelVehicle {
     fn pose_estimate(&mut self) -> Result<PoseEstimate, SensorError> {
@@ -403,12 +445,41 @@ impl Sensors for ModelVehicle {
     fn camera_frame(&mut self) -> Result<Image, SensorError> {
         Ok(self.sim.camera_image())
     }
+    /// Returns at the known cells of the downlinked map within the sensor's range (their
+    /// mean height, their standard deviation as the noise): the rollout's map stays the
+    /// ground's knowledge, neither forgotten nor invented.
     fn range_scan(&mut self) -> Result<RangeScan, SensorError> {
+        let st = *self.sim.state();
+        let origin = [st.pose.x, st.pose.y, st.z + MODEL_MOUNT_M];
+        let (sy, cy) = st.pose.yaw.sin_cos();
+        let n = self.known.cells();
+        let mut returns = Vec::new();
+        for j in 0..n {
+            for i in 0..n {
+                let Some(c) = self.known.cell(i, j) else {
+                    continue;
+                };
+                let [x, y] = self.known.cell_center(i, j);
+                let w = [x - origin[0], y - origin[1], f64::from(c.mean) - origin[2]];
+                let d = w[0].hypot(w[1]);
+                if !(MODEL_MIN_RANGE_M..=MODEL_MAX_RANGE_M).contains(&d) {
+                    continue;
+                }
+                returns.push(RangeReturn {
+                    point: [
+                        (cy * w[0] + sy * w[1]) as f32,
+                        (-sy * w[0] + cy * w[1]) as f32,
+                        w[2] as f32,
+                    ],
+                    sigma: c.variance.max(0.0).sqrt().max(MODEL_MIN_SIGMA_M),
+                });
+            }
+        }
         Ok(RangeScan {
-            mount_height: 0.0,
+            mount_height: MODEL_MOUNT_M,
             pitch: 0.0,
             roll: 0.0,
-            returns: Vec::new(),
+            returns,
         })
     }
 }
@@ -424,8 +495,14 @@ impl Actuators for ModelVehicle {
 const SURFACE_RGB: [f64; 3] = [176.0, 124.0, 86.0];
 
 /// The world model as a simulator world: the known cells' mean heights (unknown cells
-/// at the known cells' mean height), coloured by slope; `rover` is the body.
-pub fn world_model(map: &ElevationMap, rover: &RoverSpec) -> anyhow::Result<World> {
+/// at the known cells' mean height), `rover` the body. Colours: the rover's last camera
+/// frame (`camera`: the frame and the pose it was taken from) projected onto the cells it
+/// saw; elsewhere the frame's mean ground colour (or a regolith default) shaded by slope.
+pub fn world_model(
+    map: &ElevationMap,
+    rover: &RoverSpec,
+    camera: Option<(&Image, Pose2)>,
+) -> anyhow::Result<World> {
     let res = map.resolution();
     let n = map.cells();
     let corner = map.corner();
@@ -454,6 +531,22 @@ pub fn world_model(map: &ElevationMap, rover: &RoverSpec) -> anyhow::Result<Worl
             }
         }
     }
+    // The frame's mean colour below its middle row (ground, mostly).
+    let base = camera
+        .and_then(|(f, _)| {
+            let (mut sum, mut k) = ([0.0f64; 3], 0usize);
+            for y in f.height / 2..f.height {
+                for x in 0..f.width {
+                    let c = f.pixel(x, y);
+                    for i in 0..3 {
+                        sum[i] += f64::from(c[i]);
+                    }
+                    k += 1;
+                }
+            }
+            (k > 0).then(|| sum.map(|v| v / k as f64))
+        })
+        .unwrap_or(SURFACE_RGB);
     let mut colors = vec![[0u8; 3]; nx * ny];
     for iy in 0..ny {
         for ix in 0..nx {
@@ -463,15 +556,16 @@ pub fn world_model(map: &ElevationMap, rover: &RoverSpec) -> anyhow::Result<Worl
             // Lambert shading with light from the south-west, 45 degrees up.
             let nrm = (1.0 + gx * gx + gy * gy).sqrt();
             let shade = ((0.5 * gx + 0.5 * gy + 0.707) / nrm / 0.707).clamp(0.35, 1.2);
-            colors[iy * nx + ix] = SURFACE_RGB.map(|c| (c * shade).clamp(0.0, 255.0) as u8);
+            colors[iy * nx + ix] = base.map(|c| (c * shade).clamp(0.0, 255.0) as u8);
         }
     }
-    let terrain = Terrain::from_parts(nx, ny, res, heights, colors).context("world model")?;
+    let terrain =
+        Terrain::from_parts(nx, ny, res, heights.clone(), colors.clone()).context("world model")?;
     let body = BodyProfile::from_spec(rover).context("the rover body")?;
     let cam = sim::camera::CameraConfig::from_spec(&rover.camera)
         .map_err(|e| anyhow::anyhow!("the rover camera: {e}"))?;
     let safety = SafetyCheck::new(&body, rover.severity_threshold);
-    Ok(World {
+    let mut world = World {
         terrain,
         hazards: Vec::new(),
         body,
@@ -481,5 +575,35 @@ pub fn world_model(map: &ElevationMap, rover: &RoverSpec) -> anyhow::Result<Worl
         start: Pose2::new(rover.start[0], rover.start[1], rover.start[2]),
         estimation: Default::default(),
         keep_out: Vec::new(),
-    })
+    };
+    // Texture: each known cell the frame saw takes the frame's colour there.
+    if let Some((frame, pose)) = camera
+        && frame.width == cam.width
+        && frame.height == cam.height
+        && let Some(state) = world.settle(pose)
+    {
+        let cp = world.camera_pose(&state);
+        for iy in 0..ny {
+            for ix in 0..nx {
+                let (x, y) = (ix as f64 * res, iy as f64 * res);
+                if map.at(x, y).is_none() || (x - pose.x).hypot(y - pose.y) > TEXTURE_RANGE_M {
+                    continue;
+                }
+                let z = f64::from(heights[iy * nx + ix]);
+                if let Some([u, v]) = world.camera.project(&cp, [x, y, z])
+                    && u >= 0.0
+                    && v >= 0.0
+                    && (u as u32) < frame.width
+                    && (v as u32) < frame.height
+                {
+                    colors[iy * nx + ix] = frame.pixel(u as u32, v as u32);
+                }
+            }
+        }
+        world.terrain = Terrain::from_parts(nx, ny, res, heights, colors).context("world model")?;
+    }
+    Ok(world)
 }
+
+/// Cells farther than this from the camera keep the shaded colour (fogged in the frame).
+const TEXTURE_RANGE_M: f64 = 12.0;

@@ -212,15 +212,69 @@ pub fn run(opts: &PredictOptions) -> anyhow::Result<PredictSummary> {
     } else {
         states.len().saturating_sub(opts.states)
     };
-    let mut predictor: Option<Predictor> = None;
+    // The states in parallel: each thread its own planner (one model session each).
+    let todo = &states[skip..];
+    let threads = std::thread::available_parallelism()
+        .map_or(1, |n| n.get())
+        .clamp(1, 8)
+        .min(todo.len().max(1));
+    let chunk = todo.len().div_ceil(threads);
+    let parts: Vec<anyhow::Result<Vec<StateResult>>> = std::thread::scope(|scope| {
+        let handles: Vec<_> = todo
+            .chunks(chunk.max(1))
+            .map(|part| {
+                let (model, rover, obs) = (&model, &rover, &obs);
+                scope.spawn(move || predict_states(part, model, rover, obs, opts))
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| {
+                h.join()
+                    .unwrap_or_else(|_| Err(anyhow::anyhow!("a prediction thread panicked")))
+            })
+            .collect()
+    });
     let mut checks = Vec::new();
     let mut sweep = Vec::new();
-    for msg in &states[skip..] {
+    for part in parts {
+        for (check, rows) in part? {
+            checks.push(check);
+            sweep.extend(rows);
+        }
+    }
+    let summary = PredictSummary {
+        states: checks.len(),
+        identical: checks.iter().filter(|c| c.difference.is_none()).count(),
+        checks,
+        sweep,
+        out: opts.out.clone(),
+    };
+    write_outputs(&summary, opts)?;
+    Ok(summary)
+}
+
+const CYCLE_MIN: f64 = autonomy::executive::CYCLE_S;
+
+/// One state's check and sweep rows.
+type StateResult = (Check, Vec<(u64, f64, Rollout)>);
+
+/// Predicts from each state of `part` with one planner.
+fn predict_states(
+    part: &[PredictionState],
+    model: &Path,
+    rover: &RoverSpec,
+    obs: &Observed,
+    opts: &PredictOptions,
+) -> anyhow::Result<Vec<StateResult>> {
+    let mut predictor: Option<Predictor> = None;
+    let mut out = Vec::new();
+    for msg in part {
         let snap = PredictionSnapshot::decode(msg)?;
         let p = match &mut predictor {
             Some(p) => p,
             None => predictor.insert(Predictor::new(
-                &model,
+                model,
                 &msg.model_digest,
                 &snap,
                 rover.clone(),
@@ -253,7 +307,7 @@ pub fn run(opts: &PredictOptions) -> anyhow::Result<PredictSummary> {
                 .iter()
                 .any(|(t, e)| *e == k && *t >= t0 && *t <= t_end)
         };
-        checks.push(Check {
+        let check = Check {
             cycle: msg.cycle,
             t: msg.t,
             difference,
@@ -261,23 +315,16 @@ pub fn run(opts: &PredictOptions) -> anyhow::Result<PredictSummary> {
             observed_arrival: within(EventKind::GoalReached),
             observed_safe_stop: within(EventKind::SafetyStop),
             rollout,
-        });
-        for (g, r) in p.sweep(&snap, &Draft::default(), &opts.gammas, opts.horizon_s) {
-            sweep.push((msg.cycle, g, r));
-        }
+        };
+        let rows = p
+            .sweep(&snap, &Draft::default(), &opts.gammas, opts.horizon_s)
+            .into_iter()
+            .map(|(g, r)| (msg.cycle, g, r))
+            .collect();
+        out.push((check, rows));
     }
-    let summary = PredictSummary {
-        states: checks.len(),
-        identical: checks.iter().filter(|c| c.difference.is_none()).count(),
-        checks,
-        sweep,
-        out: opts.out.clone(),
-    };
-    write_outputs(&summary, opts)?;
-    Ok(summary)
+    Ok(out)
 }
-
-const CYCLE_MIN: f64 = autonomy::executive::CYCLE_S;
 
 fn policy_dir() -> anyhow::Result<PathBuf> {
     autonomy::mission::default_model_dir().map_err(|e| anyhow::anyhow!("{e}"))

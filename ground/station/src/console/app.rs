@@ -148,7 +148,7 @@ impl ConsoleApp {
     }
 
     fn predict_controls(&mut self, ui: &mut egui::Ui) {
-        ui.heading("Predict");
+        ui.heading("Prediction");
         match &self.state.planner_state {
             Some((rx, p)) => ui.label(format!(
                 "planner state of cycle {} from t = {:.1} s ({} old, received {} ago)",

@@ -1,0 +1,332 @@
+//! The ground's prediction on a real lock-step rehearsal (the real link, rover and ground
+//! binaries; the rover downlinks its planner state every 10 s): the ground's re-planned
+//! cycle is the rover's decision bit for bit (and the flight recorder's); a draft
+//! keep-out zone changes the prediction; `ground predict` writes its CSV and plot; the
+//! console's Predict panel, driven headless on the recording, shows the predicted
+//! trajectory and the gamma sweep.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::OnceLock;
+use std::time::{Duration, Instant};
+
+use autonomy::prediction::{Draft, PredictionSnapshot};
+use autonomy::recorder::{Decision, FlightLog};
+use egui_kittest::Harness;
+use egui_kittest::kittest::Queryable;
+use ground::console::{ConsoleApp, ReplayBackend};
+use ground::predict::Predictor;
+use ground::predict_report::read_recording;
+use shared::protocol::KeepOutZone;
+use system_tests::{bin, temp_dir};
+
+fn root() -> PathBuf {
+    PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
+}
+
+fn scenario() -> PathBuf {
+    root().join("tests/fixtures/predict-rehearsal.toml")
+}
+
+/// The rehearsal's run directory (one rehearsal for every test of this file).
+fn run_dir() -> &'static Path {
+    static RUN: OnceLock<PathBuf> = OnceLock::new();
+    RUN.get_or_init(|| {
+        let out = temp_dir("prediction");
+        let o = Command::new(bin("ground"))
+            .arg("rehearse")
+            .arg(scenario())
+            .args(["--lockstep", "--full-duration", "--out"])
+            .arg(&out)
+            .output()
+            .unwrap();
+        assert!(
+            o.status.success(),
+            "ground rehearse --lockstep failed:\n{}\n{}",
+            String::from_utf8_lossy(&o.stdout),
+            String::from_utf8_lossy(&o.stderr)
+        );
+        out
+    })
+}
+
+fn rover_spec() -> shared::scenario::world::RoverSpec {
+    shared::scenario::Scenario::load(&scenario())
+        .unwrap()
+        .scenario
+        .rover
+        .unwrap()
+}
+
+fn model() -> PathBuf {
+    autonomy::mission::default_model_dir().unwrap()
+}
+
+#[test]
+fn the_grounds_prediction_of_a_recorded_cycle_is_the_rovers_decision_bit_for_bit() {
+    let (states, obs) = read_recording(&run_dir().join("recording.mcap")).unwrap();
+    assert!(
+        states.len() >= 2,
+        "the rover downlinked its planner state at least twice, got {}",
+        states.len()
+    );
+    assert!(!obs.poses.is_empty(), "telemetry was recorded");
+    // The flight recorder (every cycle in lock-step) holds the same decisions.
+    let log = FlightLog::read(&run_dir().join("rover-flight.mcap")).unwrap();
+    let first = PredictionSnapshot::decode(&states[0]).unwrap();
+    let mut p = Predictor::new(&model(), &states[0].model_digest, &first, rover_spec()).unwrap();
+    for msg in &states {
+        let snap = PredictionSnapshot::decode(msg).unwrap();
+        assert!(!snap.deadline_missed, "no deadline in lock-step");
+        let rec = log
+            .records
+            .iter()
+            .find(|r| r.inputs.t == snap.plan.inputs.t)
+            .expect("the flight recording holds the state's cycle");
+        assert_eq!(
+            rec.decision.first_difference(&snap.decision),
+            None,
+            "the downlinked decision is the recorded one (cycle {})",
+            snap.cycle
+        );
+        let mine = Decision::of(&p.cycle(&snap, &Draft::default()).unwrap());
+        assert_eq!(
+            mine.first_difference(&snap.decision),
+            None,
+            "the ground's cycle {} differs from the rover's",
+            snap.cycle
+        );
+        assert!(!mine.candidates.is_empty());
+    }
+}
+
+#[test]
+fn a_draft_keep_out_zone_changes_the_prediction() {
+    let (states, _) = read_recording(&run_dir().join("recording.mcap")).unwrap();
+    // A state where the rover drives (its executed trajectory leaves its spot).
+    let (msg, snap) = states
+        .iter()
+        .map(|m| (m, PredictionSnapshot::decode(m).unwrap()))
+        .find(|(_, s)| {
+            s.decision
+                .executed
+                .last()
+                .is_some_and(|e| e[0].hypot(e[1]) > 0.3)
+        })
+        .expect("a planner state of a driving cycle");
+    let mut p = Predictor::new(&model(), &msg.model_digest, &snap, rover_spec()).unwrap();
+    let base = p.cycle(&snap, &Draft::default()).unwrap();
+    // A zone over the end of the rover's executed trajectory (not over the rover).
+    let pose = base.pose;
+    let end = base.executed.last().unwrap();
+    let w = pose.to_world([f64::from(end[0]), f64::from(end[1])]);
+    let h = 0.6;
+    let zone = KeepOutZone {
+        name: "draft".into(),
+        polygon: vec![
+            [w[0] - h, w[1] - h],
+            [w[0] + h, w[1] - h],
+            [w[0] + h, w[1] + h],
+            [w[0] - h, w[1] + h],
+        ],
+        expires_at: None,
+    };
+    let inside = |q: [f64; 2]| (q[0] - w[0]).abs() < h && (q[1] - w[1]).abs() < h;
+    assert!(!inside([pose.x, pose.y]), "the zone is clear of the rover");
+    let draft = Draft {
+        keep_out: Some(vec![zone]),
+        ..Draft::default()
+    };
+    let with = p.cycle(&snap, &draft).unwrap();
+    assert_ne!(
+        Decision::of(&with).first_difference(&Decision::of(&base)),
+        None,
+        "the draft zone changes the decision"
+    );
+    let enters = with
+        .executed
+        .iter()
+        .any(|q| inside(pose.to_world([f64::from(q[0]), f64::from(q[1])])));
+    assert!(
+        !enters,
+        "the predicted trajectory keeps out of the draft zone: {:?}",
+        with.executed
+    );
+    // The rollout with the zone never drives into it either.
+    let ro = p.rollout(&snap, &draft, 20.0);
+    assert!(!ro.cycles.is_empty());
+    for c in &ro.cycles {
+        assert!(
+            !inside([c.pose.x, c.pose.y]),
+            "the predicted body enters the zone at t = {}: ({:.2}, {:.2})",
+            c.t,
+            c.pose.x,
+            c.pose.y
+        );
+    }
+    // A draft the planner cannot use is an error, not a prediction.
+    let mut bad = snap.plan.state.settings.clone().unwrap_or_default();
+    bad.samples = 0;
+    let err = p
+        .cycle(
+            &snap,
+            &Draft {
+                settings: Some(bad),
+                ..Draft::default()
+            },
+        )
+        .unwrap_err();
+    assert!(err.to_string().contains("N must be at least 1"), "{err}");
+}
+
+#[test]
+fn ground_predict_on_a_recorded_rehearsal_writes_its_csv_and_plot() {
+    let out = temp_dir("predict-out");
+    let o = Command::new(bin("ground"))
+        .arg("predict")
+        .arg(run_dir().join("recording.mcap"))
+        .args(["--gammas", "0.2,0.6", "--horizon-s", "20", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(o.status.success(), "ground predict failed: {text}");
+    let csv = std::fs::read_to_string(out.join("prediction.csv")).unwrap();
+    let mut lines = csv.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let g = header
+        .iter()
+        .position(|h| *h == "gamma")
+        .expect("a gamma column");
+    let gammas: Vec<f64> = lines
+        .map(|l| l.split(',').nth(g).unwrap().parse().unwrap())
+        .collect();
+    assert!(!gammas.is_empty());
+    assert_eq!(
+        gammas.iter().filter(|v| **v == 0.2).count(),
+        gammas.iter().filter(|v| **v == 0.6).count(),
+        "one row per state and gamma"
+    );
+    assert!(gammas.iter().all(|v| *v == 0.2 || *v == 0.6));
+    let check = std::fs::read_to_string(out.join("check.csv")).unwrap();
+    let rows: Vec<&str> = check.lines().skip(1).collect();
+    assert_eq!(rows.len(), gammas.len() / 2);
+    assert!(
+        rows.iter().all(|r| r.split(',').nth(2) == Some("true")),
+        "every state's cycle re-planned identically:\n{check}"
+    );
+    assert!(text.contains("bit for bit"), "{text}");
+    let png = std::fs::read(out.join("gamma.png")).unwrap();
+    let dec = png::Decoder::new(std::io::Cursor::new(png));
+    let info = dec.read_info().unwrap();
+    assert_eq!(info.info().width, 900);
+    assert!(
+        std::fs::read_to_string(out.join("summary.md"))
+            .unwrap()
+            .contains("| gamma |")
+    );
+}
+
+#[test]
+fn ground_predict_refuses_bad_input_with_a_clear_error() {
+    let dir = temp_dir("predict-bad");
+    let junk = dir.join("junk.mcap");
+    std::fs::write(&junk, b"not an mcap file").unwrap();
+    let run = |args: &[&str], file: &Path| {
+        let o = Command::new(bin("ground"))
+            .arg("predict")
+            .arg(file)
+            .args(args)
+            .arg("--out")
+            .arg(dir.join("out"))
+            .output()
+            .unwrap();
+        assert!(!o.status.success());
+        String::from_utf8_lossy(&o.stderr).to_string()
+    };
+    assert!(run(&[], &junk).contains("not an MCAP file"));
+    let rec = run_dir().join("recording.mcap");
+    assert!(run(&["--gammas", "0.2,nan"], &rec).contains("--gammas"));
+    assert!(run(&["--horizon-s=-1"], &rec).contains("--horizon-s"));
+    // A recording without planner states says how to get one.
+    let quick = temp_dir("predict-none");
+    let o = Command::new(bin("ground"))
+        .arg("rehearse")
+        .arg(root().join("tests/fixtures/quick-rehearsal.toml"))
+        .args(["--lockstep", "--out"])
+        .arg(&quick)
+        .output()
+        .unwrap();
+    assert!(o.status.success());
+    let e = run(&[], &quick.join("recording.mcap"));
+    assert!(e.contains("holds no planner state"), "{e}");
+}
+
+/// Runs the harness until the prediction finishes (bounded).
+fn wait_prediction(h: &mut Harness<'_, ConsoleApp>) {
+    let t0 = Instant::now();
+    h.step();
+    while h.state().predicting() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(300),
+            "the prediction did not finish"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+        h.step();
+    }
+    h.run();
+}
+
+#[test]
+fn the_consoles_predict_panel_shows_the_predicted_trajectory_and_the_gamma_plot() {
+    let replay = ReplayBackend::open(&run_dir().join("recording.mcap")).unwrap();
+    let st = ground::console::initial_state(Some(&scenario()), &[]).unwrap();
+    let mut app = ConsoleApp::new(st, Box::new(replay));
+    app.state.predict.horizon_s = 10.0;
+    let mut h = Harness::builder()
+        .with_size(egui::Vec2::new(1600.0, 1400.0))
+        .build_ui_state(|ui, app: &mut ConsoleApp| app.frame(ui), app);
+    h.run();
+    assert!(
+        h.state().state.planner_state.is_some(),
+        "the replay delivers the planner states"
+    );
+    assert!(
+        h.query_by_label_contains("planner state of cycle")
+            .is_some()
+    );
+    // The rover's own settings: the first cycle is the rover's decision.
+    h.state_mut().state.predict.draft_settings = false;
+    h.get_by_label("Predict").click();
+    wait_prediction(&mut h);
+    let v = h.state().state.prediction.clone().expect("a prediction");
+    assert_eq!(v.identical, Some(true), "{v:?}");
+    assert!(v.executed.len() >= 2 && !v.candidates.is_empty() && !v.path.is_empty());
+    assert!(
+        h.query_by_label_contains("prediction (the rover's settings in force)")
+            .is_some()
+    );
+    assert!(
+        h.query_by_label_contains("identical to the rover's decision")
+            .is_some()
+    );
+    // A gamma sweep with the draft settings of the form.
+    h.state_mut().state.predict.draft_settings = true;
+    h.state_mut().state.form.gamma = "0.3".into();
+    h.get_by_label("Gamma sweep").click();
+    wait_prediction(&mut h);
+    let v = h.state().state.prediction.clone().expect("a sweep");
+    assert_eq!(
+        v.sweep.len(),
+        ground::console::prediction::SWEEP_GAMMAS.len()
+    );
+    assert!(v.label.contains("gamma 0.3"), "{}", v.label);
+    assert!(h.query_by_label_contains("gamma 0.10: ").is_some());
+    assert!(h.query_by_label_contains("gamma 1.00: ").is_some());
+}
