@@ -330,3 +330,47 @@ fn the_consoles_predict_panel_shows_the_predicted_trajectory_and_the_gamma_plot(
     assert!(h.query_by_label_contains("gamma 0.10: ").is_some());
     assert!(h.query_by_label_contains("gamma 1.00: ").is_some());
 }
+
+#[test]
+fn the_rehearsal_report_says_what_the_ground_predicted_and_what_happened() {
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run_dir().join("report.json")).unwrap())
+            .unwrap();
+    // The risk settings sent at t = 40 s, after a planner state reached the ground.
+    let preds = report["predictions"].as_array().unwrap();
+    let p = preds
+        .iter()
+        .find(|p| {
+            p["description"]
+                .as_str()
+                .unwrap()
+                .starts_with("risk settings gamma=0.5")
+        })
+        .expect("a prediction for the risk settings sent with a planner state on the ground");
+    assert!(p["state_age_s"].as_f64().unwrap() > 0.0);
+    assert!(
+        ["arrived", "safe_stop", "out_of_map", "horizon"].contains(&p["outcome"].as_str().unwrap()),
+        "{p}"
+    );
+    assert!(
+        p["observed"]
+            .as_str()
+            .unwrap()
+            .starts_with("applied at t = ")
+    );
+    // Every command has its predicted stage times once the link was heard; observed
+    // arrivals are not earlier than predicted minus the link's jitter.
+    for c in report["commands"].as_array().unwrap().iter().skip(1) {
+        let pred = &c["predicted"];
+        let at = pred["at_rover"].as_f64().expect("a predicted arrival");
+        let got = c["received"].as_f64().expect("received");
+        assert!(
+            (got - at).abs() < 5.0,
+            "command {}: received {got}, predicted {at}",
+            c["index"]
+        );
+    }
+    let md = std::fs::read_to_string(run_dir().join("report.md")).unwrap();
+    assert!(md.contains("## Predicted and observed stage times"));
+    assert!(md.contains("## What the ground predicted each command would do"));
+}

@@ -218,8 +218,7 @@ impl Predictor {
                 return ro;
             }
         };
-        let frame = snap.plan.state.context.back();
-        let world = match world_model(known, &self.rover, frame.map(|f| (f, start))) {
+        let world = match world_model(known, &self.rover) {
             Ok(w) => Arc::new(w),
             Err(e) => {
                 ro.outcome = Outcome::Error;
@@ -495,14 +494,10 @@ impl Actuators for ModelVehicle {
 const SURFACE_RGB: [f64; 3] = [176.0, 124.0, 86.0];
 
 /// The world model as a simulator world: the known cells' mean heights (unknown cells
-/// at the known cells' mean height), `rover` the body. Colours: the rover's last camera
-/// frame (`camera`: the frame and the pose it was taken from) projected onto the cells it
-/// saw; elsewhere the frame's mean ground colour (or a regolith default) shaded by slope.
-pub fn world_model(
-    map: &ElevationMap,
-    rover: &RoverSpec,
-    camera: Option<(&Image, Pose2)>,
-) -> anyhow::Result<World> {
+/// at the known cells' mean height), coloured regolith shaded by slope; `rover` is the
+/// body. (Texturing it with the rover's last camera frame was tried and predicted no
+/// better: docs/prediction.md.)
+pub fn world_model(map: &ElevationMap, rover: &RoverSpec) -> anyhow::Result<World> {
     let res = map.resolution();
     let n = map.cells();
     let corner = map.corner();
@@ -531,22 +526,6 @@ pub fn world_model(
             }
         }
     }
-    // The frame's mean colour below its middle row (ground, mostly).
-    let base = camera
-        .and_then(|(f, _)| {
-            let (mut sum, mut k) = ([0.0f64; 3], 0usize);
-            for y in f.height / 2..f.height {
-                for x in 0..f.width {
-                    let c = f.pixel(x, y);
-                    for i in 0..3 {
-                        sum[i] += f64::from(c[i]);
-                    }
-                    k += 1;
-                }
-            }
-            (k > 0).then(|| sum.map(|v| v / k as f64))
-        })
-        .unwrap_or(SURFACE_RGB);
     let mut colors = vec![[0u8; 3]; nx * ny];
     for iy in 0..ny {
         for ix in 0..nx {
@@ -556,7 +535,7 @@ pub fn world_model(
             // Lambert shading with light from the south-west, 45 degrees up.
             let nrm = (1.0 + gx * gx + gy * gy).sqrt();
             let shade = ((0.5 * gx + 0.5 * gy + 0.707) / nrm / 0.707).clamp(0.35, 1.2);
-            colors[iy * nx + ix] = base.map(|c| (c * shade).clamp(0.0, 255.0) as u8);
+            colors[iy * nx + ix] = SURFACE_RGB.map(|c| (c * shade).clamp(0.0, 255.0) as u8);
         }
     }
     let terrain =
@@ -565,7 +544,7 @@ pub fn world_model(
     let cam = sim::camera::CameraConfig::from_spec(&rover.camera)
         .map_err(|e| anyhow::anyhow!("the rover camera: {e}"))?;
     let safety = SafetyCheck::new(&body, rover.severity_threshold);
-    let mut world = World {
+    let world = World {
         terrain,
         hazards: Vec::new(),
         body,
@@ -576,34 +555,5 @@ pub fn world_model(
         estimation: Default::default(),
         keep_out: Vec::new(),
     };
-    // Texture: each known cell the frame saw takes the frame's colour there.
-    if let Some((frame, pose)) = camera
-        && frame.width == cam.width
-        && frame.height == cam.height
-        && let Some(state) = world.settle(pose)
-    {
-        let cp = world.camera_pose(&state);
-        for iy in 0..ny {
-            for ix in 0..nx {
-                let (x, y) = (ix as f64 * res, iy as f64 * res);
-                if map.at(x, y).is_none() || (x - pose.x).hypot(y - pose.y) > TEXTURE_RANGE_M {
-                    continue;
-                }
-                let z = f64::from(heights[iy * nx + ix]);
-                if let Some([u, v]) = world.camera.project(&cp, [x, y, z])
-                    && u >= 0.0
-                    && v >= 0.0
-                    && (u as u32) < frame.width
-                    && (v as u32) < frame.height
-                {
-                    colors[iy * nx + ix] = frame.pixel(u as u32, v as u32);
-                }
-            }
-        }
-        world.terrain = Terrain::from_parts(nx, ny, res, heights, colors).context("world model")?;
-    }
     Ok(world)
 }
-
-/// Cells farther than this from the camera keep the shaded colour (fogged in the frame).
-const TEXTURE_RANGE_M: f64 = 12.0;

@@ -158,6 +158,9 @@ pub struct Check {
     /// Predicted minus observed position error at +10 s, +30 s, +60 s and at the
     /// rollout's end, metres (`None` where either is missing).
     pub errors: [Option<f64>; 4],
+    /// How far the rover really moved in the 10 s after the state (the error of
+    /// predicting that it stands still), metres.
+    pub moved_10s_m: Option<f64>,
     /// The rover reported an arrival / a safe stop within the rollout's span.
     pub observed_arrival: bool,
     pub observed_safe_stop: bool,
@@ -312,6 +315,10 @@ fn predict_states(
             t: msg.t,
             difference,
             errors: [err_at(10.0), err_at(30.0), err_at(60.0), end_err],
+            moved_10s_m: obs
+                .at(t0)
+                .zip(obs.at(t0 + 10.0))
+                .map(|(a, b)| (a[0] - b[0]).hypot(a[1] - b[1])),
             observed_arrival: within(EventKind::GoalReached),
             observed_safe_stop: within(EventKind::SafetyStop),
             rollout,
@@ -356,12 +363,12 @@ fn write_outputs(s: &PredictSummary, opts: &PredictOptions) -> anyhow::Result<()
     }
     std::fs::write(opts.out.join("prediction.csv"), csv).context("writing prediction.csv")?;
     let mut check = String::from(
-        "state_cycle,state_t,identical,first_difference,outcome,predicted_s,err_10s_m,err_30s_m,err_60s_m,err_end_m,observed_arrival,observed_safe_stop\n",
+        "state_cycle,state_t,identical,first_difference,outcome,predicted_s,err_10s_m,err_30s_m,err_60s_m,err_end_m,rover_moved_10s_m,observed_arrival,observed_safe_stop\n",
     );
     for c in &s.checks {
         let _ = writeln!(
             check,
-            "{},{:.2},{},{},{},{:.2},{},{},{},{},{},{}",
+            "{},{:.2},{},{},{},{:.2},{},{},{},{},{},{},{}",
             c.cycle,
             c.t,
             c.difference.is_none(),
@@ -372,6 +379,7 @@ fn write_outputs(s: &PredictSummary, opts: &PredictOptions) -> anyhow::Result<()
             fmt_opt(c.errors[1], 3),
             fmt_opt(c.errors[2], 3),
             fmt_opt(c.errors[3], 3),
+            fmt_opt(c.moved_10s_m, 3),
             c.observed_arrival,
             c.observed_safe_stop
         );
@@ -389,6 +397,27 @@ fn write_outputs(s: &PredictSummary, opts: &PredictOptions) -> anyhow::Result<()
         "{} planner state(s); the ground's re-planned cycle is the rover's decision bit for bit in {} of them. Horizon {:.0} s.\n",
         s.states, s.identical, opts.horizon_s
     );
+    let median = |mut v: Vec<f64>| -> Option<f64> {
+        v.sort_by(f64::total_cmp);
+        (!v.is_empty()).then(|| v[v.len() / 2])
+    };
+    for (k, dt) in [(0usize, 10), (1, 30)] {
+        let e: Vec<f64> = s.checks.iter().filter_map(|c| c.errors[k]).collect();
+        let n = e.len();
+        let max = e.iter().copied().fold(f64::NAN, f64::max);
+        if let Some(m) = median(e) {
+            let _ = writeln!(
+                md,
+                "Position error {dt} s after the state: median {m:.2} m, max {max:.2} m over {n} states."
+            );
+        }
+    }
+    if let Some(m) = median(s.checks.iter().filter_map(|c| c.moved_10s_m).collect()) {
+        let _ = writeln!(
+            md,
+            "The rover itself moved a median {m:.2} m in those 10 s (the error of predicting that it stands still).\n"
+        );
+    }
     let _ = writeln!(
         md,
         "| state (cycle, t) | identical | predicted outcome | predicted s | error +10 s | +30 s | +60 s | end | rover arrived | rover stopped |\n|---|---|---|---|---|---|---|---|---|---|"

@@ -50,9 +50,33 @@ pub struct Report {
     pub link: Option<LinkStatus>,
     pub rover_final: Option<RoverFinal>,
     pub events: Vec<EventLine>,
+    /// For each command that changes what the rover does (risk settings, keep-out
+    /// zones, goals), what the ground predicted from the newest planner state it had
+    /// when it sent the command, and what the rover then did.
+    pub predictions: Vec<CommandPrediction>,
     /// Every wall-clock figure of the run, under one key (remove it to compare two
     /// lock-step runs byte for byte).
     pub wall: WallFigures,
+}
+
+/// What the ground predicted a command would do, and what happened.
+#[derive(Debug, Clone, Serialize)]
+pub struct CommandPrediction {
+    pub index: usize,
+    pub description: String,
+    /// Mission time of the planner state predicted from, and its age when the command
+    /// was sent.
+    pub state_t: f64,
+    pub state_age_s: f64,
+    /// The predicted outcome (arrived, safe_stop, out_of_map, horizon, error), its
+    /// explanation and span (mission seconds from the state).
+    pub outcome: String,
+    pub detail: String,
+    pub predicted_s: f64,
+    pub predicted_max_risk: Option<f32>,
+    /// The rover's events from the command's application to the end of the predicted
+    /// span after it (goal reached, safety stop, escape), or what is missing.
+    pub observed: String,
 }
 
 /// Wall-clock figures of a rehearsal.
@@ -742,7 +766,7 @@ pub fn finish_station(
         .ok()
         .and_then(|t| serde_json::from_str(&t).ok())
         .or_else(|| st.heard.link_status.clone());
-    let report = build_report(
+    let mut report = build_report(
         s,
         mission,
         time_scale,
@@ -756,6 +780,7 @@ pub fn finish_station(
         link_final,
         lockstep,
     );
+    report.predictions = predict_commands(s, st);
     std::fs::write(
         run_dir.join("report.json"),
         serde_json::to_string_pretty(&report)?,
@@ -935,8 +960,123 @@ fn build_report(
                 detail: e.detail.clone(),
             })
             .collect(),
+        predictions: Vec::new(),
         wall,
     }
+}
+
+/// Horizon of the report's predictions, mission seconds.
+const REPORT_HORIZON_S: f64 = 60.0;
+
+/// The report's predictions (see [`Report::predictions`]); empty without planner states.
+fn predict_commands(s: &Scenario, st: &Station) -> Vec<CommandPrediction> {
+    use autonomy::prediction::{Draft, PredictionSnapshot};
+    use shared::protocol::EventKind;
+    let states = &st.heard.planner_states;
+    if states.is_empty() {
+        return Vec::new();
+    }
+    let rover = s
+        .rover
+        .clone()
+        .unwrap_or_else(crate::predict::default_rover);
+    let model = match autonomy::mission::default_model_dir() {
+        Ok(m) => m,
+        Err(e) => {
+            eprintln!("ground: no predictions in the report: {e}");
+            return Vec::new();
+        }
+    };
+    let mut predictor: Option<crate::predict::Predictor> = None;
+    let mut out = Vec::new();
+    for c in &st.commands {
+        let draft = match &c.command {
+            Some(Cmd::RiskSettings { settings }) => Draft {
+                settings: Some(settings.clone()),
+                ..Draft::default()
+            },
+            Some(Cmd::KeepOut { zones }) => Draft {
+                keep_out: Some(zones.clone()),
+                ..Draft::default()
+            },
+            Some(Cmd::Goal { goal }) => match vehicle::Image::decode_png(&goal.png) {
+                Ok(image) => Draft {
+                    goal: Some(Some(autonomy::Goal {
+                        id: u64::MAX - c.index as u64,
+                        image,
+                    })),
+                    ..Draft::default()
+                },
+                Err(_) => continue,
+            },
+            _ => continue,
+        };
+        let Some((_, msg)) = states.iter().rev().find(|(rx, _)| *rx <= c.sent) else {
+            continue;
+        };
+        let snap = match PredictionSnapshot::decode(msg) {
+            Ok(s) => s,
+            Err(e) => {
+                eprintln!("ground: planner state of cycle {}: {e}", msg.cycle);
+                continue;
+            }
+        };
+        let p = match &mut predictor {
+            Some(p) => p,
+            None => match crate::predict::Predictor::new(
+                &model,
+                &msg.model_digest,
+                &snap,
+                rover.clone(),
+            ) {
+                Ok(p) => predictor.insert(p),
+                Err(e) => {
+                    eprintln!("ground: no predictions in the report: {e:#}");
+                    return out;
+                }
+            },
+        };
+        let ro = p.rollout(&snap, &draft, REPORT_HORIZON_S);
+        let observed = match c.applied {
+            None => "not applied".to_string(),
+            Some(a) => {
+                let until = a + ro.duration_s().max(30.0);
+                let seen: Vec<String> = st
+                    .heard
+                    .events
+                    .iter()
+                    .filter(|(t, e)| {
+                        *t >= a
+                            && *t <= until
+                            && matches!(
+                                e.kind,
+                                EventKind::GoalReached | EventKind::SafetyStop | EventKind::Escape
+                            )
+                    })
+                    .map(|(t, e)| format!("{:?} at t = {t:.1}", e.kind))
+                    .collect();
+                if seen.is_empty() {
+                    format!(
+                        "applied at t = {a:.1}; no arrival, safety stop or escape by t = {until:.1}"
+                    )
+                } else {
+                    format!("applied at t = {a:.1}; {}", seen.join(", "))
+                }
+            }
+        };
+        out.push(CommandPrediction {
+            index: c.index,
+            description: c.description.clone(),
+            state_t: msg.t,
+            state_age_s: c.sent - msg.t,
+            outcome: ro.outcome.as_str().to_string(),
+            detail: ro.detail.clone(),
+            predicted_s: ro.duration_s(),
+            predicted_max_risk: ro.max_risk(),
+            observed,
+        });
+    }
+    out
 }
 
 fn opt(v: Option<f64>) -> String {
@@ -997,6 +1137,44 @@ pub fn report_markdown(r: &Report) -> String {
             opt(c.applied),
             note.replace('|', "/")
         );
+    }
+    m += "\n## Predicted and observed stage times\n\nPredicted when sent, from the contact plans and light times (`shared::link::stages`: radiated at the next uplink contact, at the rover one light time later, the answer at the first downlink contact after that plus its light time). Late: observed minus predicted.\n\n| # | command | radiated: predicted / observed | at the rover: predicted / observed (late) | answer on the ground: predicted / observed (late) |\n|---|---|---|---|---|\n";
+    let late = |obs: Option<f64>, pred: Option<f64>| match (obs, pred) {
+        (Some(o), Some(p)) => format!("{:.1} / {o:.1} ({:+.1})", p, o - p),
+        (None, Some(p)) => format!("{p:.1} / -"),
+        (Some(o), None) => format!("- / {o:.1}"),
+        (None, None) => "-".into(),
+    };
+    for c in &r.commands {
+        let p = c.predicted.unwrap_or_default();
+        m += &format!(
+            "| {} | {} | {} | {} | {} |\n",
+            c.index,
+            c.description,
+            late(c.radiated, p.radiated),
+            late(c.received, p.at_rover),
+            late(c.answered, p.answered)
+        );
+    }
+    if !r.predictions.is_empty() {
+        m += &format!(
+            "\n## What the ground predicted each command would do\n\nThe rover's planner on the ground (`ground::predict`), from the newest planner state the ground had when it sent the command, with the command in force, rolled forward {REPORT_HORIZON_S:.0} s in the world model of the downlinked map; then what the rover did after applying it.\n\n| # | command | state (t, age when sent) | predicted | predicted max risk | observed |\n|---|---|---|---|---|---|\n"
+        );
+        for p in &r.predictions {
+            m += &format!(
+                "| {} | {} | t = {:.1} ({:.1} s old) | {} after {:.1} s: {} | {} | {} |\n",
+                p.index,
+                p.description,
+                p.state_t,
+                p.state_age_s,
+                p.outcome,
+                p.predicted_s,
+                p.detail.replace('|', "/"),
+                p.predicted_max_risk
+                    .map_or_else(|| "-".into(), |r| format!("{r:.3}")),
+                p.observed.replace('|', "/")
+            );
+        }
     }
     if let Some(l) = &r.link {
         m += "\n## Link\n\n| direction | offered | accepted | refused | radiated | lost | duplicated | delivered | retransmitted | expired | acknowledged | bytes radiated |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n";

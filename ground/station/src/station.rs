@@ -49,6 +49,9 @@ pub struct CommandRecord {
     /// The stage times predicted when it was sent, from the contact plans and light
     /// times the link last reported (`shared::link::stages`).
     pub predicted: Option<StagePrediction>,
+    /// The command itself (for the report's prediction of what it does; not reported).
+    #[serde(skip)]
+    pub command: Option<Command>,
 }
 
 impl CommandRecord {
@@ -159,7 +162,13 @@ pub struct Heard {
     /// receive time (the console drains it each frame; camera frames and risk maps are
     /// only kept here).
     pub tap: Option<Vec<(f64, shared::protocol::Opened)>>,
+    /// The newest planner states (ground receive time, state), at most
+    /// [`MAX_PLANNER_STATES`].
+    pub planner_states: Vec<(f64, shared::protocol::PredictionState)>,
 }
+
+/// Planner states the station keeps (about 90 KB each).
+pub const MAX_PLANNER_STATES: usize = 64;
 
 /// The ground station.
 pub struct Station {
@@ -350,9 +359,12 @@ impl Station {
         if let (Some(r), Command::KeepOut { zones }) = (self.rrd.as_mut(), &c) {
             r.keep_out(h.t, zones);
         }
+        let kept = c.clone();
         let bytes = Envelope::seal(h, &Payload::Command(c), &self.key);
         self.last_sent = Some((seq, bytes.clone()));
-        self.publish(id, bytes, life, description, None, seq)
+        let i = self.publish(id, bytes, life, description, None, seq);
+        self.commands[i].command = Some(kept);
+        i
     }
 
     /// Sends a deliberately faulty command (rehearsing the rover's refusals).
@@ -579,6 +591,12 @@ impl Station {
             }
             Payload::Telemetry(t) => self.heard.telemetry.push(*t),
             Payload::Event(e) => self.heard.events.push((o.envelope.t, e)),
+            Payload::PredictionState(p) => {
+                if self.heard.planner_states.len() >= MAX_PLANNER_STATES {
+                    self.heard.planner_states.remove(0);
+                }
+                self.heard.planner_states.push((now, p));
+            }
             _ => {}
         }
     }

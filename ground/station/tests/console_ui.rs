@@ -201,7 +201,14 @@ fn pick_a_goal_set_gamma_send_and_see_both_in_the_queue_with_eta() {
     );
     assert_eq!(h.query_all_by_label("queued at link").count(), 2);
     assert_eq!(
-        h.query_all_by_label_contains("ETA ~t = 530.0 (in 8.0 min)")
+        h.query_all_by_label_contains("ETA t = 530.0 (in 8.0 min)")
+            .count(),
+        2
+    );
+    // And when each answer can be on the ground: at the rover at 530 s, the downlink in
+    // contact, one more light time.
+    assert_eq!(
+        h.query_all_by_label_contains("expected t = 1010.0 (in 16.0 min)")
             .count(),
         2
     );

@@ -507,6 +507,7 @@ pub enum Eta {
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct StageView {
     pub at_rover: String,
+    /// Its answer is overdue and the ground has no word that it arrived.
     pub at_rover_overdue: bool,
     pub answer: String,
     pub answer_overdue: bool,
@@ -873,16 +874,17 @@ impl ConsoleState {
                     Eta::Estimate(t) => predicted.at_rover.or(Some(t)),
                     _ => predicted.at_rover,
                 };
+                // Past its ETA the ground cannot know until the answer comes: the
+                // answer column says when that can be, and flags it when overdue.
                 if let Some(t) = expected {
-                    if now > stages::overdue_after(t, c.sent) {
-                        v.at_rover_overdue = true;
-                        v.at_rover = format!(
-                            "OVERDUE: expected t = {t:.1} ({} ago)",
+                    v.at_rover = if t < now {
+                        format!(
+                            "ETA t = {t:.1} passed {} ago: confirmed by its answer",
                             format_span(now - t)
-                        );
+                        )
                     } else {
-                        v.at_rover = format!("ETA t = {t:.1} (in {})", format_span(t - now));
-                    }
+                        format!("ETA t = {t:.1} (in {})", format_span(t - now))
+                    };
                 } else {
                     v.at_rover = "-".into();
                 }
@@ -908,6 +910,7 @@ impl ConsoleState {
                     };
                     if now > stages::overdue_after(t, base) {
                         v.answer_overdue = true;
+                        v.at_rover_overdue = c.received.is_none();
                         v.answer = format!(
                             "OVERDUE: expected t = {t:.1} ({} ago{pass})",
                             format_span(now - t)
@@ -1182,6 +1185,77 @@ mod tests {
         let s = f.parse().unwrap();
         assert_eq!(s.guidance, GuidanceSettings::Filter);
         assert_eq!(s.gamma, 0.3);
+    }
+
+    #[test]
+    fn a_command_sent_late_in_a_pass_says_its_answer_waits_for_the_next_pass() {
+        // Mars relay: 20-min passes every 2 h, 8 min light time; a goal sent at 15 min
+        // into the first pass, radiated at once (the link's ETA 23 min).
+        let pass = |s: f64| ContactWindowInfo {
+            start: s,
+            end: s + 1200.0,
+            rate_bps: 8000.0,
+            light_time_s: 480.0,
+        };
+        let dir = |name: &str| DirectionStatus {
+            direction: name.into(),
+            in_contact: false,
+            light_time_s: 480.0,
+            rate_bps: 8000.0,
+            next_contact: Some([7200.0, 8400.0]),
+            contacts: vec![pass(0.0), pass(7200.0)],
+            queue: Default::default(),
+            awaiting_ack: 0,
+            counters: Default::default(),
+        };
+        let mut st = ConsoleState::new();
+        st.set_link(
+            1800.0,
+            LinkStatus {
+                uplink: dir("uplink"),
+                downlink: dir("downlink"),
+            },
+        );
+        let c = CommandRecord {
+            description: "goal 'flag'".into(),
+            sent: 900.0,
+            custody: Some(900.0),
+            radiated: Some(900.0),
+            eta: Some(1380.0),
+            ..Default::default()
+        };
+        // 7.5 min after the ETA: not overdue, and the answer waits for the next pass.
+        st.now = 1830.0;
+        let v = st.stage_view(&c);
+        assert_eq!(
+            v.at_rover,
+            "ETA t = 1380.0 passed 7.5 min ago: confirmed by its answer"
+        );
+        assert!(!v.at_rover_overdue && !v.answer_overdue);
+        assert_eq!(
+            v.answer,
+            "expected t = 7680.0 (in 97.5 min, waits for the downlink pass at t = 7200)"
+        );
+        // Well past the predicted answer with none: both flagged.
+        st.now = 8400.0;
+        let v = st.stage_view(&c);
+        assert!(v.answer_overdue && v.at_rover_overdue, "{v:?}");
+        assert!(
+            v.answer
+                .starts_with("OVERDUE: expected t = 7680.0 (12.0 min ago"),
+            "{}",
+            v.answer
+        );
+        // Answered: says when.
+        let done = CommandRecord {
+            received: Some(1380.0),
+            answered: Some(7680.0),
+            status: Some("accepted".into()),
+            ..c
+        };
+        let v = st.stage_view(&done);
+        assert_eq!(v.at_rover, "received t = 1380.0");
+        assert_eq!(v.answer, "on the ground t = 7680.0");
     }
 
     #[test]
