@@ -257,6 +257,8 @@ impl Predictor {
             .goal
             .clone()
             .unwrap_or_else(|| snap.plan.inputs.goal.clone());
+        // How far from a waypoint the risk looks: the footprint and the tracking margin.
+        let reach = snap.capability.footprint_radius + risk::risk_map::DEFAULT_TRACKING_MARGIN_M;
         let cycles = ((horizon_s / CYCLE_S).ceil() as usize).clamp(1, MAX_ROLLOUT_CYCLES);
         let mut report = first.clone();
         ro.first = Some(first);
@@ -315,16 +317,14 @@ impl Predictor {
                     .filter(|c| {
                         c.waypoints.iter().any(|q| {
                             let w = p.to_world([f64::from(q[0]), f64::from(q[1])]);
-                            known
-                                .cell_of(w[0], w[1])
-                                .is_none_or(|(i, j)| !known.is_known(i, j))
+                            near_unknown(known, w, reach)
                         })
                     })
                     .count();
                 if unknown > 0 {
                     ro.outcome = Outcome::OutOfMap;
                     ro.detail = format!(
-                        "after {:.1} s the rover stands at the edge of the known map: {unknown} of {} candidates run into cells the downlinked map does not know",
+                        "after {:.1} s the rover stands at the edge of the known map: {unknown} of {} candidates come within its footprint of cells the downlinked map does not know",
                         t - t0,
                         report.candidates.len()
                     );
@@ -394,6 +394,27 @@ impl Predictor {
             })
             .collect()
     }
+}
+
+/// Whether a cell within `r` of the world point `w` is unknown in `map` (or outside it).
+fn near_unknown(map: &ElevationMap, w: [f64; 2], r: f64) -> bool {
+    let res = map.resolution();
+    let k = (r / res).ceil() as i64;
+    for dj in -k..=k {
+        for di in -k..=k {
+            let (dx, dy) = (di as f64 * res, dj as f64 * res);
+            if dx.hypot(dy) > r {
+                continue;
+            }
+            let known = map
+                .cell_of(w[0] + dx, w[1] + dy)
+                .is_some_and(|(i, j)| map.is_known(i, j));
+            if !known {
+                return true;
+            }
+        }
+    }
+    false
 }
 
 /// The driver's sensing, on the world model (the one closed-loop driver's `sense`).

@@ -616,7 +616,7 @@ pub fn run(
                 tracing::info!("planner state of cycle {cycle} sent: {bytes} bytes");
                 down.send(&mut gate, &payload, Priority::Bulk, TELEMETRY_LIFETIME_S)?;
             } else {
-                tracing::info!(
+                tracing::debug!(
                     "planner state of cycle {cycle} ({bytes} bytes) does not fit the bulk budget now; trying again in {} s",
                     autonomy::mission::PREDICTION_RETRY_S
                 );
