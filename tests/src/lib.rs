@@ -33,6 +33,25 @@ pub fn bin(name: &str) -> PathBuf {
     p
 }
 
+/// Runs `ground rehearse SCENARIO --lockstep ARGS --out OUT` and asserts it succeeded.
+pub fn rehearse_lockstep(scenario: &Path, out: &Path, args: &[&str]) {
+    let o = std::process::Command::new(bin("ground"))
+        .arg("rehearse")
+        .arg(scenario)
+        .arg("--lockstep")
+        .args(args)
+        .arg("--out")
+        .arg(out)
+        .output()
+        .expect("running ground rehearse");
+    assert!(
+        o.status.success(),
+        "ground rehearse --lockstep failed:\n{}\n{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
+
 /// A fresh temporary directory for one test.
 pub fn temp_dir(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!(

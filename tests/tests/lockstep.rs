@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use autonomy::recorder::{FlightLog, FlightRecorder};
-use system_tests::{bin, temp_dir};
+use system_tests::{bin, rehearse_lockstep, temp_dir};
 
 fn root() -> PathBuf {
     PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
@@ -18,19 +18,7 @@ fn root() -> PathBuf {
 /// Runs a lock-step rehearsal of the quick fixture into `out`; returns its report text.
 fn rehearse(out: &Path, seed: u64) -> String {
     let scenario = root().join("tests/fixtures/quick-rehearsal.toml");
-    let o = Command::new(bin("ground"))
-        .arg("rehearse")
-        .arg(&scenario)
-        .args(["--lockstep", "--seed", &seed.to_string(), "--out"])
-        .arg(out)
-        .output()
-        .unwrap();
-    assert!(
-        o.status.success(),
-        "ground rehearse --lockstep failed:\n{}\n{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    );
+    rehearse_lockstep(&scenario, out, &["--seed", &seed.to_string()]);
     std::fs::read_to_string(out.join("report.json")).unwrap()
 }
 

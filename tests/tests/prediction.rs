@@ -20,7 +20,7 @@ use ground::console::{ConsoleApp, ReplayBackend};
 use ground::predict::Predictor;
 use ground::predict_report::read_recording;
 use shared::protocol::KeepOutZone;
-use system_tests::{bin, temp_dir};
+use system_tests::{bin, rehearse_lockstep, temp_dir};
 
 fn root() -> PathBuf {
     PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
@@ -35,19 +35,7 @@ fn run_dir() -> &'static Path {
     static RUN: OnceLock<PathBuf> = OnceLock::new();
     RUN.get_or_init(|| {
         let out = temp_dir("prediction");
-        let o = Command::new(bin("ground"))
-            .arg("rehearse")
-            .arg(scenario())
-            .args(["--lockstep", "--full-duration", "--out"])
-            .arg(&out)
-            .output()
-            .unwrap();
-        assert!(
-            o.status.success(),
-            "ground rehearse --lockstep failed:\n{}\n{}",
-            String::from_utf8_lossy(&o.stdout),
-            String::from_utf8_lossy(&o.stderr)
-        );
+        rehearse_lockstep(&scenario(), &out, &["--full-duration"]);
         out
     })
 }
@@ -256,14 +244,11 @@ fn ground_predict_refuses_bad_input_with_a_clear_error() {
     assert!(run(&["--horizon-s=-1"], &rec).contains("--horizon-s"));
     // A recording without planner states says how to get one.
     let quick = temp_dir("predict-none");
-    let o = Command::new(bin("ground"))
-        .arg("rehearse")
-        .arg(root().join("tests/fixtures/quick-rehearsal.toml"))
-        .args(["--lockstep", "--out"])
-        .arg(&quick)
-        .output()
-        .unwrap();
-    assert!(o.status.success());
+    rehearse_lockstep(
+        &root().join("tests/fixtures/quick-rehearsal.toml"),
+        &quick,
+        &[],
+    );
     let e = run(&[], &quick.join("recording.mcap"));
     assert!(e.contains("holds no planner state"), "{e}");
 }

@@ -1109,41 +1109,33 @@ impl ConsoleApp {
             self.state.keep_out.push_point(w);
         }
         // Track.
-        let track: Vec<Pos2> = self
-            .state
-            .track(TRACK_DRAW_POINTS)
-            .iter()
-            .map(|q| to(q[0] as f64, q[1] as f64))
-            .collect();
-        if track.len() >= 2 {
-            p.add(Shape::line(
-                track,
-                Stroke::new(2.0, Color32::from_rgb(255, 220, 60)),
-            ));
-        }
+        // A world-frame polyline (at least two points) on the map.
+        let line = |pts: &[[f32; 2]], stroke: Stroke| {
+            let l: Vec<Pos2> = pts
+                .iter()
+                .map(|q| to(f64::from(q[0]), f64::from(q[1])))
+                .collect();
+            if l.len() >= 2 {
+                p.add(Shape::line(l, stroke));
+            }
+        };
+        line(
+            &self.state.track(TRACK_DRAW_POINTS),
+            Stroke::new(2.0, Color32::from_rgb(255, 220, 60)),
+        );
         if let Some((_, _, tel)) = &self.state.latest {
             if self.state.map.show_samples {
                 for s in tel.samples.iter().take(256) {
-                    let l: Vec<Pos2> = s.iter().map(|q| to(q[0] as f64, q[1] as f64)).collect();
-                    if l.len() >= 2 {
-                        p.add(Shape::line(
-                            l,
-                            Stroke::new(1.0, Color32::from_rgba_unmultiplied(210, 210, 255, 90)),
-                        ));
-                    }
+                    line(
+                        s,
+                        Stroke::new(1.0, Color32::from_rgba_unmultiplied(210, 210, 255, 90)),
+                    );
                 }
             }
-            let ex: Vec<Pos2> = tel
-                .executed
-                .iter()
-                .map(|q| to(q[0] as f64, q[1] as f64))
-                .collect();
-            if ex.len() >= 2 {
-                p.add(Shape::line(
-                    ex,
-                    Stroke::new(3.0, Color32::from_rgb(40, 120, 255)),
-                ));
-            }
+            line(
+                &tel.executed,
+                Stroke::new(3.0, Color32::from_rgb(40, 120, 255)),
+            );
             let at = to(tel.pose.x, tel.pose.y);
             let (sy, cy) = tel.pose.yaw.sin_cos();
             p.circle_filled(at, 6.0, Color32::WHITE);
@@ -1156,26 +1148,16 @@ impl ConsoleApp {
         // trajectory (magenta) and the predicted path (dashed magenta).
         if let Some(v) = &self.state.prediction {
             for (c, safe) in &v.candidates {
-                let l: Vec<Pos2> = c.iter().map(|q| to(q[0] as f64, q[1] as f64)).collect();
-                if l.len() >= 2 {
-                    let a = if *safe { 120 } else { 45 };
-                    p.add(Shape::line(
-                        l,
-                        Stroke::new(1.0, Color32::from_rgba_unmultiplied(255, 120, 255, a)),
-                    ));
-                }
+                let a = if *safe { 120 } else { 45 };
+                line(
+                    c,
+                    Stroke::new(1.0, Color32::from_rgba_unmultiplied(255, 120, 255, a)),
+                );
             }
-            let ex: Vec<Pos2> = v
-                .executed
-                .iter()
-                .map(|q| to(q[0] as f64, q[1] as f64))
-                .collect();
-            if ex.len() >= 2 {
-                p.add(Shape::line(
-                    ex,
-                    Stroke::new(3.0, Color32::from_rgb(255, 60, 230)),
-                ));
-            }
+            line(
+                &v.executed,
+                Stroke::new(3.0, Color32::from_rgb(255, 60, 230)),
+            );
             let path: Vec<Pos2> = v
                 .path
                 .iter()
