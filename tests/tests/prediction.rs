@@ -242,6 +242,7 @@ fn ground_predict_refuses_bad_input_with_a_clear_error() {
     let rec = run_dir().join("recording.mcap");
     assert!(run(&["--gammas", "0.2,nan"], &rec).contains("--gammas"));
     assert!(run(&["--horizon-s=-1"], &rec).contains("--horizon-s"));
+    assert!(run(&["--from-t", "1e6"], &rec).contains("none in the span"));
     // A recording without planner states says how to get one.
     let quick = temp_dir("predict-none");
     rehearse_lockstep(
@@ -314,6 +315,25 @@ fn the_consoles_predict_panel_shows_the_predicted_trajectory_and_the_gamma_plot(
     assert!(v.label.contains("gamma 0.3"), "{}", v.label);
     assert!(h.query_by_label_contains("gamma 0.10: ").is_some());
     assert!(h.query_by_label_contains("gamma 1.00: ").is_some());
+    // A draft goal: the library's goal, predicted instead of the rover's.
+    {
+        let st = &mut h.state_mut().state;
+        st.predict.draft_settings = false;
+        st.predict.draft_goal = true;
+        st.selected_goal = Some(0);
+    }
+    let label = h.state().state.goals[0].label.clone();
+    h.get_by_label("Predict").click();
+    wait_prediction(&mut h);
+    let v = h
+        .state()
+        .state
+        .prediction
+        .clone()
+        .expect("a goal prediction");
+    assert_eq!(v.label, format!("draft: goal '{label}'"));
+    assert_eq!(v.identical, None, "a draft is not compared with the rover");
+    assert!(!v.path.is_empty());
 }
 
 #[test]

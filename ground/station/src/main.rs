@@ -115,6 +115,12 @@ enum Sub {
         /// Predict from the last this many states only (0: all).
         #[arg(long, default_value_t = 0)]
         states: usize,
+        /// Only states from this mission time on, seconds.
+        #[arg(long)]
+        from_t: Option<f64>,
+        /// Only states up to this mission time, seconds.
+        #[arg(long)]
+        to_t: Option<f64>,
     },
     /// Open a recording (logs/<run>/recording.mcap) in the console, with a time slider.
     Replay {
@@ -274,6 +280,8 @@ fn main() {
             gammas,
             horizon_s,
             states,
+            from_t,
+            to_t,
         }) => ground::predict_report::run(&ground::predict_report::PredictOptions {
             recording,
             out,
@@ -282,6 +290,8 @@ fn main() {
             gammas,
             horizon_s,
             states,
+            from_t,
+            to_t,
         })
         .map(|s| {
             println!(

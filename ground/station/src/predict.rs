@@ -196,7 +196,7 @@ impl Predictor {
         let t0 = snap.plan.inputs.t;
         let known = &snap.plan.state.map;
         let goal_at = match &draft.goal {
-            Some(_) => None,
+            Some(_) => draft.goal_at,
             None => snap.goal_at,
         };
         let mut ro = Rollout {

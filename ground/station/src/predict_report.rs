@@ -42,8 +42,11 @@ pub struct PredictOptions {
     pub scenario: Option<PathBuf>,
     pub gammas: Vec<f64>,
     pub horizon_s: f64,
-    /// Predict from the last this many states (0: all).
+    /// Predict from the last this many states (0: all) of those whose mission time is
+    /// in the span `[from_t, to_t]` (unbounded where `None`).
     pub states: usize,
+    pub from_t: Option<f64>,
+    pub to_t: Option<f64>,
 }
 
 /// What the rover did, from the recording: downlinked poses and events by mission time.
@@ -196,7 +199,17 @@ pub fn run(opts: &PredictOptions) -> anyhow::Result<PredictSummary> {
             );
         }
     }
-    let (states, obs) = read_recording(&opts.recording)?;
+    let (mut states, obs) = read_recording(&opts.recording)?;
+    let recorded = states.len();
+    states.retain(|s| opts.from_t.is_none_or(|f| s.t >= f) && opts.to_t.is_none_or(|t| s.t <= t));
+    if states.is_empty() && recorded > 0 {
+        bail!(
+            "{} holds {recorded} planner state(s), none in the span {:?}..{:?} s",
+            opts.recording.display(),
+            opts.from_t,
+            opts.to_t
+        );
+    }
     if states.is_empty() {
         bail!(
             "{} holds no planner state: ask the rover for one (a `prediction` entry in the scenario's operations, the console's Predict panel, or rover --prediction-period-s)",

@@ -1005,6 +1005,7 @@ fn predict_commands(s: &Scenario, st: &Station) -> Vec<CommandPrediction> {
                         id: u64::MAX - c.index as u64,
                         image,
                     })),
+                    goal_at: goal.at,
                     ..Draft::default()
                 },
                 Err(_) => continue,

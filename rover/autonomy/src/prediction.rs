@@ -87,6 +87,8 @@ pub struct Draft {
     pub keep_out: Option<Vec<KeepOutZone>>,
     /// A new goal (`Some(None)`: explore).
     pub goal: Option<Option<Goal>>,
+    /// Where the new goal is, when the ground knows it (its `at`).
+    pub goal_at: Option<[f64; 2]>,
 }
 
 impl Draft {

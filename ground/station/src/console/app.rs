@@ -170,6 +170,10 @@ impl ConsoleApp {
             &mut self.state.predict.draft_keep_out,
             "with the draft keep-out zones",
         );
+        ui.checkbox(
+            &mut self.state.predict.draft_goal,
+            "with the selected goal (or the route's first)",
+        );
         let busy = self.predicting();
         ui.horizontal(|ui| {
             let ready = !busy && self.state.planner_state.is_some();

@@ -578,6 +578,9 @@ pub struct PredictOptions {
     pub draft_settings: bool,
     /// Predict with the draft keep-out zones (else the rover's in force).
     pub draft_keep_out: bool,
+    /// Predict with the goal selected in the library (the first of the route being
+    /// built, if any), else the rover's goal.
+    pub draft_goal: bool,
     pub horizon_s: f64,
 }
 
@@ -586,6 +589,7 @@ impl Default for PredictOptions {
         Self {
             draft_settings: true,
             draft_keep_out: false,
+            draft_goal: false,
             horizon_s: 60.0,
         }
     }
@@ -745,6 +749,24 @@ impl ConsoleState {
         if self.predict.draft_keep_out {
             what.push(format!("{} keep-out zone(s)", self.keep_out.zones.len()));
             d.keep_out = Some(self.keep_out.zones.clone());
+        }
+        if self.predict.draft_goal {
+            let i = self
+                .route
+                .first()
+                .copied()
+                .or(self.selected_goal)
+                .ok_or("no goal selected in the library")?;
+            let g = self.goals.get(i).ok_or("the selected goal is gone")?;
+            let image = vehicle::Image::decode_png(&g.png)
+                .map_err(|e| format!("goal '{}': {e}", g.label))?;
+            what.push(format!("goal '{}'", g.label));
+            // An id the rover never uses: a new goal for the planner.
+            d.goal = Some(Some(autonomy::Goal {
+                id: u64::MAX - i as u64,
+                image,
+            }));
+            d.goal_at = g.pose;
         }
         let label = if what.is_empty() {
             "the rover's settings in force".to_string()
