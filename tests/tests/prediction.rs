@@ -142,9 +142,23 @@ fn a_draft_keep_out_zone_changes_the_prediction() {
         "the predicted trajectory keeps out of the draft zone: {:?}",
         with.executed
     );
-    // The rollout with the zone never drives into it either.
+    // The rollout with the zone never drives into it either, and its first risk map
+    // (the console's predicted safe set) has the zone outside the safe set.
     let ro = p.rollout(&snap, &draft, 20.0);
     assert!(!ro.cycles.is_empty());
+    let img = ro.first_risk.as_ref().expect("the first cycle's risk map");
+    let dil = img.dilated().unwrap().expect("its dilated layer");
+    let cell = |x: f64, y: f64| {
+        let i = ((x - img.origin[0]) / img.resolution).round() as usize;
+        let j = ((y - img.origin[1]) / img.resolution).round() as usize;
+        dil[j * img.width as usize + i]
+    };
+    let gamma = with.gamma_in_force;
+    assert!(
+        !risk::within(cell(w[0], w[1]), gamma),
+        "the zone's centre is outside the predicted safe set: {}",
+        cell(w[0], w[1])
+    );
     for c in &ro.cycles {
         assert!(
             !inside([c.pose.x, c.pose.y]),
@@ -293,6 +307,11 @@ fn the_consoles_predict_panel_shows_the_predicted_trajectory_and_the_gamma_plot(
     wait_prediction(&mut h);
     let v = h.state().state.prediction.clone().expect("a prediction");
     assert_eq!(v.identical, Some(true), "{v:?}");
+    assert!(v.risk.is_some(), "the predicted safe set");
+    // The map can show the predicted safe set instead of the downlinked one.
+    h.get_by_label("predicted safe set").click();
+    h.run();
+    assert!(h.state().state.map.show_predicted_risk);
     assert!(v.executed.len() >= 2 && !v.candidates.is_empty() && !v.path.is_empty());
     assert!(
         h.query_by_label_contains("prediction (the rover's settings in force)")

@@ -100,6 +100,9 @@ pub struct PredictedCycle {
 pub struct Rollout {
     /// The first cycle's full decision (candidates, chosen, executed), rover frame.
     pub first: Option<CycleReport>,
+    /// The first cycle's risk map (with the draft's keep-out zones), as downlinked maps
+    /// are: its safe set is the one the first cycle planned in.
+    pub first_risk: Option<shared::protocol::RiskMapImage>,
     pub cycles: Vec<PredictedCycle>,
     pub outcome: Outcome,
     /// Why it ended, for people.
@@ -201,6 +204,7 @@ impl Predictor {
         };
         let mut ro = Rollout {
             first: None,
+            first_risk: None,
             cycles: Vec::new(),
             outcome: Outcome::Horizon,
             detail: String::new(),
@@ -218,6 +222,7 @@ impl Predictor {
                 return ro;
             }
         };
+        ro.first_risk = autonomy::mission::risk_image(self.exec.risk_map(), snap.cycle);
         let world = match world_model(known, &self.rover) {
             Ok(w) => Arc::new(w),
             Err(e) => {

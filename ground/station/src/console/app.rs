@@ -978,6 +978,16 @@ impl ConsoleApp {
         ui.horizontal(|ui| {
             ui.heading("Map");
             ui.checkbox(&mut self.state.map.show_risk, "risk map");
+            ui.add_enabled(
+                self.state
+                    .prediction
+                    .as_ref()
+                    .is_some_and(|v| v.risk.is_some()),
+                egui::Checkbox::new(
+                    &mut self.state.map.show_predicted_risk,
+                    "predicted safe set",
+                ),
+            );
             ui.checkbox(&mut self.state.map.show_samples, "sampled trajectories");
             if ui.button("Fit").clicked() {
                 self.state.map.zoom = None;
@@ -1039,8 +1049,19 @@ impl ConsoleApp {
         // Risk map with the safe-set preview.
         let now_g = self.state.rover_gamma();
         let new_g = self.state.form.preview_gamma().unwrap_or(now_g);
-        if let (true, Some(r)) = (self.state.map.show_risk, &self.state.risk) {
-            let key = (r.cycle, now_g.to_bits(), new_g.to_bits());
+        let predicted = self
+            .state
+            .prediction
+            .as_ref()
+            .and_then(|v| v.risk.as_ref())
+            .filter(|_| self.state.map.show_predicted_risk);
+        if let (true, Some(r)) = (
+            self.state.map.show_risk,
+            predicted.or(self.state.risk.as_ref()),
+        ) {
+            // The predicted map's texture under its own key (top bit of the cycle).
+            let tag = if predicted.is_some() { 1u64 << 63 } else { 0 };
+            let key = (r.cycle | tag, now_g.to_bits(), new_g.to_bits());
             let stale = self
                 .tex
                 .risk

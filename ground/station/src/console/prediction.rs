@@ -12,6 +12,7 @@ use autonomy::recorder::Decision;
 use shared::protocol::PredictionState;
 use shared::scenario::world::RoverSpec;
 
+use crate::console::state::RiskGrid;
 use crate::predict::{Outcome, Predictor};
 
 /// Gammas of the console's sweep.
@@ -59,6 +60,8 @@ pub struct PredictionView {
     pub escape_cycles: usize,
     /// With an empty draft: whether the first cycle is the rover's decision bit for bit.
     pub identical: Option<bool>,
+    /// The first cycle's risk map (the draft's keep-out zones in it): its safe set.
+    pub risk: Option<RiskGrid>,
     pub sweep: Vec<SweepRow>,
 }
 
@@ -210,6 +213,10 @@ fn run_job(
         max_risk: ro.max_risk(),
         escape_cycles: ro.escape_cycles(),
         identical,
+        risk: ro
+            .first_risk
+            .as_ref()
+            .and_then(|m| RiskGrid::from_image(snap.plan.inputs.t, snap.plan.inputs.t, m).ok()),
         sweep,
     })
 }

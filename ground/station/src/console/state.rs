@@ -522,6 +522,9 @@ pub struct MapView {
     pub centre: Option<[f64; 2]>,
     pub show_samples: bool,
     pub show_risk: bool,
+    /// Show the prediction's risk map (the planner state's map with the draft's keep-out
+    /// zones: its safe set) instead of the last downlinked one.
+    pub show_predicted_risk: bool,
 }
 
 impl Default for MapView {
@@ -531,6 +534,7 @@ impl Default for MapView {
             centre: None,
             show_samples: true,
             show_risk: true,
+            show_predicted_risk: false,
         }
     }
 }
