@@ -398,3 +398,45 @@ fn the_rehearsal_report_says_what_the_ground_predicted_and_what_happened() {
     assert!(md.contains("## Predicted and observed stage times"));
     assert!(md.contains("## What the ground predicted each command would do"));
 }
+
+#[test]
+fn ground_predict_reads_a_span_of_the_rovers_flight_recording() {
+    let out = temp_dir("predict-flight");
+    let o = Command::new(bin("ground"))
+        .arg("predict")
+        .arg(run_dir().join("rover-flight.mcap"))
+        .args([
+            "--flight-every",
+            "40",
+            "--from-t",
+            "10",
+            "--to-t",
+            "40",
+            "--gammas",
+            "0.4",
+            "--horizon-s",
+            "5",
+            "--out",
+        ])
+        .arg(&out)
+        .output()
+        .unwrap();
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(
+        o.status.success(),
+        "ground predict --flight-every failed: {text}"
+    );
+    let check = std::fs::read_to_string(out.join("check.csv")).unwrap();
+    let rows: Vec<&str> = check.lines().skip(1).collect();
+    assert!(!rows.is_empty(), "states from the span");
+    for r in &rows {
+        let f: Vec<&str> = r.split(',').collect();
+        let t: f64 = f[1].parse().unwrap();
+        assert!((10.0..=40.0).contains(&t), "state at {t} outside the span");
+        assert_eq!(f[2], "true", "re-planned identically: {r}");
+    }
+}

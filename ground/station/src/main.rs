@@ -121,6 +121,10 @@ enum Sub {
         /// Only states up to this mission time, seconds.
         #[arg(long)]
         to_t: Option<f64>,
+        /// RECORDING is the rover's flight recording (logs/<run>/rover-flight.mcap):
+        /// predict from every K-th recorded cycle in the span.
+        #[arg(long, value_name = "K")]
+        flight_every: Option<usize>,
     },
     /// Open a recording (logs/<run>/recording.mcap) in the console, with a time slider.
     Replay {
@@ -282,6 +286,7 @@ fn main() {
             states,
             from_t,
             to_t,
+            flight_every,
         }) => ground::predict_report::run(&ground::predict_report::PredictOptions {
             recording,
             out,
@@ -292,6 +297,7 @@ fn main() {
             states,
             from_t,
             to_t,
+            flight_every,
         })
         .map(|s| {
             println!(

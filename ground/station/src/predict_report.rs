@@ -47,6 +47,9 @@ pub struct PredictOptions {
     pub states: usize,
     pub from_t: Option<f64>,
     pub to_t: Option<f64>,
+    /// The recording is the rover's flight recording: predict from every this-many-th
+    /// recorded cycle (`None`: a ground recording's downlinked planner states).
+    pub flight_every: Option<usize>,
 }
 
 /// What the rover did, from the recording: downlinked poses and events by mission time.
@@ -120,6 +123,59 @@ pub fn read_recording(path: &Path) -> anyhow::Result<(Vec<PredictionState>, Obse
     obs.events.sort_by(|a, b| a.0.total_cmp(&b.0));
     Ok((states, obs))
 }
+
+/// The planner states of a rover flight recording (`rover-flight.mcap`): one per
+/// `every`-th recorded cycle whose mission time is in `[from, to]`, at most
+/// [`MAX_FLIGHT_STATES`]; the observed poses and arrivals and latched stops are the
+/// recording's own.
+pub fn read_flight_recording(
+    path: &Path,
+    model: &Path,
+    every: usize,
+    from: Option<f64>,
+    to: Option<f64>,
+) -> anyhow::Result<(Vec<PredictionState>, Observed)> {
+    let log = autonomy::recorder::FlightLog::read(path)?;
+    let digest = autonomy::recorder::model_digest(model);
+    if digest != log.header.model_digest {
+        bail!(
+            "{} was recorded with model {}..., {} holds {}...: pass the rover's model (--model)",
+            path.display(),
+            &log.header.model_digest[..12.min(log.header.model_digest.len())],
+            model.display(),
+            &digest[..12.min(digest.len())]
+        );
+    }
+    let policy = autonomy::mission::load_policy(model)?;
+    let mut exec = autonomy::Executive::new(
+        policy,
+        log.header.capability,
+        log.header.start,
+        log.header.config.clone(),
+    )?;
+    let mut obs = Observed::default();
+    let mut states = Vec::new();
+    let in_span = |t: f64| from.is_none_or(|f| t >= f) && to.is_none_or(|e| t <= e);
+    for (k, rec) in log.records.iter().enumerate() {
+        let t = rec.inputs.t;
+        let p = rec.inputs.pose.pose;
+        obs.poses.push((t, p.x, p.y));
+        if rec.decision.arrived {
+            obs.events.push((t, EventKind::GoalReached));
+        }
+        if rec.decision.latch.is_some() {
+            obs.events.push((t, EventKind::SafetyStop));
+        }
+        if k % every.max(1) == 0 && in_span(t) && states.len() < MAX_FLIGHT_STATES {
+            let snap = autonomy::prediction::snapshot_of_record(&mut exec, &log.header, rec)?;
+            states.push(snap.to_message(&log.header.model_digest));
+        }
+    }
+    Ok((states, obs))
+}
+
+/// Most planner states taken from one flight recording.
+pub const MAX_FLIGHT_STATES: usize = 1000;
 
 /// The rover body of the run: `--scenario`, else the scenario in `run.json` beside the
 /// recording.
@@ -199,7 +255,14 @@ pub fn run(opts: &PredictOptions) -> anyhow::Result<PredictSummary> {
             );
         }
     }
-    let (mut states, obs) = read_recording(&opts.recording)?;
+    let model = match &opts.model {
+        Some(m) => m.clone(),
+        None => policy_dir()?,
+    };
+    let (mut states, obs) = match opts.flight_every {
+        Some(k) => read_flight_recording(&opts.recording, &model, k, opts.from_t, opts.to_t)?,
+        None => read_recording(&opts.recording)?,
+    };
     let recorded = states.len();
     states.retain(|s| opts.from_t.is_none_or(|f| s.t >= f) && opts.to_t.is_none_or(|t| s.t <= t));
     if states.is_empty() && recorded > 0 {
@@ -217,10 +280,6 @@ pub fn run(opts: &PredictOptions) -> anyhow::Result<PredictSummary> {
         );
     }
     let rover = rover_spec(opts)?;
-    let model = match &opts.model {
-        Some(m) => m.clone(),
-        None => policy_dir()?,
-    };
     std::fs::create_dir_all(&opts.out)
         .with_context(|| format!("creating {}", opts.out.display()))?;
     let skip = if opts.states == 0 {

@@ -12,7 +12,7 @@ use risk::RoverCapability;
 use shared::protocol::{KeepOutZone, PredictionState, RiskSettings};
 
 use crate::executive::{CycleReport, Executive, ExecutiveConfig, ExecutiveError, Goal, PlanState};
-use crate::recorder::Decision;
+use crate::recorder::{CycleRecord, Decision, FlightHeader};
 
 /// Format name of [`PredictionSnapshot`] in [`PredictionState::format`].
 pub const PREDICTION_FORMAT: &str = "rgd-prediction-v1";
@@ -124,4 +124,30 @@ pub fn predict_cycle(
         exec.take_goal(inputs.goal.as_ref().map(|g| g.id));
     }
     exec.plan(&inputs)
+}
+
+/// The planner state of a flight-recorder cycle: the recorded state before the cycle,
+/// sensed on the recorded inputs (on `exec`, which must have the recording's model and
+/// configuration), with the recorded decision. What the rover would have downlinked for
+/// that cycle (the goal's position is not recorded).
+pub fn snapshot_of_record(
+    exec: &mut Executive,
+    header: &FlightHeader,
+    rec: &CycleRecord,
+) -> Result<PredictionSnapshot, ExecutiveError> {
+    exec.restore(rec.state.clone())?;
+    let inputs = exec.sense(&rec.inputs)?;
+    Ok(PredictionSnapshot {
+        cycle: rec.cycle,
+        config: header.config.clone(),
+        capability: header.capability,
+        plan: PlanState {
+            state: exec.state(),
+            inputs,
+        },
+        decision: rec.decision.clone(),
+        deadline_missed: false,
+        goal_label: None,
+        goal_at: None,
+    })
 }
