@@ -98,7 +98,29 @@ pub fn check_config_file(p: &Path) -> Result<(), NetError> {
 
 /// A free TCP port on 127.0.0.1 (bound and released; callers retry if it is taken
 /// again before they listen).
+///
+/// Ports come from 20000-31999, below Linux's ephemeral range (32768-60999): a port the
+/// system hands out for `:0` is one that outgoing connections (every Zenoh client's) also
+/// take their source ports from, so between this call and the listener's bind another
+/// process could take it (seen as "Address already in use" in parallel tests). Each call
+/// of a process tries the next port of its own pseudo-random walk through that range.
 pub fn free_local_port() -> std::io::Result<u16> {
+    use std::sync::atomic::{AtomicU32, Ordering};
+    static NEXT: AtomicU32 = AtomicU32::new(0);
+    const LO: u32 = 20_000;
+    const SPAN: u32 = 12_000;
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.subsec_nanos());
+    let seed = std::process::id().wrapping_mul(2_654_435_761) ^ nanos;
+    for _ in 0..64 {
+        let k = NEXT.fetch_add(1, Ordering::Relaxed);
+        let port = LO + seed.wrapping_add(k.wrapping_mul(7_919)) % SPAN;
+        let port = u16::try_from(port).unwrap_or(20_000);
+        if std::net::TcpListener::bind(("127.0.0.1", port)).is_ok() {
+            return Ok(port);
+        }
+    }
     let l = std::net::TcpListener::bind("127.0.0.1:0")?;
     Ok(l.local_addr()?.port())
 }
