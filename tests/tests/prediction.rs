@@ -183,14 +183,14 @@ fn a_draft_keep_out_zone_changes_the_prediction() {
     assert!(err.to_string().contains("N must be at least 1"), "{err}");
 }
 
-#[test]
-fn ground_predict_on_a_recorded_rehearsal_writes_its_csv_and_plot() {
-    let out = temp_dir("predict-out");
+/// Runs `ground predict FILE ARGS --out OUT`: whether it succeeded, and its output.
+fn ground_predict(file: &Path, args: &[&str], out: &Path) -> (bool, String) {
     let o = Command::new(bin("ground"))
         .arg("predict")
-        .arg(run_dir().join("recording.mcap"))
-        .args(["--gammas", "0.2,0.6", "--horizon-s", "20", "--out"])
-        .arg(&out)
+        .arg(file)
+        .args(args)
+        .arg("--out")
+        .arg(out)
         .output()
         .unwrap();
     let text = format!(
@@ -198,7 +198,18 @@ fn ground_predict_on_a_recorded_rehearsal_writes_its_csv_and_plot() {
         String::from_utf8_lossy(&o.stdout),
         String::from_utf8_lossy(&o.stderr)
     );
-    assert!(o.status.success(), "ground predict failed: {text}");
+    (o.status.success(), text)
+}
+
+#[test]
+fn ground_predict_on_a_recorded_rehearsal_writes_its_csv_and_plot() {
+    let out = temp_dir("predict-out");
+    let (ok, text) = ground_predict(
+        &run_dir().join("recording.mcap"),
+        &["--gammas", "0.2,0.6", "--horizon-s", "20"],
+        &out,
+    );
+    assert!(ok, "ground predict failed: {text}");
     let csv = std::fs::read_to_string(out.join("prediction.csv")).unwrap();
     let mut lines = csv.lines();
     let header: Vec<&str> = lines.next().unwrap().split(',').collect();
@@ -241,16 +252,9 @@ fn ground_predict_refuses_bad_input_with_a_clear_error() {
     let junk = dir.join("junk.mcap");
     std::fs::write(&junk, b"not an mcap file").unwrap();
     let run = |args: &[&str], file: &Path| {
-        let o = Command::new(bin("ground"))
-            .arg("predict")
-            .arg(file)
-            .args(args)
-            .arg("--out")
-            .arg(dir.join("out"))
-            .output()
-            .unwrap();
-        assert!(!o.status.success());
-        String::from_utf8_lossy(&o.stderr).to_string()
+        let (ok, text) = ground_predict(file, args, &dir.join("out"));
+        assert!(!ok, "ground predict accepted {args:?}: {text}");
+        text
     };
     assert!(run(&[], &junk).contains("not an MCAP file"));
     let rec = run_dir().join("recording.mcap");
@@ -402,10 +406,9 @@ fn the_rehearsal_report_says_what_the_ground_predicted_and_what_happened() {
 #[test]
 fn ground_predict_reads_a_span_of_the_rovers_flight_recording() {
     let out = temp_dir("predict-flight");
-    let o = Command::new(bin("ground"))
-        .arg("predict")
-        .arg(run_dir().join("rover-flight.mcap"))
-        .args([
+    let (ok, text) = ground_predict(
+        &run_dir().join("rover-flight.mcap"),
+        &[
             "--flight-every",
             "40",
             "--from-t",
@@ -416,20 +419,10 @@ fn ground_predict_reads_a_span_of_the_rovers_flight_recording() {
             "0.4",
             "--horizon-s",
             "5",
-            "--out",
-        ])
-        .arg(&out)
-        .output()
-        .unwrap();
-    let text = format!(
-        "{}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
+        ],
+        &out,
     );
-    assert!(
-        o.status.success(),
-        "ground predict --flight-every failed: {text}"
-    );
+    assert!(ok, "ground predict --flight-every failed: {text}");
     let check = std::fs::read_to_string(out.join("check.csv")).unwrap();
     let rows: Vec<&str> = check.lines().skip(1).collect();
     assert!(!rows.is_empty(), "states from the span");

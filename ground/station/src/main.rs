@@ -94,38 +94,7 @@ enum Sub {
     /// compared with the rover's decision, the next minutes predicted and compared with
     /// what the rover did, and a gamma sweep (prediction.csv, check.csv, gamma.png,
     /// summary.md in --out).
-    Predict {
-        /// The MCAP file written by the ground (logs/<run>/recording.mcap).
-        recording: PathBuf,
-        /// Output directory.
-        #[arg(long)]
-        out: PathBuf,
-        /// System 1 model directory (default: the shipped model); must be the rover's.
-        #[arg(long)]
-        model: Option<PathBuf>,
-        /// Scenario for the rover body (default: the run.json beside the recording).
-        #[arg(long)]
-        scenario: Option<PathBuf>,
-        /// Gammas of the sweep, comma-separated.
-        #[arg(long, value_delimiter = ',', default_values_t = ground::predict_report::DEFAULT_GAMMAS)]
-        gammas: Vec<f64>,
-        /// Mission seconds predicted from each state.
-        #[arg(long, default_value_t = ground::predict::DEFAULT_HORIZON_S)]
-        horizon_s: f64,
-        /// Predict from the last this many states only (0: all).
-        #[arg(long, default_value_t = 0)]
-        states: usize,
-        /// Only states from this mission time on, seconds.
-        #[arg(long)]
-        from_t: Option<f64>,
-        /// Only states up to this mission time, seconds.
-        #[arg(long)]
-        to_t: Option<f64>,
-        /// RECORDING is the rover's flight recording (logs/<run>/rover-flight.mcap):
-        /// predict from every K-th recorded cycle in the span.
-        #[arg(long, value_name = "K")]
-        flight_every: Option<usize>,
-    },
+    Predict(ground::predict_report::PredictOptions),
     /// Open a recording (logs/<run>/recording.mcap) in the console, with a time slider.
     Replay {
         /// The MCAP file written by the ground.
@@ -276,29 +245,7 @@ fn main() {
                 );
             }
         }),
-        Some(Sub::Predict {
-            recording,
-            out,
-            model,
-            scenario,
-            gammas,
-            horizon_s,
-            states,
-            from_t,
-            to_t,
-            flight_every,
-        }) => ground::predict_report::run(&ground::predict_report::PredictOptions {
-            recording,
-            out,
-            model,
-            scenario,
-            gammas,
-            horizon_s,
-            states,
-            from_t,
-            to_t,
-            flight_every,
-        })
+        Some(Sub::Predict(opts)) => ground::predict_report::run(&opts)
         .map(|s| {
             println!(
                 "{} planner state(s): the ground's cycle is the rover's decision bit for bit in {}; outputs in {}",

@@ -30,25 +30,39 @@ use crate::predict::{Outcome, Predictor, Rollout};
 /// Default gammas of the sweep.
 pub const DEFAULT_GAMMAS: [f64; 8] = [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.8, 1.0];
 
-/// Options of `ground predict`.
-#[derive(Debug, Clone)]
+/// Options of `ground predict` (its command line).
+#[derive(Debug, Clone, clap::Args)]
 pub struct PredictOptions {
+    /// The MCAP file written by the ground (logs/<run>/recording.mcap), or with
+    /// --flight-every the rover's flight recording.
     pub recording: PathBuf,
+    /// Output directory.
+    #[arg(long)]
     pub out: PathBuf,
-    /// The System 1 model (default: the shipped one; must be the rover's).
+    /// System 1 model directory (default: the shipped model); must be the rover's.
+    #[arg(long)]
     pub model: Option<PathBuf>,
-    /// The scenario (for the rover body; default: the run's `run.json` beside the
-    /// recording).
+    /// Scenario for the rover body (default: the run.json beside the recording).
+    #[arg(long)]
     pub scenario: Option<PathBuf>,
+    /// Gammas of the sweep, comma-separated.
+    #[arg(long, value_delimiter = ',', default_values_t = DEFAULT_GAMMAS)]
     pub gammas: Vec<f64>,
+    /// Mission seconds predicted from each state.
+    #[arg(long, default_value_t = crate::predict::DEFAULT_HORIZON_S)]
     pub horizon_s: f64,
-    /// Predict from the last this many states (0: all) of those whose mission time is
-    /// in the span `[from_t, to_t]` (unbounded where `None`).
+    /// Predict from the last this many states only (0: all) of those in the span.
+    #[arg(long, default_value_t = 0)]
     pub states: usize,
+    /// Only states from this mission time on, seconds.
+    #[arg(long)]
     pub from_t: Option<f64>,
+    /// Only states up to this mission time, seconds.
+    #[arg(long)]
     pub to_t: Option<f64>,
-    /// The recording is the rover's flight recording: predict from every this-many-th
-    /// recorded cycle (`None`: a ground recording's downlinked planner states).
+    /// RECORDING is the rover's flight recording (logs/<run>/rover-flight.mcap):
+    /// predict from every K-th recorded cycle in the span.
+    #[arg(long, value_name = "K")]
     pub flight_every: Option<usize>,
 }
 
@@ -355,13 +369,18 @@ fn predict_states(
                 rover.clone(),
             )?),
         };
-        let mine = Decision::of(&p.cycle(&snap, &Draft::default())?);
+        // The rollout's first cycle is the state's cycle re-planned.
+        let rollout = p.rollout(&snap, &Draft::default(), opts.horizon_s);
+        let first = rollout.first.as_ref().ok_or_else(|| {
+            anyhow::anyhow!("planner state of cycle {}: {}", msg.cycle, rollout.detail)
+        })?;
         let difference = if snap.deadline_missed {
             Some("the rover's cycle overran its deadline (it stood)".to_string())
         } else {
-            mine.first_difference(&snap.decision).map(str::to_string)
+            Decision::of(first)
+                .first_difference(&snap.decision)
+                .map(str::to_string)
         };
-        let rollout = p.rollout(&snap, &Draft::default(), opts.horizon_s);
         let t0 = snap.plan.inputs.t;
         let err_at = |dt: f64| -> Option<f64> {
             let c = rollout
