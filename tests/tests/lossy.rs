@@ -62,7 +62,7 @@ fn lossy_duplicating_link_applies_each_command_once() {
     assert!(l.uplink.counters.duplicated > 0 || l.downlink.counters.duplicated > 0);
     // The rover's journal holds each command accepted once and applied once.
     drop(st);
-    let (_, recs) = Journal::open(&m.dir.join("rover-state")).unwrap();
+    let (_, recs, _) = Journal::open(&m.dir.join("rover-state")).unwrap();
     let accepted = recs
         .iter()
         .filter(|r| matches!(r, Record::Accepted { .. }))

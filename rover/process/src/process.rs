@@ -39,7 +39,8 @@ use shared::protocol::{
 use zenoh::Wait;
 
 use autonomy::Autonomy;
-use autonomy::commanding::{CommandGate, Reply};
+use autonomy::commanding::{CommandGate, Handled, Reply};
+use shared::throttle::Throttle;
 use transport::{Endpoints, PendingOffers, open_session};
 
 /// The vehicle the rover process drives: the autonomy's sensors and actuators, plus what
@@ -186,6 +187,34 @@ pub struct Downlink {
     offers: PendingOffers,
     clock: MissionClock,
     budget: Option<DownlinkBudget>,
+    /// The last answer sent for each command, to offer again for a duplicate.
+    answers: AnswerCache,
+    /// Messages not sent because no sequence number could be reserved.
+    unsent: u64,
+    log: Throttle,
+}
+
+/// The last answer bundle (id, bytes) sent per command, bounded (oldest forgotten).
+#[derive(Default)]
+struct AnswerCache {
+    map: std::collections::HashMap<MessageId, (MessageId, Vec<u8>)>,
+    order: std::collections::VecDeque<MessageId>,
+}
+
+/// Commands whose last answer is kept to offer again.
+const MAX_CACHED_ANSWERS: usize = 4096;
+
+impl AnswerCache {
+    fn put(&mut self, command: MessageId, answer: (MessageId, Vec<u8>)) {
+        if self.map.insert(command, answer).is_none() {
+            self.order.push_back(command);
+            while self.order.len() > MAX_CACHED_ANSWERS {
+                if let Some(old) = self.order.pop_front() {
+                    self.map.remove(&old);
+                }
+            }
+        }
+    }
 }
 
 impl Downlink {
@@ -214,16 +243,27 @@ impl Downlink {
         self.budget.as_ref().map_or(0, |b| b.thinned)
     }
 
+    /// Seals and offers `payload`. Returns the bundle's id and bytes, or `None` when
+    /// no sequence number could be reserved (the journal cannot be written: a full
+    /// disk); then nothing is sent, since a number might be used twice after a restart.
     fn send(
         &mut self,
         gate: &mut CommandGate,
         payload: &Payload,
         prio: Priority,
         life: f64,
-    ) -> anyhow::Result<()> {
-        if self.next_seq >= gate.seq_floor {
-            gate.reserve_seq(self.next_seq + SEQ_BLOCK)
-                .context("reserving downlink sequence numbers")?;
+    ) -> Option<(MessageId, Vec<u8>)> {
+        if self.next_seq >= gate.seq_floor
+            && let Err(e) = gate.reserve_seq(self.next_seq + SEQ_BLOCK)
+        {
+            self.unsent += 1;
+            if let Some(held) = self.log.allow() {
+                tracing::error!(
+                    "not sent: cannot reserve downlink sequence numbers: {e} ({} messages unsent so far, {held} such lines held back)",
+                    self.unsent
+                );
+            }
+            return None;
         }
         let id = MessageId::random();
         let header = Header {
@@ -245,8 +285,19 @@ impl Downlink {
         if let Err(e) = self.publisher.put(bytes.clone()).wait() {
             tracing::warn!("downlink publish failed (will retry): {e}");
         }
+        self.offers
+            .sent(id, bytes.clone(), self.clock.wall_span(life));
+        Some((id, bytes))
+    }
+
+    /// Offers an answer sent before once more, with its own id: the link answers with
+    /// how it ended (delivered) or takes custody again if it has forgotten it, and never
+    /// carries it twice while it holds it.
+    fn offer_again(&mut self, id: MessageId, bytes: Vec<u8>, life: f64) {
+        if let Err(e) = self.publisher.put(bytes.clone()).wait() {
+            tracing::warn!("downlink publish failed (will retry): {e}");
+        }
         self.offers.sent(id, bytes, self.clock.wall_span(life));
-        Ok(())
     }
 
     fn retry(&mut self) {
@@ -328,6 +379,9 @@ pub fn run(
         budget: cfg
             .downlink_budget_bps
             .map(|bps| DownlinkBudget::new(bps, cfg.clock.now())),
+        answers: AnswerCache::default(),
+        unsent: 0,
+        log: Throttle::default(),
     };
     if let Some(bps) = cfg.downlink_budget_bps {
         tracing::info!(
@@ -336,7 +390,7 @@ pub fn run(
     }
     let mut last_telemetry_sent = f64::NEG_INFINITY;
     let started = Instant::now();
-    let detail = if gate.journal_records() > 0 {
+    let mut detail = if gate.journal_records() > 0 {
         format!(
             "rover restarted; journal holds {} accepted commands",
             gate.accepted
@@ -344,6 +398,19 @@ pub fn run(
     } else {
         "rover started with an empty journal".into()
     };
+    // Damage to the journal is told to the ground in the started event (one message,
+    // the first the ground hears from this process).
+    if let Some(d) = &gate.damage {
+        detail = format!(
+            "{detail}; {}{}",
+            d.detail,
+            if d.torn {
+                String::new()
+            } else {
+                "; the rover is safe-stopped until the ground resumes it".into()
+            }
+        );
+    }
     let started_event = Payload::Event(Event {
         kind: EventKind::Started,
         detail,
@@ -353,7 +420,7 @@ pub fn run(
     let mut started_event = if cfg.lockstep {
         Some(started_event)
     } else {
-        down.send(&mut gate, &started_event, Priority::Event, EVENT_LIFETIME_S)?;
+        down.send(&mut gate, &started_event, Priority::Event, EVENT_LIFETIME_S);
         None
     };
     let period = 1.0 / cfg.cycle_hz;
@@ -403,7 +470,7 @@ pub fn run(
                 &mut gate,
                 &mut down,
                 cfg.clock.now(),
-            )?;
+            );
         }
         while let Ok(Some(sample)) = uplink.try_recv() {
             let bytes = sample.payload().to_bytes().to_vec();
@@ -414,7 +481,7 @@ pub fn run(
                 &mut gate,
                 &mut down,
                 cfg.clock.now(),
-            )?;
+            );
         }
         while let Ok(Some(sample)) = reports.try_recv() {
             let bytes = sample.payload().to_bytes();
@@ -428,7 +495,7 @@ pub fn run(
         if tick.is_some()
             && let Some(p) = started_event.take()
         {
-            down.send(&mut gate, &p, Priority::Event, EVENT_LIFETIME_S)?;
+            down.send(&mut gate, &p, Priority::Event, EVENT_LIFETIME_S);
         }
         let now = cfg.clock.now();
         // Answers the tick (lock-step) once this iteration's messages are published.
@@ -451,8 +518,21 @@ pub fn run(
             next_cycle = now;
         }
         next_cycle += period;
-        for r in gate.apply_pending(now)? {
-            send_reply(&mut down, &mut gate, r)?;
+        // A journal that cannot be written (a full disk) leaves the commands pending:
+        // they take effect at the first cycle that can journal them.
+        match gate.apply_pending(now) {
+            Ok(replies) => {
+                for r in replies {
+                    send_reply(&mut down, &mut gate, r);
+                }
+            }
+            Err(e) => {
+                if let Some(held) = down.log.allow() {
+                    tracing::error!(
+                        "accepted commands wait: their application cannot be journaled: {e} ({held} such lines held back)"
+                    );
+                }
+            }
         }
         let mut planned = false;
         if let Some(ob) = autonomy.as_mut() {
@@ -472,8 +552,13 @@ pub fn run(
             ob.vehicle.after_cycle();
             planned = out.planned;
             for c in out.changes {
-                gate.record_autonomy(c, now)
-                    .context("journaling an autonomy state change")?;
+                if let Err(e) = gate.record_autonomy(c, now)
+                    && let Some(held) = down.log.allow()
+                {
+                    tracing::error!(
+                        "an autonomy state change could not be journaled: {e} ({held} such lines held back)"
+                    );
+                }
             }
             for e in out.events {
                 tracing::info!("{:?}: {}", e.kind, e.detail);
@@ -482,7 +567,7 @@ pub fn run(
                     &Payload::Event(e),
                     Priority::Event,
                     EVENT_LIFETIME_S,
-                )?;
+                );
             }
         }
         let due_tel = if planned {
@@ -503,6 +588,8 @@ pub fn run(
                 journal_records: gate.journal_records(),
                 accepted: gate.accepted,
                 rejected: gate.rejected,
+                unauthenticated: gate.unauthenticated,
+                unsent: down.unsent,
                 overruns,
                 downlink_backlog: down.offers.len() as u32,
                 thinned: down.thinned_count(),
@@ -580,7 +667,7 @@ pub fn run(
                     &payload,
                     Priority::Telemetry,
                     TELEMETRY_LIFETIME_S,
-                )?;
+                );
             }
         }
         // A planner state waiting for the budget goes before routine bulk data.
@@ -599,7 +686,7 @@ pub fn run(
             ];
             for payload in bulk.into_iter().flatten() {
                 if down.fits(&payload, Priority::Bulk) {
-                    down.send(&mut gate, &payload, Priority::Bulk, TELEMETRY_LIFETIME_S)?;
+                    down.send(&mut gate, &payload, Priority::Bulk, TELEMETRY_LIFETIME_S);
                 } else {
                     down.thinned();
                 }
@@ -614,7 +701,7 @@ pub fn run(
             let bytes = downlink_bytes(&payload);
             if sent {
                 tracing::info!("planner state of cycle {cycle} sent: {bytes} bytes");
-                down.send(&mut gate, &payload, Priority::Bulk, TELEMETRY_LIFETIME_S)?;
+                down.send(&mut gate, &payload, Priority::Bulk, TELEMETRY_LIFETIME_S);
             } else {
                 tracing::debug!(
                     "planner state of cycle {cycle} ({bytes} bytes) does not fit the bulk budget now; trying again in {} s",
@@ -641,13 +728,37 @@ pub fn run(
     Ok(())
 }
 
-fn send_reply(down: &mut Downlink, gate: &mut CommandGate, r: Reply) -> anyhow::Result<()> {
+fn send_reply(down: &mut Downlink, gate: &mut CommandGate, r: Reply) {
     match r {
-        Reply::Ack(a) => down.send(gate, &Payload::Ack(a), Priority::Command, EVENT_LIFETIME_S),
-        Reply::Event(e) => down.send(gate, &Payload::Event(e), Priority::Event, EVENT_LIFETIME_S),
+        Reply::Ack(a) => {
+            let command = a.command_id;
+            let sent = down.send(gate, &Payload::Ack(a), Priority::Command, EVENT_LIFETIME_S);
+            if let (Some(c), Some(answer)) = (command, sent) {
+                down.answers.put(c, answer);
+            }
+        }
+        Reply::Event(e) => {
+            down.send(gate, &Payload::Event(e), Priority::Event, EVENT_LIFETIME_S);
+        }
+        Reply::Duplicate(a) => {
+            // The ground did not hear from the link that our answer arrived, or the link
+            // sent the command twice: offer the answer we sent, not a new one.
+            if let Some(c) = a.command_id
+                && let Some((id, bytes)) = down.answers.map.get(&c).cloned()
+            {
+                down.offer_again(id, bytes, EVENT_LIFETIME_S);
+            } else {
+                send_reply(down, gate, Reply::Ack(a));
+            }
+        }
     }
 }
 
+/// Handles one bundle from the uplink. It is acknowledged to the link only once the
+/// gate has journaled what it decided, and only when it is authenticated (a forged
+/// bundle may carry a real command's id). When the journal cannot be written the
+/// bundle is neither answered nor acknowledged: the link keeps custody and sends it
+/// again, so nothing the ground sent is lost.
 fn handle_bundle(
     bytes: &[u8],
     key: &MissionKey,
@@ -655,8 +766,19 @@ fn handle_bundle(
     gate: &mut CommandGate,
     down: &mut Downlink,
     now: f64,
-) -> anyhow::Result<()> {
-    // Hop acknowledgement first: the bundle reached us, whatever we make of it.
+) {
+    let replies = match gate.handle(bytes, now) {
+        Ok(Handled::Answered(r)) => r,
+        Ok(Handled::Unauthenticated { .. }) => return,
+        Err(e) => {
+            if let Some(held) = down.log.allow() {
+                tracing::error!(
+                    "a command could not be journaled and is not acknowledged (the link sends it again): {e} ({held} such lines held back)"
+                );
+            }
+            return;
+        }
+    };
     if let Ok(env) = Envelope::decode_unverified(bytes) {
         let h = Header {
             id: MessageId::random(),
@@ -669,10 +791,9 @@ fn handle_bundle(
         let ack = Envelope::seal(h, &Payload::HopAck(HopAck { ids: vec![env.id] }), key);
         let _ = hop_ack.put(ack).wait();
     }
-    for r in gate.handle(bytes, now)? {
-        send_reply(down, gate, r)?;
+    for r in replies {
+        send_reply(down, gate, r);
     }
-    Ok(())
 }
 
 #[cfg(test)]

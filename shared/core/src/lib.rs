@@ -8,8 +8,10 @@
 //!   driven by mission time; the link process wraps it.
 //! - [`scenario`]: scenario files (terrain, hazards, rover, trials, link profile,
 //!   operations timeline).
+//! - [`throttle`]: rate limiting of what outside input can make a process log or report.
 
 pub mod clock;
 pub mod link;
 pub mod protocol;
 pub mod scenario;
+pub mod throttle;

@@ -467,6 +467,14 @@ pub struct Health {
     /// Commands accepted and rejected since the journal began.
     pub accepted: u64,
     pub rejected: u64,
+    /// Bundles dropped unanswered since the process started because they were not
+    /// authenticated (not an envelope, unknown version, oversized, bad tag).
+    #[serde(default)]
+    pub unauthenticated: u64,
+    /// Downlink messages not sent since the process started because the journal could
+    /// not reserve sequence numbers (a full disk).
+    #[serde(default)]
+    pub unsent: u64,
     /// Control cycles that overran their period.
     pub overruns: u64,
     /// Downlink messages waiting on the rover for rate or contact.

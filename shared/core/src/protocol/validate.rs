@@ -184,10 +184,18 @@ impl GoalImage {
     }
 }
 
-/// Width and height of a PNG, after checking it decodes as 8-bit RGB or RGBA.
+/// Width and height of a PNG, after checking it is 8-bit RGB or RGBA with sides of at
+/// most [`MAX_GOAL_IMAGE_SIDE`] and that the whole image decodes (every chunk's CRC and
+/// the compressed image data, not only the header: a corrupt goal image accepted here
+/// would safe-stop the rover when it is used).
 pub fn png_size(bytes: &[u8]) -> Result<(u32, u32), String> {
-    let decoder = png::Decoder::new(std::io::Cursor::new(bytes));
-    let reader = decoder
+    let mut decoder = png::Decoder::new(std::io::Cursor::new(bytes));
+    // The decoder never needs more than one goal image's worth of memory.
+    let side = MAX_GOAL_IMAGE_SIDE as usize;
+    decoder.set_limits(png::Limits {
+        bytes: side * side * 4 + (1 << 16),
+    });
+    let mut reader = decoder
         .read_info()
         .map_err(|e| format!("not a PNG image: {e}"))?;
     let info = reader.info();
@@ -198,7 +206,26 @@ pub fn png_size(bytes: &[u8]) -> Result<(u32, u32), String> {
             info.color_type, info.bit_depth
         ));
     }
-    Ok((info.width, info.height))
+    let (w, h) = (info.width, info.height);
+    if w == 0 || h == 0 || w > MAX_GOAL_IMAGE_SIDE || h > MAX_GOAL_IMAGE_SIDE {
+        return Err(format!(
+            "image is {w}x{h}, sides must be 1..={MAX_GOAL_IMAGE_SIDE}"
+        ));
+    }
+    let mut buf = vec![
+        0u8;
+        reader
+            .output_buffer_size()
+            .unwrap_or(usize::MAX)
+            .min(side * side * 4)
+    ];
+    reader
+        .next_frame(&mut buf)
+        .map_err(|e| format!("PNG image data does not decode: {e}"))?;
+    reader
+        .finish()
+        .map_err(|e| format!("PNG does not end properly: {e}"))?;
+    Ok((w, h))
 }
 
 impl RiskSettings {
@@ -464,5 +491,51 @@ mod tests {
             at: None,
         };
         assert!(g.validate().unwrap_err().to_string().contains("not a PNG"));
+    }
+
+    /// A PNG whose header is fine but whose image data is damaged is refused (a header
+    /// check alone accepted it, and the rover safe-stopped when it used the goal).
+    #[test]
+    fn goal_image_must_decode_completely() {
+        let (w, h) = (16u32, 12u32);
+        let mut png_bytes = Vec::new();
+        {
+            let mut enc = png::Encoder::new(&mut png_bytes, w, h);
+            enc.set_color(png::ColorType::Rgb);
+            enc.set_depth(png::BitDepth::Eight);
+            let mut wr = enc.write_header().unwrap();
+            let data: Vec<u8> = (0..w * h * 3).map(|i| (i * 7 % 251) as u8).collect();
+            wr.write_image_data(&data).unwrap();
+        }
+        let good = GoalImage {
+            label: "g".into(),
+            png: png_bytes.clone(),
+            at: None,
+        };
+        assert!(good.validate().is_ok());
+        // Flip one byte inside the IDAT chunk's data.
+        let idat = png_bytes.windows(4).position(|x| x == b"IDAT").unwrap();
+        let mut bad = png_bytes.clone();
+        bad[idat + 8] ^= 0x55;
+        let e = GoalImage {
+            label: "g".into(),
+            png: bad,
+            at: None,
+        }
+        .validate()
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("goal image 'g'"), "{e}");
+        // Cut short: the image data ends early.
+        let cut = png_bytes[..idat + 10].to_vec();
+        assert!(
+            GoalImage {
+                label: "g".into(),
+                png: cut,
+                at: None,
+            }
+            .validate()
+            .is_err()
+        );
     }
 }
