@@ -102,6 +102,7 @@ fn dir(name: &str) -> DirectionStatus {
         queue: [QueueDepth::default(); 4],
         awaiting_ack: 1,
         counters: LinkCounters::default(),
+        dropped: Vec::new(),
     }
 }
 

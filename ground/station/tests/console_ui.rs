@@ -74,6 +74,7 @@ fn direction(name: &str) -> DirectionStatus {
         queue: [QueueDepth::default(); 4],
         awaiting_ack: 0,
         counters: LinkCounters::default(),
+        dropped: Vec::new(),
     }
 }
 

@@ -1146,6 +1146,7 @@ mod tests {
             queue: [QueueDepth::default(); 4],
             awaiting_ack: 0,
             counters: LinkCounters::default(),
+            dropped: Vec::new(),
         }
     }
 
@@ -1233,6 +1234,7 @@ mod tests {
             queue: Default::default(),
             awaiting_ack: 0,
             counters: Default::default(),
+            dropped: Vec::new(),
         };
         let mut st = ConsoleState::new();
         st.set_link(

@@ -745,6 +745,24 @@ pub struct LinkCounters {
     pub expired: u64,
     pub acked: u64,
     pub bytes_radiated: u64,
+    /// Bundles pushed out of a full queue (also counted in `refused`).
+    #[serde(default)]
+    pub evicted: u64,
+}
+
+/// Bundles of one priority that the link dropped undelivered (evicted from a full
+/// queue, refused by the keep-newest policy, or expired before any delivery), as a span
+/// of their creation times (the envelope's `t`). `count` is exact; after merging (the
+/// list is kept short) a span may also contain bundles that were delivered.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DroppedRange {
+    /// Priority index (0 command .. 3 bulk).
+    pub priority: u8,
+    pub count: u64,
+    /// Creation time of the first and last dropped bundle of the span.
+    pub first_t: f64,
+    pub last_t: f64,
 }
 
 /// State of one direction of the link.
@@ -766,6 +784,11 @@ pub struct DirectionStatus {
     /// Bundles radiated and not yet acknowledged.
     pub awaiting_ack: u32,
     pub counters: LinkCounters,
+    /// What was dropped undelivered, by priority and creation time (at most
+    /// `shared::link::model::MAX_DROPPED_RANGES` spans), so the receiving side knows
+    /// what it will never get.
+    #[serde(default)]
+    pub dropped: Vec<DroppedRange>,
 }
 
 /// The link's own state, published periodically on both networks.
