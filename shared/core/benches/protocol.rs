@@ -89,6 +89,7 @@ fn link_model_poll_with_queue(b: Bencher, n: usize) {
         queue_bundles: 100_000,
         queue_bytes: 1 << 30,
         seed,
+        burst: None,
     };
     let mut m = LinkModel::new(cfg(1), cfg(2));
     for _ in 0..n {

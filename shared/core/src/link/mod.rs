@@ -33,4 +33,7 @@ pub mod model;
 pub mod stages;
 
 pub use contact_plan::{Contact, ContactPlan, ContactPlanError};
-pub use model::{Direction, DirectionConfig, LinkAction, LinkModel, Offer};
+pub use model::{
+    Direction, DirectionConfig, GilbertElliott, LinkAction, LinkModel, MAX_FUTURE_CREATED_S,
+    MAX_LIFETIME_S, Offer,
+};
