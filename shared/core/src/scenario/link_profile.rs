@@ -16,6 +16,12 @@
 //! # or, for regular passes:
 //! # periodic = { first_start = 0, period_s = 7200, duration_s = 3600, count = 10, rate_bps = 8000, light_time_s = 600, light_time_drift_s = 5 }
 //!
+//! [uplink.burst]                # optional: Gilbert-Elliott burst loss instead of `loss`
+//! p = 0.02                      # good -> bad, per transmission
+//! r = 0.25                      # bad -> good (a burst lasts 1/r transmissions on average)
+//! loss_bad = 0.9                # loss in the bad state (default 1.0)
+//! # loss_good = 0.0             # loss in the good state (default: the direction's `loss`)
+//!
 //! [downlink]                    # rover -> ground, same keys
 //! ```
 
@@ -24,7 +30,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use super::{ScenarioError, parse_toml};
-use crate::link::{Contact, ContactPlan, DirectionConfig};
+use crate::link::{Contact, ContactPlan, DirectionConfig, GilbertElliott};
 
 /// Regularly repeating contact windows.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -57,6 +63,30 @@ pub struct DirectionSpec {
     pub contacts: Vec<Contact>,
     #[serde(default)]
     pub periodic: Option<PeriodicContacts>,
+    /// Burst loss (replaces the independent `loss`).
+    #[serde(default)]
+    pub burst: Option<BurstSpec>,
+}
+
+/// Gilbert-Elliott burst loss of a direction (`[uplink.burst]`), like netem's
+/// `loss gemodel p r 1-h 1-k`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BurstSpec {
+    /// Good -> bad transition probability per transmission.
+    pub p: f64,
+    /// Bad -> good transition probability per transmission.
+    pub r: f64,
+    /// Loss probability in the good state; the direction's `loss` when absent.
+    #[serde(default)]
+    pub loss_good: Option<f64>,
+    /// Loss probability in the bad state.
+    #[serde(default = "one")]
+    pub loss_bad: f64,
+}
+
+fn one() -> f64 {
+    1.0
 }
 
 /// A link profile file.
@@ -71,6 +101,15 @@ pub struct LinkProfile {
     pub queue_bytes: usize,
     pub uplink: DirectionSpec,
     pub downlink: DirectionSpec,
+}
+
+/// A probability that may be 1 (a state that always loses).
+fn probability_closed(name: &str, v: f64) -> Result<(), String> {
+    if v.is_finite() && (0.0..=1.0).contains(&v) {
+        Ok(())
+    } else {
+        Err(format!("{name} must be in [0, 1], got {v}"))
+    }
 }
 
 fn probability(name: &str, v: f64) -> Result<(), String> {
@@ -115,6 +154,20 @@ impl DirectionSpec {
                 "reorder_max_s must be >= 0, got {}",
                 self.reorder_max_s
             ));
+        }
+        if let Some(b) = &self.burst {
+            probability_closed("burst.p", b.p)?;
+            probability_closed("burst.r", b.r)?;
+            probability_closed("burst.loss_bad", b.loss_bad)?;
+            if let Some(g) = b.loss_good {
+                probability("burst.loss_good", g)?;
+            }
+            if b.p > 0.0 && b.r <= 0.0 {
+                return Err(format!(
+                    "burst.r must be > 0 when burst.p > 0 (the bad state would never end), got r={}",
+                    b.r
+                ));
+            }
         }
         let plan = self.plan()?;
         if plan.contacts.is_empty() {
@@ -167,6 +220,12 @@ impl LinkProfile {
                     .seed
                     .wrapping_mul(0x9E37_79B9_7F4A_7C15)
                     .wrapping_add(salt),
+                burst: d.burst.map(|b| GilbertElliott {
+                    p: b.p,
+                    r: b.r,
+                    loss_good: b.loss_good.unwrap_or(d.loss),
+                    loss_bad: b.loss_bad,
+                }),
             })
         };
         Ok((mk(&self.uplink, 1)?, mk(&self.downlink, 2)?))
@@ -204,5 +263,63 @@ periodic = { first_start = 0, period_s = 100, duration_s = 50, count = 3, rate_b
             .unwrap_err()
             .to_string();
         assert!(e.contains("uplink: loss must be in [0, 1)"), "{e}");
+    }
+
+    #[test]
+    fn burst_loss_is_parsed_with_defaults() {
+        let text = format!("{P}[uplink.burst]\np = 0.02\nr = 0.25\nloss_bad = 0.9\n");
+        // `[uplink.burst]` after `[downlink]` is still the uplink's table.
+        let p = LinkProfile::from_toml_named(&text, "p.toml").unwrap();
+        let (up, down) = p.configs().unwrap();
+        let b = up.burst.unwrap();
+        assert_eq!((b.p, b.r, b.loss_bad), (0.02, 0.25, 0.9));
+        assert_eq!(b.loss_good, 0.1, "defaults to the direction's loss");
+        assert_eq!(down.burst, None);
+        let p = LinkProfile::from_toml_named(
+            &format!("{P}[downlink.burst]\np = 0.1\nr = 0.5\nloss_good = 0.01\n"),
+            "p.toml",
+        )
+        .unwrap();
+        let b = p.configs().unwrap().1.burst.unwrap();
+        assert_eq!((b.loss_good, b.loss_bad), (0.01, 1.0));
+    }
+
+    #[test]
+    fn bad_burst_loss_is_named() {
+        for (extra, want) in [
+            (
+                "p = 1.5\nr = 0.2",
+                "uplink: burst.p must be in [0, 1], got 1.5",
+            ),
+            (
+                "p = 0.1\nr = -0.1",
+                "uplink: burst.r must be in [0, 1], got -0.1",
+            ),
+            (
+                "p = 0.1\nr = 0.2\nloss_bad = nan",
+                "uplink: burst.loss_bad must be in [0, 1]",
+            ),
+            (
+                "p = 0.1\nr = 0.2\nloss_good = 1.0",
+                "uplink: burst.loss_good must be in [0, 1)",
+            ),
+            (
+                "p = 0.1\nr = 0",
+                "uplink: burst.r must be > 0 when burst.p > 0",
+            ),
+        ] {
+            let text = format!("{P}[uplink.burst]\n{extra}\n");
+            let e = LinkProfile::from_toml_named(&text, "p.toml")
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(want), "{extra}: {e}");
+        }
+        let e = LinkProfile::from_toml_named(
+            &format!("{P}[uplink.burst]\np = 0.1\nr = 0.2\nh = 1\n"),
+            "p.toml",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains('h'), "{e}");
     }
 }
