@@ -1757,4 +1757,297 @@ mod tests {
             }]
         ));
     }
+
+    /// Seeded fault campaign: random contact plans, impairments and traffic on both
+    /// directions, driven as the link process drives the model (a poll at each offer and
+    /// at each `next_event`), with a receiver that deduplicates and hop-acks every
+    /// delivery. The model's invariants are checked on every plan.
+    #[test]
+    fn fault_campaign() {
+        const PLANS: usize = 1000;
+        let mut rng = ChaCha8Rng::seed_from_u64(0x5eed_2024);
+        let mut next_id: u64 = 0;
+        let (mut bundles, mut radiations, mut expected, mut polls) = (0u64, 0u64, 0.0f64, 0u64);
+        let (mut delivered_total, mut cmd_checked, mut evicted_total) = (0u64, 0u64, 0u64);
+        for plan_no in 0..PLANS {
+            let horizon: f64 = rng.random_range(2_000.0..20_000.0);
+            let mk_plan = |rng: &mut ChaCha8Rng| {
+                let mut t: f64 = rng.random_range(0.0..1_000.0);
+                let mut windows = Vec::new();
+                for _ in 0..rng.random_range(1..6) {
+                    let d: f64 = rng.random_range(60.0..3_000.0);
+                    windows.push(Contact {
+                        start: t,
+                        end: t + d,
+                        rate_bps: 10f64.powf(rng.random_range(4.2..7.0)),
+                        light_time_s: rng.random_range(0.0..1_200.0),
+                    });
+                    t += d + rng.random_range(0.0..3_000.0);
+                }
+                ContactPlan::new(windows).unwrap()
+            };
+            let mk_cfg = |rng: &mut ChaCha8Rng| {
+                let loss: f64 = if rng.random_bool(0.3) {
+                    0.0
+                } else {
+                    rng.random_range(0.0..0.4)
+                };
+                let burst = (loss > 0.0 && rng.random_bool(0.5)).then(|| GilbertElliott {
+                    p: rng.random_range(0.005..0.1),
+                    r: rng.random_range(0.2..0.8),
+                    loss_good: loss / 4.0,
+                    loss_bad: rng.random_range(0.5..1.0),
+                });
+                let reorder = if rng.random_bool(0.5) {
+                    rng.random_range(0.0..0.3)
+                } else {
+                    0.0
+                };
+                DirectionConfig {
+                    plan: mk_plan(rng),
+                    loss,
+                    duplicate: rng.random_range(0.0..0.2),
+                    reorder,
+                    reorder_max_s: rng.random_range(0.0..30.0),
+                    queue_bundles: rng.random_range(5..200),
+                    queue_bytes: rng.random_range(20_000..2_000_000),
+                    seed: rng.random(),
+                    burst,
+                }
+            };
+            let cfgs = [mk_cfg(&mut rng), mk_cfg(&mut rng)];
+            let mut m = LinkModel::new(cfgs[0].clone(), cfgs[1].clone());
+            // Offers: (time, direction, offer).
+            let mut offers = Vec::new();
+            for dir in [Direction::Uplink, Direction::Downlink] {
+                for _ in 0..rng.random_range(20..200) {
+                    let t: f64 = rng.random_range(0.0..horizon);
+                    let k: f64 = rng.random();
+                    let (priority, size, life) = if k < 0.2 {
+                        (
+                            Priority::Command,
+                            rng.random_range(50..500),
+                            rng.random_range(30.0..20_000.0),
+                        )
+                    } else if k < 0.3 {
+                        (
+                            Priority::Event,
+                            rng.random_range(50..500),
+                            rng.random_range(600.0..20_000.0),
+                        )
+                    } else if k < 0.8 {
+                        (
+                            Priority::Telemetry,
+                            rng.random_range(100..2_000),
+                            rng.random_range(600.0..20_000.0),
+                        )
+                    } else {
+                        (
+                            Priority::Bulk,
+                            rng.random_range(1_000..20_000),
+                            rng.random_range(600.0..20_000.0),
+                        )
+                    };
+                    next_id += 1;
+                    let mut b = [0u8; 16];
+                    b[..8].copy_from_slice(&next_id.to_le_bytes());
+                    offers.push((
+                        t,
+                        dir,
+                        Offer {
+                            id: MessageId(b),
+                            priority,
+                            created: t,
+                            expires_at: t + life,
+                            bytes: vec![0; size],
+                        },
+                    ));
+                }
+            }
+            offers.sort_by(|a, b| a.0.total_cmp(&b.0));
+            let info: HashMap<MessageId, (Direction, Offer)> = offers
+                .iter()
+                .map(|(_, d, o)| (o.id, (*d, o.clone())))
+                .collect();
+            let mut accepted: HashMap<MessageId, u32> = HashMap::new(); // terminal reports
+            let mut received: std::collections::HashSet<MessageId> = Default::default();
+            let mut first_delivery: HashMap<MessageId, f64> = HashMap::new();
+            let mut k = 0;
+            let mut t = f64::NEG_INFINITY;
+            let mut plan_polls = 0u64;
+            loop {
+                let next_offer = offers.get(k).map(|o| o.0);
+                let next = match (m.next_event(), next_offer) {
+                    (Some(a), Some(b)) => a.min(b),
+                    (a, b) => match a.or(b) {
+                        Some(x) => x,
+                        None => break,
+                    },
+                };
+                assert!(next > t, "plan {plan_no}: next event {next} not after {t}");
+                t = next;
+                let mut actions = Vec::new();
+                while k < offers.len() && offers[k].0 <= t {
+                    let (_, dir, o) = offers[k].clone();
+                    actions.extend(m.offer(dir, o, t));
+                    k += 1;
+                }
+                actions.extend(m.poll(t));
+                plan_polls += 1;
+                assert!(plan_polls < 1_000_000, "plan {plan_no} spins at {t}");
+                if let Some(n) = m.next_event() {
+                    assert!(n > t, "plan {plan_no}: after poll({t}) next_event {n}");
+                }
+                for a in actions {
+                    match a {
+                        LinkAction::Deliver { direction, id, .. } => {
+                            let (_, o) = &info[&id];
+                            assert!(t <= o.expires_at, "plan {plan_no}: delivered after expiry");
+                            if received.insert(id) {
+                                first_delivery.insert(id, t);
+                            }
+                            m.hop_ack(direction, id, t, t);
+                        }
+                        LinkAction::Report { report, .. } => {
+                            let id = report.bundle_id;
+                            match report.event {
+                                BundleEvent::CustodyAccepted => {
+                                    assert!(accepted.insert(id, 0).is_none());
+                                }
+                                BundleEvent::Radiated { .. } => {}
+                                BundleEvent::Refused { reason } => {
+                                    if let Some(n) = accepted.get_mut(&id) {
+                                        assert!(reason.contains("evicted"), "{reason}");
+                                        assert_ne!(
+                                            info[&id].1.priority,
+                                            Priority::Command,
+                                            "plan {plan_no}: a command was evicted"
+                                        );
+                                        evicted_total += 1;
+                                        *n += 1;
+                                    }
+                                }
+                                BundleEvent::Delivered { .. }
+                                | BundleEvent::Expired
+                                | BundleEvent::Unconfirmed => {
+                                    *accepted.get_mut(&id).unwrap() += 1;
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+            polls += plan_polls;
+            for (id, n) in &accepted {
+                let (dir, _) = &info[id];
+                assert!(
+                    *n == 1 || (*n == 0 && m.in_custody(*dir, *id)),
+                    "plan {plan_no}: {n} terminal reports"
+                );
+            }
+            for (i, dir) in [Direction::Uplink, Direction::Downlink]
+                .into_iter()
+                .enumerate()
+            {
+                let c = &cfgs[i];
+                let rev = &cfgs[1 - i];
+                let d = &m.dirs[i];
+                let mut starts: HashMap<MessageId, Vec<f64>> = HashMap::new();
+                for r in &d.trace {
+                    let o = &info[&r.id].1;
+                    assert!(
+                        r.start >= r.decided,
+                        "plan {plan_no}: sent before decided {r:?}"
+                    );
+                    assert!(
+                        r.start < r.expires_at,
+                        "plan {plan_no}: sent after expiry {r:?}"
+                    );
+                    let w = c
+                        .plan
+                        .at(r.start)
+                        .unwrap_or_else(|| panic!("plan {plan_no}: {r:?} outside windows"));
+                    let tx = (o.bytes.len() * 8) as f64 / w.rate_bps;
+                    assert!((r.end - r.start - tx).abs() <= 1e-9 * r.end.abs().max(1.0));
+                    assert!(r.end <= w.end, "plan {plan_no}: ends after its window");
+                    assert_eq!(r.light_time, w.light_time_s);
+                    for &a in &r.arrivals {
+                        assert!(
+                            a >= r.start + tx + w.light_time_s - 1e-9,
+                            "plan {plan_no}: early arrival"
+                        );
+                    }
+                    starts.entry(r.id).or_default().push(r.start);
+                }
+                let mut p0_tx = 0.0;
+                for r in d.trace.iter().filter(|r| r.priority == Priority::Command) {
+                    p0_tx += r.end - r.start;
+                }
+                for (id, st) in &starts {
+                    let o = &info[id].1;
+                    let life = o.expires_at - o.created;
+                    assert!(st.len() as f64 <= 1.0 + life / MIN_RTO_MARGIN_S);
+                    for w in st.windows(2) {
+                        assert!(
+                            w[1] - w[0] >= MIN_RTO_MARGIN_S - 1e-9,
+                            "plan {plan_no}: {st:?}"
+                        );
+                    }
+                }
+                let stationary =
+                    |c: &DirectionConfig| c.burst.map_or(c.loss, |g| g.stationary_loss());
+                let per_bundle = 1.0 / ((1.0 - stationary(c)) * (1.0 - stationary(rev)));
+                let n_acc = accepted.keys().filter(|id| info[*id].0 == dir).count() as f64;
+                let rad = d.trace.len() as f64;
+                assert!(
+                    rad <= 3.0 * n_acc * per_bundle + 5.0,
+                    "plan {plan_no} {}: {rad} radiations for {n_acc} bundles",
+                    dir.name()
+                );
+                bundles += n_acc as u64;
+                radiations += d.trace.len() as u64;
+                expected += n_acc * per_bundle;
+                // Commands whose lifetime allowed a transmission inside a window (behind
+                // every command radiation of the run and one bundle in progress) arrive,
+                // on a direction without loss.
+                if c.loss == 0.0 && c.burst.is_none() {
+                    let max_bytes = info
+                        .values()
+                        .filter(|x| x.0 == dir)
+                        .map(|x| x.1.bytes.len())
+                        .max()
+                        .unwrap_or(0);
+                    for (id, (dd, o)) in &info {
+                        if *dd != dir
+                            || o.priority != Priority::Command
+                            || !accepted.contains_key(id)
+                        {
+                            continue;
+                        }
+                        let possible = c.plan.contacts.iter().any(|w| {
+                            let s = o.created.max(w.start);
+                            let b = (max_bytes * 8) as f64 / w.rate_bps + p0_tx;
+                            let own = (o.bytes.len() * 8) as f64 / w.rate_bps;
+                            s + b + own <= w.end
+                                && s + b + own + w.light_time_s + c.reorder_max_s <= o.expires_at
+                        });
+                        if possible {
+                            cmd_checked += 1;
+                            assert!(
+                                received.contains(id),
+                                "plan {plan_no}: command {id:?} could have arrived and did not"
+                            );
+                        }
+                    }
+                }
+            }
+            delivered_total += first_delivery.len() as u64;
+        }
+        eprintln!(
+            "link fault campaign: {PLANS} plans, {bundles} bundles accepted, {delivered_total} delivered, {evicted_total} evicted, {radiations} radiations ({:.2} per bundle; {:.2} expected from loss), {cmd_checked} commands checked for delivery, {polls} polls",
+            radiations as f64 / bundles as f64,
+            expected / bundles as f64
+        );
+        assert!(radiations as f64 <= 2.0 * expected);
+    }
 }
