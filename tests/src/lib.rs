@@ -14,7 +14,7 @@ use std::time::{Duration, Instant};
 
 use ground::station::Station;
 use shared::clock::MissionClock;
-use shared::protocol::MissionKey;
+use shared::protocol::{KeyPaths, MissionKeys};
 
 /// Path of a workspace binary (`rover`, `link`, `ground`) built in the same profile.
 pub fn bin(name: &str) -> PathBuf {
@@ -67,8 +67,9 @@ pub fn temp_dir(name: &str) -> PathBuf {
 pub struct Mission {
     pub dir: PathBuf,
     pub name: String,
-    pub key: MissionKey,
-    pub key_file: PathBuf,
+    /// Every key of the mission; each process gets only its own file of `key_paths`.
+    pub keys: MissionKeys,
+    pub key_paths: KeyPaths,
     pub clock: MissionClock,
     pub ground_port: u16,
     pub rover_port: u16,
@@ -96,17 +97,16 @@ impl Mission {
         rover_args: Vec<String>,
     ) -> Mission {
         let dir = temp_dir(test);
-        let key = MissionKey::generate();
-        let key_file = dir.join("mission.key");
-        std::fs::write(&key_file, key.to_hex()).unwrap();
+        let keys = MissionKeys::generate();
+        let key_paths = keys.write(&dir).unwrap();
         std::fs::write(dir.join("link.toml"), profile).unwrap();
         let clock =
             MissionClock::starting_in(Duration::from_millis(1500), 0.0, time_scale).unwrap();
         let mut m = Mission {
             dir,
             name: test.replace('_', "-"),
-            key,
-            key_file,
+            keys,
+            key_paths,
             clock,
             ground_port: transport::free_local_port().unwrap(),
             rover_port: transport::free_local_port().unwrap(),
@@ -121,12 +121,12 @@ impl Mission {
         m
     }
 
-    fn common(&self) -> Vec<String> {
+    fn common(&self, key_file: &Path) -> Vec<String> {
         let mut a = vec![
             "--mission".to_string(),
             self.name.clone(),
             "--key-file".into(),
-            self.key_file.display().to_string(),
+            key_file.display().to_string(),
         ];
         a.extend(self.clock.to_args());
         a
@@ -158,8 +158,10 @@ impl Mission {
             format!("tcp/127.0.0.1:{}", self.rover_port),
             "--status-period-ms".into(),
             "100".into(),
+            "--state-dir".into(),
+            self.dir.join("link-state").display().to_string(),
         ];
-        a.extend(self.common());
+        a.extend(self.common(&self.key_paths.link));
         self.link = Some(self.spawn("link", a, "link.log"));
     }
 
@@ -179,8 +181,16 @@ impl Mission {
         ];
         a.extend(endpoint);
         a.extend(self.rover_args.iter().cloned());
-        a.extend(self.common());
+        a.extend(self.common(&self.key_paths.rover));
         self.rover = Some(self.spawn("rover", a, "rover.log"));
+    }
+
+    /// Kills the link with SIGKILL (no chance to clean up) and waits for it.
+    pub fn kill_link(&mut self) {
+        if let Some(mut c) = self.link.take() {
+            c.kill().unwrap();
+            c.wait().unwrap();
+        }
     }
 
     /// Kills the rover with SIGKILL (no chance to clean up) and waits for it.
@@ -205,7 +215,7 @@ impl Mission {
             ..Default::default()
         })
         .unwrap();
-        let mut st = Station::new(session, &self.name, self.key.clone(), self.clock).unwrap();
+        let mut st = Station::new(session, &self.name, self.keys.ground(), self.clock).unwrap();
         assert!(
             wait_for(&mut st, Duration::from_secs(15), |s| s.link_heard()),
             "link not heard; see {}",

@@ -1,5 +1,6 @@
 //! A client in another language, written from docs/protocol.md alone, talks to the real
-//! link and rover: its signed command is accepted and applied, its forged one rejected.
+//! link and rover: its signed command is accepted and applied, its forged one refused by
+//! the link (the hop tag does not verify) and never reaches the rover.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
@@ -24,7 +25,7 @@ fn python_client_from_the_protocol_document_is_understood() {
         .arg(format!("{root}/tests/python/client_from_doc.py"))
         .arg(format!("tcp/127.0.0.1:{}", m.ground_port))
         .arg(&m.name)
-        .arg(&m.key_file)
+        .arg(&m.key_paths.ground)
         .arg(m.clock.epoch_unix_ms.to_string())
         .arg(m.clock.time_scale.to_string())
         .output()
@@ -46,6 +47,12 @@ fn python_client_from_the_protocol_document_is_understood() {
         good.contains(&"accepted") && good.contains(&"applied"),
         "{v}"
     );
-    assert_eq!(v["bad"][0]["status"], "rejected");
-    assert_eq!(v["bad"][0]["code"], "bad_tag");
+    assert_eq!(v["bad"][0]["event"], "refused", "{v}");
+    assert!(
+        v["bad"][0]["reason"]
+            .as_str()
+            .is_some_and(|r| r.contains("hop tag")),
+        "{v}"
+    );
+    assert_eq!(v["bad_answers"], serde_json::json!([]), "{v}");
 }

@@ -1,7 +1,9 @@
-//! Forged, replayed, stale, malformed, oversized and out-of-range commands are refused
-//! with their reasons, and the rover keeps running and keeps accepting good commands.
-//! The bad bundles are injected straight onto the rover's network (an intruder there),
-//! so that they reach the rover whatever the link would make of them.
+//! Replayed, stale, malformed-payload and out-of-range commands are refused with their
+//! reasons; forged, unparseable, unknown-version and oversized bundles (nothing the
+//! ground made) cost the rover no journal write and no answer; the rover keeps running
+//! and keeps accepting good commands. The bad bundles are injected straight onto the
+//! rover's network (an intruder there), so that they reach the rover whatever the link
+//! would make of them.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
@@ -9,13 +11,13 @@ use std::time::Duration;
 
 use sha2::{Digest, Sha256};
 use shared::protocol::{
-    AckStatus, Command, Envelope, Header, MessageId, MissionKey, ModeCommand, Payload, Priority,
-    RiskSettings, Sender,
+    AckStatus, Command, Envelope, Header, Keyring, MessageId, MissionKey, ModeCommand, Payload,
+    Priority, RiskSettings, Sender,
 };
 use system_tests::{Mission, simple_profile, wait_for};
 use zenoh::Wait;
 
-fn seal(key: &MissionKey, seq: u64, c: Command) -> Vec<u8> {
+fn seal(key: &Keyring, seq: u64, c: Command) -> Vec<u8> {
     let h = Header {
         id: MessageId::random(),
         seq,
@@ -24,7 +26,7 @@ fn seal(key: &MissionKey, seq: u64, c: Command) -> Vec<u8> {
         prio: Priority::Command,
         life: 1e6,
     };
-    Envelope::seal(h, &Payload::Command(c), key)
+    Envelope::seal_for_link(h, &Payload::Command(c), key)
 }
 
 fn digest(b: &[u8]) -> String {
@@ -45,7 +47,7 @@ fn bad_commands_are_rejected_with_reasons_and_the_rover_keeps_running() {
         .wait()
         .unwrap();
     std::thread::sleep(Duration::from_millis(500));
-    let key = m.key.clone();
+    let key = m.keys.ground();
     let start = Command::Mode {
         mode: ModeCommand::Start,
     };
@@ -61,7 +63,14 @@ fn bad_commands_are_rejected_with_reasons_and_the_rover_keeps_running() {
         ("duplicate", good.clone()),
         (
             "bad_tag",
-            seal(&MissionKey::generate(), 5002, start.clone()),
+            seal(
+                &Keyring {
+                    command: MissionKey::generate(),
+                    hop: key.hop.clone(),
+                },
+                5002,
+                start.clone(),
+            ),
         ),
         (
             "replay",
@@ -93,6 +102,10 @@ fn bad_commands_are_rejected_with_reasons_and_the_rover_keeps_running() {
         up.put(bytes.clone()).wait().unwrap();
         std::thread::sleep(Duration::from_millis(100));
     }
+    // Unauthenticated: no answer, no journal write.
+    let silent = ["bad_tag", "malformed", "unknown_version", "oversized"];
+    let (silent_bytes, cases): (Vec<_>, Vec<_>) =
+        cases.into_iter().partition(|(e, _)| silent.contains(e));
     let n = cases.len();
     assert!(wait_for(&mut st, Duration::from_secs(20), |s| s
         .heard
@@ -130,16 +143,25 @@ fn bad_commands_are_rejected_with_reasons_and_the_rover_keeps_running() {
     );
     up.put(good2.clone()).wait().unwrap();
     let d = digest(&good2);
+    // None of the silent ones was answered.
+    for (e, bytes) in &silent_bytes {
+        let dd = digest(bytes);
+        assert!(
+            !st.heard.acks.iter().any(|a| a.digest == dd),
+            "{e} was answered"
+        );
+    }
     assert!(wait_for(&mut st, Duration::from_secs(10), |s| s
         .heard
         .acks
         .iter()
         .any(|a| a.digest == d && a.status == AckStatus::Accepted)));
     let last = wait_for(&mut st, Duration::from_secs(10), |s| {
-        s.heard
-            .telemetry
-            .last()
-            .is_some_and(|t| t.health.accepted == 2 && t.health.rejected == 8)
+        s.heard.telemetry.last().is_some_and(|t| {
+            t.health.accepted == 2
+                && t.health.rejected == 4
+                && t.health.unauthenticated == silent.len() as u64
+        })
     });
     assert!(
         last,

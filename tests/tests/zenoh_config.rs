@@ -48,8 +48,10 @@ fn rover_runs_from_a_zenoh_config_file() {
 #[test]
 fn bad_zenoh_config_file_is_a_clear_error() {
     let dir = temp_dir("bad_zenoh_config");
-    let key = dir.join("k");
-    std::fs::write(&key, shared::protocol::MissionKey::generate().to_hex()).unwrap();
+    let key = shared::protocol::MissionKeys::generate()
+        .write(&dir)
+        .unwrap()
+        .rover;
     let cfg = dir.join("z.json5");
     std::fs::write(&cfg, "{ this is not json5").unwrap();
     let o = Command::new(bin("rover"))

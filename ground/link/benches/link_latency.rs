@@ -19,7 +19,7 @@ use divan::Bencher;
 use shared::clock::MissionClock;
 use shared::protocol::keys::Keys;
 use shared::protocol::{
-    Envelope, Header, HopAck, MessageId, MissionKey, ModeCommand, Payload, Priority, Sender,
+    Envelope, Header, HopAck, MessageId, MissionKeys, ModeCommand, Payload, Priority, Sender,
 };
 use zenoh::Wait;
 
@@ -55,8 +55,10 @@ fn link_added_latency_zero_light_time(b: Bencher) {
     );
     let dir = std::env::temp_dir().join(format!("rgd-bench-link-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    let key = MissionKey::generate();
-    std::fs::write(dir.join("k"), key.to_hex()).unwrap();
+    let mission_keys = MissionKeys::generate();
+    let paths = mission_keys.write(&dir).unwrap();
+    let ground_keys = mission_keys.ground();
+    let rover_hop = mission_keys.rover_link.clone();
     std::fs::write(dir.join("p.toml"), PROFILE).unwrap();
     let g = transport::free_local_port().unwrap();
     let r = transport::free_local_port().unwrap();
@@ -69,7 +71,7 @@ fn link_added_latency_zero_light_time(b: Bencher) {
         "--rover-listen".into(),
         format!("tcp/127.0.0.1:{r}"),
         "--key-file".into(),
-        dir.join("k").display().to_string(),
+        paths.link.display().to_string(),
         "--mission".into(),
         "bench".into(),
     ];
@@ -115,12 +117,12 @@ fn link_added_latency_zero_light_time(b: Bencher) {
         };
         (
             id,
-            Envelope::seal(
+            Envelope::seal_for_link(
                 h,
                 &Payload::Command(shared::protocol::Command::Mode {
                     mode: ModeCommand::Start,
                 }),
-                &key,
+                &ground_keys,
             ),
         )
     };
@@ -154,7 +156,7 @@ fn link_added_latency_zero_light_time(b: Bencher) {
                 hop.put(Envelope::seal(
                     h,
                     &Payload::HopAck(HopAck { ids: vec![id] }),
-                    &key,
+                    &rover_hop,
                 ))
                 .wait()
                 .unwrap();

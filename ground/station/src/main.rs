@@ -75,6 +75,7 @@ enum Sub {
         connect: Option<String>,
         #[arg(long)]
         mission: Option<String>,
+        /// The ground's key file (`ground.keys`: `command` and `hop`).
         #[arg(long)]
         key_file: Option<PathBuf>,
         /// Mission clock epoch, Unix ms (with --mission-start and --time-scale).

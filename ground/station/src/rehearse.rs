@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, bail};
 use serde::Serialize;
 use shared::clock::MissionClock;
-use shared::protocol::{Command as Cmd, GoalImage, LinkStatus, MissionKey, RoverMode};
+use shared::protocol::{Command as Cmd, GoalImage, LinkStatus, MissionKeys, RoverMode};
 use shared::scenario::{GoalSpec, LoadedScenario, OpsAction, Scenario};
 
 use crate::station::{CommandRecord, Station};
@@ -268,6 +268,7 @@ pub struct RunInfo {
     /// The link's ground-side endpoint.
     pub ground_endpoint: String,
     pub clock: MissionClock,
+    /// The ground's key file (`ground.keys`), for a console joining the run.
     pub key_file: PathBuf,
     pub scenario: PathBuf,
 }
@@ -359,9 +360,13 @@ pub fn start(opts: &RehearseOptions) -> anyhow::Result<Started> {
         )),
     };
     std::fs::create_dir_all(&run_dir).with_context(|| format!("creating {}", run_dir.display()))?;
-    let key = MissionKey::generate();
-    let key_file = run_dir.join("mission.key");
-    std::fs::write(&key_file, key.to_hex()).context("writing the mission key")?;
+    // Keys per association: each process gets only its own key file.
+    let mission_keys = MissionKeys::generate();
+    let key_paths = mission_keys
+        .write(&run_dir)
+        .context("writing the mission's key files")?;
+    let key = mission_keys.ground();
+    let key_file = key_paths.ground.clone();
     let g_port = transport::free_local_port()?;
     let r_port = transport::free_local_port()?;
     let clock = MissionClock::starting_in(Duration::from_secs(2), mission_start, time_scale)?;
@@ -378,12 +383,7 @@ pub fn start(opts: &RehearseOptions) -> anyhow::Result<Started> {
         profile.name,
         run_dir.display()
     );
-    let mut common = vec![
-        "--mission".to_string(),
-        mission.clone(),
-        "--key-file".into(),
-        key_file.display().to_string(),
-    ];
+    let mut common = vec!["--mission".to_string(), mission.clone()];
     common.extend(clock.to_args());
     let mut link_args = vec![
         "--profile".to_string(),
@@ -394,6 +394,10 @@ pub fn start(opts: &RehearseOptions) -> anyhow::Result<Started> {
         format!("tcp/127.0.0.1:{r_port}"),
         "--status-out".into(),
         run_dir.join("link-status.json").display().to_string(),
+        "--key-file".into(),
+        key_paths.link.display().to_string(),
+        "--state-dir".into(),
+        run_dir.join("link-state").display().to_string(),
     ];
     if let Some(seed) = opts.lockstep {
         common.extend(["--lockstep".to_string(), "--seed".into(), seed.to_string()]);
@@ -409,6 +413,8 @@ pub fn start(opts: &RehearseOptions) -> anyhow::Result<Started> {
         format!("tcp/127.0.0.1:{r_port}"),
         "--state-dir".into(),
         run_dir.join("rover-state").display().to_string(),
+        "--key-file".into(),
+        key_paths.rover.display().to_string(),
         "--start-pose".into(),
         format!("{},{},{}", start[0], start[1], start[2]),
     ];

@@ -10,8 +10,8 @@ use shared::clock::MissionClock;
 use shared::link::stages::{self, StagePrediction};
 use shared::protocol::keys::Keys;
 use shared::protocol::{
-    AckStatus, BundleEvent, Command, Envelope, Event, Header, HopAck, LinkStatus, MessageId,
-    MissionKey, Payload, Priority, Sender, Telemetry,
+    AckStatus, BundleEvent, Command, Envelope, Event, Header, HopAck, Keyring, LinkStatus,
+    MessageId, MissionKey, Payload, Priority, Sender, Telemetry,
 };
 use transport::PendingOffers;
 use zenoh::Wait;
@@ -174,7 +174,8 @@ pub const MAX_PLANNER_STATES: usize = 64;
 pub struct Station {
     session: zenoh::Session,
     keys: Keys,
-    key: MissionKey,
+    /// The command key (end to end with the rover) and the hop key shared with the link.
+    key: Keyring,
     pub clock: MissionClock,
     uplink: zenoh::pubsub::Publisher<'static>,
     hop_ack: zenoh::pubsub::Publisher<'static>,
@@ -202,7 +203,7 @@ impl Station {
     pub fn new(
         session: zenoh::Session,
         mission: &str,
-        key: MissionKey,
+        key: Keyring,
         clock: MissionClock,
     ) -> anyhow::Result<Self> {
         let keys = Keys::for_mission(mission)?;
@@ -360,7 +361,7 @@ impl Station {
             r.keep_out(h.t, zones);
         }
         let kept = c.clone();
-        let bytes = Envelope::seal(h, &Payload::Command(c), &self.key);
+        let bytes = Envelope::seal_for_link(h, &Payload::Command(c), &self.key);
         self.last_sent = Some((seq, bytes.clone()));
         let i = self.publish(id, bytes, life, description, None, seq);
         self.commands[i].command = Some(kept);
@@ -390,10 +391,17 @@ impl Station {
         };
         let (bytes, desc, code, seq) = match inj {
             I::BadTag => {
+                // A forger on the ground network, without the mission's keys: the link
+                // refuses it (the hop tag does not verify) before it costs the rover
+                // anything.
                 self.next_seq += 1;
+                let forged = Keyring {
+                    command: MissionKey::generate(),
+                    hop: MissionKey::generate(),
+                };
                 (
-                    Envelope::seal(header(seq), &mode, &MissionKey::generate()),
-                    "fault: wrong mission key",
+                    Envelope::seal_for_link(header(seq), &mode, &forged),
+                    "fault: forged (keys that are not the mission's)",
                     "bad_tag",
                     seq,
                 )
@@ -401,7 +409,7 @@ impl Station {
             I::Replay => {
                 let old = self.last_sent.as_ref().map(|(s, _)| *s).unwrap_or(1);
                 (
-                    Envelope::seal(header(old), &mode, &self.key),
+                    Envelope::seal_for_link(header(old), &mode, &self.key),
                     "fault: reused sequence number",
                     "replay",
                     old,
@@ -420,8 +428,10 @@ impl Station {
                     kind: shared::protocol::PayloadKind::Command,
                     body: b"\xa1\x64type\x65bogus".to_vec(),
                     tag: Vec::new(),
+                    hop: None,
                 };
-                env.tag = resign(&env, &self.key);
+                env.set_tag(&self.key.command);
+                env.set_hop_tag(&self.key.hop);
                 (
                     env.encode(),
                     "fault: malformed payload",
@@ -431,7 +441,7 @@ impl Station {
             }
             I::UnknownVersion => {
                 self.next_seq += 1;
-                let mut env = match Envelope::decode_unverified(&Envelope::seal(
+                let mut env = match Envelope::decode_unverified(&Envelope::seal_for_link(
                     header(seq),
                     &mode,
                     &self.key,
@@ -440,7 +450,8 @@ impl Station {
                     Err(_) => return usize::MAX,
                 };
                 env.v = 99;
-                env.tag = resign(&env, &self.key);
+                env.set_tag(&self.key.command);
+                env.set_hop_tag(&self.key.hop);
                 (
                     env.encode(),
                     "fault: unknown schema version 99",
@@ -458,7 +469,7 @@ impl Station {
                     },
                 });
                 (
-                    Envelope::seal(header(seq), &big, &self.key),
+                    Envelope::seal_for_link(header(seq), &big, &self.key),
                     "fault: oversized envelope",
                     "oversized",
                     seq,
@@ -470,7 +481,7 @@ impl Station {
                 s.gamma = f64::NAN;
                 let p = Payload::Command(Command::RiskSettings { settings: s });
                 (
-                    Envelope::seal(header(seq), &p, &self.key),
+                    Envelope::seal_for_link(header(seq), &p, &self.key),
                     "fault: gamma = NaN",
                     "out_of_range",
                     seq,
@@ -498,7 +509,7 @@ impl Station {
             if let Some(r) = &mut self.recorder {
                 r.link_report(&bytes);
             }
-            let Ok(o) = Envelope::open(&bytes, &self.key) else {
+            let Ok(o) = Envelope::open(&bytes, &self.key.hop) else {
                 continue;
             };
             let Payload::LinkReport(r) = o.payload else {
@@ -512,7 +523,7 @@ impl Station {
         }
         while let Ok(Some(s)) = self.status.try_recv() {
             let bytes = s.payload().to_bytes();
-            if let Ok(o) = Envelope::open(&bytes, &self.key)
+            if let Ok(o) = Envelope::open(&bytes, &self.key.hop)
                 && let Payload::LinkStatus(st) = o.payload
             {
                 if let Some(r) = &mut self.recorder {
@@ -538,7 +549,7 @@ impl Station {
 
     fn on_downlink(&mut self, bytes: Vec<u8>) {
         let now = self.clock.now();
-        let o = match Envelope::open(&bytes, &self.key) {
+        let o = match Envelope::open(&bytes, &self.key.command) {
             Ok(o) => o,
             Err(e) => {
                 self.heard.rejected_downlink += 1;
@@ -560,7 +571,7 @@ impl Station {
             &Payload::HopAck(HopAck {
                 ids: vec![o.envelope.id],
             }),
-            &self.key,
+            &self.key.hop,
         );
         let _ = self.hop_ack.put(ack).wait();
         if !self.seen_downlink.insert(o.envelope.id) {
@@ -610,19 +621,4 @@ impl Station {
     pub fn close(self) {
         let _ = self.session.close().wait();
     }
-}
-
-fn resign(env: &Envelope, key: &MissionKey) -> Vec<u8> {
-    let input = shared::protocol::auth::signing_input(&shared::protocol::auth::SignedFields {
-        version: env.v,
-        id: &env.id.0,
-        seq: env.seq,
-        sender: env.sender.as_str(),
-        t: env.t,
-        priority: env.prio.into(),
-        lifetime: env.life,
-        kind: env.kind.as_str(),
-        body: &env.body,
-    });
-    key.tag(&input).to_vec()
 }

@@ -24,7 +24,8 @@ struct Args {
     /// Zenoh configuration file (JSON5) for distributed use.
     #[arg(long)]
     zenoh_config: Option<PathBuf>,
-    /// Mission key file (64 hex digits).
+    /// The rover's key file (`rover.keys`: `command`, shared with the ground end to end,
+    /// and `hop`, shared with the link).
     #[arg(long)]
     key_file: PathBuf,
     /// Directory of the command journal (created if missing).

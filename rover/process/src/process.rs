@@ -33,8 +33,8 @@ use shared::clock::MissionClock;
 use shared::protocol::envelope::Header;
 use shared::protocol::keys::Keys;
 use shared::protocol::{
-    ComputeTimes, Envelope, Event, EventKind, GoalProgress, Health, HopAck, MessageId, MissionKey,
-    Payload, Pose, Priority, Sender, Telemetry,
+    ComputeTimes, Envelope, Event, EventKind, GoalProgress, Health, HopAck, Keyring, MessageId,
+    MissionKey, Payload, Pose, Priority, Sender, Telemetry,
 };
 use zenoh::Wait;
 
@@ -182,7 +182,7 @@ pub struct RoverConfig {
 /// Publishes envelopes on the downlink and re-offers them until the link takes custody.
 pub struct Downlink {
     publisher: zenoh::pubsub::Publisher<'static>,
-    key: MissionKey,
+    key: Keyring,
     next_seq: u64,
     offers: PendingOffers,
     clock: MissionClock,
@@ -275,7 +275,7 @@ impl Downlink {
             life,
         };
         self.next_seq += 1;
-        let bytes = Envelope::seal(header, payload, &self.key);
+        let bytes = Envelope::seal_for_link(header, payload, &self.key);
         let now = self.clock.now();
         if let Some(b) = &mut self.budget {
             let k = b.bucket(prio);
@@ -320,9 +320,9 @@ pub fn run(
     onboard: Option<Onboard>,
     stop: Arc<AtomicBool>,
 ) -> anyhow::Result<()> {
-    let key = MissionKey::load(&cfg.key_file)?;
+    let key = Keyring::load(&cfg.key_file)?;
     let keys = Keys::for_mission(&cfg.mission)?;
-    let mut gate = CommandGate::open(&cfg.state_dir, key.clone())
+    let mut gate = CommandGate::open(&cfg.state_dir, key.command.clone())
         .with_context(|| format!("opening the journal in {}", cfg.state_dir.display()))?;
     tracing::info!(
         "journal {} records: {} accepted, {} rejected, {} pending",
@@ -465,7 +465,7 @@ pub fn run(
             let bytes = sample.payload().to_bytes().to_vec();
             handle_bundle(
                 &bytes,
-                &key,
+                &key.hop,
                 &hop_ack,
                 &mut gate,
                 &mut down,
@@ -476,7 +476,7 @@ pub fn run(
             let bytes = sample.payload().to_bytes().to_vec();
             handle_bundle(
                 &bytes,
-                &key,
+                &key.hop,
                 &hop_ack,
                 &mut gate,
                 &mut down,
@@ -485,7 +485,7 @@ pub fn run(
         }
         while let Ok(Some(sample)) = reports.try_recv() {
             let bytes = sample.payload().to_bytes();
-            if let Ok(o) = Envelope::open(&bytes, &key)
+            if let Ok(o) = Envelope::open(&bytes, &key.hop)
                 && let Payload::LinkReport(r) = o.payload
             {
                 down.offers.on_report(&r);

@@ -8,7 +8,7 @@ use std::time::Duration;
 use clap::Parser;
 use link::{LinkConfig, run};
 use shared::clock::MissionClock;
-use shared::protocol::MissionKey;
+use shared::protocol::KeyFile;
 use shared::scenario::LinkProfile;
 use transport::Endpoints;
 
@@ -36,9 +36,14 @@ struct Args {
     rover_connect: Vec<String>,
     #[arg(long)]
     rover_zenoh_config: Option<PathBuf>,
-    /// Mission key file (64 hex digits), to sign the link's own reports.
+    /// The link's key file (`link.keys`: `ground_hop` and `rover_hop`, the keys it
+    /// shares with each side; it holds no command key).
     #[arg(long)]
     key_file: PathBuf,
+    /// Directory of the custody journal: a restarted link resumes what it had in
+    /// custody. Without it custody is in memory only.
+    #[arg(long)]
+    state_dir: Option<PathBuf>,
     #[arg(long, default_value = shared::protocol::keys::DEFAULT_MISSION)]
     mission: String,
     #[arg(long)]
@@ -83,7 +88,8 @@ fn real_main(a: Args) -> anyhow::Result<()> {
             shared::protocol::SEED_LINK,
         ));
     }
-    let key = MissionKey::load(&a.key_file)?;
+    let keys = KeyFile::load(&a.key_file)?;
+    let (ground_key, rover_key) = (keys.key("ground_hop")?, keys.key("rover_hop")?);
     let clock = MissionClock::new(
         a.clock_epoch_ms.unwrap_or_else(shared::clock::unix_ms_now),
         a.mission_start,
@@ -106,11 +112,13 @@ fn real_main(a: Args) -> anyhow::Result<()> {
             },
             profile,
             mission: a.mission,
-            key,
+            ground_key,
+            rover_key,
             clock,
             status_period: Duration::from_millis(a.status_period_ms.max(10)),
             status_out: a.status_out,
             lockstep: a.lockstep,
+            state_dir: a.state_dir,
         },
         stop,
     )?;

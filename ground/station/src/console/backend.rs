@@ -409,6 +409,7 @@ fn status_envelope(t: f64) -> Envelope {
         kind: PayloadKind::LinkStatus,
         body: Vec::new(),
         tag: Vec::new(),
+        hop: None,
     }
 }
 

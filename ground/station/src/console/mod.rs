@@ -116,8 +116,8 @@ pub fn join_live(
             )
         }
     };
-    let key = shared::protocol::MissionKey::load(&key_file)
-        .map_err(|e| anyhow::anyhow!("mission key: {e}"))?;
+    let key = shared::protocol::Keyring::load(&key_file)
+        .map_err(|e| anyhow::anyhow!("ground key file: {e}"))?;
     let session = transport::open_session(&transport::Endpoints {
         connect: vec![endpoint.clone()],
         ..Default::default()

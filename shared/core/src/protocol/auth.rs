@@ -14,6 +14,9 @@ pub const TAG_LEN: usize = 32;
 
 /// Domain-separation prefix of the signing input.
 pub const SIGNING_DOMAIN: &[u8] = b"rgd-envelope-v1";
+/// Prefix of the hop tag's input (before the signing input), so that a hop tag is never
+/// a valid end-to-end tag even under the same key.
+pub const HOP_DOMAIN: &[u8] = b"rgd-hop-v1";
 
 type HmacSha256 = Hmac<Sha256>;
 
@@ -29,7 +32,7 @@ pub enum KeyError {
     Format { path: String, detail: String },
 }
 
-/// The 32-byte mission key shared by ground, rover and link.
+/// A 32-byte key (one association's: see [`KeyFile`]).
 #[derive(Clone)]
 pub struct MissionKey([u8; 32]);
 
@@ -99,6 +102,188 @@ impl MissionKey {
         };
         mac.update(data);
         mac.verify_slice(tag).is_ok()
+    }
+}
+
+/// The keys one party holds: a key file of `name = <64 hex digits>` lines (blank lines
+/// and `#` comments allowed). Keys per association (docs/protocol.md, "Keys"):
+///
+/// | file        | names                    | held by |
+/// |-------------|--------------------------|---------|
+/// | ground.keys | `command`, `hop`         | the ground (consoles, station) |
+/// | rover.keys  | `command`, `hop`         | the rover |
+/// | link.keys   | `ground_hop`, `rover_hop`| the link |
+///
+/// `command` (ground <-> rover, end to end) signs commands, answers and telemetry; the
+/// link never holds it. `hop` is the key a party shares with the link: it signs the hop
+/// tag of every bundle offered to the link, the hop acknowledgements, and (by the link)
+/// the link's reports and status to that party.
+#[derive(Clone, Debug)]
+pub struct KeyFile {
+    path: String,
+    keys: Vec<(String, MissionKey)>,
+}
+
+impl KeyFile {
+    pub fn parse(text: &str, path: &str) -> Result<KeyFile, KeyError> {
+        let mut keys: Vec<(String, MissionKey)> = Vec::new();
+        for (n, line) in text.lines().enumerate() {
+            let line = line.trim();
+            if line.is_empty() || line.starts_with('#') {
+                continue;
+            }
+            let Some((name, hex)) = line.split_once('=') else {
+                return Err(KeyError::Format {
+                    path: path.to_string(),
+                    detail: format!(
+                        "line {}: expected `name = <64 hex digits>` (names: command, hop, ground_hop, rover_hop)",
+                        n + 1
+                    ),
+                });
+            };
+            let name = name.trim().to_string();
+            if keys.iter().any(|(k, _)| *k == name) {
+                return Err(KeyError::Format {
+                    path: path.to_string(),
+                    detail: format!("line {}: key `{name}` given twice", n + 1),
+                });
+            }
+            let key = MissionKey::from_hex(hex, &format!("{path} line {}", n + 1))?;
+            keys.push((name, key));
+        }
+        Ok(KeyFile {
+            path: path.to_string(),
+            keys,
+        })
+    }
+
+    pub fn load(path: &Path) -> Result<KeyFile, KeyError> {
+        let p = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| KeyError::Read {
+            path: p.clone(),
+            source,
+        })?;
+        Self::parse(&text, &p)
+    }
+
+    /// The key called `name`.
+    pub fn key(&self, name: &str) -> Result<MissionKey, KeyError> {
+        self.keys
+            .iter()
+            .find(|(k, _)| k == name)
+            .map(|(_, v)| v.clone())
+            .ok_or_else(|| KeyError::Format {
+                path: self.path.clone(),
+                detail: format!(
+                    "it has no `{name}` key (it has: {})",
+                    self.keys
+                        .iter()
+                        .map(|(k, _)| k.as_str())
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                ),
+            })
+    }
+
+    /// Writes a key file (owner read/write only).
+    pub fn write(path: &Path, keys: &[(&str, &MissionKey)]) -> std::io::Result<()> {
+        let mut text =
+            String::from("# rgd key file: name = 64 hex digits (docs/protocol.md, Keys)\n");
+        for (name, k) in keys {
+            text.push_str(&format!("{name} = {}\n", k.to_hex()));
+        }
+        std::fs::write(path, text)?;
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::PermissionsExt;
+            std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o600))?;
+        }
+        Ok(())
+    }
+}
+
+/// What the ground and the rover each hold: the end-to-end command key and their hop key
+/// with the link.
+#[derive(Clone, Debug)]
+pub struct Keyring {
+    pub command: MissionKey,
+    pub hop: MissionKey,
+}
+
+impl Keyring {
+    /// Reads a ground or rover key file (`command` and `hop`).
+    pub fn load(path: &Path) -> Result<Keyring, KeyError> {
+        let f = KeyFile::load(path)?;
+        Ok(Keyring {
+            command: f.key("command")?,
+            hop: f.key("hop")?,
+        })
+    }
+}
+
+/// Every key of a mission, for whoever sets the mission up (a rehearsal, a test) to hand
+/// out: each party gets only its own file.
+#[derive(Clone, Debug)]
+pub struct MissionKeys {
+    pub command: MissionKey,
+    pub ground_link: MissionKey,
+    pub rover_link: MissionKey,
+}
+
+/// Paths of the three key files.
+#[derive(Clone, Debug)]
+pub struct KeyPaths {
+    pub ground: std::path::PathBuf,
+    pub rover: std::path::PathBuf,
+    pub link: std::path::PathBuf,
+}
+
+impl MissionKeys {
+    pub fn generate() -> Self {
+        Self {
+            command: MissionKey::generate(),
+            ground_link: MissionKey::generate(),
+            rover_link: MissionKey::generate(),
+        }
+    }
+
+    pub fn ground(&self) -> Keyring {
+        Keyring {
+            command: self.command.clone(),
+            hop: self.ground_link.clone(),
+        }
+    }
+
+    pub fn rover(&self) -> Keyring {
+        Keyring {
+            command: self.command.clone(),
+            hop: self.rover_link.clone(),
+        }
+    }
+
+    /// Writes `ground.keys`, `rover.keys` and `link.keys` into `dir`.
+    pub fn write(&self, dir: &Path) -> std::io::Result<KeyPaths> {
+        let p = KeyPaths {
+            ground: dir.join("ground.keys"),
+            rover: dir.join("rover.keys"),
+            link: dir.join("link.keys"),
+        };
+        KeyFile::write(
+            &p.ground,
+            &[("command", &self.command), ("hop", &self.ground_link)],
+        )?;
+        KeyFile::write(
+            &p.rover,
+            &[("command", &self.command), ("hop", &self.rover_link)],
+        )?;
+        KeyFile::write(
+            &p.link,
+            &[
+                ("ground_hop", &self.ground_link),
+                ("rover_hop", &self.rover_link),
+            ],
+        )?;
+        Ok(p)
     }
 }
 
@@ -180,5 +365,32 @@ mod tests {
         let k = MissionKey::generate();
         let back = MissionKey::from_hex(&k.to_hex(), "x").unwrap();
         assert_eq!(back.tag(b"x"), k.tag(b"x"));
+    }
+
+    #[test]
+    fn key_files_name_what_is_missing_or_wrong() {
+        let k = MissionKeys::generate();
+        let d = std::env::temp_dir().join(format!("rgd-keys-{}", std::process::id()));
+        std::fs::create_dir_all(&d).unwrap();
+        let p = k.write(&d).unwrap();
+        let g = Keyring::load(&p.ground).unwrap();
+        assert_eq!(g.command.tag(b"x"), k.command.tag(b"x"));
+        assert_eq!(g.hop.tag(b"x"), k.ground_link.tag(b"x"));
+        // The link's file has no command key: the link cannot sign commands.
+        let e = Keyring::load(&p.link).unwrap_err().to_string();
+        assert!(
+            e.contains("no `command` key") && e.contains("ground_hop"),
+            "{e}"
+        );
+        let e = KeyFile::parse("command 00", "f").unwrap_err().to_string();
+        assert!(e.contains("line 1"), "{e}");
+        let two = format!(
+            "hop = {}\nhop = {}\n",
+            k.command.to_hex(),
+            k.command.to_hex()
+        );
+        let e = KeyFile::parse(&two, "f").unwrap_err().to_string();
+        assert!(e.contains("twice"), "{e}");
+        let _ = std::fs::remove_dir_all(&d);
     }
 }

@@ -2,7 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::auth::{MissionKey, SignedFields, TAG_LEN, signing_input};
+use super::auth::{HOP_DOMAIN, Keyring, MissionKey, SignedFields, TAG_LEN, signing_input};
 use super::payload::{Payload, PayloadKind};
 use super::{MAX_ENVELOPE_BYTES, SCHEMA_VERSION};
 
@@ -200,9 +200,17 @@ pub struct Envelope {
     /// The payload, CBOR-encoded.
     #[serde(with = "serde_bytes")]
     pub body: Vec<u8>,
-    /// HMAC-SHA256 tag over the signing input (32 bytes).
+    /// HMAC-SHA256 tag over the signing input (32 bytes), with the key of the
+    /// association the message belongs to: the command key for bundles between ground
+    /// and rover, the hop key for a party's messages with the link.
     #[serde(with = "serde_bytes")]
     pub tag: Vec<u8>,
+    /// Hop tag (32 bytes) of a bundle offered to the link: HMAC-SHA256 with the sender's
+    /// hop key over [`HOP_DOMAIN`] followed by the signing input. The link takes custody
+    /// only of bundles whose hop tag verifies; receivers ignore it. Absent on messages
+    /// that do not pass through the link.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub hop: Option<serde_bytes::ByteBuf>,
 }
 
 /// Decodes exactly one CBOR item from `bytes` into `T`: nothing may follow it, and every
@@ -336,9 +344,67 @@ impl Envelope {
             kind,
             body,
             tag: Vec::new(),
+            hop: None,
         };
         env.tag = key.tag(&env.signed_fields()).to_vec();
         env.encode()
+    }
+
+    /// Builds a bundle for the link: tagged end to end with `keys.command` and hop-tagged
+    /// with `keys.hop`.
+    pub fn seal_for_link(header: Header, payload: &Payload, keys: &Keyring) -> Vec<u8> {
+        Self::seal_body_for_link(header, payload.kind(), payload.encode_body(), keys)
+    }
+
+    /// As [`Envelope::seal_for_link`], around an encoded `body`.
+    pub fn seal_body_for_link(
+        header: Header,
+        kind: PayloadKind,
+        body: Vec<u8>,
+        keys: &Keyring,
+    ) -> Vec<u8> {
+        let mut env = Envelope {
+            v: SCHEMA_VERSION,
+            id: header.id,
+            seq: header.seq,
+            sender: header.sender,
+            t: header.t,
+            prio: header.prio,
+            life: header.life,
+            kind,
+            body,
+            tag: Vec::new(),
+            hop: None,
+        };
+        env.tag = keys.command.tag(&env.signed_fields()).to_vec();
+        env.set_hop_tag(&keys.hop);
+        env.encode()
+    }
+
+    fn hop_input(&self) -> Vec<u8> {
+        let mut input = HOP_DOMAIN.to_vec();
+        input.extend(self.signed_fields());
+        input
+    }
+
+    /// Sets the hop tag with `hop_key` (after any change of the signed fields).
+    pub fn set_hop_tag(&mut self, hop_key: &MissionKey) {
+        self.hop = Some(serde_bytes::ByteBuf::from(
+            hop_key.tag(&self.hop_input()).to_vec(),
+        ));
+    }
+
+    /// Whether the hop tag is present and verifies with `hop_key` (what the link checks
+    /// before it takes custody).
+    pub fn hop_verifies(&self, hop_key: &MissionKey) -> bool {
+        self.hop
+            .as_ref()
+            .is_some_and(|h| hop_key.verify(&self.hop_input(), h))
+    }
+
+    /// Re-computes the end-to-end tag with `key` (fault injections that change a field).
+    pub fn set_tag(&mut self, key: &MissionKey) {
+        self.tag = key.tag(&self.signed_fields()).to_vec();
     }
 
     /// CBOR encoding of the envelope as it stands.
@@ -370,6 +436,14 @@ impl Envelope {
             return Err(ProtocolError::Malformed(format!(
                 "tag must be {TAG_LEN} bytes, got {}",
                 env.tag.len()
+            )));
+        }
+        if let Some(h) = &env.hop
+            && h.len() != TAG_LEN
+        {
+            return Err(ProtocolError::Malformed(format!(
+                "hop tag must be {TAG_LEN} bytes, got {}",
+                h.len()
             )));
         }
         if !env.t.is_finite() {

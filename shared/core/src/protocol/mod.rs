@@ -15,7 +15,7 @@ pub mod keys;
 pub mod payload;
 pub mod validate;
 
-pub use auth::{MissionKey, TAG_LEN};
+pub use auth::{KeyFile, KeyPaths, Keyring, MissionKey, MissionKeys, TAG_LEN};
 pub use envelope::{
     Envelope, Header, MessageId, Opened, Priority, ProtocolError, RoutingHeader, SEED_GROUND,
     SEED_LINK, SEED_ROVER, Sender, mix_seed,

@@ -756,6 +756,14 @@ pub struct LinkCounters {
     /// Bundles pushed out of a full queue (also counted in `refused`).
     #[serde(default)]
     pub evicted: u64,
+    /// Offers the link could not answer: no readable id, or refusals of offers that
+    /// failed authentication beyond the link's report rate (set by the link process).
+    #[serde(default)]
+    pub unanswered: u64,
+    /// Offers and acknowledgements dropped because the link's inbound queue was full
+    /// (a flood; senders offer again). Counted on the uplink status only.
+    #[serde(default)]
+    pub inbound_dropped: u64,
 }
 
 /// Bundles of one priority that the link dropped undelivered (evicted from a full
