@@ -102,6 +102,10 @@ pub struct Summary {
     pub mean_one_way_delay_s: Option<f64>,
     pub max_one_way_delay_s: Option<f64>,
     pub telemetry_received: usize,
+    /// Telemetry messages that arrived after a newer one (the report uses the newest
+    /// generated, not the last arrived).
+    #[serde(default)]
+    pub telemetry_out_of_order: u64,
     pub downlink_duplicates_dropped: u64,
     pub goals_reached: usize,
     pub safety_failures: usize,
@@ -935,6 +939,7 @@ fn build_report(
             .then(|| delays.iter().sum::<f64>() / delays.len() as f64),
         max_one_way_delay_s: delays.iter().copied().reduce(f64::max),
         telemetry_received: st.heard.telemetry.len(),
+        telemetry_out_of_order: st.heard.telemetry_out_of_order,
         downlink_duplicates_dropped: st.heard.downlink_duplicates,
         goals_reached: count_events(shared::protocol::EventKind::GoalReached),
         safety_failures: count_events(shared::protocol::EventKind::SimSafetyFailure),
@@ -1183,16 +1188,31 @@ pub fn report_markdown(r: &Report) -> String {
             );
         }
     }
+    let superseded: Vec<String> = r
+        .commands
+        .iter()
+        .filter(|c| c.rejection_code.as_deref() == Some("superseded"))
+        .map(|c| format!("#{} ({})", c.index, c.description))
+        .collect();
+    if !superseded.is_empty() {
+        m += &format!(
+            "\n**Superseded**: {} arrived after a newer command of the same kind and were not applied (the newer one is in force): {}.\n",
+            superseded.len(),
+            superseded.join(", ")
+        );
+    }
     if let Some(l) = &r.link {
-        m += "\n## Link\n\n| direction | offered | accepted | refused | radiated | lost | duplicated | delivered | retransmitted | expired | acknowledged | bytes radiated |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n";
+        m += "\n## Link\n\n| direction | offered | accepted | refused | evicted | unanswered | radiated | lost | duplicated | delivered | retransmitted | expired | acknowledged | bytes radiated |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n";
         for d in [&l.uplink, &l.downlink] {
             let c = &d.counters;
             m += &format!(
-                "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
+                "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
                 d.direction,
                 c.offered,
                 c.accepted,
                 c.refused,
+                c.evicted,
+                c.unanswered,
                 c.radiated,
                 c.lost,
                 c.duplicated,
@@ -1203,10 +1223,24 @@ pub fn report_markdown(r: &Report) -> String {
                 c.bytes_radiated
             );
         }
+        for d in [&l.uplink, &l.downlink] {
+            for x in &d.dropped {
+                m += &format!(
+                    "\n- {}: {} {} bundles made between t = {:.1} and {:.1} s were dropped undelivered (evicted from a full queue, or expired).",
+                    d.direction,
+                    x.count,
+                    shared::protocol::Priority::try_from(x.priority).map_or("?", |p| p.name()),
+                    x.first_t,
+                    x.last_t
+                );
+            }
+        }
+        m += "\n";
     }
     if let Some(f) = &r.rover_final {
         m += &format!(
-            "\n## Rover at the end (last telemetry)\n\nMode {:?}; gamma {}, alpha {}, method {}; goal {}; journal {} records ({} accepted, {} rejected).\n",
+            "\n## Rover at the end (newest telemetry generated; {} arrived after a newer one)\n\nMode {:?}; gamma {}, alpha {}, method {}; goal {}; journal {} records ({} accepted, {} rejected).\n",
+            r.summary.telemetry_out_of_order,
             f.mode,
             f.gamma,
             f.alpha,

@@ -148,7 +148,13 @@ impl CommandRecord {
 /// Everything the ground has heard.
 #[derive(Debug, Default)]
 pub struct Heard {
+    /// Telemetry in the order it was generated (the envelope's `t`, then `seq`), not in
+    /// the order it arrived (the link reorders and retransmits): `last()` is the newest.
     pub telemetry: Vec<Telemetry>,
+    /// Generation time and sequence number of each of `telemetry`.
+    pub telemetry_gen: Vec<(f64, u64)>,
+    /// Telemetry that arrived after a newer one.
+    pub telemetry_out_of_order: u64,
     pub events: Vec<(f64, Event)>,
     pub link_status: Option<LinkStatus>,
     /// Every command answer, in arrival order (also those to unknown commands).
@@ -193,6 +199,13 @@ pub struct Station {
     /// rerun recording (.rrd) of map, track, trajectories, risk map and camera.
     rrd: Option<crate::rrd::RrdRecorder>,
     last_sent: Option<(u64, Vec<u8>)>,
+    /// Commands the link has not finished with (no delivery, expiry or refusal report
+    /// yet): offered again when the link restarts, so that a report it made while this
+    /// station could not hear it (just after its restart) is made again.
+    unsettled: HashMap<MessageId, (Vec<u8>, f64)>,
+    /// Highest sequence number heard from the link: the link numbers its messages from
+    /// 1 at each start, so a lower one means it restarted.
+    link_seq: u64,
 }
 
 fn zerr(e: zenoh::Error) -> anyhow::Error {
@@ -258,7 +271,27 @@ impl Station {
             recorder: None,
             rrd: None,
             last_sent: None,
+            unsettled: HashMap::new(),
+            link_seq: 0,
         })
+    }
+
+    /// Notes the sequence number of a message from the link; when it went down, the
+    /// link restarted: offer every unsettled command again (the link answers from its
+    /// custody journal: custody, or how the bundle ended).
+    fn heard_link(&mut self, seq: u64) {
+        if seq < self.link_seq {
+            tracing::info!(
+                "the link restarted: offering its {} unsettled commands again",
+                self.unsettled.len()
+            );
+            for (id, (bytes, life)) in &self.unsettled {
+                let _ = self.uplink.put(bytes.clone()).wait();
+                self.offers
+                    .sent(*id, bytes.clone(), self.clock.wall_span(*life));
+            }
+        }
+        self.link_seq = seq;
     }
 
     /// Records everything sent and received from now on into an MCAP file.
@@ -323,6 +356,7 @@ impl Station {
         if let Some(r) = &mut self.recorder {
             r.sent(&bytes);
         }
+        self.unsettled.insert(id, (bytes.clone(), life));
         self.offers.sent(id, bytes, self.clock.wall_span(life));
         let index = self.commands.len();
         self.commands.push(CommandRecord {
@@ -512,10 +546,17 @@ impl Station {
             let Ok(o) = Envelope::open(&bytes, &self.key.hop) else {
                 continue;
             };
+            self.heard_link(o.envelope.seq);
             let Payload::LinkReport(r) = o.payload else {
                 continue;
             };
             self.offers.on_report(&r);
+            if !matches!(
+                r.event,
+                BundleEvent::CustodyAccepted | BundleEvent::Radiated { .. }
+            ) {
+                self.unsettled.remove(&r.bundle_id);
+            }
             let Some(&i) = self.by_id.get(&r.bundle_id) else {
                 continue;
             };
@@ -526,6 +567,7 @@ impl Station {
             if let Ok(o) = Envelope::open(&bytes, &self.key.hop)
                 && let Payload::LinkStatus(st) = o.payload
             {
+                self.heard_link(o.envelope.seq);
                 if let Some(r) = &mut self.recorder {
                     r.link_status(o.envelope.t, &st);
                 }
@@ -600,7 +642,18 @@ impl Station {
                 };
                 self.commands[i].on_answer(now, &a);
             }
-            Payload::Telemetry(t) => self.heard.telemetry.push(*t),
+            Payload::Telemetry(t) => {
+                let key = (o.envelope.t, o.envelope.seq);
+                let h = &mut self.heard;
+                let k = h
+                    .telemetry_gen
+                    .partition_point(|x| x.0 < key.0 || (x.0 == key.0 && x.1 <= key.1));
+                if k < h.telemetry_gen.len() {
+                    h.telemetry_out_of_order += 1;
+                }
+                h.telemetry_gen.insert(k, key);
+                h.telemetry.insert(k, *t);
+            }
             Payload::Event(e) => self.heard.events.push((o.envelope.t, e)),
             Payload::PredictionState(p) => {
                 if self.heard.planner_states.len() >= MAX_PLANNER_STATES {
