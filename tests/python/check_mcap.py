@@ -36,7 +36,8 @@ def main():
             counts[topic] = counts.get(topic, 0) + 1
             if channel.message_encoding == "cbor":
                 env = cbor2.loads(message.data)
-                assert set(env) == ENVELOPE_KEYS, (topic, set(env))
+                # `hop` (the hop tag) is on every bundle offered to the link.
+                assert set(env) - {"hop"} == ENVELOPE_KEYS, (topic, set(env))
                 body = cbor2.loads(env["body"])
                 kinds[env["kind"]] = kinds.get(env["kind"], 0) + 1
                 if env["kind"] == "command" and isinstance(body, dict):

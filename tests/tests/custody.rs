@@ -165,17 +165,28 @@ fn a_full_disk_and_a_killed_rover_lose_no_command() {
     // The disk fills up: commands are neither journaled nor answered, and stay with
     // the link.
     let filler = fill(&state);
+    // The journal file's last page may still have room for a few records: send until
+    // one goes unanswered (the disk is really full for the rover then).
     let mut during = Vec::new();
-    for k in 0..5 {
-        during.push(st.send_command(gamma(0.20 + 0.01 * k as f64), 3600.0));
+    let mut withheld = None;
+    for k in 0..60 {
+        let i = st.send_command(gamma(0.20 + 0.001 * k as f64), 3600.0);
+        during.push(i);
+        if !wait_for(&mut st, Duration::from_millis(1500), |s| {
+            s.commands[i].status.is_some()
+        }) {
+            withheld = Some(i);
+            break;
+        }
     }
+    let withheld = withheld.expect("the full disk never stopped the rover journaling");
     let t0 = Instant::now();
     while t0.elapsed() < Duration::from_secs(3) {
         st.poll();
         std::thread::sleep(Duration::from_millis(5));
     }
     assert!(
-        during.iter().all(|&i| st.commands[i].status.is_none()),
+        st.commands[withheld].status.is_none(),
         "answered without a journal write"
     );
     assert!(m.rover_alive(), "a full disk killed the rover");
@@ -273,18 +284,17 @@ fn a_flood_of_forged_envelopes_is_bounded_and_a_valid_command_is_still_answered(
     .unwrap();
     let rover_net = m.rover_network_session();
     let keys = st.keys().clone();
-    let g_up = ground_net
-        .declare_publisher(keys.uplink.clone())
-        .wait()
-        .unwrap();
-    let r_up = rover_net
-        .declare_publisher(keys.uplink.clone())
-        .wait()
-        .unwrap();
-    let r_down = rover_net
-        .declare_publisher(keys.downlink.clone())
-        .wait()
-        .unwrap();
+    // Blocking publishers: every envelope of the flood is really sent (the default
+    // drops what the network does not take at once).
+    let publisher = |s: &zenoh::Session, k: &str| {
+        s.declare_publisher(k.to_string())
+            .congestion_control(zenoh::qos::CongestionControl::Block)
+            .wait()
+            .unwrap()
+    };
+    let g_up = publisher(&ground_net, &keys.uplink);
+    let r_up = publisher(&rover_net, &keys.uplink);
+    let r_down = publisher(&rover_net, &keys.downlink);
     let forged = Keyring {
         command: MissionKey::generate(),
         hop: MissionKey::generate(),
@@ -367,4 +377,22 @@ fn a_flood_of_forged_envelopes_is_bounded_and_a_valid_command_is_still_answered(
     );
     let health = st.heard.telemetry.last().map(|t| t.health.clone()).unwrap();
     assert_eq!(health.rejected, 0, "{health:?}");
+    // The flood really arrived: the link refused or counted what it got on the ground
+    // side, the rover dropped what it got directly.
+    let l = st.heard.link_status.clone().unwrap();
+    eprintln!(
+        "flood: rover dropped {} unauthenticated; link ground side refused {}, unanswered {}, inbound dropped {}",
+        health.unauthenticated,
+        l.uplink.counters.refused,
+        l.uplink.counters.unanswered,
+        l.uplink.counters.inbound_dropped
+    );
+    assert!(
+        l.uplink.counters.refused
+            + l.uplink.counters.unanswered
+            + l.uplink.counters.inbound_dropped
+            >= 6000,
+        "{:?}",
+        l.uplink.counters
+    );
 }

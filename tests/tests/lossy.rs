@@ -1,5 +1,7 @@
 //! With 30% loss and 30% duplication in both directions, every command the link took
-//! is delivered, accepted and applied exactly once.
+//! is delivered and answered; each is accepted and applied at most once, none older
+//! overrides a newer one (a copy overtaken by a newer command of its kind is refused as
+//! `superseded`), and the rover ends with the gamma sent last.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
@@ -24,29 +26,33 @@ fn lossy_duplicating_link_applies_each_command_once() {
         s.gamma = 0.1 + 0.01 * k as f64;
         st.send_command(Command::RiskSettings { settings: s }, 3600.0);
     }
-    let all_applied = wait_for(&mut st, Duration::from_secs(60), |s| {
-        s.commands.iter().all(|c| c.applied.is_some())
+    let settled = |c: &ground::station::CommandRecord| {
+        c.applied.is_some() || c.rejection_code.as_deref() == Some("superseded")
+    };
+    let all_settled = wait_for(&mut st, Duration::from_secs(60), |s| {
+        s.commands.iter().all(settled)
     });
     assert!(
-        all_applied,
-        "unapplied: {:?}",
+        all_settled,
+        "unsettled: {:?}",
         st.commands
             .iter()
-            .filter(|c| c.applied.is_none())
-            .map(|c| c.seq)
+            .filter(|c| !settled(c))
+            .map(|c| (c.seq, c.stage(), c.status.clone()))
             .collect::<Vec<_>>()
     );
-    assert!(
-        st.commands
-            .iter()
-            .all(|c| c.status.as_deref() == Some("accepted")),
-        "answers: {:?}; acks heard: {:?}",
-        st.commands
-            .iter()
-            .map(|c| (c.seq, c.status.clone(), c.reason.clone()))
-            .collect::<Vec<_>>(),
-        st.heard.acks.iter().map(|a| &a.status).collect::<Vec<_>>()
-    );
+    let superseded = st.commands.iter().filter(|c| c.applied.is_none()).count();
+    eprintln!("{superseded} of {n} commands superseded by a newer one on the lossy link");
+    // The last one sent is never superseded, and it is the one in force.
+    assert!(st.commands[n - 1].applied.is_some());
+    assert!(wait_for(&mut st, Duration::from_secs(15), |s| s
+        .heard
+        .telemetry
+        .last()
+        .is_some_and(|t| (t.settings.gamma
+            - (0.1 + 0.01 * (n - 1) as f64))
+            .abs()
+            < 1e-9)));
     // The wire really was lossy and duplicating, and the link repaired it.
     assert!(wait_for(&mut st, Duration::from_secs(10), |s| s
         .heard
@@ -71,5 +77,5 @@ fn lossy_duplicating_link_applies_each_command_once() {
         .iter()
         .filter(|r| matches!(r, Record::Applied { .. }))
         .count();
-    assert_eq!((accepted, applied), (n, n));
+    assert_eq!((accepted, applied), (n - superseded, n - superseded));
 }

@@ -60,7 +60,6 @@ fn bad_commands_are_rejected_with_reasons_and_the_rover_keeps_running() {
     v99.v = 99;
     let cases: Vec<(&str, Vec<u8>)> = vec![
         ("accepted", good.clone()),
-        ("duplicate", good.clone()),
         (
             "bad_tag",
             seal(
@@ -98,9 +97,15 @@ fn bad_commands_are_rejected_with_reasons_and_the_rover_keeps_running() {
             vec![0xa0; shared::protocol::MAX_ENVELOPE_BYTES + 1],
         ),
     ];
-    for (_, bytes) in &cases {
+    for (k, (_, bytes)) in cases.iter().enumerate() {
         up.put(bytes.clone()).wait().unwrap();
         std::thread::sleep(Duration::from_millis(100));
+        if k == 0 {
+            // A copy of the good one: the rover offers its first answer again (same
+            // bundle id, so the ground hears it once) instead of a new `duplicate`.
+            up.put(good.clone()).wait().unwrap();
+            std::thread::sleep(Duration::from_millis(100));
+        }
     }
     // Unauthenticated: no answer, no journal write.
     let silent = ["bad_tag", "malformed", "unknown_version", "oversized"];
@@ -143,6 +148,17 @@ fn bad_commands_are_rejected_with_reasons_and_the_rover_keeps_running() {
     );
     up.put(good2.clone()).wait().unwrap();
     let d = digest(&good2);
+    let dg = digest(&good);
+    assert_eq!(
+        st.heard
+            .acks
+            .iter()
+            .filter(|a| a.digest == dg)
+            .map(|a| a.status.clone())
+            .collect::<Vec<_>>(),
+        vec![AckStatus::Accepted],
+        "the copy made a second answer"
+    );
     // None of the silent ones was answered.
     for (e, bytes) in &silent_bytes {
         let dd = digest(bytes);

@@ -34,14 +34,22 @@ fn short_rehearsal_writes_a_report_with_every_command_settled() {
     assert_eq!(s["sent"], 6);
     assert_eq!(s["accepted"], 4);
     assert_eq!(s["applied"], 4);
-    assert_eq!(s["rejected"], 2);
+    // The forged one is refused by the link (its hop tag does not verify), the
+    // out-of-range one by the rover.
+    assert_eq!(s["rejected"], 1);
+    assert_eq!(s["refused_by_link"], 1);
     assert_eq!(s["rejected_as_expected"], 2);
     assert_eq!(s["unsettled"], 0);
     let d = s["mean_one_way_delay_s"].as_f64().unwrap();
     assert!((1.3..2.5).contains(&d), "mean one-way delay {d}");
     // Every command's stages are in the report.
     for c in report["commands"].as_array().unwrap() {
-        for stage in ["sent", "custody", "radiated", "received", "answered"] {
+        let stages: &[&str] = if c["link_outcome"] == "refused" {
+            &["sent"]
+        } else {
+            &["sent", "custody", "radiated", "received", "answered"]
+        };
+        for &stage in stages {
             assert!(
                 c[stage].is_number(),
                 "command {} lacks {stage}: {c}",
@@ -50,7 +58,7 @@ fn short_rehearsal_writes_a_report_with_every_command_settled() {
         }
     }
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
-    assert!(md.contains("| # | seq | command |") && md.contains("bad authentication tag"));
+    assert!(md.contains("| # | seq | command |") && md.contains("hop tag does not verify"));
     assert_eq!(report["rover_final"]["gamma"], 0.6);
     // The rover drove to its goal by itself (its own arrival decision), without a
     // ground-truth safety failure.

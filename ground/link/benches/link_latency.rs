@@ -5,7 +5,9 @@
 //! bundle is the instant it is offered. One iteration offers a fresh command envelope
 //! on the ground network and waits until the link delivers it on the rover network: the
 //! time measured is the latency the link process adds (two Zenoh hops on loopback, the
-//! link's poll interval and its store-and-forward logic).
+//! wake-up of its loop by the arrival, its screening, custody journal and
+//! store-and-forward logic). After divan's samples it times 1000 more round trips and
+//! prints their p50, p99 and maximum.
 //!
 //! `cargo build --release --bins && cargo bench -p ground --bench link_latency`
 
@@ -76,6 +78,13 @@ fn link_added_latency_zero_light_time(b: Bencher) {
         "bench".into(),
     ];
     args.extend(clock.to_args());
+    // With RGD_BENCH_CUSTODY=1 the link journals custody (one fsync per accepted offer).
+    if std::env::var("RGD_BENCH_CUSTODY").is_ok_and(|v| v == "1") {
+        args.extend([
+            "--state-dir".into(),
+            dir.join("state").display().to_string(),
+        ]);
+    }
     let _link = Link(
         Command::new(link_bin)
             .args(args)
@@ -136,7 +145,7 @@ fn link_added_latency_zero_light_time(b: Bencher) {
             }
         }
     }
-    b.with_inputs(&mut make).bench_local_values(|(id, bytes)| {
+    let round_trip = |id: MessageId, bytes: Vec<u8>| {
         up.put(bytes).wait().unwrap();
         loop {
             let s = rx
@@ -163,6 +172,26 @@ fn link_added_latency_zero_light_time(b: Bencher) {
                 break;
             }
         }
-    });
+    };
+    b.with_inputs(&mut make)
+        .bench_local_values(|(id, bytes)| round_trip(id, bytes));
+    // Percentiles, which divan does not print: 1000 more round trips, timed one by one.
+    let mut ms: Vec<f64> = (0..1000)
+        .map(|_| {
+            let (id, bytes) = make();
+            let t0 = std::time::Instant::now();
+            round_trip(id, bytes);
+            t0.elapsed().as_secs_f64() * 1e3
+        })
+        .collect();
+    ms.sort_by(f64::total_cmp);
+    let q = |p: f64| ms[((ms.len() - 1) as f64 * p).round() as usize];
+    eprintln!(
+        "link added latency over {} round trips: p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms",
+        ms.len(),
+        q(0.5),
+        q(0.99),
+        q(1.0)
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -27,7 +27,7 @@ use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
-use shared::link::{Direction, LinkModel, Offer};
+use shared::link::{Direction, FINISHED_GRACE_S, LinkModel, Offer};
 use shared::protocol::{BundleEvent, MessageId, Priority};
 
 /// Compaction once the file is this many times the live records' size...
@@ -317,9 +317,11 @@ impl CustodyJournal {
         Ok(())
     }
 
-    /// Forgets finished bundles whose lifetime is over by `now`.
+    /// Forgets finished bundles whose lifetime ended [`FINISHED_GRACE_S`] before `now`
+    /// (as the model does).
     pub fn forget(&mut self, now: f64) {
-        self.finished.retain(|_, (_, exp)| *exp > now);
+        self.finished
+            .retain(|_, (_, exp)| *exp + FINISHED_GRACE_S > now);
     }
 
     /// Rewrites the journal with what is live or remembered.

@@ -81,6 +81,8 @@ struct Side {
     refusals: Throttle,
     /// Offers not answered: no readable id, or refusal reports over the rate.
     unanswered: u64,
+    /// Offers refused (with a report) before they reached the model.
+    refused: u64,
 }
 
 fn zerr(e: zenoh::Error) -> anyhow::Error {
@@ -153,6 +155,7 @@ fn side(
         key,
         refusals: Throttle::new(REFUSAL_REPORTS_PER_S, Duration::from_secs(1)),
         unanswered: 0,
+        refused: 0,
     })
 }
 
@@ -165,6 +168,8 @@ struct Link {
     inbound: Receiver<Inbound>,
     dropped_inbound: Arc<AtomicU64>,
     log: Throttle,
+    /// Mission time this process started (in the status: senders see a restart).
+    started_at: f64,
 }
 
 /// Runs the link until `stop` is set. Returns the final status.
@@ -244,6 +249,7 @@ pub fn run(cfg: LinkConfig, stop: Arc<AtomicBool>) -> anyhow::Result<LinkStatus>
         inbound,
         dropped_inbound,
         log: Throttle::default(),
+        started_at: cfg.clock.now(),
     };
     if cfg.lockstep {
         run_lockstep(&cfg, &keys, &mut link, &stop)?;
@@ -365,8 +371,13 @@ impl Link {
 
     fn status(&self, now: f64) -> LinkStatus {
         let mut st = self.model.status(now);
+        st.started_at = self.started_at;
         st.uplink.counters.unanswered = self.ground.unanswered;
         st.downlink.counters.unanswered = self.rover.unanswered;
+        st.uplink.counters.refused += self.ground.refused;
+        st.downlink.counters.refused += self.rover.refused;
+        st.uplink.counters.offered += self.ground.refused + self.ground.unanswered;
+        st.downlink.counters.offered += self.rover.refused + self.rover.unanswered;
         st.uplink.counters.inbound_dropped = self.dropped_inbound.load(Ordering::Relaxed);
         st
     }
@@ -416,6 +427,7 @@ impl Link {
                 };
                 match report {
                     Some(id) => {
+                        self.side(dir).refused += 1;
                         if let Some(held) = self.log.allow() {
                             tracing::warn!(
                                 "{}: refused an offer {}: {reason} ({held} such lines held back)",

@@ -141,6 +141,7 @@ fn loaded_app() -> ConsoleApp {
         LinkStatus {
             uplink: dir("uplink"),
             downlink: dir("downlink"),
+            started_at: 0.0,
         },
     );
     st.commands = (0..40)

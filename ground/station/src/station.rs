@@ -203,9 +203,11 @@ pub struct Station {
     /// yet): offered again when the link restarts, so that a report it made while this
     /// station could not hear it (just after its restart) is made again.
     unsettled: HashMap<MessageId, (Vec<u8>, f64)>,
-    /// Highest sequence number heard from the link: the link numbers its messages from
-    /// 1 at each start, so a lower one means it restarted.
+    /// Highest sequence number heard from the link and the start time in its status: the
+    /// link numbers its messages from 1 at each start, so a lower number, or another
+    /// start time, means it restarted.
     link_seq: u64,
+    link_started: Option<f64>,
 }
 
 fn zerr(e: zenoh::Error) -> anyhow::Error {
@@ -273,14 +275,22 @@ impl Station {
             last_sent: None,
             unsettled: HashMap::new(),
             link_seq: 0,
+            link_started: None,
         })
     }
 
     /// Notes the sequence number of a message from the link; when it went down, the
     /// link restarted: offer every unsettled command again (the link answers from its
     /// custody journal: custody, or how the bundle ended).
-    fn heard_link(&mut self, seq: u64) {
-        if seq < self.link_seq {
+    fn heard_link(&mut self, seq: u64, started: Option<f64>) {
+        let new_start = match (started, self.link_started) {
+            (Some(s), Some(before)) => s != before,
+            _ => false,
+        };
+        if let Some(s) = started {
+            self.link_started = Some(s);
+        }
+        if seq < self.link_seq || new_start {
             tracing::info!(
                 "the link restarted: offering its {} unsettled commands again",
                 self.unsettled.len()
@@ -546,7 +556,7 @@ impl Station {
             let Ok(o) = Envelope::open(&bytes, &self.key.hop) else {
                 continue;
             };
-            self.heard_link(o.envelope.seq);
+            self.heard_link(o.envelope.seq, None);
             let Payload::LinkReport(r) = o.payload else {
                 continue;
             };
@@ -567,7 +577,7 @@ impl Station {
             if let Ok(o) = Envelope::open(&bytes, &self.key.hop)
                 && let Payload::LinkStatus(st) = o.payload
             {
-                self.heard_link(o.envelope.seq);
+                self.heard_link(o.envelope.seq, Some(st.started_at));
                 if let Some(r) = &mut self.recorder {
                     r.link_status(o.envelope.t, &st);
                 }

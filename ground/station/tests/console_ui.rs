@@ -126,6 +126,7 @@ fn harness() -> (Harness<'static, ConsoleApp>, Sent) {
         LinkStatus {
             uplink: direction("uplink"),
             downlink: direction("downlink"),
+            started_at: 0.0,
         },
     );
     st.risk = Some(ramp_map());

@@ -327,7 +327,13 @@ impl Journal {
         self.head.bytes += frame.len() as u64;
         self.head.records += 1;
         mark(&mut self.head, rec);
-        self.write_head()
+        // The record is durable: that is what counts. A head that cannot be replaced (a
+        // full disk) is only behind, which the next open reads as a clean journal
+        // longer than its head; the next append that can write it catches it up.
+        if let Err(e) = self.write_head() {
+            tracing::warn!("journal head not updated (the record itself is written): {e}");
+        }
+        Ok(())
     }
 
     /// Replaces the whole journal by `records` (compaction, or a fresh journal after

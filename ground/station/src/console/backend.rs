@@ -270,6 +270,7 @@ impl ReplayBackend {
                             payload: Payload::LinkStatus(Box::new(shared::protocol::LinkStatus {
                                 uplink: up,
                                 downlink: down,
+                                started_at: 0.0,
                             })),
                         })),
                     });

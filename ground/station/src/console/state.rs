@@ -1242,6 +1242,7 @@ mod tests {
             LinkStatus {
                 uplink: dir("uplink"),
                 downlink: dir("downlink"),
+                started_at: 0.0,
             },
         );
         let c = CommandRecord {
@@ -1301,6 +1302,7 @@ mod tests {
             LinkStatus {
                 uplink: dir(false, Some([100.0, 200.0]), 480.0),
                 downlink: dir(false, Some([100.0, 200.0]), 480.0),
+                started_at: 0.0,
             },
         );
         assert_eq!(st.eta(&c), Eta::Estimate(580.0));

@@ -79,6 +79,6 @@ pub mod stages;
 
 pub use contact_plan::{Contact, ContactPlan, ContactPlanError};
 pub use model::{
-    Direction, DirectionConfig, GilbertElliott, LinkAction, LinkModel, MAX_DROPPED_RANGES,
-    MAX_FUTURE_CREATED_S, MAX_LIFETIME_S, Offer,
+    Direction, DirectionConfig, FINISHED_GRACE_S, GilbertElliott, LinkAction, LinkModel,
+    MAX_DROPPED_RANGES, MAX_FUTURE_CREATED_S, MAX_LIFETIME_S, Offer,
 };

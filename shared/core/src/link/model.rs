@@ -16,6 +16,11 @@ use crate::protocol::{
 
 /// Size assumed for a hop acknowledgement, bytes (for its transmission time).
 pub const ACK_BYTES: usize = 64;
+/// How long after its lifetime the link still remembers how a bundle ended, mission
+/// seconds: a sender that offers it again in that time (after a link restart, when the
+/// first report may have gone unheard) hears `expired` or `delivered`, not "expired on
+/// arrival".
+pub const FINISHED_GRACE_S: f64 = 3600.0;
 /// Smallest retransmission margin beyond the expected round trip, mission seconds.
 pub const MIN_RTO_MARGIN_S: f64 = 2.0;
 /// Retransmission margin as a fraction of the expected round trip.
@@ -460,10 +465,10 @@ impl DirectionState {
         }
     }
 
-    /// Forgets finished ids whose lifetime ended by `now`.
+    /// Forgets finished ids whose lifetime ended [`FINISHED_GRACE_S`] before `now`.
     fn forget_finished(&mut self, now: f64) {
         while let Some(e) = self.finished_expiry.first_entry() {
-            if e.key().0.0 > now {
+            if e.key().0.0 + FINISHED_GRACE_S > now {
                 break;
             }
             let id = e.remove();
@@ -1091,6 +1096,7 @@ impl LinkModel {
         LinkStatus {
             uplink: self.dirs[0].status("uplink", now),
             downlink: self.dirs[1].status("downlink", now),
+            started_at: 0.0,
         }
     }
 
@@ -1198,9 +1204,12 @@ mod tests {
             "{again:?}"
         );
         // After its lifetime it is forgotten (and an offer of it is refused as expired).
+        // Past its lifetime, within the grace: still remembered.
         m.poll(60.0);
+        assert_eq!(m.dirs[Direction::Downlink as usize].finished.len(), 1);
+        m.poll(60.0 + FINISHED_GRACE_S);
         assert_eq!(m.dirs[Direction::Downlink as usize].finished.len(), 0);
-        let late = m.offer(Direction::Downlink, o, 61.0);
+        let late = m.offer(Direction::Downlink, o, 61.0 + FINISHED_GRACE_S);
         assert!(
             late.iter().any(|a| matches!(
                 a,

@@ -813,6 +813,10 @@ pub struct DirectionStatus {
 pub struct LinkStatus {
     pub uplink: DirectionStatus,
     pub downlink: DirectionStatus,
+    /// Mission time the link process started: a change tells a sender the link
+    /// restarted (it then offers its unsettled bundles again).
+    #[serde(default)]
+    pub started_at: f64,
 }
 
 /// What the link did with a bundle, reported to the bundle's sender.
