@@ -392,7 +392,12 @@ impl CommandGate {
                 }
                 Record::SeqReserve { next_seq } => g.seq_floor = g.seq_floor.max(*next_seq),
                 Record::Autonomy { change, .. } => g.state.apply_autonomy(change),
-                Record::Snapshot(s) => {
+                Record::Snapshot { state, .. } => {
+                    let s: Snapshot =
+                        ciborium::from_reader(state.as_slice()).map_err(|e| GateError::Replay {
+                            index,
+                            detail: format!("snapshot does not decode: {e}"),
+                        })?;
                     g.state = s.state.clone();
                     g.window = ReplayWindow {
                         highest: s.window_highest,
@@ -494,7 +499,16 @@ impl CommandGate {
             rejected: self.rejected,
         };
         let before = self.journal.records();
-        self.journal.rewrite(&[Record::Snapshot(Box::new(snap))])?;
+        let mut state = Vec::new();
+        ciborium::into_writer(&snap, &mut state).map_err(|e| JournalError::Io {
+            path: self.journal.path().display().to_string(),
+            source: std::io::Error::other(format!("encoding a snapshot: {e}")),
+        })?;
+        self.journal.rewrite(&[Record::Snapshot {
+            seq_floor: snap.seq_floor,
+            command_seq: snap.window_highest,
+            state,
+        }])?;
         tracing::info!("journal compacted: {before} records into one snapshot");
         Ok(())
     }

@@ -39,8 +39,6 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 use shared::protocol::{Envelope, MessageId};
 
-use crate::commanding::Snapshot;
-
 /// Largest record accepted when reading, bytes.
 const MAX_RECORD: usize = 64 * 1024 * 1024;
 
@@ -85,8 +83,15 @@ pub enum Record {
     /// The autonomy changed the accepted state by itself (a subgoal reached, a safe
     /// stop), so that a restarted rover resumes where it was.
     Autonomy { t: f64, change: AutonomyChange },
-    /// The gate's whole state, replacing every record before it (compaction).
-    Snapshot(Box<Snapshot>),
+    /// The gate's whole state, replacing every record before it (compaction): `state` is
+    /// the gate's snapshot as CBOR (`commanding::Snapshot`); the journal itself keeps
+    /// only its sequence marks.
+    Snapshot {
+        seq_floor: u64,
+        command_seq: u64,
+        #[serde(with = "serde_bytes")]
+        state: Vec<u8>,
+    },
     /// The journal was found damaged and salvaged at start-up.
     Recovered { detail: String },
 }
@@ -165,9 +170,13 @@ fn mark(head: &mut Head, rec: &Record) {
                 head.command_seq = head.command_seq.max(env.seq);
             }
         }
-        Record::Snapshot(s) => {
-            head.seq_floor = head.seq_floor.max(s.seq_floor);
-            head.command_seq = head.command_seq.max(s.window_highest);
+        Record::Snapshot {
+            seq_floor,
+            command_seq,
+            ..
+        } => {
+            head.seq_floor = head.seq_floor.max(*seq_floor);
+            head.command_seq = head.command_seq.max(*command_seq);
         }
         _ => {}
     }
