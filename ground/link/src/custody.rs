@@ -101,27 +101,7 @@ pub struct Restored {
 }
 
 fn frame(e: &Entry) -> std::io::Result<Vec<u8>> {
-    let mut body = Vec::new();
-    ciborium::into_writer(e, &mut body).map_err(|x| std::io::Error::other(x.to_string()))?;
-    let mut f = Vec::with_capacity(body.len() + 8);
-    f.extend_from_slice(&(body.len() as u32).to_le_bytes());
-    f.extend_from_slice(&crc32fast::hash(&body).to_le_bytes());
-    f.extend_from_slice(&body);
-    Ok(f)
-}
-
-fn frame_at(b: &[u8], off: usize) -> Option<(Entry, usize)> {
-    let h = b.get(off..off + 8)?;
-    let len = u32::from_le_bytes([h[0], h[1], h[2], h[3]]) as usize;
-    let crc = u32::from_le_bytes([h[4], h[5], h[6], h[7]]);
-    if len > MAX_FRAME {
-        return None;
-    }
-    let body = b.get(off + 8..off + 8 + len)?;
-    if crc32fast::hash(body) != crc {
-        return None;
-    }
-    Some((ciborium::from_reader(body).ok()?, 8 + len))
+    shared::framing::frame(e)
 }
 
 fn ctx(path: &Path, e: std::io::Error) -> anyhow::Error {
@@ -153,23 +133,12 @@ impl CustodyJournal {
             finished: HashMap::new(),
             live_bytes: 0,
         };
-        let mut off = 0;
-        while off < b.len() {
-            if let Some((e, n)) = frame_at(&b, off) {
-                j.absorb(e, n as u64);
-                off += n;
-                continue;
-            }
-            match (off + 1..b.len()).find(|&o| frame_at(&b, o).is_some()) {
-                Some(next) => {
-                    restored.damaged += 1;
-                    off = next;
-                }
-                None => {
-                    restored.torn_bytes = b.len() - off;
-                    break;
-                }
-            }
+        let scan = shared::framing::scan::<Entry>(&b, MAX_FRAME);
+        restored.damaged = scan.skipped;
+        restored.torn_bytes = scan.tail_bytes;
+        for e in scan.records {
+            let size = frame(&e).map(|f| f.len() as u64).unwrap_or(0);
+            j.absorb(e, size);
         }
         for ((d, id), l) in &j.live {
             if let Entry::Accepted {

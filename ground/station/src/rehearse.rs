@@ -86,6 +86,8 @@ pub struct WallFigures {
     pub duration_s: f64,
     /// Unix time of the start, seconds.
     pub started_unix_s: f64,
+    /// Resident memory of the link and the rover over the run (sampled once a second).
+    pub rss: Vec<RssFigure>,
 }
 
 #[derive(Debug, Serialize)]
@@ -131,7 +133,77 @@ pub struct EventLine {
 }
 
 /// The link and rover processes of a rehearsal; stopped (TERM, then KILL) when dropped.
-pub struct Children(pub Vec<(String, Child)>);
+pub struct Children(pub Vec<(String, Child)>, pub RssLog);
+
+/// Resident memory (`VmRSS`) of the child processes, sampled about once per wall second.
+#[derive(Debug, Default)]
+pub struct RssLog {
+    last: Option<Instant>,
+    samples: Vec<(String, u64)>,
+}
+
+/// Memory of one process over the run, KiB.
+#[derive(Debug, Clone, Serialize)]
+pub struct RssFigure {
+    pub process: String,
+    pub samples: usize,
+    pub start_kib: u64,
+    pub p50_kib: u64,
+    pub max_kib: u64,
+}
+
+impl RssLog {
+    /// Samples every child's RSS if a second has passed since the last sample.
+    pub fn sample(&mut self, children: &[(String, Child)]) {
+        if self
+            .last
+            .is_some_and(|t| t.elapsed() < Duration::from_secs(1))
+        {
+            return;
+        }
+        self.last = Some(Instant::now());
+        for (name, c) in children {
+            let status = std::fs::read_to_string(format!("/proc/{}/status", c.id()));
+            let kib = status.ok().and_then(|s| {
+                s.lines()
+                    .find(|l| l.starts_with("VmRSS:"))
+                    .and_then(|l| l.split_whitespace().nth(1))
+                    .and_then(|v| v.parse().ok())
+            });
+            if let Some(k) = kib {
+                self.samples.push((name.clone(), k));
+            }
+        }
+    }
+
+    /// Start, median and maximum per process.
+    pub fn figures(&self) -> Vec<RssFigure> {
+        let mut names: Vec<&String> = self.samples.iter().map(|(n, _)| n).collect();
+        names.dedup();
+        names.sort();
+        names.dedup();
+        names
+            .into_iter()
+            .map(|n| {
+                let v: Vec<u64> = self
+                    .samples
+                    .iter()
+                    .filter(|(m, _)| m == n)
+                    .map(|(_, k)| *k)
+                    .collect();
+                let mut sorted = v.clone();
+                sorted.sort_unstable();
+                RssFigure {
+                    process: n.clone(),
+                    samples: v.len(),
+                    start_kib: v.first().copied().unwrap_or(0),
+                    p50_kib: sorted.get(sorted.len() / 2).copied().unwrap_or(0),
+                    max_kib: sorted.last().copied().unwrap_or(0),
+                }
+            })
+            .collect()
+    }
+}
 
 impl Drop for Children {
     fn drop(&mut self) {
@@ -428,7 +500,7 @@ pub fn start(opts: &RehearseOptions) -> anyhow::Result<Started> {
         rover_args.push(opts.scenario.display().to_string());
     }
     rover_args.extend(common);
-    let mut children = Children(Vec::new());
+    let mut children = Children(Vec::new(), RssLog::default());
     children.0.push((
         "link".into(),
         spawn("link", &link_args, &run_dir.join("link.log"))?,
@@ -554,6 +626,7 @@ pub fn run_timeline(r: &mut Started, opts: &RehearseOptions) -> anyhow::Result<S
             k += 1;
         }
         st.poll();
+        children.1.sample(&children.0);
         reported.resize(st.commands.len(), String::new());
         for c in &st.commands {
             let stage = c.stage().to_string();
@@ -760,6 +833,7 @@ pub fn finish_station(
 ) -> anyhow::Result<(Report, PathBuf)> {
     let t_end = clock.now();
     progress(clock, &format!("rehearsal ends: {ended_because}"));
+    let rss = children.1.figures();
     drop(children);
     // The rover's onboard flight recording, next to the ground's recordings.
     let flight = run_dir.join("rover-state").join("rover-flight.mcap");
@@ -784,6 +858,7 @@ pub fn finish_station(
         WallFigures {
             duration_s: wall0.elapsed().as_secs_f64(),
             started_unix_s: shared::clock::unix_ms_now_f64() / 1e3 - wall0.elapsed().as_secs_f64(),
+            rss,
         },
         ended_because,
         st,
@@ -1104,6 +1179,27 @@ pub fn report_markdown(r: &Report) -> String {
         "Mission `{}`, time scale {}x: {:.1} s of mission time in {:.1} s of wall time; ended because {}.\n\n",
         r.mission, r.time_scale, r.duration_mission_s, r.wall.duration_s, r.ended_because
     );
+    if !r.wall.rss.is_empty() {
+        let parts: Vec<String> = r
+            .wall
+            .rss
+            .iter()
+            .map(|f| {
+                format!(
+                    "{} {:.1} MiB at start, median {:.1}, max {:.1} ({} samples)",
+                    f.process,
+                    f.start_kib as f64 / 1024.0,
+                    f.p50_kib as f64 / 1024.0,
+                    f.max_kib as f64 / 1024.0,
+                    f.samples
+                )
+            })
+            .collect();
+        m += &format!(
+            "Memory (resident set, sampled once a wall second): {}.\n\n",
+            parts.join("; ")
+        );
+    }
     m += "## Summary\n\n| sent | delivered | accepted | rejected (as expected) | expired | refused by link | applied | unsettled | mean one-way delay (s) | max (s) |\n|---|---|---|---|---|---|---|---|---|---|\n";
     m += &format!(
         "| {} | {} | {} | {} ({}) | {} | {} | {} | {} | {} | {} |\n\n",

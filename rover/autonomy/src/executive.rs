@@ -178,6 +178,12 @@ pub struct Candidate {
     pub stationary: bool,
 }
 
+/// The cycle's stages, as timed in [`CycleReport`]: sense (settings, goal, range-scan
+/// fusion, camera context), risk (System 2's map), encode (System 1's observation
+/// encoding), sample (guided diffusion: the noise predictor and the guidance), select
+/// (selection, recovery, arrival).
+pub const STAGES: [&str; 5] = ["sense", "risk", "encode", "sample", "select"];
+
 /// What one cycle decided.
 #[derive(Debug, Clone)]
 pub struct CycleReport {
@@ -226,12 +232,25 @@ pub struct CycleReport {
     pub risk_ms: f32,
     pub encode_ms: f32,
     pub sample_ms: f32,
+    /// Selection, recovery and the arrival decision after sampling, ms.
+    pub select_ms: f32,
 }
 
 impl CycleReport {
-    /// Wall time of the cycle's computation (sense, risk, encode, sample), ms.
+    /// Wall time of the cycle's computation (sense, risk, encode, sample, select), ms.
     pub fn total_ms(&self) -> f32 {
-        self.sense_ms + self.risk_ms + self.encode_ms + self.sample_ms
+        self.sense_ms + self.risk_ms + self.encode_ms + self.sample_ms + self.select_ms
+    }
+
+    /// The stages' wall times, ms, in the order of [`STAGES`].
+    pub fn stage_ms(&self) -> [f32; 5] {
+        [
+            self.sense_ms,
+            self.risk_ms,
+            self.encode_ms,
+            self.sample_ms,
+            self.select_ms,
+        ]
     }
 
     /// The sampled trajectories' waypoints.
@@ -785,6 +804,7 @@ impl Executive {
             risk_ms: ms(t1, t2),
             encode_ms: ms(t2, t3),
             sample_ms: ms(t3, t4),
+            select_ms: ms(t4, Instant::now()),
         })
     }
 }

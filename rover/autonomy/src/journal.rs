@@ -150,17 +150,6 @@ fn io_err(path: &Path) -> impl Fn(std::io::Error) -> JournalError + '_ {
     }
 }
 
-fn frame(rec: &Record) -> Result<Vec<u8>, std::io::Error> {
-    let mut body = Vec::new();
-    ciborium::into_writer(rec, &mut body)
-        .map_err(|e| std::io::Error::other(format!("encoding a record: {e}")))?;
-    let mut frame = Vec::with_capacity(body.len() + 8);
-    frame.extend_from_slice(&(body.len() as u32).to_le_bytes());
-    frame.extend_from_slice(&crc32fast::hash(&body).to_le_bytes());
-    frame.extend_from_slice(&body);
-    Ok(frame)
-}
-
 /// What a record adds to the head's sequence marks.
 fn mark(head: &mut Head, rec: &Record) {
     match rec {
@@ -400,63 +389,12 @@ impl Journal {
     }
 }
 
-struct Scan {
-    records: Vec<Record>,
-    /// Length of the clean prefix (every frame intact up to here).
-    clean_len: usize,
-    /// Bytes in intact frames.
-    intact_bytes: u64,
-    /// Damaged stretches skipped before the end.
-    skipped: usize,
+fn frame(rec: &Record) -> Result<Vec<u8>, std::io::Error> {
+    shared::framing::frame(rec)
 }
 
-/// The frame at `off`, when it is complete, its CRC matches and it decodes.
-fn frame_at(bytes: &[u8], off: usize) -> Option<(Record, usize)> {
-    let head = bytes.get(off..off + 8)?;
-    let len = u32::from_le_bytes([head[0], head[1], head[2], head[3]]) as usize;
-    let crc = u32::from_le_bytes([head[4], head[5], head[6], head[7]]);
-    if len > MAX_RECORD {
-        return None;
-    }
-    let body = bytes.get(off + 8..off + 8 + len)?;
-    if crc32fast::hash(body) != crc {
-        return None;
-    }
-    let rec: Record = ciborium::from_reader(body).ok()?;
-    Some((rec, 8 + len))
-}
-
-/// Reads every intact frame, resynchronising after a damaged one.
-fn scan(bytes: &[u8]) -> Scan {
-    let mut s = Scan {
-        records: Vec::new(),
-        clean_len: 0,
-        intact_bytes: 0,
-        skipped: 0,
-    };
-    let mut off = 0usize;
-    let mut clean = true;
-    while off < bytes.len() {
-        if let Some((rec, n)) = frame_at(bytes, off) {
-            s.records.push(rec);
-            s.intact_bytes += n as u64;
-            off += n;
-            if clean {
-                s.clean_len = off;
-            }
-            continue;
-        }
-        // Not a frame here: the next intact frame, if any, starts later.
-        match (off + 1..bytes.len()).find(|&o| frame_at(bytes, o).is_some()) {
-            Some(next) => {
-                s.skipped += 1;
-                clean = false;
-                off = next;
-            }
-            None => break, // the rest is a torn tail (or damage at the end)
-        }
-    }
-    s
+fn scan(bytes: &[u8]) -> shared::framing::Scan<Record> {
+    shared::framing::scan(bytes, MAX_RECORD)
 }
 
 #[cfg(test)]

@@ -427,7 +427,7 @@ impl Autonomy {
                     risk_ms: r.risk_ms,
                     encode_ms: r.encode_ms,
                     sample_ms: r.sample_ms,
-                    total_ms: r.sense_ms + r.risk_ms + r.encode_ms + r.sample_ms,
+                    total_ms: r.total_ms(),
                 };
                 (
                     to_world(r.pose, &r.executed),

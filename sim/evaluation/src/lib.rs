@@ -519,6 +519,9 @@ pub struct Drive {
     pub sim_s: f64,
     /// Mean per cycle of the executive's stages, ms: sense, risk, encode, sample.
     pub stage_ms: [f64; 4],
+    /// Per stage ([`autonomy::executive::STAGES`]: sense, risk, encode, sample,
+    /// select): median, 99th percentile (nearest rank) and maximum over the cycles, ms.
+    pub stage_pct_ms: [[f64; 3]; 5],
     /// Per cycle: the executed trajectory's absolute risk minus the gamma in force, and
     /// minus the commanded gamma (largest over the cycles that moved; `None`: none did).
     pub max_executed_over_gamma_in_force: Option<f64>,
@@ -582,6 +585,7 @@ pub fn drive_observed(
     let (mut escape_cycles, mut no_safe_s, mut longest_no_safe_s) = (0u32, 0.0f64, 0.0f64);
     let mut latched = false;
     let mut cycle_times = Vec::with_capacity(max_cycles as usize);
+    let mut stage_times: [Vec<f32>; 5] = Default::default();
     for _ in 0..max_cycles {
         cycles += 1;
         clock.t = vehicle.sim.time_s();
@@ -597,8 +601,11 @@ pub fn drive_observed(
         )?;
         wall_s += t0.elapsed().as_secs_f64();
         let rep = &st.report;
-        let exec_ms = rep.sense_ms + rep.risk_ms + rep.encode_ms + rep.sample_ms;
+        let exec_ms = rep.total_ms();
         planner_s += f64::from(exec_ms) / 1e3;
+        for (v, ms) in stage_times.iter_mut().zip(rep.stage_ms()) {
+            v.push(ms);
+        }
         for (acc, v) in
             stage_ms
                 .iter_mut()
@@ -682,6 +689,10 @@ pub fn drive_observed(
             let c = autonomy::mission::cycle_times(cycle_times.iter().copied());
             [f64::from(c.p50), f64::from(c.p99), f64::from(c.max)]
         },
+        stage_pct_ms: stage_times.map(|v| {
+            let c = autonomy::mission::cycle_times(v.into_iter());
+            [f64::from(c.p50), f64::from(c.p99), f64::from(c.max)]
+        }),
         escape_gamma: exec.cfg.escape_gamma,
         stop_after_s: exec.cfg.stop_after_s,
     })
@@ -757,6 +768,10 @@ pub struct TrialRecord {
     pub cycle_p99_ms: f64,
     #[serde(default)]
     pub cycle_max_ms: f64,
+    /// Per stage (sense, risk, encode, sample, select): p50, p99, max over the drive's
+    /// cycles, ms (zeros in records of older runs).
+    #[serde(default)]
+    pub stage_pct_ms: [[f64; 3]; 5],
     /// The escape and stop settings of the drive (records of runs before they existed:
     /// escape up to 0.9, never latched, as those runs drove).
     #[serde(default = "legacy_escape_gamma")]
@@ -821,6 +836,7 @@ impl TrialRecord {
             cycle_p50_ms: d.cycle_ms[0],
             cycle_p99_ms: d.cycle_ms[1],
             cycle_max_ms: d.cycle_ms[2],
+            stage_pct_ms: d.stage_pct_ms,
             escape_gamma: d.escape_gamma,
             stop_after_s: d.stop_after_s,
         }
@@ -1283,10 +1299,10 @@ fn csv_opt(v: Option<f64>) -> String {
 /// `trials.csv`: one row per trial.
 pub fn trials_csv(records: &[TrialRecord]) -> String {
     let mut s = String::from(
-        "arm,method,gamma,eta,scenario,trial,seed,goal_success,safety_failure,failure,declared_arrival,time_s,time_to_goal_s,path_m,shortest_m,shortest_from,spl,min_clearance_m,final_distance_m,cycles,safe_stops,rejections_per_cycle,projections_per_cycle,truncations_per_cycle,planner_s,sim_s,wall_s,sense_ms,risk_ms,encode_ms,sample_ms,max_executed_over_gamma_in_force,max_executed_over_gamma,escape_cycles,longest_no_safe_s,latched,max_tracking_error_m,tracking_margin_m,cycle_p50_ms,cycle_p99_ms,cycle_max_ms\n",
+        "arm,method,gamma,eta,scenario,trial,seed,goal_success,safety_failure,failure,declared_arrival,time_s,time_to_goal_s,path_m,shortest_m,shortest_from,spl,min_clearance_m,final_distance_m,cycles,safe_stops,rejections_per_cycle,projections_per_cycle,truncations_per_cycle,planner_s,sim_s,wall_s,sense_ms,risk_ms,encode_ms,sample_ms,max_executed_over_gamma_in_force,max_executed_over_gamma,escape_cycles,longest_no_safe_s,latched,max_tracking_error_m,tracking_margin_m,cycle_p50_ms,cycle_p99_ms,cycle_max_ms,sense_p50_ms,sense_p99_ms,sense_max_ms,risk_p50_ms,risk_p99_ms,risk_max_ms,encode_p50_ms,encode_p99_ms,encode_max_ms,sample_p50_ms,sample_p99_ms,sample_max_ms,select_p50_ms,select_p99_ms,select_max_ms\n",
     );
     for r in records {
-        let _ = writeln!(
+        let _ = write!(
             s,
             "{},{},{},{},{},{},{},{},{},{},{},{:.2},{},{:.3},{:.3},{},{:.4},{},{:.3},{},{},{:.4},{:.4},{:.4},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3},{},{},{},{:.2},{},{:.4},{:.4},{:.3},{:.3},{:.3}",
             csv_field(&r.arm),
@@ -1332,6 +1348,12 @@ pub fn trials_csv(records: &[TrialRecord]) -> String {
             r.cycle_p99_ms,
             r.cycle_max_ms
         );
+        for stage in &r.stage_pct_ms {
+            for v in stage {
+                let _ = write!(s, ",{v:.3}");
+            }
+        }
+        s.push('\n');
     }
     s
 }

@@ -133,6 +133,7 @@ fn record(arm: &Arm, scenario: &str, trial: u32, gs: bool, sf: bool) -> TrialRec
         max_tracking_error_m: 0.05,
         tracking_margin_m: 0.15,
         cycle_p50_ms: 45.0,
+        stage_pct_ms: [[5.0, 6.0, 7.0]; 5],
         cycle_p99_ms: 60.0,
         cycle_max_ms: 70.0,
         escape_gamma: Some(0.9),

@@ -333,7 +333,14 @@ impl Envelope {
         body: Vec<u8>,
         key: &MissionKey,
     ) -> Vec<u8> {
-        let mut env = Envelope {
+        let mut env = Self::unsigned(header, kind, body);
+        env.set_tag(key);
+        env.encode()
+    }
+
+    /// The envelope around `body`, without tags.
+    fn unsigned(header: Header, kind: PayloadKind, body: Vec<u8>) -> Envelope {
+        Envelope {
             v: SCHEMA_VERSION,
             id: header.id,
             seq: header.seq,
@@ -345,9 +352,7 @@ impl Envelope {
             body,
             tag: Vec::new(),
             hop: None,
-        };
-        env.tag = key.tag(&env.signed_fields()).to_vec();
-        env.encode()
+        }
     }
 
     /// Builds a bundle for the link: tagged end to end with `keys.command` and hop-tagged
@@ -363,20 +368,8 @@ impl Envelope {
         body: Vec<u8>,
         keys: &Keyring,
     ) -> Vec<u8> {
-        let mut env = Envelope {
-            v: SCHEMA_VERSION,
-            id: header.id,
-            seq: header.seq,
-            sender: header.sender,
-            t: header.t,
-            prio: header.prio,
-            life: header.life,
-            kind,
-            body,
-            tag: Vec::new(),
-            hop: None,
-        };
-        env.tag = keys.command.tag(&env.signed_fields()).to_vec();
+        let mut env = Self::unsigned(header, kind, body);
+        env.set_tag(&keys.command);
         env.set_hop_tag(&keys.hop);
         env.encode()
     }
