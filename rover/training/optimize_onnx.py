@@ -30,6 +30,13 @@ names; the architecture comes from `model.json`'s config, as in train.py's Noise
    scales (with the "1 +" in the bias) and biases already expanded to (B, L*C) in the
    activation layout, then one Split; FiLM is a same-shape Mul/Add.
 5. The time MLP's second Linear is folded into the condition Linear (both linear).
+6. (v2) The condition path (time embedding, time MLP, condition Linear, the FiLM Gemm) is
+   computed per row of `timestep`/`latent`, whose batch dimension `cond` is either the
+   samples' (one condition per sample) or 1 (one condition shared by every sample: what
+   the planner does, all N samples of a step share the step and the observation); the
+   FiLM scales and biases then broadcast over the samples in their Mul/Add. With a
+   shared condition the condition path runs once per step instead of N times: exact
+   (the same row is computed), and the rover passes it that way.
 
 The input `sample` (B, 8, 2) is already position-major, so the first matrices read it with
 one Reshape, and the last writes eps in (B, 8, 2) order: no Transpose is left.
@@ -59,7 +66,7 @@ import numpy as np
 import onnx
 from onnx import TensorProto, helper, numpy_helper
 
-TAG = "optimize_onnx.py v1"
+TAG = "optimize_onnx.py v2"
 # GroupNorm formulation: "gemm" (default; group variances by two tiny matrix products, no
 # Reshape), "in" (Reshape + InstanceNormalization, ~20 % slower at batch 50) or "ln"
 # (Reshape + LayerNormalization, slower still). All three pass the 1e-5 check.
@@ -368,8 +375,9 @@ def build(w, eps, cfg):
         "noise_pred",
         [
             helper.make_tensor_value_info("sample", f32, ["batch", H, 2]),
-            helper.make_tensor_value_info("timestep", f32, ["batch"]),
-            helper.make_tensor_value_info("latent", f32, ["batch", D_lat]),
+            # `cond` is `batch` (a condition per sample) or 1 (shared by every sample).
+            helper.make_tensor_value_info("timestep", f32, ["cond"]),
+            helper.make_tensor_value_info("latent", f32, ["cond", D_lat]),
         ],
         [helper.make_tensor_value_info("eps", f32, ["batch", H, 2])],
         bld.inits,
@@ -420,6 +428,17 @@ def check(orig, new, fixtures, cfg):
         assert en.shape == eo.shape == (B, H, 2) and en.dtype == np.float32
         worst = max(worst, float(np.abs(eo - en).max()))
     res["random_vs_original"] = worst
+    # One condition shared by every sample (timestep (1,), latent (1, D)) against the
+    # original with that condition repeated per sample.
+    worst = 0.0
+    for B, seed in [(1, 6), (8, 7), (50, 8), (200, 9)]:
+        feed = random_feed(B, seed, H, D)
+        shared = {"sample": feed["sample"], "timestep": feed["timestep"][:1], "latent": feed["latent"][:1]}
+        rep = {"sample": feed["sample"], "timestep": np.repeat(shared["timestep"], B), "latent": np.repeat(shared["latent"], B, axis=0)}
+        eo, en = so.run(None, rep)[0], sn.run(None, shared)[0]
+        assert en.shape == eo.shape == (B, H, 2)
+        worst = max(worst, float(np.abs(eo - en).max()))
+    res["shared_condition_vs_original"] = worst
     return res
 
 
@@ -440,8 +459,18 @@ def bench(orig, new, batches=(8, 50), reps=400, rounds=5):
                 for _ in range(reps):
                     s.run(None, feed)
                 times[k].append((time.perf_counter() - t0) / reps * 1e3)
+        # The rewritten graph with one condition shared by every sample (as the rover runs it).
+        shared = {"sample": feed["sample"], "timestep": feed["timestep"][:1], "latent": feed["latent"][:1]}
+        s = ss["optimised"]
+        times["optimised_shared_condition"] = []
+        for _ in range(rounds):
+            t0 = time.perf_counter()
+            for _ in range(reps):
+                s.run(None, shared)
+            times["optimised_shared_condition"].append((time.perf_counter() - t0) / reps * 1e3)
         out[B] = {k: float(np.median(v)) for k, v in times.items()}
         out[B]["speedup"] = out[B]["original"] / out[B]["optimised"]
+        out[B]["speedup_shared"] = out[B]["original"] / out[B]["optimised_shared_condition"]
     return out
 
 

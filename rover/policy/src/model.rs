@@ -54,6 +54,29 @@ pub struct ModelMeta {
     pub name: String,
     pub config: ModelConfig,
     pub macs_per_sample: Macs,
+    /// How `noise_pred.onnx` was rewritten (absent: the plain export).
+    #[serde(default)]
+    pub noise_pred_graph: Option<NoisePredGraph>,
+}
+
+/// `model.json`'s `noise_pred_graph`.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct NoisePredGraph {
+    /// `rover/training/optimize_onnx.py vN`.
+    pub rewritten_by: String,
+}
+
+impl ModelMeta {
+    /// Whether `noise_pred.onnx` takes one condition row shared by every sample
+    /// (optimize_onnx.py v2 and later).
+    pub fn shared_condition(&self) -> bool {
+        self.noise_pred_graph.as_ref().is_some_and(|g| {
+            g.rewritten_by
+                .rsplit_once(" v")
+                .and_then(|(_, v)| v.parse::<u32>().ok())
+                .is_some_and(|v| v >= 2)
+        })
+    }
 }
 
 impl ModelMeta {
@@ -189,6 +212,9 @@ pub struct OnnxNoisePredictor {
     latent: Vec<f32>,
     batch_latent: Vec<f32>,
     timesteps: Vec<f32>,
+    /// The graph broadcasts one condition row over the samples (`model.json`'s
+    /// `noise_pred_graph.rewritten_by` is optimize_onnx.py v2 or later).
+    shared_condition: bool,
 }
 
 impl OnnxNoisePredictor {
@@ -277,18 +303,47 @@ impl NoisePredictor for OnnxNoisePredictor {
                 self.schedule.steps()
             )));
         }
-        let mut lat = std::mem::take(&mut self.batch_latent);
-        let mut ts = std::mem::take(&mut self.timesteps);
-        lat.clear();
-        for _ in 0..n {
-            lat.extend_from_slice(&self.latent);
+        if !self.shared_condition {
+            // A graph that takes a condition per sample (an older rewrite or the plain
+            // export): repeat it.
+            let mut lat = std::mem::take(&mut self.batch_latent);
+            let mut ts = std::mem::take(&mut self.timesteps);
+            lat.clear();
+            for _ in 0..n {
+                lat.extend_from_slice(&self.latent);
+            }
+            ts.clear();
+            ts.resize(n, k as f32);
+            let r = self.predict_raw(x, &ts, &lat, n, out);
+            self.batch_latent = lat;
+            self.timesteps = ts;
+            return r;
         }
-        ts.clear();
-        ts.resize(n, k as f32);
-        let r = self.predict_raw(x, &ts, &lat, n, out);
-        self.batch_latent = lat;
-        self.timesteps = ts;
-        r
+        let h = self.space.horizon();
+        if x.len() != n * h * 2 || out.len() != n * h * 2 {
+            return Err(PolicyError::Shape(format!(
+                "noise prediction of {n} samples needs x and out of {} numbers; got {}, {}",
+                n * h * 2,
+                x.len(),
+                out.len()
+            )));
+        }
+        if n == 0 {
+            return Ok(());
+        }
+        // Every sample shares the step and the latent: one condition row, broadcast by
+        // the graph over the samples (optimize_onnx.py v2, item 6), so the condition
+        // path runs once per step, not once per sample.
+        let d = self.latent_dim;
+        self.model.run(
+            &[
+                ("sample", &[n, h, 2], x),
+                ("timestep", &[1], &[k as f32]),
+                ("latent", &[1, d], &self.latent),
+            ],
+            "eps",
+            out,
+        )
     }
 }
 
@@ -336,6 +391,7 @@ impl Policy {
         )?;
         let dist = OnnxModel::load(&dir.join("dist.onnx"), threads, &["latent"], &["distance"])?;
         let latent_dim = c.latent_dim;
+        let shared_condition = meta.shared_condition();
         Ok(Self {
             meta,
             encoder,
@@ -348,6 +404,7 @@ impl Policy {
                 latent: Vec::new(),
                 batch_latent: Vec::new(),
                 timesteps: Vec::new(),
+                shared_condition,
             },
         })
     }

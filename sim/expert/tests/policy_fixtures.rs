@@ -95,6 +95,45 @@ fn outputs_match_python_onnxruntime_fixtures() {
     }
 }
 
+/// The planner's path (one condition row shared by every sample, broadcast in the graph)
+/// gives the noise of the per-sample path with the condition repeated, for both models.
+#[test]
+fn a_shared_condition_gives_the_per_sample_noise() {
+    for m in models() {
+        let mut p = Policy::load(&model_dir(m)).unwrap();
+        assert!(
+            p.meta().shared_condition(),
+            "{m}: noise_pred.onnx is not the v2 rewrite"
+        );
+        let latent = f32s(m, "latent");
+        let d = latent.shape[1];
+        let np = p.noise_predictor();
+        np.set_latent(&latent.data[..d]).unwrap();
+        let h2 = np.action_space().dim();
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        for n in [1usize, 8, 50, 200] {
+            let x: Vec<f32> = (0..n * h2)
+                .map(|_| {
+                    rand_distr::Distribution::<f32>::sample(&rand_distr::StandardNormal, &mut rng)
+                })
+                .collect();
+            for k in [0usize, 4, 9] {
+                let mut shared = vec![0.0; n * h2];
+                np.predict_noise(&x, n, k, &mut shared).unwrap();
+                let mut per = vec![0.0; n * h2];
+                let lat: Vec<f32> = (0..n).flat_map(|_| latent.data[..d].to_vec()).collect();
+                np.predict_raw(&x, &vec![k as f32; n], &lat, n, &mut per)
+                    .unwrap();
+                assert_close(
+                    &format!("{m} N={n} k={k} shared vs per sample"),
+                    &shared,
+                    &per,
+                );
+            }
+        }
+    }
+}
+
 #[test]
 fn dynamic_batch_gives_the_same_per_sample_noise() {
     let m = "base";
