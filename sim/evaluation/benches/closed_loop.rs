@@ -10,6 +10,8 @@
 //! are not the same states; `rover-eval`'s `trials.csv` has the same figures per trial.
 //!
 //! Run: `cargo bench -p evaluation --bench closed_loop` (about three minutes).
+//! `RGD_BENCH_MODEL=DIR` drives with the model in DIR instead of `rover/models/base` (to
+//! compare two versions of a model on the same machine, one run after the other).
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -70,7 +72,10 @@ fn main() {
                     Err(e) => panic!("closed-loop bench: {e}"),
                 };
                 t.time_limit_s = LIMIT_S;
-                let policy = match Policy::load(&root().join("rover/models/base")) {
+                let dir = std::env::var("RGD_BENCH_MODEL")
+                    .map(PathBuf::from)
+                    .unwrap_or_else(|_| root().join("rover/models/base"));
+                let policy = match Policy::load(&dir) {
                     Ok(p) => p,
                     Err(e) => panic!("closed-loop bench: {e}"),
                 };
