@@ -9,6 +9,11 @@
 //! every cycle of the three drives. The methods drive different paths, so their cycles
 //! are not the same states; `rover-eval`'s `trials.csv` has the same figures per trial.
 //!
+//! Then, on the **same states**: the planner states of every cycle of the projection
+//! drives (N = 50) are replayed with each method (`Executive::plan_from`, the method and
+//! N set in the state), the methods interleaved state by state, and the sample stage's
+//! p50 / p99 / max is printed with each method's ratio to the unguided one.
+//!
 //! Run: `cargo bench -p evaluation --bench closed_loop` (about three minutes).
 //! `RGD_BENCH_MODEL=DIR` drives with the model in DIR instead of `rover/models/base` (to
 //! compare two versions of a model on the same machine, one run after the other).
@@ -16,7 +21,7 @@
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use autonomy::executive::{ExecutiveConfig, STAGES};
+use autonomy::executive::{Executive, ExecutiveConfig, Goal, PlanState, STAGES};
 use evaluation::{drive_observed, trial_seed};
 use guidance::GuidanceMethod;
 use policy::Policy;
@@ -46,6 +51,122 @@ fn pct(mut v: Vec<f32>) -> [f32; 3] {
     [c.p50, c.p99, c.max]
 }
 
+fn model_dir() -> PathBuf {
+    std::env::var("RGD_BENCH_MODEL")
+        .map(PathBuf::from)
+        .unwrap_or_else(|_| root().join("rover/models/base"))
+}
+
+fn load_policy() -> Policy {
+    match Policy::load(&model_dir()) {
+        Ok(p) => p,
+        Err(e) => panic!("closed-loop bench: {e}"),
+    }
+}
+
+/// The planner state of every cycle of a projection drive of trial 0 of `w`.
+fn recorded_states(w: &Arc<World>, n: usize) -> Vec<PlanState> {
+    let fail = |e: String| -> ! { panic!("closed-loop bench: {e}") };
+    let mut t = w.trial(0).unwrap_or_else(|e| fail(e.to_string()));
+    t.time_limit_s = LIMIT_S;
+    let cfg = ExecutiveConfig {
+        method: GuidanceMethod::projection_default(),
+        samples: n,
+        seed: trial_seed(1, 0),
+        ..Default::default()
+    };
+    let mut vehicle =
+        evaluation::trial_vehicle(w.clone(), &t, cfg.seed).unwrap_or_else(|e| fail(e.to_string()));
+    let image = w.goal_image(&t).unwrap_or_else(|e| fail(e.to_string()));
+    let goal = Goal { id: 1, image };
+    let mut exec = Executive::new(load_policy(), vehicle.capability(), t.start, cfg)
+        .unwrap_or_else(|e| fail(e.to_string()));
+    let mut clock = vehicle::ManualClock::default();
+    let mut states = Vec::new();
+    for _ in 0..(LIMIT_S / autonomy::executive::CYCLE_S) as usize {
+        clock.t = vehicle.sim.time_s();
+        exec.capture_plan_state();
+        let st = autonomy::driver::step(
+            &mut exec,
+            &mut vehicle,
+            &clock,
+            Some(goal.clone()),
+            None,
+            &w.keep_out,
+            None,
+        )
+        .unwrap_or_else(|e| fail(e.to_string()));
+        if let Some(ps) = exec.take_plan_state() {
+            states.push(ps);
+        }
+        if st.report.arrived || st.report.latch.is_some() || vehicle.sim.failure().is_some() {
+            break;
+        }
+    }
+    states
+}
+
+/// The sample stage of each method on the same recorded states, interleaved.
+fn same_states(worlds: &[Arc<World>]) {
+    for n in [8usize, 50] {
+        let states: Vec<PlanState> = worlds.iter().flat_map(|w| recorded_states(w, n)).collect();
+        let (capability, start) = {
+            let w = &worlds[0];
+            let t = w
+                .trial(0)
+                .unwrap_or_else(|e| panic!("closed-loop bench: {e}"));
+            match evaluation::trial_vehicle(w.clone(), &t, 1) {
+                Ok(v) => (v.capability(), t.start),
+                Err(e) => panic!("closed-loop bench: {e}"),
+            }
+        };
+        let mut execs: Vec<(&str, GuidanceMethod, Executive)> = methods()
+            .into_iter()
+            .map(|(name, m)| {
+                let e = Executive::new(
+                    load_policy(),
+                    capability,
+                    start,
+                    ExecutiveConfig {
+                        method: m,
+                        samples: n,
+                        ..Default::default()
+                    },
+                )
+                .unwrap_or_else(|e| panic!("closed-loop bench: {e}"));
+                (name, m, e)
+            })
+            .collect();
+        let mut times: Vec<Vec<f32>> = vec![Vec::new(); execs.len()];
+        for ps in &states {
+            for (k, (_, m, e)) in execs.iter_mut().enumerate() {
+                let mut p = ps.clone();
+                p.state.method = *m;
+                p.state.samples = n;
+                match e.plan_from(&p) {
+                    Ok(r) => times[k].push(r.sample_ms),
+                    Err(err) => panic!("closed-loop bench: {err}"),
+                }
+            }
+        }
+        let base = pct(times[0].clone());
+        println!(
+            "same states, N = {n}: the planner states of {} cycles of the projection drives, each method in turn on each state; sample stage, ms",
+            states.len()
+        );
+        println!("| method | sample p50 / p99 / max | p50 / unguided | p99 / unguided |");
+        println!("|---|---|---|---|");
+        for ((name, _, _), v) in execs.iter().zip(times) {
+            let [a, b, c] = pct(v);
+            println!(
+                "| {name} | {a:.2} / {b:.2} / {c:.2} | {:.2} | {:.2} |",
+                a / base[0],
+                b / base[1]
+            );
+        }
+    }
+}
+
 fn main() {
     let worlds: Vec<Arc<World>> = WORLDS
         .iter()
@@ -72,13 +193,7 @@ fn main() {
                     Err(e) => panic!("closed-loop bench: {e}"),
                 };
                 t.time_limit_s = LIMIT_S;
-                let dir = std::env::var("RGD_BENCH_MODEL")
-                    .map(PathBuf::from)
-                    .unwrap_or_else(|_| root().join("rover/models/base"));
-                let policy = match Policy::load(&dir) {
-                    Ok(p) => p,
-                    Err(e) => panic!("closed-loop bench: {e}"),
-                };
+                let policy = load_policy();
                 let cfg = ExecutiveConfig {
                     method,
                     samples: n,
@@ -110,4 +225,5 @@ fn main() {
             );
         }
     }
+    same_states(&worlds);
 }
