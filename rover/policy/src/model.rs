@@ -419,6 +419,13 @@ impl Policy {
         &mut self.noise
     }
 
+    /// Whether the noise predictor passes one condition row shared by every sample (the
+    /// default for a v2 graph) or repeats it per sample (the plain path, to check the
+    /// faster one against). A graph older than v2 always repeats it.
+    pub fn set_shared_condition(&mut self, shared: bool) {
+        self.noise.shared_condition = shared && self.meta.shared_condition();
+    }
+
     /// Converts camera images to the model's `(3, S, S)` planes, pixels 0..255, appended
     /// to `out` (each image area-resampled to `S x S` first).
     pub fn push_planes(&self, img: &Image, out: &mut Vec<f32>) {

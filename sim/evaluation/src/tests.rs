@@ -299,6 +299,93 @@ fn options(scenarios: Vec<PathBuf>, out: PathBuf) -> EvalOptions {
     }
 }
 
+/// The faster noise-predictor path (one shared condition row per step, the v2 graph)
+/// makes the planner's decisions of the plain path (the condition repeated per sample)
+/// on recorded planner states of a projection drive: the same candidate chosen and the
+/// same executed trajectory (within 1 mm; the two paths differ by about 1e-6 in eps).
+#[test]
+fn the_shared_condition_path_makes_the_same_decisions() {
+    let dir = temp_dir("shared-cond");
+    let path = dir.join("eval-small.toml");
+    std::fs::write(&path, SMALL_WORLD).unwrap();
+    let sc = load_scenario(&path, 0, 1, Some(8.0)).unwrap();
+    let trial = sc.trials[0].trial;
+    let cfg = ExecutiveConfig {
+        method: GuidanceMethod::projection_default(),
+        samples: 16,
+        seed: trial_seed(1, 0),
+        ..Default::default()
+    };
+    let world = sc.world.clone();
+    let mut vehicle = trial_vehicle(world.clone(), &trial, cfg.seed).unwrap();
+    let goal = autonomy::executive::Goal {
+        id: 1,
+        image: world.goal_image(&trial).unwrap(),
+    };
+    let capability = vehicle.capability();
+    let mut exec = Executive::new(
+        Policy::load(&model_dir()).unwrap(),
+        capability,
+        trial.start,
+        cfg.clone(),
+    )
+    .unwrap();
+    let mut clock = ManualClock::default();
+    let mut states = Vec::new();
+    for _ in 0..24 {
+        clock.t = vehicle.sim.time_s();
+        exec.capture_plan_state();
+        let st = step(
+            &mut exec,
+            &mut vehicle,
+            &clock,
+            Some(goal.clone()),
+            None,
+            &world.keep_out,
+            None,
+        )
+        .unwrap();
+        states.extend(exec.take_plan_state());
+        if st.report.arrived || vehicle.sim.failure().is_some() {
+            break;
+        }
+    }
+    assert!(states.len() >= 10, "{} states", states.len());
+    let mut plain_policy = Policy::load(&model_dir()).unwrap();
+    plain_policy.set_shared_condition(false);
+    let mut fast = Executive::new(
+        Policy::load(&model_dir()).unwrap(),
+        capability,
+        trial.start,
+        cfg.clone(),
+    )
+    .unwrap();
+    let mut plain = Executive::new(plain_policy, capability, trial.start, cfg).unwrap();
+    let mut moved = 0;
+    for (k, ps) in states.iter().enumerate() {
+        let a = fast.plan_from(ps).unwrap();
+        let b = plain.plan_from(ps).unwrap();
+        moved += usize::from(a.chosen.is_some());
+        assert_eq!(a.chosen, b.chosen, "state {k}: another candidate chosen");
+        assert_eq!(a.executed.len(), b.executed.len(), "state {k}");
+        let worst = a
+            .executed
+            .iter()
+            .zip(&b.executed)
+            .map(|(p, q)| (p[0] - q[0]).abs().max((p[1] - q[1]).abs()))
+            .fold(0.0f32, f32::max);
+        assert!(
+            worst < 1e-3,
+            "state {k}: executed trajectories differ by {worst} m"
+        );
+    }
+    assert!(
+        moved * 2 >= states.len(),
+        "only {moved} of {} states chose a trajectory",
+        states.len()
+    );
+}
+
 #[test]
 fn a_trial_drives_the_same_twice() {
     let dir = temp_dir("same");
