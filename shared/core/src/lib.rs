@@ -1,7 +1,7 @@
 //! Everything that crosses a process boundary, and the pure logic all processes share.
 //!
 //! - [`protocol`]: the versioned envelope, payloads, key expressions, encode/decode and
-//!   authentication (HMAC-SHA256 with the mission key). No Zenoh dependency.
+//!   authentication (HMAC-SHA256, keys per association). No Zenoh dependency.
 //! - [`clock`]: the mission clock (mission epoch + scaled wall time).
 //! - [`link`]: the deep-space link model (contact plans, store-and-forward queues,
 //!   loss, duplication, reordering, lifetimes, custody and retransmission) as pure logic

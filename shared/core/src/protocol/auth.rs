@@ -1,4 +1,5 @@
-//! Authentication of envelopes: HMAC-SHA256 (RFC 2104, FIPS 180-4) with the mission key.
+//! Authentication of envelopes: HMAC-SHA256 (RFC 2104, FIPS 180-4) with the key of each
+//! association (end to end ground-rover, and each party's hop key with the link).
 //!
 //! The tag covers a canonical byte string built from the header fields and the body
 //! (see [`signing_input`]), so a client in any language can compute it without
@@ -20,15 +21,15 @@ pub const HOP_DOMAIN: &[u8] = b"rgd-hop-v1";
 
 type HmacSha256 = Hmac<Sha256>;
 
-/// Errors reading a mission key.
+/// Errors reading a key or a key file.
 #[derive(Debug, thiserror::Error)]
 pub enum KeyError {
-    #[error("cannot read mission key file {path}: {source}")]
+    #[error("cannot read key file {path}: {source}")]
     Read {
         path: String,
         source: std::io::Error,
     },
-    #[error("mission key file {path} must hold 64 hexadecimal digits (32 bytes), {detail}")]
+    #[error("key file {path}: {detail}")]
     Format { path: String, detail: String },
 }
 
@@ -59,11 +60,14 @@ impl MissionKey {
         let t = text.trim();
         let bytes = hex::decode(t).map_err(|e| KeyError::Format {
             path: path_for_errors.to_string(),
-            detail: format!("not hexadecimal: {e}"),
+            detail: format!("a key is 64 hexadecimal digits (32 bytes); not hexadecimal: {e}"),
         })?;
         let arr: [u8; 32] = bytes.as_slice().try_into().map_err(|_| KeyError::Format {
             path: path_for_errors.to_string(),
-            detail: format!("got {} bytes", bytes.len()),
+            detail: format!(
+                "a key is 64 hexadecimal digits (32 bytes); got {} bytes",
+                bytes.len()
+            ),
         })?;
         Ok(Self(arr))
     }

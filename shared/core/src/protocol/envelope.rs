@@ -153,7 +153,7 @@ pub enum ProtocolError {
     Malformed(String),
     #[error("unknown schema version {got}; this build speaks version {SCHEMA_VERSION}")]
     UnknownVersion { got: u16 },
-    #[error("bad authentication tag (wrong mission key, or the message was altered)")]
+    #[error("bad authentication tag (wrong key, or the message was altered)")]
     BadTag,
     #[error("malformed {kind} payload: {detail}")]
     MalformedPayload { kind: String, detail: String },

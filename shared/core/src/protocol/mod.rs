@@ -2,8 +2,9 @@
 //!
 //! Every message on every Zenoh key expression is one [`Envelope`] encoded as CBOR
 //! (RFC 8949) map with text keys. The envelope's `body` is the CBOR encoding of the
-//! payload named by `kind`. The `tag` is HMAC-SHA256 with the mission key over the
-//! [`signing_input`](auth::signing_input) of the header and body. `docs/protocol.md`
+//! payload named by `kind`. The `tag` is HMAC-SHA256 with the association's key over the
+//! [`signing_input`](auth::signing_input) of the header and body, and a bundle offered to
+//! the link also carries a hop tag with the sender's hop key ([`auth::KeyFile`]). `docs/protocol.md`
 //! specifies all of it for clients in other languages.
 //!
 //! One encode/decode pair ([`Envelope::seal`] / [`Envelope::open`]) so the codec can
