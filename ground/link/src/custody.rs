@@ -34,6 +34,8 @@ use shared::protocol::{BundleEvent, MessageId, Priority};
 pub const COMPACT_FACTOR: u64 = 4;
 /// ...and at least this large, bytes.
 pub const COMPACT_MIN_BYTES: u64 = 16 * 1024 * 1024;
+/// Mission seconds between sweeps of the finished bundles.
+pub const FORGET_PERIOD_S: f64 = 60.0;
 /// Largest frame read back, bytes (a bundle is at most 4 MiB).
 const MAX_FRAME: usize = 8 * 1024 * 1024;
 
@@ -84,6 +86,7 @@ pub struct CustodyJournal {
     live: HashMap<(u8, MessageId), Live>,
     finished: HashMap<(u8, MessageId), (BundleEvent, f64)>,
     live_bytes: u64,
+    next_forget: f64,
 }
 
 /// What was found on opening.
@@ -132,6 +135,7 @@ impl CustodyJournal {
             live: HashMap::new(),
             finished: HashMap::new(),
             live_bytes: 0,
+            next_forget: f64::NEG_INFINITY,
         };
         let scan = shared::framing::scan::<Entry>(&b, MAX_FRAME);
         restored.damaged = scan.skipped;
@@ -287,8 +291,13 @@ impl CustodyJournal {
     }
 
     /// Forgets finished bundles whose lifetime ended [`FINISHED_GRACE_S`] before `now`
-    /// (as the model does).
+    /// (as the model does). A sweep of the whole map, so at most once per
+    /// [`FORGET_PERIOD_S`] of mission time (the link calls this at every wake-up).
     pub fn forget(&mut self, now: f64) {
+        if now < self.next_forget {
+            return;
+        }
+        self.next_forget = now + FORGET_PERIOD_S;
         self.finished
             .retain(|_, (_, exp)| *exp + FINISHED_GRACE_S > now);
     }

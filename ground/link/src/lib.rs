@@ -334,8 +334,9 @@ enum Screen {
 
 fn screen(bytes: &[u8], key: &MissionKey) -> Screen {
     if bytes.len() > MAX_ENVELOPE_BYTES {
+        // Its id is read (a parse of the whole bundle) only if a report may go out.
         return Screen::Refuse(
-            lenient_id(bytes),
+            None,
             format!(
                 "oversized: {} bytes, the limit is {MAX_ENVELOPE_BYTES}",
                 bytes.len()
@@ -421,9 +422,12 @@ impl Link {
                 actions.extend(acts);
             }
             Screen::Refuse(id, reason, unauthenticated) => {
+                let oversized = id.is_none() && bytes.len() > MAX_ENVELOPE_BYTES;
+                let allowed = (id.is_some() || oversized)
+                    && (!unauthenticated || side.refusals.allow().is_some());
                 let report = match id {
-                    Some(id) if !unauthenticated || side.refusals.allow().is_some() => Some(id),
-                    _ => None,
+                    None if oversized && allowed => lenient_id(&bytes),
+                    id => id.filter(|_| allowed),
                 };
                 match report {
                     Some(id) => {

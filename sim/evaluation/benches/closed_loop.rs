@@ -21,7 +21,7 @@
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use autonomy::executive::{Executive, ExecutiveConfig, Goal, PlanState, STAGES};
+use autonomy::executive::{Executive, ExecutiveConfig, PlanState, STAGES};
 use evaluation::{drive_observed, trial_seed};
 use guidance::GuidanceMethod;
 use policy::Policy;
@@ -66,8 +66,9 @@ fn load_policy() -> Policy {
 
 /// The planner state of every cycle of a projection drive of trial 0 of `w`.
 fn recorded_states(w: &Arc<World>, n: usize) -> Vec<PlanState> {
-    let fail = |e: String| -> ! { panic!("closed-loop bench: {e}") };
-    let mut t = w.trial(0).unwrap_or_else(|e| fail(e.to_string()));
+    let mut t = w
+        .trial(0)
+        .unwrap_or_else(|e| panic!("closed-loop bench: {e}"));
     t.time_limit_s = LIMIT_S;
     let cfg = ExecutiveConfig {
         method: GuidanceMethod::projection_default(),
@@ -75,35 +76,8 @@ fn recorded_states(w: &Arc<World>, n: usize) -> Vec<PlanState> {
         seed: trial_seed(1, 0),
         ..Default::default()
     };
-    let mut vehicle =
-        evaluation::trial_vehicle(w.clone(), &t, cfg.seed).unwrap_or_else(|e| fail(e.to_string()));
-    let image = w.goal_image(&t).unwrap_or_else(|e| fail(e.to_string()));
-    let goal = Goal { id: 1, image };
-    let mut exec = Executive::new(load_policy(), vehicle.capability(), t.start, cfg)
-        .unwrap_or_else(|e| fail(e.to_string()));
-    let mut clock = vehicle::ManualClock::default();
-    let mut states = Vec::new();
-    for _ in 0..(LIMIT_S / autonomy::executive::CYCLE_S) as usize {
-        clock.t = vehicle.sim.time_s();
-        exec.capture_plan_state();
-        let st = autonomy::driver::step(
-            &mut exec,
-            &mut vehicle,
-            &clock,
-            Some(goal.clone()),
-            None,
-            &w.keep_out,
-            None,
-        )
-        .unwrap_or_else(|e| fail(e.to_string()));
-        if let Some(ps) = exec.take_plan_state() {
-            states.push(ps);
-        }
-        if st.report.arrived || st.report.latch.is_some() || vehicle.sim.failure().is_some() {
-            break;
-        }
-    }
-    states
+    evaluation::drive_plan_states(w.clone(), &t, load_policy(), cfg)
+        .unwrap_or_else(|e| panic!("closed-loop bench: {e}"))
 }
 
 /// The sample stage of each method on the same recorded states, interleaved.

@@ -566,12 +566,52 @@ pub fn drive_observed(
     cfg: ExecutiveConfig,
     mut on_cycle: impl FnMut(u32, &autonomy::Step, &Executive, &SimVehicle),
 ) -> Result<Drive, DriveError> {
+    let (exec, vehicle, goal) = trial_setup(&world, trial, policy, cfg)?;
+    drive_from(world, trial, exec, vehicle, goal, |c, st, e, v| {
+        on_cycle(c, st, e, v)
+    })
+}
+
+/// The planner state of every cycle of one trial's drive (see [`drive_observed`]), for
+/// re-planning the same states with other settings.
+pub fn drive_plan_states(
+    world: Arc<World>,
+    trial: &Trial,
+    policy: Policy,
+    cfg: ExecutiveConfig,
+) -> Result<Vec<autonomy::executive::PlanState>, DriveError> {
+    let (mut exec, vehicle, goal) = trial_setup(&world, trial, policy, cfg)?;
+    let mut states = Vec::new();
+    exec.capture_plan_state();
+    drive_from(world, trial, exec, vehicle, goal, |_, _, e, _| {
+        states.extend(e.take_plan_state());
+        e.capture_plan_state();
+    })?;
+    Ok(states)
+}
+
+/// A trial's executive, vehicle and goal.
+fn trial_setup(
+    world: &Arc<World>,
+    trial: &Trial,
+    policy: Policy,
+    cfg: ExecutiveConfig,
+) -> Result<(Executive, SimVehicle, Goal), DriveError> {
     let setup = |e: String| DriveError::Executive(autonomy::ExecutiveError::Setup(e));
     let image = world.goal_image(trial).map_err(|e| setup(e.to_string()))?;
-    let goal = Goal { id: 1, image };
-    let mut vehicle = trial_vehicle(world.clone(), trial, cfg.seed)?;
-    let capability = vehicle.capability();
-    let mut exec = Executive::new(policy, capability, trial.start, cfg)?;
+    let vehicle = trial_vehicle(world.clone(), trial, cfg.seed)?;
+    let exec = Executive::new(policy, vehicle.capability(), trial.start, cfg)?;
+    Ok((exec, vehicle, Goal { id: 1, image }))
+}
+
+fn drive_from(
+    world: Arc<World>,
+    trial: &Trial,
+    mut exec: Executive,
+    mut vehicle: SimVehicle,
+    goal: Goal,
+    mut on_cycle: impl FnMut(u32, &autonomy::Step, &mut Executive, &SimVehicle),
+) -> Result<Drive, DriveError> {
     let max_cycles = (trial.time_limit_s / CYCLE_S).ceil() as u32;
     let mut declared = false;
     let mut cycles = 0;
@@ -631,7 +671,7 @@ pub fn drive_observed(
         rejections += rep.stats.rejections as u64;
         projections += (rep.stats.previous_projections + rep.stats.small_action_projections) as u64;
         truncations += rep.stats.truncated as u64;
-        on_cycle(cycles - 1, &st, &exec, &vehicle);
+        on_cycle(cycles - 1, &st, &mut exec, &vehicle);
         if rep.arrived {
             declared = true;
             break;

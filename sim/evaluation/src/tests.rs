@@ -316,40 +316,16 @@ fn the_shared_condition_path_makes_the_same_decisions() {
         seed: trial_seed(1, 0),
         ..Default::default()
     };
-    let world = sc.world.clone();
-    let mut vehicle = trial_vehicle(world.clone(), &trial, cfg.seed).unwrap();
-    let goal = autonomy::executive::Goal {
-        id: 1,
-        image: world.goal_image(&trial).unwrap(),
-    };
-    let capability = vehicle.capability();
-    let mut exec = Executive::new(
+    let states = drive_plan_states(
+        sc.world.clone(),
+        &trial,
         Policy::load(&model_dir()).unwrap(),
-        capability,
-        trial.start,
         cfg.clone(),
     )
     .unwrap();
-    let mut clock = ManualClock::default();
-    let mut states = Vec::new();
-    for _ in 0..24 {
-        clock.t = vehicle.sim.time_s();
-        exec.capture_plan_state();
-        let st = step(
-            &mut exec,
-            &mut vehicle,
-            &clock,
-            Some(goal.clone()),
-            None,
-            &world.keep_out,
-            None,
-        )
-        .unwrap();
-        states.extend(exec.take_plan_state());
-        if st.report.arrived || vehicle.sim.failure().is_some() {
-            break;
-        }
-    }
+    let capability = trial_vehicle(sc.world.clone(), &trial, cfg.seed)
+        .unwrap()
+        .capability();
     assert!(states.len() >= 10, "{} states", states.len());
     let mut plain_policy = Policy::load(&model_dir()).unwrap();
     plain_policy.set_shared_condition(false);

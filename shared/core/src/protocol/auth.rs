@@ -72,16 +72,6 @@ impl MissionKey {
         Ok(Self(arr))
     }
 
-    /// Reads a key file (64 hex digits).
-    pub fn load(path: &Path) -> Result<Self, KeyError> {
-        let p = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| KeyError::Read {
-            path: p.clone(),
-            source,
-        })?;
-        Self::from_hex(&text, &p)
-    }
-
     /// The key as 64 hex digits, for writing a key file.
     pub fn to_hex(&self) -> String {
         hex::encode(self.0)
