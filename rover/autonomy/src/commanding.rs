@@ -26,10 +26,11 @@
 //! ([`CommandGate::apply_pending`]), which answers `applied`, or `expired` when its
 //! lifetime ran out first (a rover that was down).
 
-use std::collections::{BTreeMap, HashMap};
+use std::collections::BTreeMap;
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
+use shared::bounded::BoundedMap;
 use shared::throttle::Throttle;
 
 use sha2::{Digest, Sha256};
@@ -294,35 +295,13 @@ pub struct Snapshot {
     pub rejected: u64,
 }
 
-/// Ids answered, bounded.
-#[derive(Debug, Default)]
-struct Answered {
-    map: HashMap<MessageId, String>,
-    order: std::collections::VecDeque<MessageId>,
-}
-
-impl Answered {
-    fn get(&self, id: &MessageId) -> Option<&String> {
-        self.map.get(id)
-    }
-    fn insert(&mut self, id: MessageId, how: &str) {
-        if self.map.insert(id, how.to_string()).is_none() {
-            self.order.push_back(id);
-            while self.order.len() > MAX_ANSWERED {
-                if let Some(old) = self.order.pop_front() {
-                    self.map.remove(&old);
-                }
-            }
-        }
-    }
-}
-
 /// Receives commands: checks, journals, answers, and holds the accepted state.
 pub struct CommandGate {
     key: MissionKey,
     journal: Journal,
     window: ReplayWindow,
-    answered: Answered,
+    /// How each command id was answered (bounded, [`MAX_ANSWERED`]).
+    answered: BoundedMap<MessageId, String>,
     /// Highest accepted sequence number per [`command_class`].
     latest: BTreeMap<String, u64>,
     /// State with every applied command.
@@ -354,7 +333,7 @@ impl CommandGate {
             key,
             journal,
             window: ReplayWindow::default(),
-            answered: Answered::default(),
+            answered: BoundedMap::new(MAX_ANSWERED),
             latest: BTreeMap::new(),
             state: CommandState::default(),
             pending: Vec::new(),
@@ -372,14 +351,14 @@ impl CommandGate {
             match r {
                 Record::Accepted { envelope, .. } => {
                     let p = g.reopen(envelope, index)?;
-                    g.answered.insert(p.id, "accepted");
+                    g.answered.insert(p.id, "accepted".into());
                     g.accepted += 1;
                     accepted.push(p);
                 }
                 Record::Rejected { id, .. } => {
                     g.rejected += 1;
                     if let Some(id) = id {
-                        g.answered.insert(*id, "rejected");
+                        g.answered.insert(*id, "rejected".into());
                         // Accepted, then refused at application (its lifetime ended).
                         accepted.retain(|p| p.id != *id);
                     }
@@ -404,9 +383,9 @@ impl CommandGate {
                         seen: s.window_seen.iter().copied().collect(),
                         floor: s.window_floor,
                     };
-                    g.answered = Answered::default();
+                    g.answered = BoundedMap::new(MAX_ANSWERED);
                     for (id, how) in &s.answered {
-                        g.answered.insert(*id, how);
+                        g.answered.insert(*id, how.clone());
                     }
                     g.latest = s.latest.iter().cloned().collect();
                     accepted.clear();
@@ -484,9 +463,8 @@ impl CommandGate {
             window_floor: self.window.floor,
             answered: self
                 .answered
-                .order
                 .iter()
-                .filter_map(|id| self.answered.map.get(id).map(|h| (*id, h.clone())))
+                .map(|(id, how)| (*id, how.clone()))
                 .collect(),
             latest: self.latest.iter().map(|(k, v)| (k.clone(), *v)).collect(),
             pending: self
@@ -552,7 +530,7 @@ impl CommandGate {
         })?;
         self.rejected += 1;
         if let Some(id) = id {
-            self.answered.insert(id, "rejected");
+            self.answered.insert(id, "rejected".into());
         }
         Ok(Handled::Answered(rejection(
             id, seq, dig, code, reason, now,
@@ -664,7 +642,7 @@ impl CommandGate {
         })?;
         self.window.mark(seq);
         self.latest.insert(class.to_string(), seq);
-        self.answered.insert(id, "accepted");
+        self.answered.insert(id, "accepted".into());
         self.accepted += 1;
         tracing::info!(
             "accepted command {} seq {seq}: {}",
@@ -735,7 +713,7 @@ impl CommandGate {
                 })?;
                 self.pending.remove(0);
                 self.rejected += 1;
-                self.answered.insert(p.id, "rejected");
+                self.answered.insert(p.id, "rejected".into());
                 out.extend(rejection(
                     Some(p.id),
                     None,

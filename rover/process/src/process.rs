@@ -40,6 +40,7 @@ use zenoh::Wait;
 
 use autonomy::Autonomy;
 use autonomy::commanding::{CommandGate, Handled, Reply};
+use shared::bounded::BoundedMap;
 use shared::throttle::Throttle;
 use transport::{Endpoints, PendingOffers, open_session};
 
@@ -187,35 +188,16 @@ pub struct Downlink {
     offers: PendingOffers,
     clock: MissionClock,
     budget: Option<DownlinkBudget>,
-    /// The last answer sent for each command, to offer again for a duplicate.
-    answers: AnswerCache,
+    /// The last answer (bundle id, bytes) sent for each command, to offer again for a
+    /// duplicate (bounded, [`MAX_CACHED_ANSWERS`]).
+    answers: BoundedMap<MessageId, (MessageId, Vec<u8>)>,
     /// Messages not sent because no sequence number could be reserved.
     unsent: u64,
     log: Throttle,
 }
 
-/// The last answer bundle (id, bytes) sent per command, bounded (oldest forgotten).
-#[derive(Default)]
-struct AnswerCache {
-    map: std::collections::HashMap<MessageId, (MessageId, Vec<u8>)>,
-    order: std::collections::VecDeque<MessageId>,
-}
-
 /// Commands whose last answer is kept to offer again.
 const MAX_CACHED_ANSWERS: usize = 4096;
-
-impl AnswerCache {
-    fn put(&mut self, command: MessageId, answer: (MessageId, Vec<u8>)) {
-        if self.map.insert(command, answer).is_none() {
-            self.order.push_back(command);
-            while self.order.len() > MAX_CACHED_ANSWERS {
-                if let Some(old) = self.order.pop_front() {
-                    self.map.remove(&old);
-                }
-            }
-        }
-    }
-}
 
 impl Downlink {
     /// Whether `payload` with priority `prio` fits its share of the budget now (always,
@@ -379,7 +361,7 @@ pub fn run(
         budget: cfg
             .downlink_budget_bps
             .map(|bps| DownlinkBudget::new(bps, cfg.clock.now())),
-        answers: AnswerCache::default(),
+        answers: BoundedMap::new(MAX_CACHED_ANSWERS),
         unsent: 0,
         log: Throttle::default(),
     };
@@ -734,7 +716,7 @@ fn send_reply(down: &mut Downlink, gate: &mut CommandGate, r: Reply) {
             let command = a.command_id;
             let sent = down.send(gate, &Payload::Ack(a), Priority::Command, EVENT_LIFETIME_S);
             if let (Some(c), Some(answer)) = (command, sent) {
-                down.answers.put(c, answer);
+                down.answers.insert(c, answer);
             }
         }
         Reply::Event(e) => {
@@ -744,7 +726,7 @@ fn send_reply(down: &mut Downlink, gate: &mut CommandGate, r: Reply) {
             // The ground did not hear from the link that our answer arrived, or the link
             // sent the command twice: offer the answer we sent, not a new one.
             if let Some(c) = a.command_id
-                && let Some((id, bytes)) = down.answers.map.get(&c).cloned()
+                && let Some((id, bytes)) = down.answers.get(&c).cloned()
             {
                 down.offer_again(id, bytes, EVENT_LIFETIME_S);
             } else {

@@ -8,9 +8,11 @@
 //!   driven by mission time; the link process wraps it.
 //! - [`scenario`]: scenario files (terrain, hazards, rover, trials, link profile,
 //!   operations timeline).
+//! - [`bounded`]: a map with a bound on its entries (oldest forgotten first).
 //! - [`framing`]: length- and CRC-framed CBOR records (the journals' on-disk format).
 //! - [`throttle`]: rate limiting of what outside input can make a process log or report.
 
+pub mod bounded;
 pub mod clock;
 pub mod framing;
 pub mod link;
