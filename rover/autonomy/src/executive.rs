@@ -17,7 +17,8 @@ use serde::{Deserialize, Serialize};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use guidance::{GuidanceMethod, PlanStats, SelectionRule, plan, select};
+use guidance::diffusion::NoisePredictor;
+use guidance::{GuidanceMethod, PlanStats, SelectionRule, plan_steps, select};
 use policy::Policy;
 use risk::constraint::RiskConstraint;
 use risk::elevation_map::{ElevationMap, ElevationMapConfig};
@@ -48,6 +49,10 @@ pub struct ExecutiveConfig {
     pub gamma: f32,
     pub alpha: f64,
     pub samples: usize,
+    /// Denoising steps per planning call (a strided sampler, `guidance::plan_steps`);
+    /// `None`: the model's training steps `T`, the plain DDPM sampler.
+    #[serde(default)]
+    pub denoising_steps: Option<usize>,
     pub selection: SelectionRule,
     /// Arrival: the distance head's estimate (steps) at or below this ...
     pub arrival_steps: f32,
@@ -96,6 +101,7 @@ impl Default for ExecutiveConfig {
             gamma: 0.5,
             alpha: 0.9,
             samples: 50,
+            denoising_steps: None,
             selection: SelectionRule::MaxProgress,
             arrival_steps: 1.0,
             arrival_cycles: 2,
@@ -282,6 +288,8 @@ pub struct ExecutiveState {
     pub gamma: f32,
     pub alpha: f64,
     pub samples: usize,
+    #[serde(default)]
+    pub denoising_steps: Option<usize>,
     pub method: GuidanceMethod,
     #[serde(default)]
     pub escape_gamma: Option<f32>,
@@ -385,6 +393,7 @@ impl Executive {
             gamma: self.cfg.gamma,
             alpha: self.cfg.alpha,
             samples: self.cfg.samples,
+            denoising_steps: self.cfg.denoising_steps,
             method: self.cfg.method,
             escape_gamma: self.cfg.escape_gamma,
             stop_after_s: self.cfg.stop_after_s,
@@ -418,6 +427,7 @@ impl Executive {
         self.cfg.gamma = st.gamma;
         self.cfg.alpha = st.alpha;
         self.cfg.samples = st.samples;
+        self.cfg.denoising_steps = st.denoising_steps;
         self.cfg.method = st.method;
         self.cfg.escape_gamma = st.escape_gamma;
         self.cfg.stop_after_s = st.stop_after_s;
@@ -645,11 +655,13 @@ impl Executive {
         let constraint = TrajectoryRisk::new(&self.risk, pose, gamma_in_force);
         let np = self.policy.noise_predictor();
         np.set_latent(&z)?;
-        let out = plan(
+        let steps = self.cfg.denoising_steps.unwrap_or(np.schedule().steps());
+        let out = plan_steps(
             np,
             &constraint,
             &self.cfg.method,
             self.cfg.samples,
+            steps,
             &mut self.rng,
         )
         .map_err(|e| ExecutiveError::Plan(e.to_string()))?;

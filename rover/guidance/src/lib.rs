@@ -30,7 +30,7 @@ pub mod testing;
 pub use method::{GuidanceConfigError, GuidanceMethod};
 pub use sampler::{
     Chain, MAX_SAMPLES, PlanError, PlanOutput, RISK_EVALUATION_BUDGET, Sample, is_safe, plan,
-    plan_traced,
+    plan_steps, plan_traced,
 };
 pub use selection::{SelectionRule, select};
 pub use stats::{Fallbacks, PlanStats, StageTimes};

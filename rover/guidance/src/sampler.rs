@@ -36,6 +36,9 @@ pub enum PlanError {
     /// `n_samples` is zero or above [`MAX_SAMPLES`].
     #[error("number of samples must be in 1..={MAX_SAMPLES}, got {0}")]
     Samples(usize),
+    /// The denoising steps are not in `1..=T`.
+    #[error("{0}")]
+    Steps(#[from] crate::diffusion::ScheduleError),
     /// The noise predictor failed at scheduler timestep `k`.
     #[error("noise predictor failed at timestep {k}: {source}")]
     Predictor {
@@ -222,7 +225,35 @@ where
     P: NoisePredictor + ?Sized,
     R: Rng + ?Sized,
 {
-    run(predictor, constraint, method, n_samples, rng, None)
+    run(predictor, constraint, method, n_samples, None, rng, None)
+}
+
+/// [`plan`] with `steps` denoising steps instead of the model's `T` (a strided sampler,
+/// [`crate::diffusion::NoiseSchedule::timesteps`]; each step is the DDPM posterior of
+/// its jump, DDIM with `eta = 1`). `steps = T` is [`plan`] exactly. Algorithm 1's
+/// thresholds `t1`, `t2` keep counting the model's diffusion time `t = k + 1`, so a
+/// regime covers the same noise levels whatever the number of steps.
+pub fn plan_steps<P, R>(
+    predictor: &mut P,
+    constraint: &dyn RiskConstraint,
+    method: &GuidanceMethod,
+    n_samples: usize,
+    steps: usize,
+    rng: &mut R,
+) -> Result<PlanOutput, PlanError>
+where
+    P: NoisePredictor + ?Sized,
+    R: Rng + ?Sized,
+{
+    run(
+        predictor,
+        constraint,
+        method,
+        n_samples,
+        Some(steps),
+        rng,
+        None,
+    )
 }
 
 /// [`plan`], also returning the whole sampling chain (for pictures and analysis).
@@ -243,6 +274,7 @@ where
         constraint,
         method,
         n_samples,
+        None,
         rng,
         Some(&mut chain),
     )?;
@@ -258,6 +290,7 @@ fn run<P, R>(
     constraint: &dyn RiskConstraint,
     method: &GuidanceMethod,
     n: usize,
+    denoising: Option<usize>,
     rng: &mut R,
     mut chain: Option<&mut Chain>,
 ) -> Result<PlanOutput, PlanError>
@@ -272,7 +305,8 @@ where
     }
     let schedule = predictor.schedule().clone();
     let space = *predictor.action_space();
-    let steps = schedule.steps();
+    let timesteps = schedule.timesteps(denoising.unwrap_or(schedule.steps()))?;
+    let steps = timesteps.len();
     let d = space.dim();
 
     let mut stats = PlanStats {
@@ -322,7 +356,7 @@ where
         ch.push(u.clone());
     }
 
-    for k in (0..steps).rev() {
+    for (step, &k) in timesteps.iter().enumerate() {
         let t = k + 1; // Algorithm 1's diffusion time.
         let t0 = Instant::now();
         let r = predictor.predict_noise(&u, n, k, &mut eps);
@@ -333,7 +367,7 @@ where
             source: Box::new(e),
         })?;
 
-        let coeffs = schedule.step_coefficients(k);
+        let coeffs = schedule.step_coefficients_to(k, timesteps.get(step + 1).copied());
         for i in 0..n {
             let ui = &u[i * d..(i + 1) * d];
             let ei = &mut eps[i * d..(i + 1) * d];

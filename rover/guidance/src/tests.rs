@@ -797,3 +797,58 @@ mod settings {
         }
     }
 }
+
+#[test]
+fn fewer_denoising_steps_call_the_model_once_per_step_and_keep_the_guarantee() {
+    let c = obstacle_ahead();
+    for m in methods() {
+        // All T steps: the plain sampler, exactly.
+        let mut p = instrumented();
+        let full = plan(&mut p, &c, &m, 16, &mut ChaCha8Rng::seed_from_u64(3)).unwrap();
+        let same = plan_steps(&mut p, &c, &m, 16, 10, &mut ChaCha8Rng::seed_from_u64(3)).unwrap();
+        assert_eq!(full.samples, same.samples, "{}", m.name());
+        for steps in [5usize, 3, 2, 1] {
+            let mut p = instrumented();
+            let out =
+                plan_steps(&mut p, &c, &m, 16, steps, &mut ChaCha8Rng::seed_from_u64(3)).unwrap();
+            assert_eq!(p.calls, steps, "{}: one model call per step", m.name());
+            assert_eq!(out.stats.steps, steps);
+            assert_ne!(out.samples, full.samples, "{} at {steps} steps", m.name());
+        }
+        for bad in [0usize, 11] {
+            let err = plan_steps(&mut p, &c, &m, 4, bad, &mut ChaCha8Rng::seed_from_u64(3))
+                .unwrap_err()
+                .to_string();
+            assert!(err.contains("denoising steps must be in 1..=10"), "{err}");
+        }
+    }
+    // Projection's guarantee does not depend on the number of steps.
+    let mut rng = ChaCha8Rng::seed_from_u64(0x57e9);
+    let mut cases = 0;
+    while cases < 2_000 {
+        let constraint = random_constraint(&mut rng);
+        if !constraint.start_is_safe() {
+            continue;
+        }
+        cases += 1;
+        let mut predictor = random_predictor(&mut rng);
+        let steps = [5usize, 3, 2, 1][cases % 4];
+        let m = random_projection(&mut rng);
+        let out = plan_steps(
+            &mut predictor,
+            constraint.as_ref(),
+            &m,
+            3,
+            steps,
+            &mut ChaCha8Rng::seed_from_u64(rng.random()),
+        )
+        .unwrap();
+        for s in &out.samples {
+            let c = constraint.c_risk(&s.waypoints);
+            assert!(
+                c <= 0.0 && s.safe,
+                "case {cases}, {steps} steps: c_risk {c}"
+            );
+        }
+    }
+}

@@ -170,6 +170,8 @@ pub enum SweepParam {
     Gamma,
     /// Classifier guidance weight.
     Eta,
+    /// Denoising steps per planning call (the strided sampler), with projection.
+    Steps,
 }
 
 impl SweepParam {
@@ -177,18 +179,19 @@ impl SweepParam {
         match self {
             SweepParam::Gamma => "gamma",
             SweepParam::Eta => "eta",
+            SweepParam::Steps => "steps",
         }
     }
     /// The method a sweep of this parameter runs.
     pub fn method(self) -> MethodKind {
         match self {
-            SweepParam::Gamma => MethodKind::Projection,
+            SweepParam::Gamma | SweepParam::Steps => MethodKind::Projection,
             SweepParam::Eta => MethodKind::Classifier,
         }
     }
 }
 
-/// `--sweep gamma=0.2,0.4` or `--sweep eta=0,1,4`.
+/// `--sweep gamma=0.2,0.4`, `--sweep eta=0,1,4` or `--sweep steps=10,5,3,2`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Sweep {
     pub param: SweepParam,
@@ -199,15 +202,16 @@ impl Sweep {
     pub fn parse(s: &str) -> Result<Self> {
         let (name, list) = s.split_once('=').ok_or_else(|| {
             EvalError::Options(format!(
-                "--sweep needs PARAM=V1,V2,... (gamma or eta), got '{s}'"
+                "--sweep needs PARAM=V1,V2,... (gamma, eta or steps), got '{s}'"
             ))
         })?;
         let param = match name.trim() {
             "gamma" => SweepParam::Gamma,
             "eta" => SweepParam::Eta,
+            "steps" => SweepParam::Steps,
             other => {
                 return Err(EvalError::Options(format!(
-                    "--sweep: unknown parameter '{other}' (gamma or eta)"
+                    "--sweep: unknown parameter '{other}' (gamma, eta or steps)"
                 )));
             }
         };
@@ -229,10 +233,15 @@ impl Sweep {
     }
 }
 
+/// Most denoising steps a sweep may ask for (the model's own `T` is checked when the
+/// model is loaded: a value above it fails the drive with the planner's error).
+pub const MAX_SWEEP_STEPS: f32 = 1000.0;
+
 fn check_param(param: SweepParam, x: f32) -> Result<()> {
     let ok = match param {
         SweepParam::Gamma => x.is_finite() && x > 0.0,
         SweepParam::Eta => x.is_finite() && x >= 0.0,
+        SweepParam::Steps => x.fract() == 0.0 && (1.0..=MAX_SWEEP_STEPS).contains(&x),
     };
     if ok {
         Ok(())
@@ -243,6 +252,7 @@ fn check_param(param: SweepParam, x: f32) -> Result<()> {
             match param {
                 SweepParam::Gamma => "finite and > 0",
                 SweepParam::Eta => "finite and >= 0",
+                SweepParam::Steps => "a whole number in 1..=1000",
             }
         )))
     }
@@ -254,11 +264,25 @@ pub struct Arm {
     pub kind: MethodKind,
     pub gamma: f32,
     pub eta: f32,
+    /// Denoising steps per planning call; `None`: the model's training steps (the
+    /// plain DDPM sampler, every arm of the main table).
+    pub steps: Option<usize>,
 }
 
 impl Arm {
     /// Short label, unique per arm: `projection(gamma=0.5)`, `classifier(eta=1)`, ...
     pub fn label(&self) -> String {
+        let base = self.base_label();
+        match self.steps {
+            Some(k) => match base.strip_suffix(')') {
+                Some(b) => format!("{b},steps={k})"),
+                None => format!("{base}(steps={k})"),
+            },
+            None => base,
+        }
+    }
+
+    fn base_label(&self) -> String {
         match self.kind {
             MethodKind::Classifier => format!("classifier(eta={},gamma={})", self.eta, self.gamma),
             MethodKind::Projection | MethodKind::Filter => {
@@ -278,9 +302,13 @@ impl Arm {
                 "Classifier risk guidance (eta={}, gamma={})",
                 self.eta, self.gamma
             ),
-            MethodKind::Projection => {
-                format!("Risk-guided diffusion, projection (gamma={})", self.gamma)
-            }
+            MethodKind::Projection => match self.steps {
+                Some(k) => format!(
+                    "Risk-guided diffusion, projection (gamma={}, {k} denoising steps)",
+                    self.gamma
+                ),
+                None => format!("Risk-guided diffusion, projection (gamma={})", self.gamma),
+            },
         }
     }
 
@@ -383,18 +411,21 @@ impl EvalOptions {
                 kind,
                 gamma: self.gamma,
                 eta: self.eta,
+                steps: None,
             });
         }
         for s in &self.sweeps {
             for &v in &s.values {
-                let (gamma, eta) = match s.param {
-                    SweepParam::Gamma => (v, self.eta),
-                    SweepParam::Eta => (self.gamma, v),
+                let (gamma, eta, steps) = match s.param {
+                    SweepParam::Gamma => (v, self.eta, None),
+                    SweepParam::Eta => (self.gamma, v, None),
+                    SweepParam::Steps => (self.gamma, self.eta, Some(v as usize)),
                 };
                 push(Arm {
                     kind: s.param.method(),
                     gamma,
                     eta,
+                    steps,
                 });
             }
         }
@@ -935,6 +966,12 @@ fn mean(v: impl Iterator<Item = f64>) -> Option<f64> {
 }
 
 impl Cell {
+    /// Drives that ended neither at the goal nor in a safety failure: a latched safe
+    /// stop or the time limit (a rover that never moves counts here, not as safe).
+    pub fn stalled(&self) -> u32 {
+        self.latched + self.timeouts
+    }
+
     /// Summarises the records of one cell (`records` all of `arm` on `scenario`).
     pub fn summarise(arm: &Arm, scenario: &str, records: &[&TrialRecord]) -> Cell {
         let n = records.len() as u32;
@@ -1118,8 +1155,9 @@ impl Report {
                     .find(|a| {
                         a.kind == s.param.method()
                             && match s.param {
-                                SweepParam::Gamma => a.gamma == v,
+                                SweepParam::Gamma => a.gamma == v && a.steps.is_none(),
                                 SweepParam::Eta => a.eta == v,
+                                SweepParam::Steps => a.steps == Some(v as usize),
                             }
                     })
                     .map(|a| (v, a))
@@ -1293,13 +1331,31 @@ pub fn markdown(report: &Report) -> String {
         let mut header = format!("| {} |", sw.param.name());
         let mut rule = String::from("|---|");
         for sc in &report.scenarios {
-            let _ = write!(header, " {sc}: SF (%) | {sc}: GS (%) |");
-            rule.push_str("---|---|");
+            let _ = write!(
+                header,
+                " {sc}: SF (%) | {sc}: GS (%) | {sc}: stalled (%) | {sc}: cycle p50 / p99 (ms) |"
+            );
+            rule.push_str("---|---|---|---|");
         }
         let _ = writeln!(s, "{header}\n{rule}");
         for (v, arm) in report.sweep_arms(sw) {
             let mut row = format!("| {v} |");
-            push_sf_gs(&mut row, report, arm);
+            for sc in &report.scenarios {
+                match report.cell(arm, sc) {
+                    Some(c) => {
+                        let _ = write!(
+                            row,
+                            " {} | {} | {} | {:.1} / {:.1} |",
+                            fmt_pct_ci(c.sf, c.n),
+                            fmt_pct_ci(c.gs, c.n),
+                            fmt_pct_ci(c.stalled(), c.n),
+                            c.cycle_p50_ms,
+                            c.cycle_p99_ms
+                        );
+                    }
+                    None => row.push_str(" - | - | - | - |"),
+                }
+            }
             let _ = writeln!(s, "{row}");
         }
     }
@@ -1452,7 +1508,7 @@ pub fn cells_csv(cells: &[Cell]) -> String {
 /// `sweep-PARAM.csv`: one row per (value, scenario).
 pub fn sweep_csv(report: &Report, sweep: &Sweep) -> String {
     let mut s = format!(
-        "{},scenario,n,gs,sf,gs_rate,gs_lo,gs_hi,sf_rate,sf_lo,sf_hi,spl,rejections_per_cycle,projections_per_cycle\n",
+        "{},scenario,n,gs,sf,stalled,gs_rate,gs_lo,gs_hi,sf_rate,sf_lo,sf_hi,stalled_rate,stalled_lo,stalled_hi,spl,rejections_per_cycle,projections_per_cycle,cycle_p50_ms,cycle_p99_ms\n",
         sweep.param.name()
     );
     for (v, arm) in report.sweep_arms(sweep) {
@@ -1460,20 +1516,26 @@ pub fn sweep_csv(report: &Report, sweep: &Sweep) -> String {
             if let Some(c) = report.cell(arm, sc) {
                 let _ = writeln!(
                     s,
-                    "{v},{},{},{},{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4}",
+                    "{v},{},{},{},{},{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.3},{:.3}",
                     csv_field(sc),
                     c.n,
                     c.gs,
                     c.sf,
+                    c.stalled(),
                     f64::from(c.gs) / f64::from(c.n.max(1)),
                     c.gs_ci.0,
                     c.gs_ci.1,
                     f64::from(c.sf) / f64::from(c.n.max(1)),
                     c.sf_ci.0,
                     c.sf_ci.1,
+                    f64::from(c.stalled()) / f64::from(c.n.max(1)),
+                    wilson(c.stalled(), c.n).0,
+                    wilson(c.stalled(), c.n).1,
                     c.spl,
                     c.rejections_per_cycle,
-                    c.projections_per_cycle
+                    c.projections_per_cycle,
+                    c.cycle_p50_ms,
+                    c.cycle_p99_ms
                 );
             }
         }
@@ -1685,6 +1747,7 @@ pub fn run(opts: &EvalOptions, scenarios: &[ScenarioRun], jsonl: Option<&Path>) 
                     method: arm.guidance(),
                     gamma: arm.gamma,
                     samples: opts.samples,
+                    denoising_steps: arm.steps,
                     seed,
                     escape_gamma: opts.escape_gamma,
                     stop_after_s: opts.stop_after_s,

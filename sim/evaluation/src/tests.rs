@@ -42,6 +42,8 @@ fn options_parse_and_fail_clearly() {
         ("eta=1,x", "'x' is not a number"),
         ("gamma=-1", "gamma must be"),
         ("eta=", "no values"),
+        ("steps=2.5", "a whole number"),
+        ("steps=0", "a whole number"),
     ] {
         let e = Sweep::parse(bad).unwrap_err().to_string();
         assert!(e.contains(want), "{bad}: {e}");
@@ -53,6 +55,23 @@ fn options_parse_and_fail_clearly() {
     assert_eq!(
         arms.iter().map(Arm::label).collect::<Vec<_>>(),
         vec!["projection(gamma=0.5)", "projection(gamma=0.8)"]
+    );
+    // A steps sweep: projection arms that differ only in their denoising steps.
+    o.sweeps = vec![Sweep::parse("steps=10,5,2").unwrap()];
+    let arms = o.arms();
+    assert_eq!(
+        arms.iter().map(Arm::label).collect::<Vec<_>>(),
+        vec![
+            "projection(gamma=0.5)",
+            "projection(gamma=0.5,steps=10)",
+            "projection(gamma=0.5,steps=5)",
+            "projection(gamma=0.5,steps=2)"
+        ]
+    );
+    assert!(
+        arms[1..]
+            .iter()
+            .all(|a| a.kind == MethodKind::Projection && a.gamma == 0.5)
     );
     o.trials = 0;
     assert!(o.validate().unwrap_err().to_string().contains("--trials"));
@@ -146,11 +165,13 @@ fn synthetic() -> Report {
         kind: MethodKind::Vanilla,
         gamma: 0.5,
         eta: 1.0,
+        steps: None,
     };
     let p = Arm {
         kind: MethodKind::Projection,
         gamma: 0.5,
         eta: 1.0,
+        steps: None,
     };
     let mut rs = Vec::new();
     for t in 0..10 {

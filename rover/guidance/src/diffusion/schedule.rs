@@ -46,6 +46,15 @@ pub enum ScheduleError {
     /// The number of steps is zero or larger than [`MAX_STEPS`].
     #[error("number of diffusion steps must be in 1..={MAX_STEPS}, got {0}")]
     Steps(usize),
+    /// A strided sampler was asked for more denoising steps than the model was trained
+    /// with, or for none.
+    #[error("denoising steps must be in 1..={trained} (the model's training steps), got {got}")]
+    Denoising {
+        /// The steps asked for.
+        got: usize,
+        /// The model's training steps `T`.
+        trained: usize,
+    },
     /// The clip range is not finite and positive.
     #[error("clip_sample range must be finite and > 0, got {0}")]
     ClipRange(f32),
@@ -206,6 +215,60 @@ impl NoiseSchedule {
         }
     }
 
+    /// The scheduler timesteps of a sampler with `steps <= T` denoising steps, first to
+    /// last: "trailing" spacing (Lin et al. 2024, "Common diffusion noise schedules and
+    /// sample steps are flawed", table 2; diffusers' `timestep_spacing="trailing"`),
+    /// `k_i = round(T - i T / S) - 1` for `i = 0..S`. The first step is always `T - 1`
+    /// (the sampler starts from pure noise, as the model was trained), and `S = T` gives
+    /// `T-1, ..., 0`, the plain DDPM sampler.
+    pub fn timesteps(&self, steps: usize) -> Result<Vec<usize>, ScheduleError> {
+        let t = self.steps();
+        if steps == 0 || steps > t {
+            return Err(ScheduleError::Denoising {
+                got: steps,
+                trained: t,
+            });
+        }
+        let ratio = t as f64 / steps as f64;
+        let mut ks: Vec<usize> = (0..steps)
+            .map(|i| ((t as f64 - i as f64 * ratio).round() as usize).saturating_sub(1))
+            .collect();
+        ks.dedup();
+        Ok(ks)
+    }
+
+    /// Coefficients of a reverse step from timestep `k` to `prev` (`None`: to the clean
+    /// sample), for a strided sampler ([`NoiseSchedule::timesteps`]). It is the DDPM
+    /// posterior `q(x_prev | x_k, x0)` of the jump, that is the DDIM step with `eta = 1`
+    /// (Song et al. 2021, eq. 16):
+    /// `beta' = 1 - abar_k / abar_prev`, `alpha' = 1 - beta'`,
+    /// `mean = sqrt(abar_prev) beta' / (1 - abar_k) x0 + sqrt(alpha') (1 - abar_prev) /
+    /// (1 - abar_k) x_k`, `sigma^2 = beta' (1 - abar_prev) / (1 - abar_k)`.
+    /// With `prev = k - 1` it is [`NoiseSchedule::step_coefficients`] exactly (the same
+    /// numbers, bit for bit).
+    pub fn step_coefficients_to(&self, k: usize, prev: Option<usize>) -> StepCoefficients {
+        if prev == k.checked_sub(1) {
+            return self.step_coefficients(k);
+        }
+        let abar = self.alpha_bars[k];
+        let abar_prev = prev.map_or(1.0, |p| self.alpha_bars[p]);
+        let beta = 1.0 - abar / abar_prev;
+        let alpha = 1.0 - beta;
+        let var = beta * (1.0 - abar_prev) / (1.0 - abar);
+        StepCoefficients {
+            sqrt_alpha_bar: abar.sqrt() as f32,
+            sqrt_one_minus_alpha_bar: (1.0 - abar).sqrt() as f32,
+            x0_coeff: (abar_prev.sqrt() * beta / (1.0 - abar)) as f32,
+            sample_coeff: (alpha.sqrt() * (1.0 - abar_prev) / (1.0 - abar)) as f32,
+            sigma: if prev.is_none() {
+                0.0
+            } else {
+                var.max(0.0).sqrt() as f32
+            },
+            clip: self.clip_sample,
+        }
+    }
+
     /// One full reverse step of a sample: `out = mean(x, eps) + sigma_k * w`.
     pub fn step(&self, k: usize, x: &[f32], eps: &[f32], w: &[f32], out: &mut [f32]) {
         let c = self.step_coefficients(k);
@@ -340,5 +403,71 @@ mod tests {
         assert!((c0.x0_coeff - 1.0).abs() < 1e-6 && c0.sample_coeff.abs() < 1e-6);
         // NaN propagates (never becomes a safe finite value).
         assert!(c.mean(f32::NAN, 0.0).is_nan());
+    }
+
+    #[test]
+    fn strided_timesteps_are_trailing_and_start_from_pure_noise() {
+        let s = NoiseSchedule::squaredcos_cap_v2(10).unwrap();
+        assert_eq!(s.timesteps(10).unwrap(), (0..10).rev().collect::<Vec<_>>());
+        assert_eq!(s.timesteps(5).unwrap(), vec![9, 7, 5, 3, 1]);
+        assert_eq!(s.timesteps(3).unwrap(), vec![9, 6, 2]);
+        assert_eq!(s.timesteps(2).unwrap(), vec![9, 4]);
+        assert_eq!(s.timesteps(1).unwrap(), vec![9]);
+        assert_eq!(
+            s.timesteps(11),
+            Err(ScheduleError::Denoising {
+                got: 11,
+                trained: 10
+            })
+        );
+        assert!(s.timesteps(0).is_err());
+    }
+
+    #[test]
+    fn a_strided_step_is_ddim_with_eta_one() {
+        let s = NoiseSchedule::squaredcos_cap_v2(10)
+            .unwrap()
+            .with_clip_sample(None)
+            .unwrap();
+        // Adjacent steps: the plain DDPM coefficients, bit for bit.
+        for k in 0..10 {
+            assert_eq!(
+                s.step_coefficients_to(k, k.checked_sub(1)),
+                s.step_coefficients(k)
+            );
+        }
+        // A jump: DDIM's update (Song et al. 2021, eq. 12) with
+        // sigma = eta sqrt((1 - abar_prev) / (1 - abar)) sqrt(1 - abar / abar_prev), eta = 1,
+        // written independently of the posterior form used by the sampler.
+        for (k, prev) in [
+            (9usize, Some(6usize)),
+            (6, Some(2)),
+            (9, Some(4)),
+            (4, None),
+        ] {
+            let c = s.step_coefficients_to(k, prev);
+            let abar = s.alpha_bar(k);
+            let abar_prev = prev.map_or(1.0, |p| s.alpha_bar(p));
+            let sigma = ((1.0 - abar_prev) / (1.0 - abar)).sqrt() * (1.0 - abar / abar_prev).sqrt();
+            assert!(
+                (c.sigma as f64 - sigma).abs() < 1e-6,
+                "sigma at {k}->{prev:?}"
+            );
+            for (x, eps) in [(0.3f64, -0.7f64), (-1.2, 0.4), (0.05, 1.9)] {
+                let x0 = (x - (1.0 - abar).sqrt() * eps) / abar.sqrt();
+                let ddim =
+                    abar_prev.sqrt() * x0 + (1.0 - abar_prev - sigma * sigma).max(0.0).sqrt() * eps;
+                let got = c.mean(x as f32, eps as f32) as f64;
+                // An f32 step against an f64 reference: relative tolerance.
+                assert!(
+                    (got - ddim).abs() < 1e-5 * ddim.abs().max(1.0),
+                    "{k}->{prev:?}: {got} against {ddim}"
+                );
+            }
+        }
+        // The last jump lands on the clean estimate, without noise.
+        let last = s.step_coefficients_to(2, None);
+        assert_eq!(last.sigma, 0.0);
+        assert!((last.x0_coeff - 1.0).abs() < 1e-6 && last.sample_coeff.abs() < 1e-6);
     }
 }

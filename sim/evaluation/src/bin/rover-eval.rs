@@ -27,7 +27,8 @@ struct Args {
     /// Comma-separated: vanilla, finetuned, filter, classifier, projection.
     #[arg(long, default_value = "vanilla,finetuned,filter,classifier,projection")]
     methods: String,
-    /// Sweep: gamma=V1,V2,... (projection) or eta=V1,V2,... (classifier); repeatable.
+    /// Sweep: gamma=V1,V2,... (projection), eta=V1,V2,... (classifier) or steps=K1,K2,...
+    /// (projection with K denoising steps, a strided sampler); repeatable.
     #[arg(long)]
     sweep: Vec<String>,
     /// Trials per cell.
