@@ -214,8 +214,8 @@ impl ElevationMap {
 
     fn world_cell(&self, x: f64, y: f64) -> [i64; 2] {
         [
-            (x / self.cfg.resolution).floor() as i64,
-            (y / self.cfg.resolution).floor() as i64,
+            crate::num::floor(x / self.cfg.resolution) as i64,
+            crate::num::floor(y / self.cfg.resolution) as i64,
         ]
     }
 

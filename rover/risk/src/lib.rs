@@ -27,6 +27,7 @@ pub mod cvar;
 pub mod elevation_map;
 pub mod fusion;
 pub mod keep_out;
+pub mod num;
 pub mod risk_map;
 pub mod testing;
 pub mod trajectory;

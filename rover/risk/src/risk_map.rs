@@ -330,8 +330,8 @@ impl RiskMap {
         if !(x.is_finite() && y.is_finite()) || self.n == 0 {
             return None;
         }
-        let fx = ((x - self.corner[0]) / self.res).floor();
-        let fy = ((y - self.corner[1]) / self.res).floor();
+        let fx = crate::num::floor((x - self.corner[0]) / self.res);
+        let fy = crate::num::floor((y - self.corner[1]) / self.res);
         let n = self.n as f64;
         if fx >= 0.0 && fy >= 0.0 && fx < n && fy < n {
             Some((fx as usize, fy as usize))
@@ -422,8 +422,9 @@ impl RiskMap {
         let v = (y - self.corner[1]) / self.res - 0.5;
         let uc = u.clamp(0.0, hi);
         let vc = v.clamp(0.0, hi);
-        let i0 = (uc.floor() as usize).min(n.saturating_sub(2));
-        let j0 = (vc.floor() as usize).min(n.saturating_sub(2));
+        // uc, vc >= 0: truncation is floor.
+        let i0 = (uc as usize).min(n.saturating_sub(2));
+        let j0 = (vc as usize).min(n.saturating_sub(2));
         let i1 = (i0 + 1).min(n - 1);
         let j1 = (j0 + 1).min(n - 1);
         let fx = uc - i0 as f64;

@@ -106,8 +106,12 @@ impl<'a> TrajectoryRisk<'a> {
     fn steps(&self, a: [f64; 2], b: [f64; 2]) -> usize {
         let len = (b[0] - a[0]).hypot(b[1] - a[1]);
         let h = self.map.sample_spacing();
-        let s = (len / h).ceil();
-        if s.is_finite() && s >= 1.0 {
+        let q = len / h;
+        if !q.is_finite() {
+            return 1;
+        }
+        let s = crate::num::ceil(q);
+        if s >= 1.0 {
             (s as usize).min(self.max_steps())
         } else {
             1
@@ -117,7 +121,7 @@ impl<'a> TrajectoryRisk<'a> {
     /// `ceil(1.5 n res / h)`: more steps than any segment inside the map needs.
     fn max_steps(&self) -> usize {
         let span = 1.5 * self.map.cells() as f64 * self.map.resolution();
-        ((span / self.map.sample_spacing()).ceil() as usize).max(1)
+        (crate::num::ceil(span / self.map.sample_spacing()) as usize).max(1)
     }
 
     /// Whether a segment is too long to lie in the map (then it has an end outside).

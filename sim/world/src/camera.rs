@@ -269,7 +269,8 @@ impl Camera {
             while z < max_z && ybuf > 0 {
                 if let Some((hz, color)) = surface.sample(cx + dx * z, cy + dy * z) {
                     let row = horizon + (cz - hz) * f / z;
-                    let top = row.ceil().max(0.0);
+                    // `risk::num::ceil`: the same value without a libm call per step.
+                    let top = (risk::num::ceil(f64::from(row)) as f32).max(0.0);
                     if top < ybuf as f32 {
                         let top = top as i32;
                         let vis = (-z * inv_fog).exp();

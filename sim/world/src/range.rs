@@ -53,6 +53,21 @@ pub enum RangeError {
     NonFinitePose,
 }
 
+/// Bisection steps that refine a ray's first ground crossing.
+const REFINE_STEPS: usize = 8;
+
+/// A ray's first ground crossing being refined: beam index within its azimuth, world
+/// direction, the bracket `[lo, hi]` along the ray, and whether it still counts (the
+/// ray is below ground at `hi` and every sample so far was on the terrain).
+#[derive(Debug, Clone, Copy)]
+struct Bracket {
+    beam: usize,
+    dir: [f64; 3],
+    lo: f64,
+    hi: f64,
+    live: bool,
+}
+
 /// Range-sensor settings.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -334,6 +349,7 @@ impl RangeSensor {
         let step = self.cfg.march_step;
         let max = self.cfg.max_range;
         let mut hits: Vec<Option<f64>> = vec![None; beams];
+        let mut brackets: Vec<Bracket> = Vec::with_capacity(beams);
         for chunk in self.rays.chunks(beams) {
             // World direction of each beam of this azimuth.
             let dir = |r: &[f64; 3]| [cy * r[0] - sy * r[1], sy * r[0] + cy * r[1], r[2]];
@@ -345,6 +361,7 @@ impl RangeSensor {
                 (1.0, 0.0)
             };
             hits.iter_mut().for_each(|h| *h = None);
+            brackets.clear();
             let mut next = 0usize; // first beam not yet hit
             let mut d_prev = 0.0;
             let mut d = step;
@@ -366,13 +383,20 @@ impl RangeSensor {
                     let wd = dir(r);
                     let (s_lo, s_hi) = (d_prev / ce, dn / ce);
                     if s_lo < max {
-                        hits[next] = self.refine(field, origin, wd, s_lo, s_hi.min(max));
+                        brackets.push(Bracket {
+                            beam: next,
+                            dir: wd,
+                            lo: s_lo,
+                            hi: s_hi.min(max),
+                            live: true,
+                        });
                     }
                     next += 1;
                 }
                 d_prev = dn;
                 d += step;
             }
+            self.refine_all(field, origin, &mut brackets, &mut hits);
             for (k, r) in chunk.iter().enumerate() {
                 let Some(range) = hits[k] else { continue };
                 let d = dir(r);
@@ -405,6 +429,43 @@ impl RangeSensor {
         self.rays.len() / self.cfg.azimuth_rays.max(1)
     }
 
+    /// [`RangeSensor::refine`] of every bracket of one azimuth, the brackets
+    /// interleaved step by step: the same operations on each bracket in the same order
+    /// (so the same ranges, bit for bit), but independent of each other within a step,
+    /// so the processor overlaps them instead of waiting on one bisection's chain of
+    /// dependent lookups and unpredictable branches.
+    fn refine_all<H: HeightField + ?Sized>(
+        &self,
+        field: &H,
+        o: [f64; 3],
+        brackets: &mut [Bracket],
+        hits: &mut [Option<f64>],
+    ) {
+        let below = |d: [f64; 3], s: f64| -> Option<bool> {
+            let h = field.height(o[0] + s * d[0], o[1] + s * d[1])?;
+            Some(o[2] + s * d[2] <= h)
+        };
+        for b in brackets.iter_mut() {
+            b.live = below(b.dir, b.hi) == Some(true);
+        }
+        for _ in 0..REFINE_STEPS {
+            for b in brackets.iter_mut() {
+                let mid = 0.5 * (b.lo + b.hi);
+                match below(b.dir, mid) {
+                    Some(under) => {
+                        b.hi = if under { mid } else { b.hi };
+                        b.lo = if under { b.lo } else { mid };
+                    }
+                    None => b.live = false,
+                }
+            }
+        }
+        for b in brackets.iter() {
+            let r = 0.5 * (b.lo + b.hi);
+            hits[b.beam] = (b.live && r >= self.cfg.min_range).then_some(r);
+        }
+    }
+
     /// Bisection of the first ground crossing of the ray `o + s d` in `[lo, hi]`, where
     /// `hi` is below the ground (or at the range limit); `None` when it is not below
     /// ground at `hi`, off the terrain, or closer than `min_range`.
@@ -424,7 +485,7 @@ impl RangeSensor {
             return None;
         }
         let (mut lo, mut hi) = (lo, hi);
-        for _ in 0..8 {
+        for _ in 0..REFINE_STEPS {
             let mid = 0.5 * (lo + hi);
             if below(mid)? {
                 hi = mid;
@@ -505,17 +566,7 @@ impl RangeSensor {
         loop {
             let s_now = s.min(max);
             if below(s_now)? {
-                let (mut lo, mut hi) = (prev, s_now);
-                for _ in 0..8 {
-                    let mid = 0.5 * (lo + hi);
-                    match below(mid) {
-                        Some(true) => hi = mid,
-                        Some(false) => lo = mid,
-                        None => return None,
-                    }
-                }
-                let r = 0.5 * (lo + hi);
-                return (r >= self.cfg.min_range).then_some(r);
+                return self.refine(field, o, d, prev, s_now);
             }
             if s_now >= max {
                 return None;
@@ -729,6 +780,50 @@ mod tests {
         let (v4, c4) = total_var(&map);
         assert!(c4 >= c1 && c1 > 50);
         assert!(v4 < 0.4 * v1, "{v1} -> {v4}");
+    }
+
+    #[test]
+    fn interleaved_refinement_is_the_plain_bisection_bit_for_bit() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../scenarios/mars-sim.toml");
+        let world = crate::sim::World::load(std::path::Path::new(path)).unwrap();
+        let s = RangeSensor::new(RangeSensorConfig::default()).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let (mut found, mut missed) = (0, 0);
+        for _ in 0..200 {
+            let (x, y) = (rng.random_range(1.0..39.0), rng.random_range(1.0..29.0));
+            let o = [x, y, world.terrain.height(x, y).unwrap() + 0.8];
+            // A fan of brackets, some crossing the ground and some not.
+            let mut brackets: Vec<Bracket> = (0..40)
+                .map(|beam| {
+                    let az: f64 = rng.random_range(0.0..std::f64::consts::TAU);
+                    let el: f64 = rng.random_range(-1.2..0.1);
+                    let dir = [el.cos() * az.cos(), el.cos() * az.sin(), el.sin()];
+                    let lo = rng.random_range(0.0..5.0);
+                    Bracket {
+                        beam,
+                        dir,
+                        lo,
+                        hi: lo + rng.random_range(0.01..0.5),
+                        live: true,
+                    }
+                })
+                .collect();
+            let want: Vec<Option<f64>> = brackets
+                .iter()
+                .map(|b| s.refine(&world.terrain, o, b.dir, b.lo, b.hi))
+                .collect();
+            let mut got = vec![Some(-1.0); brackets.len()];
+            s.refine_all(&world.terrain, o, &mut brackets, &mut got);
+            for (w, g) in want.iter().zip(&got) {
+                assert_eq!(w.map(f64::to_bits), g.map(f64::to_bits));
+                if w.is_some() {
+                    found += 1;
+                } else {
+                    missed += 1;
+                }
+            }
+        }
+        assert!(found > 500 && missed > 500, "{found} hits, {missed} misses");
     }
 
     #[test]

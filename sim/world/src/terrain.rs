@@ -171,14 +171,17 @@ impl Terrain {
     }
 
     /// Bilinear height at `(x, y)`, metres; `None` off the terrain.
+    #[inline]
     pub fn height_at(&self, x: f64, y: f64) -> Option<f64> {
         if !self.contains(x, y) {
             return None;
         }
         let gx = x / self.resolution;
         let gy = y / self.resolution;
-        let ix = (gx.floor() as usize).min(self.nx - 2);
-        let iy = (gy.floor() as usize).min(self.ny - 2);
+        // gx, gy >= 0 (checked by `contains`): truncation is floor, without the libm
+        // call that `f64::floor` is on baseline x86-64.
+        let ix = (gx as usize).min(self.nx - 2);
+        let iy = (gy as usize).min(self.ny - 2);
         let fx = gx - ix as f64;
         let fy = gy - iy as f64;
         let i = iy * self.nx + ix;
@@ -309,6 +312,7 @@ impl Terrain {
 }
 
 impl HeightField for Terrain {
+    #[inline]
     fn height(&self, x: f64, y: f64) -> Option<f64> {
         self.height_at(x, y)
     }
