@@ -300,6 +300,32 @@ pub struct ExecutiveState {
     pub no_safe_s: f64,
 }
 
+/// What [`Executive::problem`] gives: the problem one planning call solves, besides the
+/// map ([`Executive::risk_map`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlanningProblem {
+    /// System 1's latent the noise predictor is conditioned on.
+    pub latent: Vec<f32>,
+    /// The planning pose (the trajectories' frame).
+    pub pose: Pose2,
+    /// The gamma the constraint uses (the commanded one, or the escape policy's).
+    pub gamma_in_force: f32,
+}
+
+/// The first part of a planning half-cycle ([`Executive::prepare`]).
+struct Problem {
+    latent: Vec<f32>,
+    pose: Pose2,
+    distance: Option<f32>,
+    exploring: bool,
+    escape: bool,
+    /// The dilated CVaR where the rover stands.
+    risk_here: f32,
+    gamma_in_force: f32,
+    /// When System 2's update ended and the encoding began.
+    encoded_at: Instant,
+}
+
 /// The executive's state across cycles.
 pub struct Executive {
     pub cfg: ExecutiveConfig,
@@ -614,12 +640,13 @@ impl Executive {
     /// The planning half of a cycle, on the state [`Executive::sense`] left: the risk
     /// map, System 1's encoding, guided sampling, selection, arrival. A function of the
     /// executive's state and `inputs` only.
-    pub fn plan(&mut self, inputs: &PlanInputs) -> Result<CycleReport, ExecutiveError> {
-        let settings_error = inputs.settings_error.clone();
+    /// The planning problem of a cycle: System 2's map (in [`Executive::risk_map`]
+    /// afterwards), System 1's latent, and the gamma in force. The first part of
+    /// [`Executive::plan`], and what a reference implementation of the sampler needs to
+    /// plan the same problem (`plan-states`).
+    fn prepare(&mut self, inputs: &PlanInputs) -> Result<Problem, ExecutiveError> {
         let goal = inputs.goal.as_ref().map(|g| &g.image);
         let pose = inputs.pose;
-        let dt = inputs.dt;
-        let t1 = Instant::now();
         self.risk.update(&self.map);
         self.risk.apply_keep_out(
             inputs
@@ -628,7 +655,7 @@ impl Executive {
                 .filter(|z| z.active(inputs.t))
                 .map(|z| z.polygon.as_slice()),
         );
-        let t2 = Instant::now();
+        let encoded_at = Instant::now();
         let ctx: Vec<Image> = self.context.iter().cloned().collect();
         let z = self.policy.encode(&ctx, goal)?;
         let distance = match goal {
@@ -642,7 +669,6 @@ impl Executive {
         } else {
             z
         };
-        let t3 = Instant::now();
         // The risk where the rover stands (its footprint's dilated CVaR), absolute.
         let risk_here = TrajectoryRisk::new(&self.risk, pose, 0.0).c_risk(&[[0.0, 0.0]]);
         // A rover standing in a keep-out zone's margin may always retreat (the marked
@@ -652,6 +678,49 @@ impl Executive {
             && risk_here > self.cfg.gamma
             && (retreat || self.cfg.escape_gamma.is_some_and(|e| risk_here <= e));
         let gamma_in_force = if escape { risk_here } else { self.cfg.gamma };
+        Ok(Problem {
+            latent: z,
+            pose,
+            distance,
+            exploring,
+            escape,
+            risk_here,
+            gamma_in_force,
+            encoded_at,
+        })
+    }
+
+    /// The planning problem of a captured [`PlanState`] (restored first): the latent the
+    /// sampler is conditioned on, the planning pose and the gamma in force; the map is
+    /// [`Executive::risk_map`] afterwards. For timing the sampler against a reference
+    /// implementation on the same problems.
+    pub fn problem(&mut self, ps: &PlanState) -> Result<PlanningProblem, ExecutiveError> {
+        self.restore(ps.state.clone())?;
+        let p = self.prepare(&ps.inputs)?;
+        Ok(PlanningProblem {
+            latent: p.latent,
+            pose: p.pose,
+            gamma_in_force: p.gamma_in_force,
+        })
+    }
+
+    pub fn plan(&mut self, inputs: &PlanInputs) -> Result<CycleReport, ExecutiveError> {
+        let settings_error = inputs.settings_error.clone();
+        let pose = inputs.pose;
+        let dt = inputs.dt;
+        let t1 = Instant::now();
+        let Problem {
+            latent: z,
+            distance,
+            exploring,
+            escape,
+            risk_here,
+            gamma_in_force,
+            encoded_at: t2,
+            ..
+        } = self.prepare(inputs)?;
+        let goal = inputs.goal.as_ref();
+        let t3 = Instant::now();
         let constraint = TrajectoryRisk::new(&self.risk, pose, gamma_in_force);
         let np = self.policy.noise_predictor();
         np.set_latent(&z)?;
