@@ -223,8 +223,11 @@ def main():
         sys.exit("reference_sampler: give --check, or --method, --n and --json")
     if not a.check and not 1 <= a.n <= 4096:
         sys.exit(f"reference_sampler: --n must be in 1..=4096, got {a.n}")
-    meta = json.loads((a.dir / "meta.json").read_text())
-    problems = json.loads((a.dir / "problems.json").read_text())
+    try:
+        meta = json.loads((a.dir / "meta.json").read_text())
+        problems = json.loads((a.dir / "problems.json").read_text())
+    except (OSError, ValueError) as e:
+        sys.exit(f"reference_sampler: {a.dir} has no problems recorded by plan-reference: {e}")
     model = Path(meta["model"])
     card = json.loads((model / "model.json").read_text())
     rewritten = card.get("noise_pred_graph", {}).get("rewritten_by", "")
@@ -234,7 +237,10 @@ def main():
     so.inter_op_num_threads = 1
     session = ort.InferenceSession(str(model / "noise_pred.onnx"), so, providers=["CPUExecutionProvider"])
     if a.check:
-        check(a.dir, meta, problems, session, shared)
+        try:
+            check(a.dir, meta, problems, session, shared)
+        except (KeyError, IndexError, TypeError, ValueError, OSError) as e:
+            sys.exit(f"reference_sampler: {a.dir / 'check.json'} is not a check plan-reference wrote: {e!r}")
         return
     params = meta["projection"]  # GuidanceMethod::Projection as serde writes it
     out = {"total_ms": [], "model_ms": [], "safe_fraction": []}
