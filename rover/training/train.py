@@ -501,7 +501,7 @@ def train(args):
             if step % 50 == 0:
                 el = time.time() - t0
                 print(f"epoch {epoch} step {step} noise {run_d / n:.4f} dist {run_l / n:.4f} {step * args.batch / el:.0f} samples/s", flush=True)
-            if time.time() > deadline:
+            if time.time() > deadline or (args.max_steps and step >= args.max_steps):
                 stopped = True
                 break
         v = validate(ema, data, args.seed + 1000 + epoch)
@@ -533,7 +533,7 @@ def train(args):
         )
         (out / "history.json").write_text(json.dumps(history, indent=1))
         if stopped:
-            print("time budget reached", flush=True)
+            print("step or time budget reached", flush=True)
             break
     print(f"done in {time.time() - t0:.0f} s", flush=True)
 
@@ -804,7 +804,8 @@ def main():
     t.add_argument("--lr", type=float, default=1e-3)
     t.add_argument("--warmup", type=int, default=100)
     t.add_argument("--ema", type=float, default=0.995)
-    t.add_argument("--minutes", type=float, default=0.0, help="wall-clock budget (0 = none)")
+    t.add_argument("--minutes", type=float, default=0.0, help="wall-clock budget (0 = none); not reproducible, prefer --max-steps")
+    t.add_argument("--max-steps", type=int, default=0, help="stop after this many optimiser steps (0 = all epochs); the reproducible budget")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--threads", type=int, default=2)
     e = sub.add_parser("export")

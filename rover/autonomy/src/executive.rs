@@ -18,7 +18,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use guidance::diffusion::NoisePredictor;
-use guidance::{GuidanceMethod, PlanStats, SelectionRule, plan_steps, select};
+use guidance::{GuidanceMethod, PlanStats, SelectionRule, plan_steps, select_admissible};
 use policy::Policy;
 use risk::constraint::RiskConstraint;
 use risk::elevation_map::{ElevationMap, ElevationMapConfig};
@@ -53,6 +53,10 @@ pub struct ExecutiveConfig {
     /// `None`: the model's training steps `T`, the plain DDPM sampler.
     #[serde(default)]
     pub denoising_steps: Option<usize>,
+    /// The rule that picks the executed sample, the same for every method: a guarded
+    /// method ([`GuidanceMethod::guarded`]) picks among its safe samples, an unguarded
+    /// one among all of them. NoMaD's deploy rule is [`SelectionRule::FirstSample`] with
+    /// `stuck_cycles = 0` (no recovery).
     pub selection: SelectionRule,
     /// Arrival: the distance head's estimate (steps) at or below this ...
     pub arrival_steps: f32,
@@ -209,7 +213,7 @@ pub struct CycleReport {
     /// Absolute risk of the executed trajectory: the largest footprint-dilated CVaR along
     /// it on this cycle's map (a turn on the spot: the risk where the rover stands).
     /// `None` when the rover stands still. For the guarded methods (filter, projection)
-    /// it is at most `gamma_in_force`; the unguarded baselines execute their first sample
+    /// it is at most `gamma_in_force`; the unguarded baselines execute their chosen sample
     /// whatever its risk.
     pub executed_risk: Option<f32>,
     /// Pose the cycle planned from (the executed trajectory is in its frame).
@@ -735,27 +739,21 @@ impl Executive {
         )
         .map_err(|e| ExecutiveError::Plan(e.to_string()))?;
         let t4 = Instant::now();
-        // The baselines without a guarantee execute what NoMaD executes (the first
-        // sample, safe or not); filter and projection choose among their safe samples.
-        let unguarded = matches!(
-            self.cfg.method,
-            GuidanceMethod::None | GuidanceMethod::Classifier { .. }
-        );
-        let rule = if unguarded {
-            SelectionRule::FirstSample
+        // Every method runs the same selection rule and the same recovery; a method
+        // without a guarantee (no guidance, classifier) admits every sample where a
+        // guarded one (filter, projection) admits only its safe samples. NoMaD's own
+        // deploy rule is `selection = FirstSample` with `stuck_cycles = 0`.
+        let unguarded = !self.cfg.method.guarded();
+        let admissible = |s: &guidance::Sample| s.safe || unguarded;
+        let chosen = if exploring {
+            furthest_admissible(&out, admissible)
         } else {
-            self.cfg.selection
-        };
-        let chosen = if exploring && !unguarded {
-            furthest_safe(&out)
-        } else {
-            select(&out, rule)
+            select_admissible(&out, self.cfg.selection, admissible)
         };
         // Recovery, first part: turn on the spot towards the side with more safe
         // ground (when that turn is itself safe), so the camera and the policy see
         // another way; then exploration-mode samples.
         let turning = exploring
-            && !unguarded
             && self.exploring + 1 > self.cfg.explore_cycles.saturating_sub(self.cfg.turn_cycles);
         if turning && self.exploring + 1 == self.cfg.explore_cycles {
             self.turn_left = safe_side_is_left(&self.risk, pose, gamma_in_force);
@@ -772,7 +770,9 @@ impl Executive {
             f32::INFINITY
         };
         let (executed, safe_stop, chosen_index) = match chosen {
-            _ if turning && guidance::is_safe(turn_risk) => (turn.to_vec(), None, None),
+            _ if turning && (unguarded || guidance::is_safe(turn_risk)) => {
+                (turn.to_vec(), None, None)
+            }
             Some(i) if out.samples[i].safe || unguarded => {
                 let s = &out.samples[i];
                 let stop = s
@@ -911,14 +911,17 @@ fn safe_side_is_left(risk: &RiskMap, pose: Pose2, gamma: f32) -> bool {
 }
 
 /// The safe sample whose last waypoint is furthest from the rover (exploration).
-fn furthest_safe(out: &guidance::PlanOutput) -> Option<usize> {
+fn furthest_admissible(
+    out: &guidance::PlanOutput,
+    admissible: impl Fn(&guidance::Sample) -> bool,
+) -> Option<usize> {
     let mut best: Option<(usize, f32)> = None;
     for (i, s) in out.samples.iter().enumerate() {
         let Some(e) = s.waypoints.last() else {
             continue;
         };
         let d = e[0].hypot(e[1]);
-        if s.safe && d.is_finite() && best.is_none_or(|(_, b)| d > b) {
+        if admissible(s) && d.is_finite() && best.is_none_or(|(_, b)| d > b) {
             best = Some((i, d));
         }
     }

@@ -32,7 +32,7 @@ pub use sampler::{
     Chain, MAX_SAMPLES, PlanError, PlanOutput, RISK_EVALUATION_BUDGET, Sample, is_safe, plan,
     plan_steps, plan_traced,
 };
-pub use selection::{SelectionRule, select};
+pub use selection::{SelectionRule, select, select_admissible};
 pub use stats::{Fallbacks, PlanStats, StageTimes};
 
 #[cfg(test)]

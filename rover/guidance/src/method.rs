@@ -121,6 +121,14 @@ impl GuidanceMethod {
         }
     }
 
+    /// Whether the method guarantees `c_risk <= gamma` for what it marks safe (the filter
+    /// and projection). Without guidance and with classifier guidance nothing is
+    /// guaranteed: the executive admits every sample (see
+    /// [`crate::selection::select_admissible`]).
+    pub fn guarded(&self) -> bool {
+        matches!(self, Self::Filter | Self::Projection { .. })
+    }
+
     /// The setting's name as in its serialised tag.
     pub fn name(&self) -> &'static str {
         match self {

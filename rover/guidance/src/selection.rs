@@ -2,7 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::sampler::PlanOutput;
+use super::sampler::{PlanOutput, Sample};
 
 /// Below this length (metres) the mean endpoint gives no direction and
 /// [`SelectionRule::MaxProgress`] falls back to the distance from the start.
@@ -31,10 +31,22 @@ pub enum SelectionRule {
 /// The index of the trajectory to execute, or `None` when the rule finds none (no
 /// samples, or no safe sample for the rules that need one: the rover should stop).
 pub fn select(output: &PlanOutput, rule: SelectionRule) -> Option<usize> {
+    select_admissible(output, rule, |s| s.safe)
+}
+
+/// [`select`] with the rule's "safe" replaced by `admissible`. A method without a safety
+/// check (no guidance, classifier guidance) admits every sample, so the same rule picks
+/// among all of them as it picks among the safe ones of a guarded method: the rule is
+/// then the same for every method and only the guidance differs.
+pub fn select_admissible(
+    output: &PlanOutput,
+    rule: SelectionRule,
+    admissible: impl Fn(&Sample) -> bool,
+) -> Option<usize> {
     let samples = &output.samples;
     match rule {
         SelectionRule::FirstSample => (!samples.is_empty()).then_some(0),
-        SelectionRule::FirstSafe => samples.iter().position(|s| s.safe),
+        SelectionRule::FirstSafe => samples.iter().position(&admissible),
         SelectionRule::MaxProgress => {
             let end = |w: &[[f32; 2]]| w.last().copied().unwrap_or([0.0, 0.0]);
             let n = samples.len().max(1) as f32;
@@ -56,7 +68,7 @@ pub fn select(output: &PlanOutput, rule: SelectionRule) -> Option<usize> {
             };
             let mut best: Option<(usize, f32)> = None;
             for (i, s) in samples.iter().enumerate() {
-                if !s.safe {
+                if !admissible(s) {
                     continue;
                 }
                 let p = progress(end(&s.waypoints));

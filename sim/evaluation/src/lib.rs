@@ -38,10 +38,11 @@ use rayon::prelude::*;
 use autonomy::driver::{DriveError, step};
 use autonomy::executive::{CYCLE_S, Executive, ExecutiveConfig, Goal};
 use expert::planner::smooth;
-use guidance::GuidanceMethod;
+use guidance::{GuidanceMethod, SelectionRule};
 use policy::Policy;
+use risk::RoverCapability;
 use sim::ground_truth::path_length;
-use sim::{Sim, SimVehicle, SimVehicleConfig, TraversabilityGrid, Trial, World};
+use sim::{OdometryDrift, Sim, SimVehicle, SimVehicleConfig, TraversabilityGrid, Trial, World};
 use vehicle::ManualClock;
 
 pub mod pictures;
@@ -149,18 +150,217 @@ impl MethodKind {
 
     /// Parses a comma-separated list, keeping the first occurrence of each.
     pub fn parse_list(s: &str) -> Result<Vec<Self>> {
-        let mut out = Vec::new();
-        for part in s.split(',').filter(|p| !p.trim().is_empty()) {
-            let m = Self::parse(part)?;
-            if !out.contains(&m) {
-                out.push(m);
+        parse_names(s, "--methods", Self::parse)
+    }
+}
+
+/// How the executive turns a cycle's samples into motion. Every arm of a table shares
+/// one rule, whatever its guidance: a guarded method (filter, projection) chooses among
+/// its safe samples, an unguarded one (vanilla, finetuned, classifier) among all of them
+/// (`guidance::select_admissible`), so two arms differ only in their guidance.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+pub enum DeployRule {
+    /// The shipped executive: the sample going furthest along the samples' consensus
+    /// heading (`SelectionRule::MaxProgress`), the dead-end recovery (turn, then
+    /// exploration), the escape policy and the arrival rule of `ExecutiveConfig`.
+    #[default]
+    Matched,
+    /// NoMaD's deploy rule: the first sample (a guarded method stops when it is not
+    /// safe), no recovery; escape and arrival as `Matched`.
+    Nomad,
+    /// `Matched` without the dead-end recovery (an ablation).
+    NoRecovery,
+}
+
+impl DeployRule {
+    pub const ALL: [DeployRule; 3] = [
+        DeployRule::Matched,
+        DeployRule::Nomad,
+        DeployRule::NoRecovery,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            DeployRule::Matched => "matched",
+            DeployRule::Nomad => "nomad",
+            DeployRule::NoRecovery => "no-recovery",
+        }
+    }
+
+    /// What the arm's header says the rule includes.
+    pub fn describe(self) -> &'static str {
+        match self {
+            DeployRule::Matched => {
+                "max-progress selection among admissible samples, dead-end recovery, escape, arrival rule"
+            }
+            DeployRule::Nomad => {
+                "NoMaD's rule: first sample (guarded methods stop if it is unsafe), no recovery; escape, arrival rule"
+            }
+            DeployRule::NoRecovery => {
+                "max-progress selection among admissible samples, no recovery; escape, arrival rule"
             }
         }
-        if out.is_empty() {
-            return Err(EvalError::Options("--methods lists no method".into()));
-        }
-        Ok(out)
     }
+
+    /// Parses a comma-separated list, keeping the first occurrence of each.
+    pub fn parse_list(s: &str) -> Result<Vec<Self>> {
+        parse_names(s, "--rules", Self::parse)
+    }
+
+    pub fn parse(s: &str) -> Result<Self> {
+        DeployRule::ALL
+            .into_iter()
+            .find(|r| r.name() == s.trim())
+            .ok_or_else(|| {
+                EvalError::Options(format!(
+                    "unknown deploy rule '{}': use matched, nomad or no-recovery",
+                    s.trim()
+                ))
+            })
+    }
+
+    /// The executive settings of the rule (selection and recovery), on top of `cfg`.
+    pub fn apply(self, cfg: &mut ExecutiveConfig) {
+        let shipped = ExecutiveConfig::default();
+        match self {
+            DeployRule::Matched => {
+                cfg.selection = shipped.selection;
+                cfg.stuck_cycles = shipped.stuck_cycles;
+            }
+            DeployRule::Nomad => {
+                cfg.selection = SelectionRule::FirstSample;
+                cfg.stuck_cycles = 0;
+            }
+            DeployRule::NoRecovery => {
+                cfg.selection = shipped.selection;
+                cfg.stuck_cycles = 0;
+            }
+        }
+    }
+}
+
+/// A model mismatch between what the executive is told and the world that scores it.
+/// Each changes only what the executive sees (its pose, its range returns, the limits
+/// System 2 assumes); the scorer's failure thresholds and the true body are untouched.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+pub enum Mismatch {
+    /// System 2's model is the world: true pose, levelled sensor, the noise the map
+    /// assumes, the scorer's limits.
+    #[default]
+    None,
+    /// The pose from odometry with drift ([`ODOMETRY_DRIFT`]) instead of the true pose.
+    Odometry,
+    /// The range sensor fixed to the body, tilting with its pitch and roll.
+    Tilt,
+    /// Range noise [`NOISE_SCALE`] times the standard deviation the map fuses with, and
+    /// every range [`RANGE_BIAS_M`] long.
+    Noise,
+    /// System 2's step and slope limits [`LIMITS_SCALE`] times the scorer's.
+    Limits,
+}
+
+/// [`Mismatch::Odometry`]: a random walk of 5 cm per axis and 0.01 rad per square-root
+/// metre driven (about 22 cm and 2.6 degrees of 1-sigma error after 20 m, 1 % of the
+/// distance: visual odometry on rough ground).
+pub const ODOMETRY_DRIFT: OdometryDrift = OdometryDrift {
+    xy_per_m: 0.05,
+    yaw_per_m: 0.01,
+};
+/// [`Mismatch::Noise`]: actual range noise over the sigma reported to the map.
+pub const NOISE_SCALE: f64 = 2.0;
+/// [`Mismatch::Noise`]: range bias, metres (4 times the noise's constant part).
+pub const RANGE_BIAS_M: f64 = 0.02;
+/// [`Mismatch::Limits`]: System 2's step and slope limits over the scorer's.
+pub const LIMITS_SCALE: f64 = 1.2;
+
+impl Mismatch {
+    pub const ALL: [Mismatch; 5] = [
+        Mismatch::None,
+        Mismatch::Odometry,
+        Mismatch::Tilt,
+        Mismatch::Noise,
+        Mismatch::Limits,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Mismatch::None => "none",
+            Mismatch::Odometry => "odometry",
+            Mismatch::Tilt => "tilt",
+            Mismatch::Noise => "noise",
+            Mismatch::Limits => "limits",
+        }
+    }
+
+    pub fn describe(self) -> &'static str {
+        match self {
+            Mismatch::None => "matched models",
+            Mismatch::Odometry => "pose from odometry with drift (5 cm and 0.01 rad per sqrt(m))",
+            Mismatch::Tilt => "range sensor tilted with the body",
+            Mismatch::Noise => "range noise 2x what the map assumes, ranges 2 cm long",
+            Mismatch::Limits => "System 2's step and slope limits 20 % above the scorer's",
+        }
+    }
+
+    /// Parses a comma-separated list, keeping the first occurrence of each.
+    pub fn parse_list(s: &str) -> Result<Vec<Self>> {
+        parse_names(s, "--mismatch", Self::parse)
+    }
+
+    pub fn parse(s: &str) -> Result<Self> {
+        Mismatch::ALL
+            .into_iter()
+            .find(|m| m.name() == s.trim())
+            .ok_or_else(|| {
+                EvalError::Options(format!(
+                    "unknown mismatch '{}': use none, odometry, tilt, noise or limits",
+                    s.trim()
+                ))
+            })
+    }
+
+    /// The simulated vehicle's settings under this mismatch (the sensors and the
+    /// estimate; the body and the scorer are the world's).
+    pub fn vehicle(self, mut cfg: SimVehicleConfig) -> SimVehicleConfig {
+        match self {
+            Mismatch::None | Mismatch::Limits => {}
+            Mismatch::Odometry => cfg.drift = ODOMETRY_DRIFT,
+            Mismatch::Tilt => cfg.sensor_attitude = true,
+            Mismatch::Noise => {
+                cfg.range.noise_scale = NOISE_SCALE;
+                cfg.range.range_bias_m = RANGE_BIAS_M;
+            }
+        }
+        cfg
+    }
+
+    /// The capability System 2 is given under this mismatch.
+    pub fn capability(self, mut c: RoverCapability) -> RoverCapability {
+        if self == Mismatch::Limits {
+            c.step_height *= LIMITS_SCALE;
+            c.max_slope *= LIMITS_SCALE;
+        }
+        c
+    }
+}
+
+/// Parses a comma-separated list of names with `parse`, keeping the first occurrence.
+fn parse_names<T: PartialEq>(
+    s: &str,
+    what: &str,
+    parse: impl Fn(&str) -> Result<T>,
+) -> Result<Vec<T>> {
+    let mut out = Vec::new();
+    for part in s.split(',').filter(|p| !p.trim().is_empty()) {
+        let v = parse(part)?;
+        if !out.contains(&v) {
+            out.push(v);
+        }
+    }
+    if out.is_empty() {
+        return Err(EvalError::Options(format!("{what} lists nothing")));
+    }
+    Ok(out)
 }
 
 /// A swept parameter.
@@ -267,18 +467,53 @@ pub struct Arm {
     /// Denoising steps per planning call; `None`: the model's training steps (the
     /// plain DDPM sampler, every arm of the main table).
     pub steps: Option<usize>,
+    /// Selection and recovery, shared by every arm of a table unless ablated.
+    pub rule: DeployRule,
+    /// What the executive is told about the world (matched unless a mismatch arm).
+    pub mismatch: Mismatch,
+    /// The model set (index into [`EvalOptions::models`]); 0 is the shipped pair.
+    pub model: usize,
 }
 
 impl Arm {
-    /// Short label, unique per arm: `projection(gamma=0.5)`, `classifier(eta=1)`, ...
+    /// An arm of `kind` with the matched rule, matched models and the shipped model set.
+    pub fn new(kind: MethodKind, gamma: f32, eta: f32) -> Self {
+        Arm {
+            kind,
+            gamma,
+            eta,
+            steps: None,
+            rule: DeployRule::Matched,
+            mismatch: Mismatch::None,
+            model: 0,
+        }
+    }
+
+    /// Short label, unique per arm: `projection(gamma=0.5)`, `classifier(eta=1)`,
+    /// `vanilla(rule=nomad)`, `filter(gamma=0.5,mismatch=tilt)`, ... The shipped model
+    /// set, the matched rule and matched models add nothing.
     pub fn label(&self) -> String {
         let base = self.base_label();
-        match self.steps {
-            Some(k) => match base.strip_suffix(')') {
-                Some(b) => format!("{b},steps={k})"),
-                None => format!("{base}(steps={k})"),
-            },
-            None => base,
+        let mut extra = Vec::new();
+        if let Some(k) = self.steps {
+            extra.push(format!("steps={k}"));
+        }
+        if self.rule != DeployRule::Matched {
+            extra.push(format!("rule={}", self.rule.name()));
+        }
+        if self.mismatch != Mismatch::None {
+            extra.push(format!("mismatch={}", self.mismatch.name()));
+        }
+        if self.model != 0 {
+            extra.push(format!("model={}", self.model));
+        }
+        if extra.is_empty() {
+            return base;
+        }
+        let extra = extra.join(",");
+        match base.strip_suffix(')') {
+            Some(b) => format!("{b},{extra})"),
+            None => format!("{base}({extra})"),
         }
     }
 
@@ -292,9 +527,10 @@ impl Arm {
         }
     }
 
-    /// The paper's row name.
+    /// The paper's row name (with the rule, mismatch and model set when not the main
+    /// table's).
     pub fn paper_label(&self) -> String {
-        match self.kind {
+        let name = match self.kind {
             MethodKind::Vanilla => "Vanilla NoMaD".into(),
             MethodKind::Finetuned => "NoMaD Finetuned".into(),
             MethodKind::Filter => format!("NoMaD with Safety Filter (gamma={})", self.gamma),
@@ -309,7 +545,40 @@ impl Arm {
                 ),
                 None => format!("Risk-guided diffusion, projection (gamma={})", self.gamma),
             },
+        };
+        let mut extra = Vec::new();
+        if self.rule != DeployRule::Matched {
+            extra.push(format!("rule: {}", self.rule.name()));
         }
+        if self.mismatch != Mismatch::None {
+            extra.push(format!("mismatch: {}", self.mismatch.name()));
+        }
+        if self.model != 0 {
+            extra.push(format!("model set {}", self.model));
+        }
+        if extra.is_empty() {
+            name
+        } else {
+            format!("{name} [{}]", extra.join("; "))
+        }
+    }
+
+    /// The executive's settings for this arm's drive of a trial seeded `seed`: the
+    /// guidance, gamma, steps and the deploy rule; everything else the shipped defaults
+    /// (the escape and stop settings from `opts`).
+    pub fn executive_config(&self, opts: &EvalOptions, seed: u64) -> ExecutiveConfig {
+        let mut cfg = ExecutiveConfig {
+            method: self.guidance(),
+            gamma: self.gamma,
+            samples: opts.samples,
+            denoising_steps: self.steps,
+            seed,
+            escape_gamma: opts.escape_gamma,
+            stop_after_s: opts.stop_after_s,
+            ..Default::default()
+        };
+        self.rule.apply(&mut cfg);
+        cfg
     }
 
     /// The sampler's method.
@@ -332,6 +601,23 @@ impl Arm {
     }
 }
 
+/// A base model and its finetuned counterpart (the finetuned arm runs the latter).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ModelSet {
+    pub base: PathBuf,
+    pub finetuned: PathBuf,
+}
+
+impl ModelSet {
+    /// The shipped pair, `rover/models/{base,finetuned}` under `root`.
+    pub fn shipped(root: &Path) -> Self {
+        ModelSet {
+            base: root.join("rover/models/base"),
+            finetuned: root.join("rover/models/finetuned"),
+        }
+    }
+}
+
 /// Everything an evaluation needs.
 #[derive(Debug, Clone)]
 pub struct EvalOptions {
@@ -351,8 +637,13 @@ pub struct EvalOptions {
     pub threads: usize,
     /// Overrides the scenarios' `[trials] time_limit_s`.
     pub time_limit_s: Option<f64>,
-    pub base_model: PathBuf,
-    pub finetuned_model: PathBuf,
+    /// The model sets (trained with different seeds); every arm runs on each. Set 0
+    /// is the shipped pair.
+    pub models: Vec<ModelSet>,
+    /// Deploy rules (every method runs under each; the main table's is `Matched`).
+    pub rules: Vec<DeployRule>,
+    /// Model mismatches (every method runs under each; `None` is the matched case).
+    pub mismatches: Vec<Mismatch>,
     pub out: PathBuf,
     /// Trajectories per method drawn on each scenario's picture.
     pub draw_trials: usize,
@@ -390,6 +681,15 @@ impl EvalOptions {
         if self.threads == 0 {
             return bad("--threads must be at least 1".into());
         }
+        if self.models.is_empty() {
+            return bad("no model set given".into());
+        }
+        if self.rules.is_empty() {
+            return bad("no deploy rule given".into());
+        }
+        if self.mismatches.is_empty() {
+            return bad("no mismatch setting given (use none for matched models)".into());
+        }
         if let Some(t) = self.time_limit_s
             && !(t.is_finite() && t > 0.0)
         {
@@ -398,7 +698,31 @@ impl EvalOptions {
         Ok(())
     }
 
-    /// The arms: one per method, then one per sweep value (duplicates merged).
+    /// The arms of the main table: per model set, one per method, rule and mismatch.
+    pub fn table_arms(&self) -> Vec<Arm> {
+        let mut arms: Vec<Arm> = Vec::new();
+        for model in 0..self.models.len() {
+            for &kind in &self.methods {
+                for &rule in &self.rules {
+                    for &mismatch in &self.mismatches {
+                        let a = Arm {
+                            rule,
+                            mismatch,
+                            model,
+                            ..Arm::new(kind, self.gamma, self.eta)
+                        };
+                        if !arms.iter().any(|b| b.same(&a)) {
+                            arms.push(a);
+                        }
+                    }
+                }
+            }
+        }
+        arms
+    }
+
+    /// The arms: [`EvalOptions::table_arms`], then per model set one per sweep value
+    /// (matched rule and models; duplicates merged).
     pub fn arms(&self) -> Vec<Arm> {
         let mut arms: Vec<Arm> = Vec::new();
         let mut push = |a: Arm| {
@@ -406,30 +730,43 @@ impl EvalOptions {
                 arms.push(a);
             }
         };
-        for &kind in &self.methods {
-            push(Arm {
-                kind,
-                gamma: self.gamma,
-                eta: self.eta,
-                steps: None,
-            });
+        for a in self.table_arms() {
+            push(a);
         }
-        for s in &self.sweeps {
-            for &v in &s.values {
-                let (gamma, eta, steps) = match s.param {
-                    SweepParam::Gamma => (v, self.eta, None),
-                    SweepParam::Eta => (self.gamma, v, None),
-                    SweepParam::Steps => (self.gamma, self.eta, Some(v as usize)),
-                };
-                push(Arm {
-                    kind: s.param.method(),
-                    gamma,
-                    eta,
-                    steps,
-                });
+        for model in 0..self.models.len() {
+            for s in &self.sweeps {
+                for &v in &s.values {
+                    let (gamma, eta, steps) = match s.param {
+                        SweepParam::Gamma => (v, self.eta, None),
+                        SweepParam::Eta => (self.gamma, v, None),
+                        SweepParam::Steps => (self.gamma, self.eta, Some(v as usize)),
+                    };
+                    push(Arm {
+                        steps,
+                        model,
+                        ..Arm::new(s.param.method(), gamma, eta)
+                    });
+                }
             }
         }
         arms
+    }
+
+    /// The model directory an arm runs.
+    pub fn model_dir(&self, arm: &Arm) -> Result<&Path> {
+        let set = self.models.get(arm.model).ok_or_else(|| {
+            EvalError::Options(format!(
+                "arm {} names model set {} of {}",
+                arm.label(),
+                arm.model,
+                self.models.len()
+            ))
+        })?;
+        Ok(if arm.finetuned() {
+            &set.finetuned
+        } else {
+            &set.base
+        })
     }
 }
 
@@ -583,8 +920,18 @@ pub fn trial_vehicle(
     trial: &Trial,
     seed: u64,
 ) -> Result<SimVehicle, DriveError> {
+    trial_vehicle_with(world, trial, seed, Mismatch::None)
+}
+
+/// [`trial_vehicle`] with the sensors and estimate of `mismatch`.
+pub fn trial_vehicle_with(
+    world: Arc<World>,
+    trial: &Trial,
+    seed: u64,
+    mismatch: Mismatch,
+) -> Result<SimVehicle, DriveError> {
     let setup = |e: String| DriveError::Executive(autonomy::ExecutiveError::Setup(e));
-    let cfg = SimVehicleConfig::for_world(&world, seed);
+    let cfg = mismatch.vehicle(SimVehicleConfig::for_world(&world, seed));
     let sim = Sim::for_trial(world, trial).map_err(|e| setup(e.to_string()))?;
     SimVehicle::new(sim, cfg).map_err(setup)
 }
@@ -595,9 +942,21 @@ pub fn drive_observed(
     trial: &Trial,
     policy: Policy,
     cfg: ExecutiveConfig,
+    on_cycle: impl FnMut(u32, &autonomy::Step, &Executive, &SimVehicle),
+) -> Result<Drive, DriveError> {
+    drive_observed_with(world, trial, policy, cfg, Mismatch::None, on_cycle)
+}
+
+/// [`drive_observed`] with the executive told the world through `mismatch`.
+pub fn drive_observed_with(
+    world: Arc<World>,
+    trial: &Trial,
+    policy: Policy,
+    cfg: ExecutiveConfig,
+    mismatch: Mismatch,
     mut on_cycle: impl FnMut(u32, &autonomy::Step, &Executive, &SimVehicle),
 ) -> Result<Drive, DriveError> {
-    let (exec, vehicle, goal) = trial_setup(&world, trial, policy, cfg)?;
+    let (exec, vehicle, goal) = trial_setup(&world, trial, policy, cfg, mismatch)?;
     drive_from(world, trial, exec, vehicle, goal, |c, st, e, v| {
         on_cycle(c, st, e, v)
     })
@@ -611,7 +970,7 @@ pub fn drive_plan_states(
     policy: Policy,
     cfg: ExecutiveConfig,
 ) -> Result<Vec<autonomy::executive::PlanState>, DriveError> {
-    let (mut exec, vehicle, goal) = trial_setup(&world, trial, policy, cfg)?;
+    let (mut exec, vehicle, goal) = trial_setup(&world, trial, policy, cfg, Mismatch::None)?;
     let mut states = Vec::new();
     exec.capture_plan_state();
     drive_from(world, trial, exec, vehicle, goal, |_, _, e, _| {
@@ -627,11 +986,13 @@ fn trial_setup(
     trial: &Trial,
     policy: Policy,
     cfg: ExecutiveConfig,
+    mismatch: Mismatch,
 ) -> Result<(Executive, SimVehicle, Goal), DriveError> {
     let setup = |e: String| DriveError::Executive(autonomy::ExecutiveError::Setup(e));
     let image = world.goal_image(trial).map_err(|e| setup(e.to_string()))?;
-    let vehicle = trial_vehicle(world.clone(), trial, cfg.seed)?;
-    let exec = Executive::new(policy, vehicle.capability(), trial.start, cfg)?;
+    let vehicle = trial_vehicle_with(world.clone(), trial, cfg.seed, mismatch)?;
+    let capability = mismatch.capability(vehicle.capability());
+    let exec = Executive::new(policy, capability, trial.start, cfg)?;
     Ok((exec, vehicle, Goal { id: 1, image }))
 }
 
@@ -779,6 +1140,17 @@ pub fn drive(
     drive_observed(world, trial, policy, cfg, |_, _, _, _| {})
 }
 
+/// Drives one trial with the executive told the world through `mismatch`.
+pub fn drive_with(
+    world: Arc<World>,
+    trial: &Trial,
+    policy: Policy,
+    cfg: ExecutiveConfig,
+    mismatch: Mismatch,
+) -> Result<Drive, DriveError> {
+    drive_observed_with(world, trial, policy, cfg, mismatch, |_, _, _, _| {})
+}
+
 /// One row of `trials.csv` (and one line of `trials.jsonl`, which also has the poses).
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -787,6 +1159,15 @@ pub struct TrialRecord {
     pub method: String,
     pub gamma: f32,
     pub eta: f32,
+    /// The deploy rule and mismatch ([`DeployRule::name`], [`Mismatch::name`]) and the
+    /// model directory the drive ran (records of runs before they existed: empty, and
+    /// never resumed from).
+    #[serde(default)]
+    pub rule: String,
+    #[serde(default)]
+    pub mismatch: String,
+    #[serde(default)]
+    pub model: String,
     pub scenario: String,
     pub trial: u32,
     pub seed: u64,
@@ -869,6 +1250,9 @@ impl TrialRecord {
             method: arm.kind.name().to_string(),
             gamma: arm.gamma,
             eta: arm.eta,
+            rule: arm.rule.name().to_string(),
+            mismatch: arm.mismatch.name().to_string(),
+            model: String::new(),
             scenario: scenario.to_string(),
             trial: plan.trial.index,
             seed,
@@ -914,6 +1298,93 @@ impl TrialRecord {
     }
 }
 
+impl TrialRecord {
+    /// The drive ended neither at the goal, in a safety failure nor in a declared
+    /// arrival: it stalled (a latched safe stop, or the time limit).
+    pub fn stalled(&self) -> bool {
+        !self.goal_success && !self.safety_failure && !self.declared_arrival
+    }
+}
+
+/// Two-sided exact McNemar p-value of paired binary outcomes with `b` pairs where only
+/// the first arm has the outcome and `c` where only the second has it: the binomial
+/// test of `min(b, c)` in `b + c` trials at 1/2, doubled, at most 1 (1 when `b = c`).
+pub fn mcnemar_exact(b: u32, c: u32) -> f64 {
+    let n = b + c;
+    if n == 0 {
+        return 1.0;
+    }
+    let k = b.min(c);
+    let mut ln_term = -f64::from(n) * std::f64::consts::LN_2;
+    let mut sum = 0.0;
+    for i in 0..=k {
+        sum += ln_term.exp();
+        ln_term += f64::from(n - i).ln() - f64::from(i + 1).ln();
+    }
+    (2.0 * sum).min(1.0)
+}
+
+/// The paired comparison of two arms on one scenario over the trials both drove (the
+/// same trial index and seed, and model set when pooled: common random numbers).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Paired {
+    pub scenario: String,
+    pub a: Arm,
+    pub b: Arm,
+    /// Pairs of drives.
+    pub n: u32,
+    /// Per outcome (goal success, safety failure, stalled): how many of A's and of B's
+    /// drives had it, and the discordant pairs (A only, B only).
+    pub counts: [[u32; 2]; 3],
+    pub discordant: [[u32; 2]; 3],
+}
+
+/// The outcomes a [`Paired`] compares.
+pub const PAIRED_OUTCOMES: [&str; 3] = ["GS", "SF", "stalled"];
+
+impl Paired {
+    /// Compares the records `ra` of arm `a` with `rb` of arm `b` (one scenario), paired
+    /// by model directory, trial and seed.
+    pub fn of(scenario: &str, a: &Arm, b: &Arm, ra: &[&TrialRecord], rb: &[&TrialRecord]) -> Self {
+        let mut p = Paired {
+            scenario: scenario.to_string(),
+            a: a.clone(),
+            b: b.clone(),
+            n: 0,
+            counts: [[0; 2]; 3],
+            discordant: [[0; 2]; 3],
+        };
+        let outcomes = |r: &TrialRecord| [r.goal_success, r.safety_failure, r.stalled()];
+        for x in ra {
+            let Some(y) = rb
+                .iter()
+                .find(|y| y.trial == x.trial && y.seed == x.seed && y.model == x.model)
+            else {
+                continue;
+            };
+            p.n += 1;
+            let (ox, oy) = (outcomes(x), outcomes(y));
+            for k in 0..3 {
+                p.counts[k][0] += u32::from(ox[k]);
+                p.counts[k][1] += u32::from(oy[k]);
+                p.discordant[k][0] += u32::from(ox[k] && !oy[k]);
+                p.discordant[k][1] += u32::from(oy[k] && !ox[k]);
+            }
+        }
+        p
+    }
+
+    /// A's rate minus B's, percentage points, for outcome `k` of [`PAIRED_OUTCOMES`].
+    pub fn difference_pts(&self, k: usize) -> f64 {
+        pct(self.counts[k][0], self.n) - pct(self.counts[k][1], self.n)
+    }
+
+    /// The exact McNemar p-value for outcome `k`.
+    pub fn p_value(&self, k: usize) -> f64 {
+        mcnemar_exact(self.discordant[k][0], self.discordant[k][1])
+    }
+}
+
 /// One (arm, scenario) cell.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Cell {
@@ -948,6 +1419,9 @@ pub struct Cell {
     /// (neither a success, a failure nor a stall): every outcome is counted.
     pub latched: u32,
     pub timeouts: u32,
+    /// Drives that declared arrival outside the goal tolerance (neither a success, a
+    /// failure nor a stall).
+    pub false_arrivals: u32,
     pub escape_cycles: u64,
     /// Largest executed risk minus gamma in force over the cell (never above 0 for a
     /// guarded method) and the largest tracking error, metres.
@@ -966,8 +1440,9 @@ fn mean(v: impl Iterator<Item = f64>) -> Option<f64> {
 }
 
 impl Cell {
-    /// Drives that ended neither at the goal nor in a safety failure: a latched safe
-    /// stop or the time limit (a rover that never moves counts here, not as safe).
+    /// Drives that ended neither at the goal, in a safety failure nor in a declared
+    /// arrival: a latched safe stop or the time limit (a rover that never moves counts
+    /// here, not as safe).
     pub fn stalled(&self) -> u32 {
         self.latched + self.timeouts
     }
@@ -1029,9 +1504,10 @@ impl Cell {
             sim_time_s: records.iter().map(|r| r.time_s).sum(),
             failures,
             latched: records.iter().filter(|r| r.latched).count() as u32,
-            timeouts: records
+            timeouts: records.iter().filter(|r| r.stalled() && !r.latched).count() as u32,
+            false_arrivals: records
                 .iter()
-                .filter(|r| !r.goal_success && !r.safety_failure && !r.latched)
+                .filter(|r| r.declared_arrival && !r.goal_success && !r.safety_failure)
                 .count() as u32,
             escape_cycles: records.iter().map(|r| u64::from(r.escape_cycles)).sum(),
             max_executed_over_gamma_in_force: records
@@ -1085,6 +1561,8 @@ pub struct Report {
     /// Peak RSS of the evaluating process, KiB.
     pub peak_rss_kib: Option<u64>,
     pub command: String,
+    /// Labels of the main table's arms (empty: one arm per `methods` kind).
+    pub table: Vec<String>,
 }
 
 impl Report {
@@ -1123,6 +1601,7 @@ impl Report {
             draw_trials: 10,
             peak_rss_kib: None,
             command: String::new(),
+            table: Vec::new(),
         }
     }
 
@@ -1133,9 +1612,16 @@ impl Report {
             .find(|c| c.arm.label() == l && c.scenario == scenario)
     }
 
-    /// The arms of the main table: the first arm of each `--methods` kind at the default
-    /// parameters (all arms when no method was given).
+    /// The arms of the main table: those of [`Report::table`], or the first arm of each
+    /// `--methods` kind (all arms when no method was given).
     pub fn table_arms(&self) -> Vec<&Arm> {
+        if !self.table.is_empty() {
+            return self
+                .arms
+                .iter()
+                .filter(|a| self.table.contains(&a.label()))
+                .collect();
+        }
         if self.methods.is_empty() {
             return self.arms.iter().collect();
         }
@@ -1165,6 +1651,73 @@ impl Report {
             .collect()
     }
 
+    /// Number of model sets the arms ran on.
+    pub fn model_sets(&self) -> usize {
+        self.arms.iter().map(|a| a.model + 1).max().unwrap_or(1)
+    }
+
+    /// The records of `arm` on `scenario` pooled over every model set (the arms equal
+    /// to `arm` but for their model set).
+    pub fn pooled_records(&self, arm: &Arm, scenario: &str) -> Vec<&TrialRecord> {
+        let key = Arm {
+            model: 0,
+            ..arm.clone()
+        }
+        .label();
+        let labels: Vec<String> = self
+            .arms
+            .iter()
+            .filter(|a| {
+                Arm {
+                    model: 0,
+                    ..(*a).clone()
+                }
+                .label()
+                    == key
+            })
+            .map(Arm::label)
+            .collect();
+        self.records
+            .iter()
+            .filter(|r| r.scenario == scenario && labels.contains(&r.arm))
+            .collect()
+    }
+
+    /// The main table's arms of the first model set (the rows of pooled tables).
+    pub fn pooled_arms(&self) -> Vec<&Arm> {
+        self.table_arms()
+            .into_iter()
+            .filter(|a| a.model == 0)
+            .collect()
+    }
+
+    /// Paired comparisons, pooled over model sets, of every two main-table arms that
+    /// differ in exactly one of: the guidance (method and its parameters), the deploy
+    /// rule, the mismatch. Per scenario, in table order.
+    pub fn paired(&self) -> Vec<Paired> {
+        let arms = self.pooled_arms();
+        let guidance = |a: &Arm| (a.kind, a.gamma.to_bits(), a.eta.to_bits(), a.steps);
+        let mut out = Vec::new();
+        for sc in &self.scenarios {
+            for (i, a) in arms.iter().enumerate() {
+                for b in &arms[i + 1..] {
+                    let differ = u8::from(guidance(a) != guidance(b))
+                        + u8::from(a.rule != b.rule)
+                        + u8::from(a.mismatch != b.mismatch);
+                    if differ != 1 {
+                        continue;
+                    }
+                    let (ra, rb) = (self.pooled_records(a, sc), self.pooled_records(b, sc));
+                    let p = Paired::of(sc, a, b, &ra, &rb);
+                    if p.n > 0 {
+                        out.push(p);
+                    }
+                }
+            }
+        }
+        out
+    }
+
     /// Simulated seconds per wall second per core: all trials' mission time over the
     /// summed per-trial wall time (each trial runs on one core).
     pub fn throughput(&self) -> (f64, f64, f64) {
@@ -1177,20 +1730,60 @@ impl Report {
     }
 }
 
-/// Appends ` SF | GS |` of `arm` for every scenario of the report (`-` where absent).
-fn push_sf_gs(row: &mut String, report: &Report, arm: &Arm) {
-    for sc in &report.scenarios {
-        match report.cell(arm, sc) {
-            Some(c) => {
-                let _ = write!(
-                    row,
-                    " {} | {} |",
-                    fmt_pct_ci(c.sf, c.n),
-                    fmt_pct_ci(c.gs, c.n)
-                );
-            }
-            None => row.push_str(" - | - |"),
+/// Appends ` SF | GS | stalled |` of a cell (`-` where absent).
+fn push_outcomes(row: &mut String, cell: Option<&Cell>) {
+    match cell {
+        Some(c) => {
+            let _ = write!(
+                row,
+                " {} | {} | {} |",
+                fmt_pct_ci(c.sf, c.n),
+                fmt_pct_ci(c.gs, c.n),
+                fmt_pct_ci(c.stalled(), c.n)
+            );
         }
+        None => row.push_str(" - | - | - |"),
+    }
+}
+
+/// What the table's arms include: the deploy rules and mismatches present, said once.
+fn arms_header(arms: &[&Arm]) -> String {
+    let mut rules: Vec<DeployRule> = Vec::new();
+    let mut mismatches: Vec<Mismatch> = Vec::new();
+    for a in arms {
+        if !rules.contains(&a.rule) {
+            rules.push(a.rule);
+        }
+        if !mismatches.contains(&a.mismatch) {
+            mismatches.push(a.mismatch);
+        }
+    }
+    let mut s = String::from(
+        "Every arm runs the same executive; arms differ only in what their label says. \
+         Guarded methods (filter, projection) choose among their safe samples, the others \
+         among all samples.\n",
+    );
+    for r in rules {
+        let _ = write!(s, "\n- rule `{}`: {}", r.name(), r.describe());
+        if r == DeployRule::Matched {
+            s.push_str(" (arms without a `rule=` label)");
+        }
+    }
+    for m in mismatches {
+        let _ = write!(s, "\n- mismatch `{}`: {}", m.name(), m.describe());
+        if m == Mismatch::None {
+            s.push_str(" (arms without a `mismatch=` label)");
+        }
+    }
+    s.push('\n');
+    s
+}
+
+fn fmt_p(p: f64) -> String {
+    if p < 1e-4 {
+        format!("{p:.1e}")
+    } else {
+        format!("{p:.4}")
     }
 }
 
@@ -1201,6 +1794,36 @@ fn fmt_pct_ci(k: u32, n: u32) -> String {
 
 fn fmt_opt(v: Option<f64>, digits: usize) -> String {
     v.map_or_else(|| "-".to_string(), |x| format!("{x:.digits$}"))
+}
+
+/// The paired comparisons ([`Report::paired`]) as CSV.
+pub fn paired_csv(paired: &[Paired]) -> String {
+    let mut s = String::from(
+        "scenario,a,b,pairs,gs_a,gs_b,gs_a_only,gs_b_only,gs_p,sf_a,sf_b,sf_a_only,sf_b_only,sf_p,stalled_a,stalled_b,stalled_a_only,stalled_b_only,stalled_p\n",
+    );
+    for p in paired {
+        let _ = write!(
+            s,
+            "{},{},{},{}",
+            csv_field(&p.scenario),
+            csv_field(&p.a.label()),
+            csv_field(&p.b.label()),
+            p.n
+        );
+        for k in 0..PAIRED_OUTCOMES.len() {
+            let _ = write!(
+                s,
+                ",{},{},{},{},{:.6}",
+                p.counts[k][0],
+                p.counts[k][1],
+                p.discordant[k][0],
+                p.discordant[k][1],
+                p.p_value(k)
+            );
+        }
+        s.push('\n');
+    }
+    s
 }
 
 /// The markdown tables: the paper's layout (rows: methods; per scenario Safety Failure
@@ -1225,20 +1848,77 @@ pub fn markdown(report: &Report) -> String {
         }
     );
     let arms = report.table_arms();
+    let _ = writeln!(s, "{}", arms_header(&arms));
     let mut header = String::from("| Approach |");
     let mut rule = String::from("|---|");
     for sc in &report.scenarios {
         let _ = write!(
             header,
-            " {sc}: Safety Failure (%) ↓ | {sc}: Goal Success (%) ↑ |"
+            " {sc}: Safety Failure (%) ↓ | {sc}: Goal Success (%) ↑ | {sc}: stalled (%) |"
         );
-        rule.push_str("---|---|");
+        rule.push_str("---|---|---|");
     }
     let _ = writeln!(s, "{header}\n{rule}");
     for arm in &arms {
         let mut row = format!("| {} |", arm.paper_label());
-        push_sf_gs(&mut row, report, arm);
+        for sc in &report.scenarios {
+            push_outcomes(&mut row, report.cell(arm, sc));
+        }
         let _ = writeln!(s, "{row}");
+    }
+    if report.model_sets() > 1 {
+        let _ = writeln!(
+            s,
+            "\n### Pooled over the {} model sets\n\nEach cell pools the drives of every \
+             model set (trained with different seeds), so its interval includes training \
+             variance.\n",
+            report.model_sets()
+        );
+        let _ = writeln!(s, "{header}\n{rule}");
+        for arm in report.pooled_arms() {
+            let mut row = format!("| {} |", arm.paper_label());
+            for sc in &report.scenarios {
+                let rs = report.pooled_records(arm, sc);
+                let cell = (!rs.is_empty()).then(|| Cell::summarise(arm, sc, &rs));
+                push_outcomes(&mut row, cell.as_ref());
+            }
+            let _ = writeln!(s, "{row}");
+        }
+    }
+    let paired = report.paired();
+    if !paired.is_empty() {
+        let _ = writeln!(
+            s,
+            "\n### Paired differences (common random numbers)\n\nEvery two arms of the \
+             table that differ in one thing only (the guidance, the deploy rule or the \
+             mismatch), on the drives both made of the same trials (same seed and model \
+             set): A's rate minus B's in percentage points, and the two-sided exact \
+             McNemar p-value of the discordant pairs (A only / B only).\n"
+        );
+        let _ = writeln!(
+            s,
+            "| Scenario | A | B | pairs | GS A-B (pts) | GS discordant | GS p | SF A-B (pts) | SF discordant | SF p | stalled A-B (pts) | stalled discordant | stalled p |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+        );
+        for p in &paired {
+            let mut row = format!(
+                "| {} | {} | {} | {} |",
+                p.scenario,
+                p.a.label(),
+                p.b.label(),
+                p.n
+            );
+            for k in 0..PAIRED_OUTCOMES.len() {
+                let _ = write!(
+                    row,
+                    " {:+.1} | {} / {} | {} |",
+                    p.difference_pts(k),
+                    p.discordant[k][0],
+                    p.discordant[k][1],
+                    fmt_p(p.p_value(k))
+                );
+            }
+            let _ = writeln!(s, "{row}");
+        }
     }
     let _ = writeln!(s, "\n### Details per cell\n");
     let _ = writeln!(
@@ -1292,27 +1972,29 @@ pub fn markdown(report: &Report) -> String {
     let _ = writeln!(s, "\n### Outcomes, the promise and cycle time per cell\n");
     let _ = writeln!(
         s,
-        "Every drive is one of: goal success, safety failure, stall (a latched safe stop: \
-         no safe trajectory for the settings' `stop_after_s`) or timeout. Executed risk over \
+        "Every drive is one of: goal success, safety failure, false arrival (declared \
+         outside the goal tolerance), or stalled: a latched safe stop (no safe trajectory \
+         for the settings' `stop_after_s`) or a timeout. Executed risk over \
          gamma in force: the largest over the cell's cycles (at most 0 for the guarded \
          methods). Cycle time: median of the trials' medians, largest trial 99th \
          percentile, largest cycle (wall ms of the executive's cycle).\n"
     );
     let _ = writeln!(
         s,
-        "| Approach | Scenario | GS | SF | stalls | timeouts | escape cycles | executed risk - gamma in force | max tracking error (m) | cycle p50 / p99 / max (ms) |"
+        "| Approach | Scenario | GS | SF | latched stops | timeouts | false arrivals | escape cycles | executed risk - gamma in force | max tracking error (m) | cycle p50 / p99 / max (ms) |"
     );
-    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|---|");
     for c in &report.cells {
         let _ = writeln!(
             s,
-            "| {} | {} | {} | {} | {} | {} | {} | {} | {:.3} | {:.0} / {:.0} / {:.0} |",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.3} | {:.0} / {:.0} / {:.0} |",
             c.arm.label(),
             c.scenario,
             c.gs,
             c.sf,
             c.latched,
             c.timeouts,
+            c.false_arrivals,
             c.escape_cycles,
             fmt_opt(c.max_executed_over_gamma_in_force, 4),
             c.max_tracking_error_m,
@@ -1395,7 +2077,7 @@ fn csv_opt(v: Option<f64>) -> String {
 /// `trials.csv`: one row per trial.
 pub fn trials_csv(records: &[TrialRecord]) -> String {
     let mut s = String::from(
-        "arm,method,gamma,eta,scenario,trial,seed,goal_success,safety_failure,failure,declared_arrival,time_s,time_to_goal_s,path_m,shortest_m,shortest_from,spl,min_clearance_m,final_distance_m,cycles,safe_stops,rejections_per_cycle,projections_per_cycle,truncations_per_cycle,planner_s,sim_s,wall_s,sense_ms,risk_ms,encode_ms,sample_ms,max_executed_over_gamma_in_force,max_executed_over_gamma,escape_cycles,longest_no_safe_s,latched,max_tracking_error_m,tracking_margin_m,cycle_p50_ms,cycle_p99_ms,cycle_max_ms,sense_p50_ms,sense_p99_ms,sense_max_ms,risk_p50_ms,risk_p99_ms,risk_max_ms,encode_p50_ms,encode_p99_ms,encode_max_ms,sample_p50_ms,sample_p99_ms,sample_max_ms,select_p50_ms,select_p99_ms,select_max_ms\n",
+        "arm,method,gamma,eta,scenario,trial,seed,goal_success,safety_failure,failure,declared_arrival,time_s,time_to_goal_s,path_m,shortest_m,shortest_from,spl,min_clearance_m,final_distance_m,cycles,safe_stops,rejections_per_cycle,projections_per_cycle,truncations_per_cycle,planner_s,sim_s,wall_s,sense_ms,risk_ms,encode_ms,sample_ms,max_executed_over_gamma_in_force,max_executed_over_gamma,escape_cycles,longest_no_safe_s,latched,max_tracking_error_m,tracking_margin_m,cycle_p50_ms,cycle_p99_ms,cycle_max_ms,sense_p50_ms,sense_p99_ms,sense_max_ms,risk_p50_ms,risk_p99_ms,risk_max_ms,encode_p50_ms,encode_p99_ms,encode_max_ms,sample_p50_ms,sample_p99_ms,sample_max_ms,select_p50_ms,select_p99_ms,select_max_ms,rule,mismatch,model\n",
     );
     for r in records {
         let _ = write!(
@@ -1449,6 +2131,13 @@ pub fn trials_csv(records: &[TrialRecord]) -> String {
                 let _ = write!(s, ",{v:.3}");
             }
         }
+        let _ = write!(
+            s,
+            ",{},{},{}",
+            csv_field(&r.rule),
+            csv_field(&r.mismatch),
+            csv_field(&r.model)
+        );
         s.push('\n');
     }
     s
@@ -1457,12 +2146,12 @@ pub fn trials_csv(records: &[TrialRecord]) -> String {
 /// `cells.csv`: one row per (arm, scenario), with Wilson intervals as fractions.
 pub fn cells_csv(cells: &[Cell]) -> String {
     let mut s = String::from(
-        "arm,method,gamma,eta,scenario,n,gs,sf,gs_rate,gs_lo,gs_hi,sf_rate,sf_lo,sf_hi,declared,spl,time_to_goal_s,min_clearance_m,median_clearance_m,path_m,final_distance_m,rejections_per_cycle,projections_per_cycle,truncations_per_cycle,safe_stops_per_cycle,cycles,planner_s,sim_s,sim_time_s,latched,timeouts,escape_cycles,max_executed_over_gamma_in_force,max_tracking_error_m,cycle_p50_ms,cycle_p99_ms,cycle_max_ms\n",
+        "arm,method,gamma,eta,scenario,n,gs,sf,gs_rate,gs_lo,gs_hi,sf_rate,sf_lo,sf_hi,declared,spl,time_to_goal_s,min_clearance_m,median_clearance_m,path_m,final_distance_m,rejections_per_cycle,projections_per_cycle,truncations_per_cycle,safe_stops_per_cycle,cycles,planner_s,sim_s,sim_time_s,latched,timeouts,escape_cycles,max_executed_over_gamma_in_force,max_tracking_error_m,cycle_p50_ms,cycle_p99_ms,cycle_max_ms,false_arrivals,rule,mismatch,model_set\n",
     );
     for c in cells {
         let _ = writeln!(
             s,
-            "{},{},{},{},{},{},{},{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{},{:.4},{},{},{},{:.3},{:.3},{:.4},{:.4},{:.4},{:.4},{},{:.3},{:.3},{:.2},{},{},{},{},{:.4},{:.3},{:.3},{:.3}",
+            "{},{},{},{},{},{},{},{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{},{:.4},{},{},{},{:.3},{:.3},{:.4},{:.4},{:.4},{:.4},{},{:.3},{:.3},{:.2},{},{},{},{},{:.4},{:.3},{:.3},{:.3},{},{},{},{}",
             csv_field(&c.arm.label()),
             c.arm.kind.name(),
             c.arm.gamma,
@@ -1499,7 +2188,11 @@ pub fn cells_csv(cells: &[Cell]) -> String {
             c.max_tracking_error_m,
             c.cycle_p50_ms,
             c.cycle_p99_ms,
-            c.cycle_max_ms
+            c.cycle_max_ms,
+            c.false_arrivals,
+            c.arm.rule.name(),
+            c.arm.mismatch.name(),
+            c.arm.model
         );
     }
     s
@@ -1650,20 +2343,15 @@ pub fn run(opts: &EvalOptions, scenarios: &[ScenarioRun], jsonl: Option<&Path>) 
     opts.validate()?;
     let arms = opts.arms();
     let names: Vec<String> = scenarios.iter().map(|s| s.name.clone()).collect();
-    let model_dir = |finetuned: bool| {
-        if finetuned {
-            &opts.finetuned_model
-        } else {
-            &opts.base_model
-        }
-    };
-    for f in [false, true] {
-        if arms.iter().any(|a| a.finetuned() == f) {
-            let dir = model_dir(f);
+    let mut checked: Vec<&Path> = Vec::new();
+    for arm in &arms {
+        let dir = opts.model_dir(arm)?;
+        if !checked.contains(&dir) {
             Policy::load(dir).map_err(|e| EvalError::Model {
                 path: dir.display().to_string(),
                 reason: e.to_string(),
             })?;
+            checked.push(dir);
         }
     }
     let previous = match jsonl {
@@ -1679,8 +2367,12 @@ pub fn run(opts: &EvalOptions, scenarios: &[ScenarioRun], jsonl: Option<&Path>) 
                 let index = sc.trials[t].trial.index;
                 let seed = trial_seed(opts.seed, index);
                 let label = arm.label();
+                let model = opts.model_dir(arm)?.display().to_string();
                 match previous.iter().position(|r| {
                     r.arm == label
+                        && r.model == model
+                        && r.rule == arm.rule.name()
+                        && r.mismatch == arm.mismatch.name()
                         && r.scenario == sc.name
                         && r.trial == index
                         && r.seed == seed
@@ -1740,22 +2432,16 @@ pub fn run(opts: &EvalOptions, scenarios: &[ScenarioRun], jsonl: Option<&Path>) 
                     source,
                 };
                 let start = Instant::now();
-                let policy = Policy::load(model_dir(arm.finetuned())).map_err(|e| {
+                let dir = opts.model_dir(arm)?;
+                let policy = Policy::load(dir).map_err(|e| {
                     fail(DriveError::Executive(autonomy::ExecutiveError::Policy(e)))
                 })?;
-                let cfg = ExecutiveConfig {
-                    method: arm.guidance(),
-                    gamma: arm.gamma,
-                    samples: opts.samples,
-                    denoising_steps: arm.steps,
-                    seed,
-                    escape_gamma: opts.escape_gamma,
-                    stop_after_s: opts.stop_after_s,
-                    ..Default::default()
-                };
-                let d = drive(sc.world.clone(), &plan.trial, policy, cfg).map_err(fail)?;
-                let rec =
+                let cfg = arm.executive_config(opts, seed);
+                let d = drive_with(sc.world.clone(), &plan.trial, policy, cfg, arm.mismatch)
+                    .map_err(fail)?;
+                let mut rec =
                     TrialRecord::new(arm, &sc.name, plan, seed, d, start.elapsed().as_secs_f64());
+                rec.model = dir.display().to_string();
                 if let Some(m) = &sink
                     && let Ok(line) = serde_json::to_string(&rec)
                     && let Ok(mut f) = m.lock()
@@ -1772,6 +2458,7 @@ pub fn run(opts: &EvalOptions, scenarios: &[ScenarioRun], jsonl: Option<&Path>) 
     let mut report = Report::new(arms, names, records);
     report.sweeps = opts.sweeps.clone();
     report.methods = opts.methods.clone();
+    report.table = opts.table_arms().iter().map(Arm::label).collect();
     report.wall_s = t0.elapsed().as_secs_f64();
     report.threads = opts.threads;
     report.samples = opts.samples;
@@ -1854,6 +2541,7 @@ pub fn write_outputs(report: &Report, worlds: &[ScenarioRun], out: &Path) -> Res
     };
     put("trials.csv".into(), trials_csv(&report.records))?;
     put("cells.csv".into(), cells_csv(&report.cells))?;
+    put("paired.csv".into(), paired_csv(&report.paired()))?;
     for sw in &report.sweeps {
         put(
             format!("sweep-{}.csv", sw.param.name()),

@@ -112,6 +112,9 @@ fn record(arm: &Arm, scenario: &str, trial: u32, gs: bool, sf: bool) -> TrialRec
         method: arm.kind.name().to_string(),
         gamma: arm.gamma,
         eta: arm.eta,
+        rule: arm.rule.name().into(),
+        mismatch: arm.mismatch.name().into(),
+        model: "rover/models/base".into(),
         scenario: scenario.into(),
         trial,
         seed: trial_seed(1, trial),
@@ -161,18 +164,8 @@ fn record(arm: &Arm, scenario: &str, trial: u32, gs: bool, sf: bool) -> TrialRec
 }
 
 fn synthetic() -> Report {
-    let v = Arm {
-        kind: MethodKind::Vanilla,
-        gamma: 0.5,
-        eta: 1.0,
-        steps: None,
-    };
-    let p = Arm {
-        kind: MethodKind::Projection,
-        gamma: 0.5,
-        eta: 1.0,
-        steps: None,
-    };
+    let v = Arm::new(MethodKind::Vanilla, 0.5, 1.0);
+    let p = Arm::new(MethodKind::Projection, 0.5, 1.0);
     let mut rs = Vec::new();
     for t in 0..10 {
         rs.push(record(&v, "mars-sim", t, false, t < 8));
@@ -309,8 +302,12 @@ fn options(scenarios: Vec<PathBuf>, out: PathBuf) -> EvalOptions {
         eta: 1.0,
         threads: 2,
         time_limit_s: Some(1.5),
-        base_model: model_dir(),
-        finetuned_model: model_dir(),
+        models: vec![ModelSet {
+            base: model_dir(),
+            finetuned: model_dir(),
+        }],
+        rules: vec![DeployRule::Matched],
+        mismatches: vec![Mismatch::None],
         out,
         draw_trials: 2,
         progress: false,
@@ -519,4 +516,288 @@ fn a_resumed_evaluation_runs_only_the_missing_trials() {
     std::fs::write(&jsonl, format!("not json\n{}\n", lines[0])).unwrap();
     let e = run(&o, &worlds, Some(&jsonl)).unwrap_err().to_string();
     assert!(e.contains("line 1 is not a trial record"), "{e}");
+}
+
+/// Fagerland, Lydersen and Laake (2013), "The McNemar test for binary matched-pairs
+/// data", BMC Medical Research Methodology 13:91, example 1 (airway hyper-responsiveness
+/// before and after stem cell transplantation, 1 and 7 discordant pairs): exact
+/// conditional p = 0.070. The others are exact binomial sums (computed with Python's
+/// integer `math.comb`).
+#[test]
+fn mcnemar_exact_matches_published_values() {
+    assert!((mcnemar_exact(1, 7) - 0.070).abs() < 5e-4);
+    for (b, c, p) in [
+        (1, 7, 0.070_312_5),
+        (1, 13, 0.001_831_054_687_5),
+        (0, 5, 0.0625),
+        (40, 60, 0.056_887_933_640_980_79),
+        (300, 380, 0.002_424_868_707_699_894_5),
+    ] {
+        let got = mcnemar_exact(b, c);
+        assert!(
+            (got - p).abs() < 1e-9 * p.max(1e-3),
+            "{b}/{c}: {got} vs {p}"
+        );
+        assert_eq!(got, mcnemar_exact(c, b), "symmetric");
+    }
+    assert_eq!(mcnemar_exact(0, 0), 1.0);
+    assert_eq!(mcnemar_exact(6, 6), 1.0);
+}
+
+#[test]
+fn paired_differences_count_discordant_trials_of_the_same_seed() {
+    let v = Arm::new(MethodKind::Vanilla, 0.5, 1.0);
+    let p = Arm::new(MethodKind::Projection, 0.5, 1.0);
+    // Vanilla fails in trials 0-7, projection only in trial 9 and succeeds in 0-4.
+    let rs: Vec<TrialRecord> = (0..10)
+        .flat_map(|t| {
+            [
+                record(&v, "mars-sim", t, false, t < 8),
+                record(&p, "mars-sim", t, t < 5, t == 9),
+            ]
+        })
+        .collect();
+    let rv: Vec<&TrialRecord> = rs.iter().filter(|r| r.arm == v.label()).collect();
+    let rp: Vec<&TrialRecord> = rs.iter().filter(|r| r.arm == p.label()).collect();
+    let d = Paired::of("mars-sim", &v, &p, &rv, &rp);
+    assert_eq!(d.n, 10);
+    // GS: 0 vs 5, all five discordant for projection.
+    assert_eq!(d.discordant[0], [0, 5]);
+    assert_eq!(d.difference_pts(0), -50.0);
+    // SF: vanilla only in 0-7, projection only in 9.
+    assert_eq!(d.discordant[1], [8, 1]);
+    assert!((d.p_value(1) - mcnemar_exact(8, 1)).abs() < 1e-15);
+    // Stalled: vanilla's trials 8, 9 neither succeed nor fail; projection's 5-8.
+    assert_eq!(d.counts[2], [2, 4]);
+    // A trial of another seed is not a pair.
+    let mut other = rp[0].clone();
+    other.seed ^= 1;
+    let d = Paired::of("mars-sim", &v, &p, &rv, &[&other]);
+    assert_eq!(d.n, 0);
+    // The report pairs the two arms (they differ in guidance only) and writes them.
+    let r = synthetic();
+    let pairs = r.paired();
+    assert_eq!(pairs.len(), 1);
+    let md = markdown(&r);
+    assert!(md.contains("### Paired differences"), "{md}");
+    assert!(
+        md.contains("| mars-sim | vanilla | projection(gamma=0.5) | 10 | -50.0 | 0 / 5 | 0.0625 |"),
+        "{md}"
+    );
+    let csv = paired_csv(&pairs);
+    assert_eq!(csv.lines().count(), 2, "{csv}");
+}
+
+/// Every arm of a table runs the same selection, recovery, escape and arrival settings
+/// whatever its guidance; the deploy rules differ from each other as they say.
+#[test]
+fn matched_arms_share_selection_recovery_and_arrival() {
+    let mut o = options(vec![PathBuf::from("x.toml")], PathBuf::from("out"));
+    o.methods = MethodKind::ALL.to_vec();
+    o.rules = DeployRule::ALL.to_vec();
+    let arms = o.table_arms();
+    assert_eq!(arms.len(), 15);
+    let shipped = ExecutiveConfig::default();
+    for rule in DeployRule::ALL {
+        let cfgs: Vec<(&Arm, ExecutiveConfig)> = arms
+            .iter()
+            .filter(|a| a.rule == rule)
+            .map(|a| (a, a.executive_config(&o, 9)))
+            .collect();
+        assert_eq!(cfgs.len(), MethodKind::ALL.len());
+        let first = &cfgs[0].1;
+        for (a, c) in &cfgs {
+            let l = a.label();
+            assert_eq!(c.method, a.guidance(), "{l}");
+            assert_eq!(c.selection, first.selection, "{l}");
+            assert_eq!(c.stuck_cycles, first.stuck_cycles, "{l}");
+            assert_eq!(c.stuck_length_m, first.stuck_length_m, "{l}");
+            assert_eq!(c.explore_cycles, first.explore_cycles, "{l}");
+            assert_eq!(c.turn_cycles, first.turn_cycles, "{l}");
+            assert_eq!(c.arrival_steps, first.arrival_steps, "{l}");
+            assert_eq!(c.arrival_cycles, first.arrival_cycles, "{l}");
+            assert_eq!(c.pass_steps, first.pass_steps, "{l}");
+            assert_eq!(c.pass_rise_steps, first.pass_rise_steps, "{l}");
+            assert_eq!(c.escape_gamma, o.escape_gamma, "{l}");
+            assert_eq!(c.stop_after_s, o.stop_after_s, "{l}");
+            assert_eq!((c.samples, c.seed, c.alpha), (4, 9, shipped.alpha), "{l}");
+            assert_eq!(c.denoising_steps, None, "{l}");
+        }
+        let (sel, stuck) = (first.selection, first.stuck_cycles);
+        match rule {
+            DeployRule::Matched => {
+                assert_eq!((sel, stuck), (shipped.selection, shipped.stuck_cycles));
+                assert!(stuck > 0, "the matched rule recovers from dead ends");
+            }
+            DeployRule::Nomad => assert_eq!((sel, stuck), (SelectionRule::FirstSample, 0)),
+            DeployRule::NoRecovery => assert_eq!((sel, stuck), (shipped.selection, 0)),
+        }
+    }
+    // Labels say the rule; the matched one adds nothing.
+    let labels: Vec<String> = arms.iter().map(Arm::label).collect();
+    assert!(labels.contains(&"vanilla".to_string()), "{labels:?}");
+    assert!(
+        labels.contains(&"vanilla(rule=nomad)".to_string()),
+        "{labels:?}"
+    );
+    assert!(
+        labels.contains(&"projection(gamma=0.5,rule=no-recovery)".to_string()),
+        "{labels:?}"
+    );
+    let r = Report {
+        table: labels.clone(),
+        ..Report::new(arms.clone(), vec!["w".into()], Vec::new())
+    };
+    let md = markdown(&r);
+    for rule in DeployRule::ALL {
+        assert!(
+            md.contains(rule.describe()),
+            "the header says what each rule includes: {md}"
+        );
+    }
+    assert!(
+        DeployRule::parse("first")
+            .unwrap_err()
+            .to_string()
+            .contains("matched, nomad or no-recovery")
+    );
+    assert!(
+        Mismatch::parse_list("none,odometry,none").unwrap()
+            == vec![Mismatch::None, Mismatch::Odometry]
+    );
+    assert!(
+        Mismatch::parse("wobble")
+            .unwrap_err()
+            .to_string()
+            .contains("unknown mismatch 'wobble'")
+    );
+}
+
+fn repo(p: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..").join(p)
+}
+
+/// What each mismatch setting changes: the executive's pose estimate, its range returns
+/// or System 2's limits, while the true motion under the same commands and the body the
+/// scorer judges stay those of the matched vehicle.
+#[test]
+fn each_mismatch_changes_what_the_executive_sees_and_not_what_the_scorer_sees() {
+    use vehicle::{Actuators, Sensors};
+    let sc = load_scenario(&repo("scenarios/mars-sim.toml"), 0, 1, Some(30.0)).unwrap();
+    let trial = sc.trials[0].trial;
+    let run = |m: Mismatch| {
+        let mut v = trial_vehicle_with(sc.world.clone(), &trial, 7, m).unwrap();
+        for _ in 0..16 {
+            v.track(&[[0.3, 0.02], [0.6, 0.06]], CYCLE_S).unwrap();
+        }
+        let est = v.pose_estimate().unwrap();
+        let scan = v.range_scan().unwrap();
+        let capability = m.capability(v.capability());
+        (
+            v.sim.pose(),
+            v.sim.world().body.clone(),
+            est,
+            scan,
+            capability,
+            v.sim.failure().is_some(),
+        )
+    };
+    let (truth, body, est, scan, cap, failed) = run(Mismatch::None);
+    assert!(
+        (truth.x - trial.start.x).hypot(truth.y - trial.start.y) > 1.0,
+        "it moved"
+    );
+    assert_eq!(
+        (est.pose.x, est.pose.y, est.pose.yaw),
+        (truth.x, truth.y, truth.yaw)
+    );
+    let points = |s: &vehicle::RangeScan| s.returns.iter().map(|r| r.point).collect::<Vec<_>>();
+    let sigmas = |s: &vehicle::RangeScan| s.returns.iter().map(|r| r.sigma).collect::<Vec<_>>();
+    for m in Mismatch::ALL {
+        let (t, b, e, s, c, f) = run(m);
+        let name = m.name();
+        // The scorer's side: the same true motion, the same body and verdict.
+        assert_eq!(
+            (t.x, t.y, t.yaw),
+            (truth.x, truth.y, truth.yaw),
+            "{name}: true motion"
+        );
+        assert_eq!(b, body, "{name}: the scorer's body");
+        assert_eq!(f, failed, "{name}");
+        // The executive's side.
+        let pose_differs = (e.pose.x, e.pose.y, e.pose.yaw) != (truth.x, truth.y, truth.yaw);
+        let scan_differs = points(&s) != points(&scan);
+        let limits_differ = c != cap;
+        let seen = [pose_differs, scan_differs, limits_differ];
+        let want = match m {
+            Mismatch::None => [false, false, false],
+            // (The drift's draws also move the scan's noise stream.)
+            Mismatch::Odometry => [true, true, false],
+            Mismatch::Tilt | Mismatch::Noise => [false, true, false],
+            Mismatch::Limits => [false, false, true],
+        };
+        assert_eq!(seen, want, "{name}: pose, scan, limits changed");
+        match m {
+            Mismatch::Tilt => assert!(
+                s.pitch != 0.0 || s.roll != 0.0,
+                "{name}: the scan reports the body's attitude"
+            ),
+            Mismatch::Noise => {
+                // The map is told the matched sensor's sigmas: the mismatch is hidden.
+                assert_eq!(sigmas(&s), sigmas(&scan), "{name}");
+                let longer = s
+                    .returns
+                    .iter()
+                    .zip(&scan.returns)
+                    .map(|(a, b)| {
+                        let n = |p: [f32; 3]| {
+                            (p[0] * p[0] + p[1] * p[1] + (p[2] + 0.8) * (p[2] + 0.8)).sqrt()
+                        };
+                        f64::from(n(a.point) - n(b.point))
+                    })
+                    .sum::<f64>()
+                    / s.returns.len().max(1) as f64;
+                assert!(
+                    (longer - RANGE_BIAS_M).abs() < 0.005,
+                    "{name}: mean range bias {longer}"
+                );
+            }
+            Mismatch::Limits => {
+                assert!((c.step_height - cap.step_height * LIMITS_SCALE).abs() < 1e-12);
+                assert!((c.max_slope - cap.max_slope * LIMITS_SCALE).abs() < 1e-12);
+                assert_eq!(c.footprint_radius, cap.footprint_radius);
+            }
+            _ => {}
+        }
+    }
+}
+
+/// A rover that never moves is stalled: not a success, not a failure.
+#[test]
+fn a_rover_that_never_moves_is_counted_as_stalled() {
+    let dir = temp_dir("stalled");
+    let mut o = options(vec![repo("scenarios/mars-sim.toml")], dir.join("out"));
+    // On rough ground a gamma below the risk of every trajectory, and no escape:
+    // nothing is ever safe.
+    o.gamma = 1e-6;
+    o.escape_gamma = None;
+    o.stop_after_s = None;
+    let worlds = prepare(&o).unwrap();
+    let report = run(&o, &worlds, None).unwrap();
+    assert_eq!(report.records.len(), 2);
+    for r in &report.records {
+        assert!(
+            r.path_m < 0.01,
+            "the premise: it never moved ({} m)",
+            r.path_m
+        );
+        assert!(r.stalled() && !r.goal_success && !r.safety_failure, "{r:?}");
+    }
+    let c = &report.cells[0];
+    assert_eq!((c.gs, c.sf, c.stalled(), c.timeouts), (0, 0, 2, 2));
+    let md = markdown(&report);
+    assert!(
+        md.contains("| 0.0 [0.0, 65.8] | 0.0 [0.0, 65.8] | 100.0 [34.2, 100.0] |"),
+        "SF 0, GS 0, stalled 100 in the main table: {md}"
+    );
 }

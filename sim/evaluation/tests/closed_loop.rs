@@ -230,3 +230,45 @@ fn the_deadline_watchdog_stops_a_rover_whose_cycles_come_too_late() {
     assert!(reps.iter().all(|r| !r.deadline_missed));
     assert!(moved > 0.5, "moved {moved:.2} m");
 }
+
+/// The matched deploy rule holds for a method without guidance too: vanilla executes
+/// the sample going furthest along the samples' consensus (any of them, it has no
+/// safety check), not always the first; under NoMaD's rule it executes the first.
+#[test]
+fn vanilla_runs_the_same_selection_rule_as_the_guarded_methods() {
+    use guidance::SelectionRule;
+    let cfg = |selection, stuck_cycles| ExecutiveConfig {
+        method: GuidanceMethod::None,
+        gamma: 0.5,
+        samples: 16,
+        seed: 1,
+        selection,
+        stuck_cycles,
+        ..Default::default()
+    };
+    let (matched, moved, _) = cycles("drive-open.toml", cfg(SelectionRule::MaxProgress, 8), 12);
+    assert!(moved > 0.5, "moved {moved:.2} m");
+    let chosen: Vec<Option<usize>> = matched.iter().map(|r| r.chosen).collect();
+    assert!(
+        chosen.iter().all(Option::is_some) && chosen.iter().any(|c| *c != Some(0)),
+        "{chosen:?}"
+    );
+    for r in &matched {
+        // The chosen sample ends furthest along the mean endpoint direction.
+        let end = |c: &autonomy::executive::Candidate| c.waypoints.last().copied().unwrap();
+        let n = r.candidates.len() as f32;
+        let mean = r.candidates.iter().fold([0.0f32; 2], |m, c| {
+            let e = end(c);
+            [m[0] + e[0] / n, m[1] + e[1] / n]
+        });
+        let along = |c: &autonomy::executive::Candidate| {
+            let e = end(c);
+            e[0] * mean[0] + e[1] * mean[1]
+        };
+        let best = r.candidates.iter().map(along).fold(f32::MIN, f32::max);
+        let i = r.chosen.unwrap();
+        assert!(along(&r.candidates[i]) >= best - 1e-6, "cycle chose {i}");
+    }
+    let (nomad, _, _) = cycles("drive-open.toml", cfg(SelectionRule::FirstSample, 0), 12);
+    assert!(nomad.iter().all(|r| r.chosen == Some(0)));
+}

@@ -97,6 +97,18 @@ pub struct RangeSensorConfig {
     /// Steepest ground slope assumed when turning horizontal range error into height
     /// variance, radians. Default 25 deg.
     pub noise_slope: f64,
+    /// The actual range noise over the `sigma(r)` each return reports (and the map fuses
+    /// with). Default 1: the sensor is what it says. Above 1: a model mismatch.
+    #[serde(default = "unit_scale")]
+    pub noise_scale: f64,
+    /// Added to every measured range, metres. Default 0. Not 0: a biased sensor, which
+    /// the map does not know about.
+    #[serde(default)]
+    pub range_bias_m: f64,
+}
+
+fn unit_scale() -> f64 {
+    1.0
 }
 
 impl Default for RangeSensorConfig {
@@ -114,6 +126,8 @@ impl Default for RangeSensorConfig {
             sigma0: 0.005,
             sigma2: 0.002,
             noise_slope: 25f64.to_radians(),
+            noise_scale: 1.0,
+            range_bias_m: 0.0,
         }
     }
 }
@@ -164,6 +178,15 @@ impl RangeSensorConfig {
             && self.noise_slope < std::f64::consts::FRAC_PI_2)
         {
             return bad("noise_slope", "must be in [0, pi/2)");
+        }
+        if !(self.noise_scale.is_finite() && (0.0..=100.0).contains(&self.noise_scale)) {
+            return bad("noise_scale", "must be in [0, 100]");
+        }
+        if !(self.range_bias_m.is_finite() && self.range_bias_m.abs() <= self.max_range) {
+            return bad(
+                "range_bias_m",
+                "must be finite and at most max_range in size",
+            );
         }
         if (self.max_range - self.min_range) / self.ring_spacing > 100_000.0 {
             return bad("ring_spacing", "gives more than 100000 rings");
@@ -263,6 +286,14 @@ impl RangeSensor {
     /// Number of rays per scan.
     pub fn ray_count(&self) -> usize {
         self.rays.len()
+    }
+
+    /// The measured range of a true `range` with noise standard deviation `sigma` and a
+    /// standard normal draw `noise` (with [`RangeSensorConfig::noise_scale`] and
+    /// [`RangeSensorConfig::range_bias_m`]; at their defaults `range + sigma * noise`
+    /// exactly), never negative.
+    fn measured(&self, range: f64, sigma: f64, noise: f64) -> f64 {
+        (range + self.cfg.range_bias_m + self.cfg.noise_scale * sigma * noise).max(0.0)
     }
 
     /// Range noise standard deviation `sigma(r) = sigma0 + sigma2 r^2`.
@@ -403,8 +434,7 @@ impl RangeSensor {
                 let sigma = self.sigma(range);
                 let s2 = d[2] * d[2];
                 let sigma_z = sigma * (s2 + (1.0 - s2) * t2).sqrt();
-                let noise: f64 = rng.sample(StandardNormal);
-                let rm = (range + sigma * noise).max(0.0);
+                let rm = self.measured(range, sigma, rng.sample(StandardNormal));
                 points.push(RangePoint {
                     point: [
                         origin[0] + rm * d[0],
@@ -529,8 +559,7 @@ impl RangeSensor {
                 let sigma = self.sigma(range);
                 let s2 = d[2] * d[2];
                 let sigma_z = sigma * (s2 + (1.0 - s2) * t2).sqrt();
-                let noise: f64 = rng.sample(StandardNormal);
-                let rm = (range + sigma * noise).max(0.0);
+                let rm = self.measured(range, sigma, rng.sample(StandardNormal));
                 points.push(RangePoint {
                     point: [
                         origin[0] + rm * d[0],

@@ -14,7 +14,7 @@
 use std::path::PathBuf;
 
 use clap::Parser;
-use evaluation::{self, EvalOptions, MethodKind, Sweep};
+use evaluation::{self, DeployRule, EvalOptions, MethodKind, Mismatch, ModelSet, Sweep};
 
 #[derive(Parser, Debug)]
 #[command(
@@ -55,12 +55,24 @@ struct Args {
     /// Mission-time limit per trial, seconds (default: the scenario's).
     #[arg(long)]
     time_limit: Option<f64>,
-    /// Base model directory (vanilla, filter, classifier, projection).
-    #[arg(long, default_value = "rover/models/base")]
-    base_model: PathBuf,
-    /// Finetuned model directory (finetuned).
-    #[arg(long, default_value = "rover/models/finetuned")]
-    finetuned_model: PathBuf,
+    /// Base model directory (vanilla, filter, classifier, projection); repeat it for
+    /// several model sets (trained with other seeds), each paired with the
+    /// --finetuned-model at the same position. Every arm runs on every set.
+    #[arg(long, default_values = ["rover/models/base"])]
+    base_model: Vec<PathBuf>,
+    /// Finetuned model directory (finetuned); one per --base-model.
+    #[arg(long, default_values = ["rover/models/finetuned"])]
+    finetuned_model: Vec<PathBuf>,
+    /// Comma-separated deploy rules, each run for every method: matched (the same
+    /// selection, recovery, escape and arrival for every method), nomad (NoMaD's first
+    /// sample, no recovery), no-recovery.
+    #[arg(long, default_value = "matched")]
+    rules: String,
+    /// Comma-separated model mismatches, each run for every method: none, odometry (pose
+    /// with drift), tilt (range sensor tilted with the body), noise (range noise 2x what
+    /// the map assumes, biased), limits (System 2's limits 20 % above the scorer's).
+    #[arg(long, default_value = "none")]
+    mismatch: String,
     /// Output directory.
     #[arg(long, default_value = "logs/eval")]
     out: PathBuf,
@@ -115,6 +127,22 @@ fn real_main(a: Args) -> anyhow::Result<()> {
         .iter()
         .map(|s| Sweep::parse(s))
         .collect::<Result<Vec<_>, _>>()?;
+    if a.base_model.len() != a.finetuned_model.len() {
+        anyhow::bail!(
+            "--base-model is given {} times and --finetuned-model {} times: give one finetuned model per base model",
+            a.base_model.len(),
+            a.finetuned_model.len()
+        );
+    }
+    let models = a
+        .base_model
+        .iter()
+        .zip(&a.finetuned_model)
+        .map(|(b, f)| ModelSet {
+            base: b.clone(),
+            finetuned: f.clone(),
+        })
+        .collect();
     let threads = a.threads.unwrap_or_else(|| {
         std::thread::available_parallelism()
             .map(|n| n.get())
@@ -132,8 +160,9 @@ fn real_main(a: Args) -> anyhow::Result<()> {
         eta: a.eta,
         threads,
         time_limit_s: a.time_limit,
-        base_model: a.base_model,
-        finetuned_model: a.finetuned_model,
+        models,
+        rules: DeployRule::parse_list(&a.rules)?,
+        mismatches: Mismatch::parse_list(&a.mismatch)?,
         out: a.out.clone(),
         draw_trials: a.draw_trials,
         progress: !a.quiet,
