@@ -62,7 +62,8 @@ pub struct ExecutiveConfig {
     pub arrival_steps: f32,
     /// ... for this many consecutive cycles; or, once the estimate came within
     /// `pass_steps`, it has grown by `pass_rise_steps` for as many cycles (the rover
-    /// passed its closest approach to the goal).
+    /// passed its closest approach to the goal). `pass_steps = f32::MIN` disables the
+    /// "passed" rule.
     pub arrival_cycles: u32,
     pub pass_steps: f32,
     pub pass_rise_steps: f32,

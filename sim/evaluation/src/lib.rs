@@ -170,13 +170,17 @@ pub enum DeployRule {
     Nomad,
     /// `Matched` without the dead-end recovery (an ablation).
     NoRecovery,
+    /// `Matched` without the "passed" arrival rule: arrival only when the distance head's
+    /// estimate is within `arrival_steps` (an ablation of the rule NoMaD does not have).
+    NoPass,
 }
 
 impl DeployRule {
-    pub const ALL: [DeployRule; 3] = [
+    pub const ALL: [DeployRule; 4] = [
         DeployRule::Matched,
         DeployRule::Nomad,
         DeployRule::NoRecovery,
+        DeployRule::NoPass,
     ];
 
     pub fn name(self) -> &'static str {
@@ -184,6 +188,7 @@ impl DeployRule {
             DeployRule::Matched => "matched",
             DeployRule::Nomad => "nomad",
             DeployRule::NoRecovery => "no-recovery",
+            DeployRule::NoPass => "no-pass",
         }
     }
 
@@ -199,6 +204,9 @@ impl DeployRule {
             DeployRule::NoRecovery => {
                 "max-progress selection among admissible samples, no recovery; escape, arrival rule"
             }
+            DeployRule::NoPass => {
+                "max-progress selection among admissible samples, dead-end recovery, escape; arrival only on the distance estimate (no passed rule)"
+            }
         }
     }
 
@@ -213,7 +221,7 @@ impl DeployRule {
             .find(|r| r.name() == s.trim())
             .ok_or_else(|| {
                 EvalError::Options(format!(
-                    "unknown deploy rule '{}': use matched, nomad or no-recovery",
+                    "unknown deploy rule '{}': use matched, nomad, no-recovery or no-pass",
                     s.trim()
                 ))
             })
@@ -222,10 +230,16 @@ impl DeployRule {
     /// The executive settings of the rule (selection and recovery), on top of `cfg`.
     pub fn apply(self, cfg: &mut ExecutiveConfig) {
         let shipped = ExecutiveConfig::default();
+        cfg.pass_steps = shipped.pass_steps;
         match self {
             DeployRule::Matched => {
                 cfg.selection = shipped.selection;
                 cfg.stuck_cycles = shipped.stuck_cycles;
+            }
+            DeployRule::NoPass => {
+                cfg.selection = shipped.selection;
+                cfg.stuck_cycles = shipped.stuck_cycles;
+                cfg.pass_steps = f32::MIN;
             }
             DeployRule::Nomad => {
                 cfg.selection = SelectionRule::FirstSample;
@@ -911,6 +925,8 @@ pub struct Drive {
     /// The escape and stop settings the drive ran with.
     pub escape_gamma: Option<f32>,
     pub stop_after_s: Option<f64>,
+    /// The body's closest approach to the goal over the drive (cycle ends), metres.
+    pub closest_to_goal_m: f64,
 }
 
 /// The simulated vehicle of a trial: the trial's start and goal flag, the world's
@@ -1084,6 +1100,10 @@ fn drive_from(
     for v in &mut stage_ms {
         *v /= f64::from(cycles.max(1));
     }
+    let closest_to_goal_m = poses
+        .iter()
+        .map(|q| (f64::from(q[0]) - g[0]).hypot(f64::from(q[1]) - g[1]))
+        .fold((p.x - g[0]).hypot(p.y - g[1]), f64::min);
     let outcome = TrialOutcome {
         goal_success: declared
             && sim.failure().is_none()
@@ -1097,6 +1117,7 @@ fn drive_from(
     };
     Ok(Drive {
         outcome,
+        closest_to_goal_m,
         failure_kind: sim.failure().map(|f| match f.hazard_kind {
             Some(k) => format!("{} ({})", f.kind.name(), k.name()),
             None => f.kind.name().to_string(),
@@ -1168,6 +1189,12 @@ pub struct TrialRecord {
     pub mismatch: String,
     #[serde(default)]
     pub model: String,
+    /// The body's closest approach to the goal over the drive, metres, and whether it
+    /// came within the goal tolerance without declaring arrival (a missed arrival).
+    #[serde(default)]
+    pub closest_to_goal_m: Option<f64>,
+    #[serde(default)]
+    pub missed_arrival: bool,
     pub scenario: String,
     pub trial: u32,
     pub seed: u64,
@@ -1253,6 +1280,9 @@ impl TrialRecord {
             rule: arm.rule.name().to_string(),
             mismatch: arm.mismatch.name().to_string(),
             model: String::new(),
+            closest_to_goal_m: Some(d.closest_to_goal_m),
+            missed_arrival: !o.declared_arrival
+                && d.closest_to_goal_m <= plan.trial.goal_tolerance_m,
             scenario: scenario.to_string(),
             trial: plan.trial.index,
             seed,
@@ -1422,6 +1452,11 @@ pub struct Cell {
     /// Drives that declared arrival outside the goal tolerance (neither a success, a
     /// failure nor a stall).
     pub false_arrivals: u32,
+    /// Drives that came within the goal tolerance and never declared arrival.
+    pub missed_arrivals: u32,
+    /// Distance from the goal where arrival was declared, metres: median and largest
+    /// over the declared drives.
+    pub declared_distance_m: Option<(f64, f64)>,
     pub escape_cycles: u64,
     /// Largest executed risk minus gamma in force over the cell (never above 0 for a
     /// guarded method) and the largest tracking error, metres.
@@ -1509,6 +1544,16 @@ impl Cell {
                 .iter()
                 .filter(|r| r.declared_arrival && !r.goal_success && !r.safety_failure)
                 .count() as u32,
+            missed_arrivals: records.iter().filter(|r| r.missed_arrival).count() as u32,
+            declared_distance_m: {
+                let mut d: Vec<f64> = records
+                    .iter()
+                    .filter(|r| r.declared_arrival)
+                    .map(|r| r.final_distance_m)
+                    .collect();
+                d.sort_by(f64::total_cmp);
+                (!d.is_empty()).then(|| (d[(d.len() - 1) / 2], d[d.len() - 1]))
+            },
             escape_cycles: records.iter().map(|r| u64::from(r.escape_cycles)).sum(),
             max_executed_over_gamma_in_force: records
                 .iter()
@@ -2003,6 +2048,33 @@ pub fn markdown(report: &Report) -> String {
             c.cycle_max_ms
         );
     }
+    let _ = writeln!(s, "\n### Arrival\n");
+    let _ = writeln!(
+        s,
+        "Arrival is declared by the distance head's estimate (and the passed rule unless \
+         the rule is `no-pass`); the goal tolerance decides success. Declared outside the \
+         tolerance: false arrivals. Within the tolerance at a cycle's end without \
+         declaring: missed arrivals. Distance at declaration: ground truth, median and \
+         largest over the declared drives.\n"
+    );
+    let _ = writeln!(
+        s,
+        "| Approach | Scenario | drives | declared | false arrivals | missed arrivals | distance at declaration p50 / max (m) |\n|---|---|---|---|---|---|---|"
+    );
+    for c in &report.cells {
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {} | {} | {} | {} |",
+            c.arm.label(),
+            c.scenario,
+            c.n,
+            c.declared,
+            c.false_arrivals,
+            c.missed_arrivals,
+            c.declared_distance_m
+                .map_or_else(|| "-".to_string(), |(m, x)| format!("{m:.2} / {x:.2}"))
+        );
+    }
     for sw in &report.sweeps {
         let _ = writeln!(
             s,
@@ -2146,12 +2218,12 @@ pub fn trials_csv(records: &[TrialRecord]) -> String {
 /// `cells.csv`: one row per (arm, scenario), with Wilson intervals as fractions.
 pub fn cells_csv(cells: &[Cell]) -> String {
     let mut s = String::from(
-        "arm,method,gamma,eta,scenario,n,gs,sf,gs_rate,gs_lo,gs_hi,sf_rate,sf_lo,sf_hi,declared,spl,time_to_goal_s,min_clearance_m,median_clearance_m,path_m,final_distance_m,rejections_per_cycle,projections_per_cycle,truncations_per_cycle,safe_stops_per_cycle,cycles,planner_s,sim_s,sim_time_s,latched,timeouts,escape_cycles,max_executed_over_gamma_in_force,max_tracking_error_m,cycle_p50_ms,cycle_p99_ms,cycle_max_ms,false_arrivals,rule,mismatch,model_set\n",
+        "arm,method,gamma,eta,scenario,n,gs,sf,gs_rate,gs_lo,gs_hi,sf_rate,sf_lo,sf_hi,declared,spl,time_to_goal_s,min_clearance_m,median_clearance_m,path_m,final_distance_m,rejections_per_cycle,projections_per_cycle,truncations_per_cycle,safe_stops_per_cycle,cycles,planner_s,sim_s,sim_time_s,latched,timeouts,escape_cycles,max_executed_over_gamma_in_force,max_tracking_error_m,cycle_p50_ms,cycle_p99_ms,cycle_max_ms,false_arrivals,missed_arrivals,rule,mismatch,model_set\n",
     );
     for c in cells {
         let _ = writeln!(
             s,
-            "{},{},{},{},{},{},{},{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{},{:.4},{},{},{},{:.3},{:.3},{:.4},{:.4},{:.4},{:.4},{},{:.3},{:.3},{:.2},{},{},{},{},{:.4},{:.3},{:.3},{:.3},{},{},{},{}",
+            "{},{},{},{},{},{},{},{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{},{:.4},{},{},{},{:.3},{:.3},{:.4},{:.4},{:.4},{:.4},{},{:.3},{:.3},{:.2},{},{},{},{},{:.4},{:.3},{:.3},{:.3},{},{},{},{},{}",
             csv_field(&c.arm.label()),
             c.arm.kind.name(),
             c.arm.gamma,
@@ -2190,6 +2262,7 @@ pub fn cells_csv(cells: &[Cell]) -> String {
             c.cycle_p99_ms,
             c.cycle_max_ms,
             c.false_arrivals,
+            c.missed_arrivals,
             c.arm.rule.name(),
             c.arm.mismatch.name(),
             c.arm.model

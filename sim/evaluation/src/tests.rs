@@ -115,6 +115,8 @@ fn record(arm: &Arm, scenario: &str, trial: u32, gs: bool, sf: bool) -> TrialRec
         rule: arm.rule.name().into(),
         mismatch: arm.mismatch.name().into(),
         model: "rover/models/base".into(),
+        closest_to_goal_m: Some(if gs { 0.5 } else { 9.0 }),
+        missed_arrival: false,
         scenario: scenario.into(),
         trial,
         seed: trial_seed(1, trial),
@@ -439,12 +441,20 @@ fn a_tiny_evaluation_writes_its_files() {
     for r in &report.records {
         assert!(r.cycles >= 1 && r.cycles <= 6, "{r:?}");
         assert!(r.time_s <= 1.5 + 1e-9);
+        // The closest approach is over the whole drive: never beyond where it ended.
+        let closest = r.closest_to_goal_m.unwrap();
+        assert!(
+            closest <= r.final_distance_m + 1e-6 && closest > 1.0,
+            "{r:?}"
+        );
+        assert!(!r.missed_arrival, "never within the 1 m tolerance in 1.5 s");
     }
     let files = write_outputs(&report, &worlds, &out).unwrap();
     for name in [
         "results.md",
         "trials.csv",
         "cells.csv",
+        "paired.csv",
         "sweep-gamma.csv",
         "sweep-gamma.png",
         "trajectories-eval-small.png",
@@ -457,6 +467,7 @@ fn a_tiny_evaluation_writes_its_files() {
     }
     let md = std::fs::read_to_string(out.join("results.md")).unwrap();
     assert!(md.contains("eval-small: Safety Failure (%)"), "{md}");
+    assert!(md.contains("### Arrival"), "{md}");
     assert!(md.contains("![trajectories-eval-small.png]"), "{md}");
     let jl = std::fs::read_to_string(out.join("trials.jsonl")).unwrap();
     assert_eq!(jl.lines().count(), 4);
@@ -596,7 +607,7 @@ fn matched_arms_share_selection_recovery_and_arrival() {
     o.methods = MethodKind::ALL.to_vec();
     o.rules = DeployRule::ALL.to_vec();
     let arms = o.table_arms();
-    assert_eq!(arms.len(), 15);
+    assert_eq!(arms.len(), 20);
     let shipped = ExecutiveConfig::default();
     for rule in DeployRule::ALL {
         let cfgs: Vec<(&Arm, ExecutiveConfig)> = arms
@@ -618,6 +629,7 @@ fn matched_arms_share_selection_recovery_and_arrival() {
             assert_eq!(c.arrival_cycles, first.arrival_cycles, "{l}");
             assert_eq!(c.pass_steps, first.pass_steps, "{l}");
             assert_eq!(c.pass_rise_steps, first.pass_rise_steps, "{l}");
+            assert_eq!(c.pass_steps, first.pass_steps, "{l}");
             assert_eq!(c.escape_gamma, o.escape_gamma, "{l}");
             assert_eq!(c.stop_after_s, o.stop_after_s, "{l}");
             assert_eq!((c.samples, c.seed, c.alpha), (4, 9, shipped.alpha), "{l}");
@@ -631,6 +643,13 @@ fn matched_arms_share_selection_recovery_and_arrival() {
             }
             DeployRule::Nomad => assert_eq!((sel, stuck), (SelectionRule::FirstSample, 0)),
             DeployRule::NoRecovery => assert_eq!((sel, stuck), (shipped.selection, 0)),
+            DeployRule::NoPass => {
+                assert_eq!((sel, stuck), (shipped.selection, shipped.stuck_cycles));
+                assert_eq!(first.pass_steps, f32::MIN, "no passed rule");
+            }
+        }
+        if rule != DeployRule::NoPass {
+            assert_eq!(first.pass_steps, shipped.pass_steps);
         }
     }
     // Labels say the rule; the matched one adds nothing.
@@ -659,7 +678,7 @@ fn matched_arms_share_selection_recovery_and_arrival() {
         DeployRule::parse("first")
             .unwrap_err()
             .to_string()
-            .contains("matched, nomad or no-recovery")
+            .contains("matched, nomad, no-recovery or no-pass")
     );
     assert!(
         Mismatch::parse_list("none,odometry,none").unwrap()
