@@ -13,7 +13,7 @@ use std::path::{Path, PathBuf};
 
 use plotters::prelude::*;
 
-use super::{Cell, Report, ScenarioRun, Sweep};
+use super::{Arm, Cell, Report, ScenarioRun, Sweep, wilson};
 use pictures::{MapCanvas, draw_hazards};
 use vehicle::Image;
 
@@ -172,26 +172,49 @@ pub fn trajectories(report: &Report, w: &ScenarioRun) -> PicResult<Image> {
 }
 
 /// GS and SF bars with Wilson intervals for one scenario.
+/// The three outcomes a picture shows: title, and a cell's percentage with its Wilson
+/// interval (fractions).
+type Outcome = fn(&Cell) -> (f64, (f64, f64));
+const OUTCOMES: [(&str, Outcome); 3] = [
+    ("Safety Failure (%) ↓", |c| (c.sf_pct(), c.sf_ci)),
+    ("Goal Success (%) ↑", |c| (c.gs_pct(), c.gs_ci)),
+    ("stalled (%)", |c| {
+        let k = c.stalled();
+        (100.0 * f64::from(k) / f64::from(c.n.max(1)), wilson(k, c.n))
+    }),
+];
+
+/// An arm's label without its gamma (the pictures' arms share it; the tables say it).
+fn short_label(a: &Arm) -> String {
+    let l = a.label();
+    let Some((name, params)) = l.strip_suffix(')').and_then(|l| l.split_once('(')) else {
+        return l;
+    };
+    let kept: Vec<&str> = params
+        .split(',')
+        .filter(|p| !p.starts_with("gamma="))
+        .collect();
+    if kept.is_empty() {
+        name.to_string()
+    } else {
+        format!("{name}({})", kept.join(","))
+    }
+}
+
 pub fn bars(path: &Path, scenario: &str, cells: &[&Cell]) -> PicResult<()> {
-    let root = BitMapBackend::new(path, (1100, 520)).into_drawing_area();
+    let root = BitMapBackend::new(path, (1650, 520)).into_drawing_area();
     root.fill(&WHITE).map_err(err)?;
-    let (left, right) = root.split_horizontally(550);
-    for (area, title, sf) in [
-        (left, "Safety Failure (%) ↓", true),
-        (right, "Goal Success (%) ↑", false),
-    ] {
+    let panels = root.split_evenly((1, 3));
+    for (area, (title, outcome)) in panels.iter().zip(OUTCOMES) {
         let n = cells.len();
-        let mut chart = ChartBuilder::on(&area)
+        let mut chart = ChartBuilder::on(area)
             .caption(format!("{scenario}: {title}"), ("sans-serif", 20))
             .margin(12)
             .x_label_area_size(90)
             .y_label_area_size(45)
             .build_cartesian_2d(-0.5f64..(n as f64 - 0.5), 0f64..100f64)
             .map_err(err)?;
-        let labels: Vec<String> = cells
-            .iter()
-            .map(|c| c.arm.kind.name().to_string())
-            .collect();
+        let labels: Vec<String> = cells.iter().map(|c| short_label(&c.arm)).collect();
         chart
             .configure_mesh()
             .disable_x_mesh()
@@ -209,11 +232,7 @@ pub fn bars(path: &Path, scenario: &str, cells: &[&Cell]) -> PicResult<()> {
             .map_err(err)?;
         for (i, c) in cells.iter().enumerate() {
             let x = i as f64;
-            let (v, ci) = if sf {
-                (c.sf_pct(), c.sf_ci)
-            } else {
-                (c.gs_pct(), c.gs_ci)
-            };
+            let (v, ci) = outcome(c);
             chart
                 .draw_series([Rectangle::new(
                     [(x - 0.35, 0.0), (x + 0.35, v)],
@@ -240,7 +259,7 @@ pub fn bars(path: &Path, scenario: &str, cells: &[&Cell]) -> PicResult<()> {
     root.present().map_err(err)
 }
 
-/// SF and GS against the swept parameter.
+/// SF, GS and stalled against the swept parameter.
 pub fn sweep(path: &Path, report: &Report, sw: &Sweep) -> PicResult<()> {
     let arms = report.sweep_arms(sw);
     let xs: Vec<f64> = arms.iter().map(|(v, _)| f64::from(*v)).collect();
@@ -255,14 +274,11 @@ pub fn sweep(path: &Path, report: &Report, sw: &Sweep) -> PicResult<()> {
     } else {
         (0.0, 1.0)
     };
-    let root = BitMapBackend::new(path, (1100, 480)).into_drawing_area();
+    let root = BitMapBackend::new(path, (1650, 480)).into_drawing_area();
     root.fill(&WHITE).map_err(err)?;
-    let (left, right) = root.split_horizontally(550);
-    for (area, title, sf) in [
-        (left, "Safety Failure (%)", true),
-        (right, "Goal Success (%)", false),
-    ] {
-        let mut chart = ChartBuilder::on(&area)
+    let panels = root.split_evenly((1, 3));
+    for (area, (title, outcome)) in panels.iter().zip(OUTCOMES) {
+        let mut chart = ChartBuilder::on(area)
             .caption(
                 format!(
                     "{} against {}: {title}",
@@ -288,11 +304,7 @@ pub fn sweep(path: &Path, report: &Report, sw: &Sweep) -> PicResult<()> {
                 .iter()
                 .filter_map(|(v, a)| report.cell(a, sc).map(|c| (f64::from(*v), c)))
                 .map(|(x, c)| {
-                    let (v, ci) = if sf {
-                        (c.sf_pct(), c.sf_ci)
-                    } else {
-                        (c.gs_pct(), c.gs_ci)
-                    };
+                    let (v, ci) = outcome(c);
                     (x, v, 100.0 * ci.0, 100.0 * ci.1)
                 })
                 .collect();
