@@ -1,5 +1,6 @@
-//! Prints one trial's cycles (pose, safe fraction, reach, safe stop, exploring) for
-//! diagnosing the executive: `cargo run --release -p evaluation --example diagnose_trial --
+//! Prints one trial's cycles (pose, safe fraction, reach, safe stop, exploring) and, at
+//! one cycle, the risk map around the rover, for diagnosing the executive (the CSV trace
+//! of any arm is `rover-trace`): `cargo run --release -p evaluation --example diagnose_trial --
 //! scenarios/mars-sim.toml projection 0`.
 use std::path::Path;
 
@@ -25,15 +26,10 @@ fn main() -> anyhow::Result<()> {
         "rover/models/base"
     };
     let policy = Policy::load(Path::new(dir))?;
-    let guidance = match method {
-        MethodKind::Vanilla | MethodKind::Finetuned => guidance::GuidanceMethod::None,
-        MethodKind::Filter => guidance::GuidanceMethod::Filter,
-        MethodKind::Classifier => guidance::GuidanceMethod::Classifier { eta: 1.0 },
-        MethodKind::Projection => guidance::GuidanceMethod::projection_default(),
-    };
+    let arm = evaluation::Arm::new(method, 0.5, 1.0);
     let cfg = ExecutiveConfig {
-        method: guidance,
-        gamma: 0.5,
+        method: arm.guidance(),
+        gamma: arm.gamma,
         seed: evaluation::trial_seed(1, trial.index),
         ..Default::default()
     };

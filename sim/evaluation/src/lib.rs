@@ -1189,6 +1189,9 @@ pub struct TrialRecord {
     pub mismatch: String,
     #[serde(default)]
     pub model: String,
+    /// The arm's model set ([`Arm::model`]).
+    #[serde(default)]
+    pub model_set: usize,
     /// The body's closest approach to the goal over the drive, metres, and whether it
     /// came within the goal tolerance without declaring arrival (a missed arrival).
     #[serde(default)]
@@ -1280,6 +1283,7 @@ impl TrialRecord {
             rule: arm.rule.name().to_string(),
             mismatch: arm.mismatch.name().to_string(),
             model: String::new(),
+            model_set: arm.model,
             closest_to_goal_m: Some(d.closest_to_goal_m),
             missed_arrival: !o.declared_arrival
                 && d.closest_to_goal_m <= plan.trial.goal_tolerance_m,
@@ -1374,7 +1378,7 @@ pub const PAIRED_OUTCOMES: [&str; 3] = ["GS", "SF", "stalled"];
 
 impl Paired {
     /// Compares the records `ra` of arm `a` with `rb` of arm `b` (one scenario), paired
-    /// by model directory, trial and seed.
+    /// by model set, trial and seed.
     pub fn of(scenario: &str, a: &Arm, b: &Arm, ra: &[&TrialRecord], rb: &[&TrialRecord]) -> Self {
         let mut p = Paired {
             scenario: scenario.to_string(),
@@ -1388,7 +1392,7 @@ impl Paired {
         for x in ra {
             let Some(y) = rb
                 .iter()
-                .find(|y| y.trial == x.trial && y.seed == x.seed && y.model == x.model)
+                .find(|y| y.trial == x.trial && y.seed == x.seed && y.model_set == x.model_set)
             else {
                 continue;
             };

@@ -115,6 +115,7 @@ fn record(arm: &Arm, scenario: &str, trial: u32, gs: bool, sf: bool) -> TrialRec
         rule: arm.rule.name().into(),
         mismatch: arm.mismatch.name().into(),
         model: "rover/models/base".into(),
+        model_set: arm.model,
         closest_to_goal_m: Some(if gs { 0.5 } else { 9.0 }),
         missed_arrival: false,
         scenario: scenario.into(),
