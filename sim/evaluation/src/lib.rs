@@ -1456,8 +1456,9 @@ pub struct Cell {
     /// Drives that declared arrival outside the goal tolerance (neither a success, a
     /// failure nor a stall).
     pub false_arrivals: u32,
-    /// Drives that came within the goal tolerance and never declared arrival.
-    pub missed_arrivals: u32,
+    /// Drives that came within the goal tolerance and never declared arrival (`None` when
+    /// some record predates the closest-approach field).
+    pub missed_arrivals: Option<u32>,
     /// Distance from the goal where arrival was declared, metres: median and largest
     /// over the declared drives.
     pub declared_distance_m: Option<(f64, f64)>,
@@ -1548,7 +1549,10 @@ impl Cell {
                 .iter()
                 .filter(|r| r.declared_arrival && !r.goal_success && !r.safety_failure)
                 .count() as u32,
-            missed_arrivals: records.iter().filter(|r| r.missed_arrival).count() as u32,
+            missed_arrivals: records
+                .iter()
+                .all(|r| r.closest_to_goal_m.is_some())
+                .then(|| records.iter().filter(|r| r.missed_arrival).count() as u32),
             declared_distance_m: {
                 let mut d: Vec<f64> = records
                     .iter()
@@ -2058,7 +2062,8 @@ pub fn markdown(report: &Report) -> String {
         "Arrival is declared by the distance head's estimate (and the passed rule unless \
          the rule is `no-pass`); the goal tolerance decides success. Declared outside the \
          tolerance: false arrivals. Within the tolerance at a cycle's end without \
-         declaring: missed arrivals. Distance at declaration: ground truth, median and \
+         declaring: missed arrivals (`-`: records of a run before the closest approach was \
+         recorded). Distance at declaration: ground truth, median and \
          largest over the declared drives.\n"
     );
     let _ = writeln!(
@@ -2074,7 +2079,8 @@ pub fn markdown(report: &Report) -> String {
             c.n,
             c.declared,
             c.false_arrivals,
-            c.missed_arrivals,
+            c.missed_arrivals
+                .map_or_else(|| "-".to_string(), |m| m.to_string()),
             c.declared_distance_m
                 .map_or_else(|| "-".to_string(), |(m, x)| format!("{m:.2} / {x:.2}"))
         );
@@ -2266,7 +2272,8 @@ pub fn cells_csv(cells: &[Cell]) -> String {
             c.cycle_p99_ms,
             c.cycle_max_ms,
             c.false_arrivals,
-            c.missed_arrivals,
+            c.missed_arrivals
+                .map_or_else(String::new, |m| m.to_string()),
             c.arm.rule.name(),
             c.arm.mismatch.name(),
             c.arm.model

@@ -202,19 +202,39 @@ fn short_label(a: &Arm) -> String {
 }
 
 pub fn bars(path: &Path, scenario: &str, cells: &[&Cell]) -> PicResult<()> {
-    let root = BitMapBackend::new(path, (1650, 520)).into_drawing_area();
+    // Bars are numbered; the legend below names them (labels are too long for the axis).
+    let legend_rows = cells.len().div_ceil(3) as u32;
+    let root = BitMapBackend::new(path, (1650, 500 + 22 * legend_rows + 16)).into_drawing_area();
     root.fill(&WHITE).map_err(err)?;
-    let panels = root.split_evenly((1, 3));
+    let (top, bottom) = root.split_vertically(500);
+    let panels = top.split_evenly((1, 3));
+    for (i, c) in cells.iter().enumerate() {
+        let (col, row) = (
+            (i as u32 / legend_rows) as i32,
+            (i as u32 % legend_rows) as i32,
+        );
+        bottom
+            .draw(&Text::new(
+                format!("{}: {}", i + 1, short_label(&c.arm)),
+                (60 + 540 * col, 6 + 22 * row),
+                ("sans-serif", 15).into_font(),
+            ))
+            .map_err(err)?;
+    }
+    let n_note = match cells.first().map(|c| c.n) {
+        Some(n) if cells.iter().all(|c| c.n == n) => format!(", n = {n}"),
+        _ => String::new(),
+    };
     for (area, (title, outcome)) in panels.iter().zip(OUTCOMES) {
         let n = cells.len();
         let mut chart = ChartBuilder::on(area)
-            .caption(format!("{scenario}: {title}"), ("sans-serif", 20))
+            .caption(format!("{scenario}: {title}{n_note}"), ("sans-serif", 20))
             .margin(12)
-            .x_label_area_size(90)
+            .x_label_area_size(40)
             .y_label_area_size(45)
             .build_cartesian_2d(-0.5f64..(n as f64 - 0.5), 0f64..100f64)
             .map_err(err)?;
-        let labels: Vec<String> = cells.iter().map(|c| short_label(&c.arm)).collect();
+        let labels: Vec<String> = (1..=n).map(|i| i.to_string()).collect();
         chart
             .configure_mesh()
             .disable_x_mesh()
@@ -249,7 +269,11 @@ pub fn bars(path: &Path, scenario: &str, cells: &[&Cell]) -> PicResult<()> {
                 .map_err(err)?;
             chart
                 .draw_series([Text::new(
-                    format!("{:.0}% (n={})", v, c.n),
+                    if n_note.is_empty() {
+                        format!("{v:.0}% (n={})", c.n)
+                    } else {
+                        format!("{v:.0}%")
+                    },
                     (x - 0.3, (hi + 3.0).min(96.0)),
                     ("sans-serif", 13).into_font(),
                 )])
