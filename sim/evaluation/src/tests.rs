@@ -630,7 +630,6 @@ fn matched_arms_share_selection_recovery_and_arrival() {
             assert_eq!(c.arrival_cycles, first.arrival_cycles, "{l}");
             assert_eq!(c.pass_steps, first.pass_steps, "{l}");
             assert_eq!(c.pass_rise_steps, first.pass_rise_steps, "{l}");
-            assert_eq!(c.pass_steps, first.pass_steps, "{l}");
             assert_eq!(c.escape_gamma, o.escape_gamma, "{l}");
             assert_eq!(c.stop_after_s, o.stop_after_s, "{l}");
             assert_eq!((c.samples, c.seed, c.alpha), (4, 9, shipped.alpha), "{l}");

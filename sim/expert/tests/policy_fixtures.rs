@@ -15,7 +15,7 @@ use guidance::{GuidanceMethod, plan};
 use policy::*;
 
 /// Shipped models with fixtures.
-const MODELS: [&str; 4] = ["base", "finetuned", "base-s1", "finetuned-v2-s1"];
+const MODELS: [&str; 5] = ["base", "finetuned", "base-s1", "base-s2", "finetuned-v2-s1"];
 
 /// Largest accepted |Rust - Python| difference: absolute 1e-4 plus 1e-4 relative to the
 /// value (both run the same ONNX Runtime CPU kernels, so differences are float rounding
