@@ -96,8 +96,11 @@ fn real_main(a: Args) -> anyhow::Result<()> {
         draw_trials: 0,
         progress: false,
         resume: false,
-        escape_gamma: Some(shared::protocol::DEFAULT_ESCAPE_GAMMA as f32),
-        stop_after_s: Some(shared::protocol::DEFAULT_STOP_AFTER_S),
+        // The risk settings' defaults, as `rover-eval` takes them.
+        escape_gamma: shared::protocol::RiskSettings::default()
+            .escape_gamma
+            .map(|g| g as f32),
+        stop_after_s: shared::protocol::RiskSettings::default().stop_after_s,
     };
     opts.validate()?;
     let sc = load_scenario(&a.scenario, a.trial, 1, a.time_limit)?;
