@@ -8,7 +8,7 @@
 //!     --method projection --trial 3 --out logs/trace-projection-3.csv
 //! ```
 
-use std::io::Write as _;
+use std::io::Write;
 use std::path::PathBuf;
 
 use anyhow::Context as _;
@@ -108,8 +108,23 @@ fn real_main(a: Args) -> anyhow::Result<()> {
     let dir = opts.model_dir(&arm)?;
     let policy = Policy::load(dir).with_context(|| format!("loading {}", dir.display()))?;
     let cfg = arm.executive_config(&opts, trial_seed(a.seed, trial.index));
-    let mut rows = String::from(HEADER);
-    rows.push('\n');
+    // Rows are written as the drive goes (nothing held in memory); the output is opened
+    // first, so an unwritable path fails before the drive.
+    let mut out: Box<dyn Write> = match &a.out {
+        Some(p) => {
+            if let Some(parent) = p.parent()
+                && !parent.as_os_str().is_empty()
+            {
+                std::fs::create_dir_all(parent)
+                    .with_context(|| format!("creating {}", parent.display()))?;
+            }
+            let f = std::fs::File::create(p).with_context(|| format!("writing {}", p.display()))?;
+            Box::new(std::io::BufWriter::new(f))
+        }
+        None => Box::new(std::io::BufWriter::new(std::io::stdout().lock())),
+    };
+    writeln!(out, "{HEADER}")?;
+    let mut write_error: Option<std::io::Error> = None;
     let (mut stops, mut exploring, mut escapes, mut rejections, mut projections) =
         (0u32, 0u32, 0u32, 0u64, 0u64);
     let g = [trial.goal.x, trial.goal.y];
@@ -129,8 +144,12 @@ fn real_main(a: Args) -> anyhow::Result<()> {
             rejections += s.rejections as u64;
             projections += (s.previous_projections + s.small_action_projections) as u64;
             let reach = r.executed.last().map_or(0.0, |e| e[0].hypot(e[1]));
-            rows.push_str(&format!(
-                "{c},{:.2},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3},{},{:.4},{:.4},{},{},{},{:.3},{:.3},{},{},{},{},{},{},{},{:.3},{},{:.2}\n",
+            if write_error.is_some() {
+                return;
+            }
+            if let Err(e) = writeln!(
+                out,
+                "{c},{:.2},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3},{},{:.4},{:.4},{},{},{},{:.3},{:.3},{},{},{},{},{},{},{},{:.3},{},{:.2}",
                 vehicle.sim.time_s(),
                 r.pose.x,
                 r.pose.y,
@@ -154,24 +173,18 @@ fn real_main(a: Args) -> anyhow::Result<()> {
                 s.budget_exhausted,
                 u8::from(r.safe_stop.is_some()),
                 reach,
-                r.executed_risk.map_or_else(String::new, |v| format!("{v:.4}")),
+                r.executed_risk
+                    .map_or_else(String::new, |v| format!("{v:.4}")),
                 r.total_ms()
-            ));
+            ) {
+                write_error = Some(e);
+            }
         },
     )?;
-    match &a.out {
-        Some(p) => {
-            if let Some(parent) = p.parent() {
-                std::fs::create_dir_all(parent)
-                    .with_context(|| format!("creating {}", parent.display()))?;
-            }
-            std::fs::write(p, &rows).with_context(|| format!("writing {}", p.display()))?;
-        }
-        None => {
-            let mut out = std::io::stdout().lock();
-            out.write_all(rows.as_bytes())?;
-        }
+    if let Some(e) = write_error {
+        return Err(e).context("writing the trace");
     }
+    out.flush().context("writing the trace")?;
     let o = &d.outcome;
     let n = o.cycles.max(1);
     eprintln!(
