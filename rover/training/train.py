@@ -64,6 +64,10 @@ CONFIG = {
     "goal_mask_prob": 0.5,
     "deploy_goal_prob": 0.25,  # goal = the drive's goal image (deploy-like) instead of a future frame
     "dist_weight": 0.5,  # weight of the distance loss, on (steps / 20)^2
+    # Deploy-like goals (the drive's goal image) are labelled with the frames left until the
+    # drive reached its goal, capped at max_goal_distance: the head the rover's arrival rule
+    # reads is then trained on the goals it is given (before recipe v3 they were unlabelled).
+    "deploy_distance_label": True,
     "noise_draws": 4,  # noise samples per encoded latent per iteration
 }
 
@@ -373,7 +377,11 @@ class Drives:
         deploy = rng.random(len(idx)) < deploy_goal_prob
         if deploy.any():
             goal[torch.from_numpy(deploy)] = self.goal_images[torch.from_numpy(d[deploy])].float()
-            dist[deploy] = -1.0
+            if CONFIG.get("deploy_distance_label", False):
+                left = np.minimum(T - 1 - t, CONFIG["max_goal_distance"]).astype(np.float32)
+                dist[deploy] = left[deploy]
+            else:
+                dist[deploy] = -1.0
         mask = (rng.random(len(idx)) < mask_prob).astype(np.float32)
         return obs, goal, torch.from_numpy(mask), self.actions[torch.from_numpy(idx)], torch.from_numpy(dist)
 
@@ -426,6 +434,16 @@ def validate(model, data, seed, n_loss=2048, n_wp=256, samples=8):
         dist_err.append((model.dist(z[ok]) - dist[ok]).abs().numpy())
     dist_err = np.concatenate(dist_err) if dist_err else np.zeros(1)
     out = {"val_noise_loss": tot / nb, "val_dist_loss": dtot / nb, "dist_mae_steps": float(dist_err.mean())}
+    # distance head on the deploy goal image (what the rover's arrival rule reads), against
+    # the frames left to the drive's arrival (capped): all frames, and the last 20 frames
+    sel = rng.choice(idx, size=min(n_loss, len(idx)), replace=False)
+    obs, goal, mask, act, _ = data.batch(sel, np.random.default_rng(seed + 2), deploy_goal_prob=1.0, mask_prob=0.0)
+    left = np.minimum(data.lens[data.drive_of[sel]] - 1 - data.local[sel], CONFIG["max_goal_distance"]).astype(np.float32)
+    est = model.dist(model.encoder(obs, goal, mask)).numpy()
+    err = np.abs(est - left)
+    near = left < CONFIG["max_goal_distance"]
+    out["deploy_dist_mae_steps"] = float(err.mean())
+    out["deploy_dist_mae_steps_last20"] = float(err[near].mean()) if near.any() else float("nan")
     # best-of-N waypoint error with the deploy goal image (goal-conditioned) and masked
     sel = rng.choice(idx, size=min(n_wp, len(idx)), replace=False)
     for name, mprob in [("goal", 0.0), ("masked", 1.0)]:
