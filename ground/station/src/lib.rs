@@ -7,4 +7,5 @@ pub mod predict_report;
 pub mod recording;
 pub mod rehearse;
 pub mod rrd;
+pub mod server;
 pub mod station;

@@ -96,6 +96,14 @@ enum Sub {
     /// what the rover did, and a gamma sweep (prediction.csv, check.csv, gamma.png,
     /// summary.md in --out).
     Predict(ground::predict_report::PredictOptions),
+    /// The ground command server of one site: holds the mission's command queue, the
+    /// uplink sequence (journaled), every command's stages and the telemetry archive;
+    /// consoles and scripted operations are its clients (`ground ops`). Prints what it
+    /// restored from its journal as one JSON line, then serves until Ctrl-C.
+    Serve(ServeArgs),
+    /// A client of a ground command server: submit, approve, cancel, or show its state.
+    /// Prints the server's answer as JSON.
+    Ops(OpsArgs),
     /// Open a recording (logs/<run>/recording.mcap) in the console, with a time slider.
     Replay {
         /// The MCAP file written by the ground.
@@ -103,6 +111,277 @@ enum Sub {
         #[command(flatten)]
         window: WindowArgs,
     },
+}
+
+/// Mission clock options.
+#[derive(ClapArgs, Debug, Clone)]
+struct ClockArgs {
+    /// Mission clock epoch, Unix ms (with --mission-start and --time-scale).
+    #[arg(long)]
+    clock_epoch_ms: Option<i64>,
+    #[arg(long, default_value_t = 0.0)]
+    mission_start: f64,
+    #[arg(long, default_value_t = 1.0)]
+    time_scale: f64,
+}
+
+#[derive(ClapArgs, Debug)]
+struct ServeArgs {
+    /// Take mission, link endpoint, key file and clock from a rehearsal's run directory
+    /// (its run.json); the flags below override it.
+    #[arg(long)]
+    run: Option<PathBuf>,
+    #[arg(long)]
+    mission: Option<String>,
+    /// The link's ground-side endpoint (repeatable).
+    #[arg(long)]
+    connect: Vec<String>,
+    /// Where clients (consoles, `ground ops`) connect, e.g. tcp/127.0.0.1:7460
+    /// (repeatable).
+    #[arg(long)]
+    listen: Vec<String>,
+    /// A Zenoh configuration file (JSON5) for the server's session.
+    #[arg(long)]
+    zenoh_config: Option<PathBuf>,
+    /// The ground's key file (`ground.keys`).
+    #[arg(long)]
+    key_file: Option<PathBuf>,
+    /// The server's state directory (journal `server.bin`, archive `archive.bin`).
+    #[arg(long)]
+    state_dir: PathBuf,
+    /// The mission's command policy (TOML: operators, gamma_limit, escape_limit,
+    /// keep_out_clear, mode_change); default: any operator, gamma above 0.7, escape
+    /// ceiling above 0.9, dropping a keep-out zone, start or resume while driving or
+    /// safe-stopped are hazardous.
+    #[arg(long)]
+    policy: Option<PathBuf>,
+    /// First uplink sequence number of a fresh journal (default: the Unix time in ms).
+    #[arg(long)]
+    first_seq: Option<u64>,
+    #[command(flatten)]
+    clock: ClockArgs,
+}
+
+#[derive(ClapArgs, Debug)]
+struct OpsArgs {
+    /// The server's endpoint (its --listen), repeatable.
+    #[arg(long)]
+    connect: Vec<String>,
+    #[arg(long)]
+    zenoh_config: Option<PathBuf>,
+    #[arg(long, default_value = shared::protocol::keys::DEFAULT_MISSION)]
+    mission: String,
+    /// Seconds to wait for the server's answer.
+    #[arg(long, default_value_t = 10.0)]
+    timeout_s: f64,
+    #[command(subcommand)]
+    op: Op,
+}
+
+#[derive(Subcommand, Debug)]
+enum Op {
+    /// Queue a command (exactly one of the command options).
+    Submit(SubmitArgs),
+    /// Approve a hazardous request (a second operator: not its submitter).
+    Approve {
+        #[arg(long)]
+        operator: String,
+        request: u64,
+    },
+    /// Withdraw a request awaiting approval.
+    Cancel {
+        #[arg(long)]
+        operator: String,
+        request: u64,
+    },
+    /// The server's queue, stages and the newest telemetry.
+    State,
+}
+
+#[derive(ClapArgs, Debug)]
+#[command(group(clap::ArgGroup::new("what").required(true).args(["mode", "gamma", "goal", "keep_out", "clear_keep_out", "command_json"])))]
+struct SubmitArgs {
+    #[arg(long)]
+    operator: String,
+    /// start | pause | safe-stop | resume
+    #[arg(long)]
+    mode: Option<String>,
+    /// Risk settings: the protocol's defaults with this gamma (and --escape-gamma).
+    #[arg(long)]
+    gamma: Option<f64>,
+    /// Escape ceiling with --gamma, or `never`.
+    #[arg(long, requires = "gamma")]
+    escape_gamma: Option<String>,
+    /// A goal image (PNG) ...
+    #[arg(long)]
+    goal: Option<PathBuf>,
+    /// ... and its label (default: the file's stem).
+    #[arg(long, requires = "goal")]
+    label: Option<String>,
+    /// Keep-out zones: a JSON file holding a list of {name, polygon, expires_at}.
+    #[arg(long)]
+    keep_out: Option<PathBuf>,
+    /// Clear every keep-out zone.
+    #[arg(long)]
+    clear_keep_out: bool,
+    /// Any command as JSON (the protocol's `Command`, tagged by `type`).
+    #[arg(long)]
+    command_json: Option<String>,
+    /// The bundle's lifetime, mission seconds (default one day).
+    #[arg(long)]
+    life_s: Option<f64>,
+}
+
+fn submitted_command(a: &SubmitArgs) -> anyhow::Result<shared::protocol::Command> {
+    use anyhow::Context;
+    use shared::protocol::{Command, GoalImage, ModeCommand, RiskSettings};
+    if let Some(m) = &a.mode {
+        let mode = match m.as_str() {
+            "start" => ModeCommand::Start,
+            "pause" => ModeCommand::Pause,
+            "safe-stop" | "safe_stop" => ModeCommand::SafeStop,
+            "resume" => ModeCommand::Resume,
+            other => anyhow::bail!("--mode '{other}': expected start, pause, safe-stop or resume"),
+        };
+        return Ok(Command::Mode { mode });
+    }
+    if let Some(g) = a.gamma {
+        let escape_gamma = match a.escape_gamma.as_deref() {
+            None => shared::protocol::RiskSettings::default().escape_gamma,
+            Some("never") => None,
+            Some(v) => Some(
+                v.parse::<f64>()
+                    .map_err(|_| anyhow::anyhow!("--escape-gamma '{v}': a number or `never`"))?,
+            ),
+        };
+        return Ok(Command::RiskSettings {
+            settings: RiskSettings {
+                gamma: g,
+                escape_gamma,
+                ..RiskSettings::default()
+            },
+        });
+    }
+    if let Some(p) = &a.goal {
+        let png = std::fs::read(p).with_context(|| format!("--goal {}", p.display()))?;
+        let label = a.label.clone().unwrap_or_else(|| {
+            p.file_stem()
+                .map(|s| s.to_string_lossy().to_string())
+                .unwrap_or_else(|| "goal".into())
+        });
+        return Ok(Command::Goal {
+            goal: GoalImage {
+                label,
+                png,
+                at: None,
+            },
+        });
+    }
+    if let Some(p) = &a.keep_out {
+        let text =
+            std::fs::read_to_string(p).with_context(|| format!("--keep-out {}", p.display()))?;
+        let zones = serde_json::from_str(&text)
+            .with_context(|| format!("--keep-out {}: not a JSON list of zones", p.display()))?;
+        return Ok(Command::KeepOut { zones });
+    }
+    if a.clear_keep_out {
+        return Ok(Command::KeepOut { zones: Vec::new() });
+    }
+    if let Some(j) = &a.command_json {
+        return serde_json::from_str(j).context("--command-json: not a command");
+    }
+    anyhow::bail!(
+        "say what to submit (--mode, --gamma, --goal, --keep-out, --clear-keep-out or --command-json)"
+    )
+}
+
+fn serve(a: ServeArgs) -> anyhow::Result<()> {
+    use anyhow::Context;
+    let info: Option<ground::rehearse::RunInfo> = match &a.run {
+        Some(dir) => {
+            let p = dir.join("run.json");
+            let text =
+                std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))?;
+            Some(
+                serde_json::from_str(&text)
+                    .with_context(|| format!("{} is not a run description", p.display()))?,
+            )
+        }
+        None => None,
+    };
+    let mission = a
+        .mission
+        .or_else(|| info.as_ref().map(|i| i.mission.clone()))
+        .unwrap_or_else(|| shared::protocol::keys::DEFAULT_MISSION.to_string());
+    let connect = if a.connect.is_empty() {
+        info.as_ref()
+            .map(|i| vec![i.ground_endpoint.clone()])
+            .unwrap_or_default()
+    } else {
+        a.connect
+    };
+    let key_file = a
+        .key_file
+        .or_else(|| info.as_ref().map(|i| i.key_file.clone()))
+        .ok_or_else(|| anyhow::anyhow!("ground serve needs --key-file (or --run)"))?;
+    let clock = match (a.clock.clock_epoch_ms, &info) {
+        (Some(e), _) => {
+            shared::clock::MissionClock::new(e, a.clock.mission_start, a.clock.time_scale)
+                .map_err(|e| anyhow::anyhow!("mission clock: {e}"))?
+        }
+        (None, Some(i)) => i.clock,
+        (None, None) => anyhow::bail!(
+            "ground serve needs the mission clock (--clock-epoch-ms, --mission-start, --time-scale) or --run"
+        ),
+    };
+    let policy = match &a.policy {
+        Some(p) => ground::server::policy::Policy::load(p)?,
+        None => ground::server::policy::Policy::default(),
+    };
+    let opts = ground::server::ServeOptions {
+        mission,
+        connect,
+        listen: a.listen,
+        zenoh_config: a.zenoh_config,
+        key_file,
+        state_dir: a.state_dir,
+        policy,
+        clock,
+        first_seq: a.first_seq,
+    };
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let s = stop.clone();
+    ctrlc::set_handler(move || s.store(true, std::sync::atomic::Ordering::Relaxed))?;
+    ground::server::serve(&opts, &stop)
+}
+
+fn ops(a: OpsArgs) -> anyhow::Result<()> {
+    use std::time::Duration;
+    if !(a.timeout_s.is_finite() && a.timeout_s > 0.0 && a.timeout_s <= 3600.0) {
+        anyhow::bail!("--timeout-s must be in (0, 3600], got {}", a.timeout_s);
+    }
+    if a.connect.is_empty() && a.zenoh_config.is_none() {
+        anyhow::bail!("ground ops needs the server's endpoint (--connect) or --zenoh-config");
+    }
+    let t = Duration::from_secs_f64(a.timeout_s);
+    let c =
+        ground::server::client::Client::connect(&a.connect, a.zenoh_config.clone(), &a.mission)?;
+    let out = match &a.op {
+        Op::Submit(s) => {
+            let command = submitted_command(s)?;
+            serde_json::to_string_pretty(&c.submit(&s.operator, command, s.life_s, t)?)?
+        }
+        Op::Approve { operator, request } => {
+            serde_json::to_string_pretty(&c.approve(operator, *request, t)?)?
+        }
+        Op::Cancel { operator, request } => {
+            serde_json::to_string_pretty(&c.cancel(operator, *request, t)?)?
+        }
+        Op::State => serde_json::to_string_pretty(&c.state(t)?)?,
+    };
+    println!("{out}");
+    c.close();
+    Ok(())
 }
 
 fn parse_size(s: &str) -> anyhow::Result<[f32; 2]> {
@@ -255,6 +534,8 @@ fn main() {
                 s.out.display()
             );
         }),
+        Some(Sub::Serve(a)) => serve(a),
+        Some(Sub::Ops(a)) => ops(a),
         Some(Sub::Replay { file, window }) => (|| {
             let size = parse_size(&window.size)?;
             let replay = console::ReplayBackend::open(&file)?;

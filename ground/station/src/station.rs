@@ -17,7 +17,7 @@ use transport::PendingOffers;
 use zenoh::Wait;
 
 /// Stages of a command on the mission clock.
-#[derive(Debug, Clone, Default, Serialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, serde::Deserialize)]
 pub struct CommandRecord {
     pub index: usize,
     pub id: String,
@@ -50,7 +50,7 @@ pub struct CommandRecord {
     /// times the link last reported (`shared::link::stages`).
     pub predicted: Option<StagePrediction>,
     /// The command itself (for the report's prediction of what it does; not reported).
-    #[serde(skip)]
+    #[serde(skip, default)]
     pub command: Option<Command>,
 }
 
@@ -143,6 +143,19 @@ impl CommandRecord {
             "sent"
         }
     }
+}
+
+/// A signed command not yet sent ([`Station::seal_command`]).
+#[derive(Debug, Clone)]
+pub struct Sealed {
+    pub id: MessageId,
+    pub seq: u64,
+    /// Mission time it was signed at (its envelope's `t`).
+    pub t: f64,
+    pub life: f64,
+    /// The envelope, sealed for the link.
+    pub bytes: Vec<u8>,
+    pub command: Command,
 }
 
 /// Everything the ground has heard.
@@ -387,8 +400,46 @@ impl Station {
         index
     }
 
+    /// The sequence number the next command gets.
+    pub fn next_seq(&self) -> u64 {
+        self.next_seq
+    }
+
+    /// Numbers the next command `seq` (a ground command server continuing its journaled
+    /// sequence).
+    pub fn set_next_seq(&mut self, seq: u64) {
+        self.next_seq = seq;
+    }
+
+    /// Takes back a command sent before a restart (from the ground server's journal):
+    /// its stages are tracked again, and while it is not settled it is offered again (the
+    /// link answers from its custody journal, the rover from its own: nothing is applied
+    /// twice). Returns its record index.
+    pub fn restore(&mut self, mut record: CommandRecord, bytes: Vec<u8>, life: f64) -> usize {
+        let Some(id) = MessageId::parse_hex(&record.id) else {
+            return usize::MAX;
+        };
+        let index = self.commands.len();
+        record.index = index;
+        if !record.settled() {
+            let _ = self.uplink.put(bytes.clone()).wait();
+            self.unsettled.insert(id, (bytes.clone(), life));
+            self.offers.sent(id, bytes, self.clock.wall_span(life));
+        }
+        self.commands.push(record);
+        self.by_id.insert(id, index);
+        index
+    }
+
     /// Signs and sends a command; returns its record index.
     pub fn send_command(&mut self, c: Command, life: f64) -> usize {
+        let sealed = self.seal_command(c, life);
+        self.send_sealed(sealed)
+    }
+
+    /// Signs a command with the next sequence number, without sending it (a ground
+    /// command server journals the bytes first: what it radiates survives its restart).
+    pub fn seal_command(&mut self, c: Command, life: f64) -> Sealed {
         let id = MessageId::random();
         let seq = self.next_seq;
         self.next_seq += 1;
@@ -400,15 +451,26 @@ impl Station {
             prio: Priority::Command,
             life,
         };
-        let description = c.describe();
-        if let (Some(r), Command::KeepOut { zones }) = (self.rrd.as_mut(), &c) {
-            r.keep_out(h.t, zones);
+        let bytes = Envelope::seal_for_link(h, &Payload::Command(c.clone()), &self.key);
+        Sealed {
+            id,
+            seq,
+            t: h.t,
+            life,
+            bytes,
+            command: c,
         }
-        let kept = c.clone();
-        let bytes = Envelope::seal_for_link(h, &Payload::Command(c), &self.key);
-        self.last_sent = Some((seq, bytes.clone()));
-        let i = self.publish(id, bytes, life, description, None, seq);
-        self.commands[i].command = Some(kept);
+    }
+
+    /// Sends a command signed by [`Station::seal_command`]; returns its record index.
+    pub fn send_sealed(&mut self, s: Sealed) -> usize {
+        let description = s.command.describe();
+        if let (Some(r), Command::KeepOut { zones }) = (self.rrd.as_mut(), &s.command) {
+            r.keep_out(s.t, zones);
+        }
+        self.last_sent = Some((s.seq, s.bytes.clone()));
+        let i = self.publish(s.id, s.bytes, s.life, description, None, s.seq);
+        self.commands[i].command = Some(s.command);
         i
     }
 
@@ -672,6 +734,26 @@ impl Station {
                 self.heard.planner_states.push((now, p));
             }
             _ => {}
+        }
+    }
+
+    /// Keeps at most the newest `max` telemetry messages, events and answers in memory (a
+    /// long-running server archives them on disk).
+    pub fn trim_heard(&mut self, max: usize) {
+        let h = &mut self.heard;
+        if h.telemetry.len() > max {
+            let n = h.telemetry.len() - max;
+            h.telemetry.drain(..n);
+            h.telemetry_gen.drain(..n);
+        }
+        if h.events.len() > max {
+            h.events.drain(..h.events.len() - max);
+        }
+        if h.acks.len() > max {
+            h.acks.drain(..h.acks.len() - max);
+        }
+        if h.arrivals.len() > max {
+            h.arrivals.drain(..h.arrivals.len() - max);
         }
     }
 

@@ -19,7 +19,7 @@ use crate::protocol::ContactWindowInfo;
 const APPLY_S: f64 = 0.25;
 
 /// The predicted mission times of a command's stages (`None`: no contact in the plan).
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, serde::Deserialize)]
 pub struct StagePrediction {
     pub radiated: Option<f64>,
     pub at_rover: Option<f64>,

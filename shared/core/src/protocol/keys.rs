@@ -9,6 +9,8 @@
 //! | `rgd/<m>/hop_ack/downlink`  | ground -> link                     | hop_ack (of downlink bundles)|
 //! | `rgd/<m>/link/report`       | link -> the side that sent         | link_report                  |
 //! | `rgd/<m>/link/status`       | link -> both sides                 | link_status                  |
+//! | `rgd/<m>/ground/request`    | console, operations -> ground server (query, reply) | `ground::server` requests |
+//! | `rgd/<m>/ground/state`      | ground server -> consoles          | the server's queue and stages |
 
 /// Default mission name.
 pub const DEFAULT_MISSION: &str = "demo";
@@ -27,6 +29,10 @@ pub struct Keys {
     /// rehearsal). See `docs/architecture.md`.
     pub lockstep_tick: String,
     pub lockstep_tock: String,
+    /// Ground site only: requests to the ground command server (Zenoh queries; the
+    /// reply is the server's answer) and the state it publishes (`ground::server`).
+    pub ground_request: String,
+    pub ground_state: String,
 }
 
 /// Errors in a mission name.
@@ -54,6 +60,8 @@ impl Keys {
             link_status: format!("{root}/link/status"),
             lockstep_tick: format!("{root}/lockstep/tick"),
             lockstep_tock: format!("{root}/lockstep/tock"),
+            ground_request: format!("{root}/ground/request"),
+            ground_state: format!("{root}/ground/state"),
         })
     }
 }

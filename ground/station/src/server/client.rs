@@ -1,0 +1,150 @@
+//! A client of the ground command server (consoles, scripted operations, `ground ops`).
+
+use std::time::{Duration, Instant};
+
+use shared::protocol::Command;
+use shared::protocol::keys::Keys;
+use zenoh::Wait;
+
+use super::{Reply, Request, RequestView, ServerState};
+
+/// One client session.
+pub struct Client {
+    session: zenoh::Session,
+    keys: Keys,
+}
+
+impl Client {
+    /// Connects to a server's listening endpoint(s).
+    pub fn connect(
+        connect: &[String],
+        zenoh_config: Option<std::path::PathBuf>,
+        mission: &str,
+    ) -> anyhow::Result<Client> {
+        let keys = Keys::for_mission(mission)?;
+        let session = transport::open_session(&transport::Endpoints {
+            listen: Vec::new(),
+            connect: connect.to_vec(),
+            config_file: zenoh_config,
+        })?;
+        Ok(Client { session, keys })
+    }
+
+    /// Asks the server, trying again every second until it answers or `timeout` passes.
+    /// Only idempotent requests may be retried this way (every [`Request`] is: a
+    /// submission by its token, a decision by who made it).
+    pub fn call(&self, req: &Request, timeout: Duration) -> anyhow::Result<Reply> {
+        let mut body = Vec::new();
+        ciborium::into_writer(req, &mut body)
+            .map_err(|e| anyhow::anyhow!("encoding the request: {e}"))?;
+        let t0 = Instant::now();
+        loop {
+            let left = timeout.saturating_sub(t0.elapsed());
+            let per = left
+                .min(Duration::from_secs(1))
+                .max(Duration::from_millis(50));
+            let replies = self
+                .session
+                .get(self.keys.ground_request.clone())
+                .payload(body.clone())
+                .timeout(per)
+                .wait()
+                .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
+            if let Ok(r) = replies.recv() {
+                match r.result() {
+                    Ok(sample) => {
+                        let b = sample.payload().to_bytes();
+                        return ciborium::from_reader::<Reply, _>(&b[..]).map_err(|e| {
+                            anyhow::anyhow!("the server's reply does not decode: {e}")
+                        });
+                    }
+                    Err(e) => {
+                        let b = e.payload().to_bytes();
+                        anyhow::bail!(
+                            "the server answered an error: {}",
+                            String::from_utf8_lossy(&b)
+                        );
+                    }
+                }
+            }
+            if t0.elapsed() >= timeout {
+                anyhow::bail!(
+                    "no ground server answered on {} within {:.1} s",
+                    self.keys.ground_request,
+                    timeout.as_secs_f64()
+                );
+            }
+        }
+    }
+
+    fn request(&self, req: &Request, timeout: Duration) -> anyhow::Result<RequestView> {
+        match self.call(req, timeout)? {
+            Reply::Request { request } => Ok(*request),
+            Reply::Error { message } => anyhow::bail!("{message}"),
+            Reply::State { .. } => anyhow::bail!("the server answered with its state"),
+        }
+    }
+
+    /// Queues a command as `operator`; a fresh token makes it one request however
+    /// often it is retried.
+    pub fn submit(
+        &self,
+        operator: &str,
+        command: Command,
+        life_s: Option<f64>,
+        timeout: Duration,
+    ) -> anyhow::Result<RequestView> {
+        let token = shared::protocol::MessageId::random().hex();
+        self.request(
+            &Request::Submit {
+                operator: operator.to_string(),
+                token,
+                command,
+                life_s,
+            },
+            timeout,
+        )
+    }
+
+    pub fn approve(
+        &self,
+        operator: &str,
+        request: u64,
+        timeout: Duration,
+    ) -> anyhow::Result<RequestView> {
+        self.request(
+            &Request::Approve {
+                operator: operator.to_string(),
+                request,
+            },
+            timeout,
+        )
+    }
+
+    pub fn cancel(
+        &self,
+        operator: &str,
+        request: u64,
+        timeout: Duration,
+    ) -> anyhow::Result<RequestView> {
+        self.request(
+            &Request::Cancel {
+                operator: operator.to_string(),
+                request,
+            },
+            timeout,
+        )
+    }
+
+    pub fn state(&self, timeout: Duration) -> anyhow::Result<ServerState> {
+        match self.call(&Request::State, timeout)? {
+            Reply::State { state } => Ok(*state),
+            Reply::Error { message } => anyhow::bail!("{message}"),
+            Reply::Request { .. } => anyhow::bail!("the server answered with a request"),
+        }
+    }
+
+    pub fn close(self) {
+        let _ = self.session.close().wait();
+    }
+}

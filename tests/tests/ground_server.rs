@@ -1,0 +1,337 @@
+//! The ground command server (`ground serve`) with its clients: two client sessions (the
+//! consoles' side of the protocol, headless) and the scripted operations (`ground ops`,
+//! a separate process) share one queue and one uplink sequence; a killed and restarted
+//! server continues the sequence and keeps the history and the telemetry archive; a
+//! hazardous command waits for a second operator. Real processes, real Zenoh, the real
+//! rover answering.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::process::{Child, Command as Proc, Stdio};
+use std::time::{Duration, Instant};
+
+use ground::server::client::Client;
+use ground::server::{RequestStatus, RequestView, ServerState};
+use shared::protocol::{Command, ModeCommand, RiskSettings};
+use system_tests::{Mission, bin, simple_profile};
+
+const T: Duration = Duration::from_secs(20);
+
+struct Server {
+    child: Child,
+    port: u16,
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn start_server(m: &Mission, port: u16) -> Server {
+    let dir = m.dir.join("server");
+    std::fs::write(
+        m.dir.join("policy.toml"),
+        "operators = [\"alice\", \"bob\", \"carol\"]\ngamma_limit = 0.7\n",
+    )
+    .unwrap();
+    let log = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(m.dir.join("server.log"))
+        .unwrap();
+    let mut a: Vec<String> = vec![
+        "serve".into(),
+        "--mission".into(),
+        m.name.clone(),
+        "--connect".into(),
+        format!("tcp/127.0.0.1:{}", m.ground_port),
+        "--listen".into(),
+        format!("tcp/127.0.0.1:{port}"),
+        "--key-file".into(),
+        m.key_paths.ground.display().to_string(),
+        "--state-dir".into(),
+        dir.display().to_string(),
+        "--policy".into(),
+        m.dir.join("policy.toml").display().to_string(),
+    ];
+    a.extend(m.clock.to_args());
+    let child = Proc::new(bin("ground"))
+        .args(a)
+        .stdin(Stdio::null())
+        .stdout(log.try_clone().unwrap())
+        .stderr(log)
+        .spawn()
+        .unwrap();
+    Server { child, port }
+}
+
+fn client(m: &Mission, s: &Server) -> Client {
+    Client::connect(&[format!("tcp/127.0.0.1:{}", s.port)], None, &m.name).unwrap()
+}
+
+/// `ground ops` as a separate process; its JSON answer, or its error text.
+fn ops(m: &Mission, s: &Server, args: &[&str]) -> Result<serde_json::Value, String> {
+    let mut a: Vec<String> = vec![
+        "ops".into(),
+        "--connect".into(),
+        format!("tcp/127.0.0.1:{}", s.port),
+        "--mission".into(),
+        m.name.clone(),
+    ];
+    a.extend(args.iter().map(|s| s.to_string()));
+    let out = Proc::new(bin("ground")).args(a).output().unwrap();
+    if out.status.success() {
+        Ok(serde_json::from_slice(&out.stdout).unwrap())
+    } else {
+        Err(String::from_utf8_lossy(&out.stderr).to_string())
+    }
+}
+
+fn wait_state(c: &Client, what: &str, mut cond: impl FnMut(&ServerState) -> bool) -> ServerState {
+    let t0 = Instant::now();
+    loop {
+        let s = c.state(T).unwrap();
+        if cond(&s) {
+            return s;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(40),
+            "timed out waiting for {what}: {s:#?}"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+fn gamma(g: f64) -> Command {
+    Command::RiskSettings {
+        settings: RiskSettings {
+            gamma: g,
+            ..RiskSettings::default()
+        },
+    }
+}
+
+fn applied(s: &ServerState) -> bool {
+    s.requests
+        .iter()
+        .all(|r| r.status != RequestStatus::Sent || r.stage.as_deref() == Some("applied"))
+}
+
+#[test]
+fn consoles_and_operations_share_one_queue_and_a_restarted_server_continues() {
+    let m = Mission::start(
+        "ground_server_queue",
+        &simple_profile((-1e6, 1e9), (-1e6, 1e9), 0.5, 0.0, 0.0),
+        10.0,
+    );
+    let port = transport::free_local_port().unwrap();
+    let mut srv = start_server(&m, port);
+    let (a, b) = (client(&m, &srv), client(&m, &srv));
+    // Two consoles submit at the same time, the scripted operations beside them.
+    let t0 = std::thread::scope(|sc| {
+        let ha = sc.spawn(|| {
+            (0..3)
+                .map(|i| {
+                    a.submit("alice", gamma(0.2 + 0.01 * i as f64), None, T)
+                        .unwrap()
+                })
+                .collect::<Vec<RequestView>>()
+        });
+        let hb = sc.spawn(|| {
+            (0..3)
+                .map(|i| {
+                    b.submit("bob", gamma(0.3 + 0.01 * i as f64), None, T)
+                        .unwrap()
+                })
+                .collect::<Vec<RequestView>>()
+        });
+        let scripted = ops(
+            &m,
+            &srv,
+            &["submit", "--operator", "carol", "--mode", "pause"],
+        )
+        .unwrap();
+        assert_eq!(scripted["operator"], "carol");
+        (ha.join().unwrap(), hb.join().unwrap())
+    });
+    for r in t0.0.iter().chain(t0.1.iter()) {
+        assert_eq!(r.status, RequestStatus::Sent, "{r:?}");
+        assert!(r.hazard.is_none());
+    }
+    let s = wait_state(&a, "seven commands applied", |s| {
+        s.requests.len() == 7 && applied(s)
+    });
+    let mut seqs: Vec<u64> = s.requests.iter().map(|r| r.seq.unwrap()).collect();
+    seqs.sort_unstable();
+    assert!(
+        seqs.windows(2).all(|w| w[1] == w[0] + 1),
+        "one sequence, no gaps or collisions: {seqs:?}"
+    );
+    for r in &s.requests {
+        let rec = r.record.as_ref().unwrap();
+        assert_eq!(rec.status.as_deref(), Some("accepted"), "{r:?}");
+    }
+    let mut who: Vec<&str> = s.requests.iter().map(|r| r.operator.as_str()).collect();
+    who.sort_unstable();
+    assert_eq!(
+        who,
+        ["alice", "alice", "alice", "bob", "bob", "bob", "carol"]
+    );
+    // Both consoles see the same queue, stages and senders.
+    let sb = b.state(T).unwrap();
+    let brief = |s: &ServerState| {
+        s.requests
+            .iter()
+            .map(|r| (r.id, r.operator.clone(), r.seq, r.stage.clone()))
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(brief(&s), brief(&sb));
+    let archived_before = s.archived;
+    assert!(archived_before > 0, "the server archives the downlink");
+
+    // Kill the server (no chance to clean up), wait past the old one-second restart
+    // hazard, start it again: the sequence continues, the history is kept.
+    srv.child.kill().unwrap();
+    srv.child.wait().unwrap();
+    a.close();
+    b.close();
+    std::thread::sleep(Duration::from_millis(1500));
+    srv = start_server(&m, port);
+    let c = client(&m, &srv);
+    let r = c.submit("alice", gamma(0.25), None, T).unwrap();
+    assert_eq!(
+        r.seq,
+        Some(seqs[6] + 1),
+        "the restarted server continues the sequence"
+    );
+    let s = wait_state(&c, "the eighth command applied", |s| {
+        s.requests.len() == 8 && applied(s)
+    });
+    assert_eq!(s.starts, 2);
+    assert_eq!(
+        brief(&s)[..7],
+        brief(&sb)[..7],
+        "the history survives the restart"
+    );
+    assert_eq!(
+        s.requests[7].record.as_ref().unwrap().status.as_deref(),
+        Some("accepted")
+    );
+    let tel = wait_state(&c, "telemetry with the new gamma", |s| {
+        s.telemetry.as_ref().is_some_and(|t| t.gamma == 0.25) && s.archived > archived_before
+    });
+    assert!(tel.archived > archived_before);
+    // The archive on disk reads back: distinct bundles from both runs.
+    let (recs, damaged) = ground::server::read_archive(&m.dir.join("server")).unwrap();
+    assert_eq!(damaged, 0);
+    let ids: std::collections::HashSet<_> = recs
+        .iter()
+        .map(|r| {
+            shared::protocol::Envelope::decode_unverified(&r.bytes)
+                .unwrap()
+                .id
+        })
+        .collect();
+    assert_eq!(ids.len(), recs.len(), "no bundle archived twice");
+    c.close();
+}
+
+#[test]
+fn a_hazardous_command_waits_for_a_second_operator() {
+    let m = Mission::start(
+        "ground_server_hazard",
+        &simple_profile((-1e6, 1e9), (-1e6, 1e9), 0.5, 0.0, 0.0),
+        10.0,
+    );
+    let port = transport::free_local_port().unwrap();
+    let srv = start_server(&m, port);
+    let a = client(&m, &srv);
+    let first = a.submit("alice", gamma(0.4), None, T).unwrap();
+    assert_eq!(first.status, RequestStatus::Sent);
+    wait_state(&a, "telemetry with gamma 0.4", |s| {
+        applied(s) && s.telemetry.as_ref().is_some_and(|t| t.gamma == 0.4)
+    });
+    let risky = a.submit("alice", gamma(0.9), None, T).unwrap();
+    assert_eq!(risky.status, RequestStatus::AwaitingApproval);
+    assert!(
+        risky
+            .hazard
+            .as_deref()
+            .unwrap()
+            .contains("gamma 0.9 above the mission's limit 0.7"),
+        "{risky:?}"
+    );
+    assert_eq!(risky.seq, None, "not signed, not radiated");
+    // Its submitter cannot approve it, nor can someone who is not an operator.
+    let e = a.approve("alice", risky.id, T).unwrap_err().to_string();
+    assert!(e.contains("needs a second operator"), "{e}");
+    let e = ops(
+        &m,
+        &srv,
+        &["approve", "--operator", "mallory", &risky.id.to_string()],
+    )
+    .unwrap_err();
+    assert!(e.contains("not one of the mission's operators"), "{e}");
+    // Still waiting, and the rover still runs gamma 0.4 (three mission seconds later).
+    let later = a.state(T).unwrap().telemetry.unwrap().t + 3.0;
+    let s = wait_state(&a, "telemetry three seconds on", |s| {
+        s.telemetry.as_ref().is_some_and(|t| t.t >= later)
+    });
+    assert_eq!(s.telemetry.as_ref().unwrap().gamma, 0.4);
+    assert_eq!(s.requests[1].status, RequestStatus::AwaitingApproval);
+    // A second operator approves it: radiated once, applied.
+    let ok = ops(
+        &m,
+        &srv,
+        &["approve", "--operator", "bob", &risky.id.to_string()],
+    )
+    .unwrap();
+    assert_eq!(ok["status"], "sent");
+    assert_eq!(ok["decision"]["operator"], "bob");
+    let s = wait_state(&a, "the approved gamma in force", |s| {
+        applied(s) && s.telemetry.as_ref().is_some_and(|t| t.gamma == 0.9)
+    });
+    assert_eq!(s.requests[1].seq, Some(first.seq.unwrap() + 1));
+    // A cancelled hazardous request is never radiated.
+    let escape = Command::RiskSettings {
+        settings: RiskSettings {
+            gamma: 0.5,
+            escape_gamma: Some(0.97),
+            ..RiskSettings::default()
+        },
+    };
+    let r = a.submit("alice", escape, None, T).unwrap();
+    assert!(r.hazard.as_deref().unwrap().contains("escape ceiling 0.97"));
+    let c = a.cancel("carol", r.id, T).unwrap();
+    assert_eq!(c.status, RequestStatus::Cancelled);
+    let e = a.approve("bob", r.id, T).unwrap_err().to_string();
+    assert!(
+        e.contains("does not await approval (it is cancelled)"),
+        "{e}"
+    );
+    // A pause is never held back, whatever the rover does.
+    let p = a
+        .submit(
+            "carol",
+            Command::Mode {
+                mode: ModeCommand::Pause,
+            },
+            None,
+            T,
+        )
+        .unwrap();
+    assert_eq!(p.status, RequestStatus::Sent);
+    assert_eq!(
+        p.seq,
+        Some(first.seq.unwrap() + 2),
+        "the cancelled one used no number"
+    );
+    // Bad requests get a reason, and nothing is queued for them.
+    let e = ops(&m, &srv, &["submit", "--operator", "bob", "--gamma", "1.5"]).unwrap_err();
+    assert!(e.contains("command refused") && e.contains("gamma"), "{e}");
+    let n = a.state(T).unwrap().total_requests;
+    assert_eq!(n, 4);
+    a.close();
+}
