@@ -113,10 +113,11 @@ fn gamma(g: f64) -> Command {
     }
 }
 
+/// Every radiated command has settled (applied, or answered with a refusal).
 fn applied(s: &ServerState) -> bool {
     s.requests
         .iter()
-        .all(|r| r.status != RequestStatus::Sent || r.stage.as_deref() == Some("applied"))
+        .all(|r| r.status != RequestStatus::Sent || r.record.as_ref().is_some_and(|c| c.settled()))
 }
 
 #[test]
@@ -169,10 +170,34 @@ fn consoles_and_operations_share_one_queue_and_a_restarted_server_continues() {
         seqs.windows(2).all(|w| w[1] == w[0] + 1),
         "one sequence, no gaps or collisions: {seqs:?}"
     );
+    // Each is in effect exactly once: accepted and applied, or (a risk setting the link
+    // delivered after a newer one) refused as superseded; never refused for its sequence
+    // number. The gamma in force is the newest one's.
     for r in &s.requests {
         let rec = r.record.as_ref().unwrap();
-        assert_eq!(rec.status.as_deref(), Some("accepted"), "{r:?}");
+        match rec.status.as_deref() {
+            Some("accepted") => assert!(rec.applied.is_some(), "{r:?}"),
+            Some("rejected") => {
+                assert_eq!(rec.rejection_code.as_deref(), Some("superseded"), "{r:?}")
+            }
+            other => panic!("request {} ended {other:?}", r.id),
+        }
     }
+    let newest = s
+        .requests
+        .iter()
+        .filter(|r| r.description.starts_with("risk settings"))
+        .max_by_key(|r| r.seq)
+        .unwrap();
+    let g: f64 = newest.description["risk settings gamma=".len()..]
+        .split(' ')
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap();
+    wait_state(&a, "the newest gamma in force", |s| {
+        s.telemetry.as_ref().is_some_and(|t| t.gamma == g)
+    });
     let mut who: Vec<&str> = s.requests.iter().map(|r| r.operator.as_str()).collect();
     who.sort_unstable();
     assert_eq!(
@@ -334,4 +359,109 @@ fn a_hazardous_command_waits_for_a_second_operator() {
     let n = a.state(T).unwrap().total_requests;
     assert_eq!(n, 4);
     a.close();
+}
+
+#[test]
+fn a_console_on_the_server_shows_the_shared_queue_and_approves() {
+    use egui_kittest::Harness;
+    use egui_kittest::kittest::Queryable;
+    use ground::console::{ConsoleApp, ConsoleState, ServerBackend};
+    let m = Mission::start(
+        "ground_server_console",
+        &simple_profile((-1e6, 1e9), (-1e6, 1e9), 0.5, 0.0, 0.0),
+        10.0,
+    );
+    let port = transport::free_local_port().unwrap();
+    let srv = start_server(&m, port);
+    let ep = format!("tcp/127.0.0.1:{port}");
+    // The scripted operations, as alice, ask for a hazardous gamma.
+    let risky = ops(
+        &m,
+        &srv,
+        &["submit", "--operator", "alice", "--gamma", "0.85"],
+    )
+    .unwrap();
+    assert_eq!(risky["status"], "awaiting_approval");
+    let id = risky["id"].as_u64().unwrap();
+    // Bob's console joins the server (no mission key: the server signs).
+    let backend = ServerBackend::join(&[ep], None, &m.name, "bob").unwrap();
+    let app = ConsoleApp::new(ConsoleState::new(), Box::new(backend));
+    let mut h = Harness::builder()
+        .with_size(egui::Vec2::new(1600.0, 1000.0))
+        .build_ui_state(|ui, app: &mut ConsoleApp| app.frame(ui), app);
+    let approve = format!("approve {id}");
+    let run_until = |h: &mut Harness<'_, ConsoleApp>,
+                     what: &str,
+                     cond: &dyn Fn(&Harness<'_, ConsoleApp>) -> bool| {
+        let t0 = Instant::now();
+        loop {
+            h.run();
+            if cond(h) {
+                return;
+            }
+            assert!(
+                t0.elapsed() < Duration::from_secs(30),
+                "the console never showed {what}"
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    };
+    run_until(&mut h, "the request awaiting approval", &|h| {
+        h.query_by_label(&approve).is_some()
+    });
+    assert!(
+        h.query_all_by_label_contains("gamma 0.85 above the mission's limit 0.7")
+            .next()
+            .is_some()
+    );
+    // The rover's telemetry reaches the console through the server's feed.
+    run_until(&mut h, "telemetry", &|h| h.state().state.latest.is_some());
+    // Bob approves it with a click: the server radiates it, the rover applies it.
+    h.get_by_label(&approve).click();
+    h.run();
+    assert!(
+        h.query_all_by_label_contains(&format!("request {id} approved by bob"))
+            .next()
+            .is_some(),
+        "the console notes the approval"
+    );
+    let c = client(&m, &srv);
+    let s = wait_state(&c, "the approved command applied", |s| {
+        applied(s) && s.telemetry.as_ref().is_some_and(|t| t.gamma == 0.85)
+    });
+    let r = &s.requests[0];
+    assert_eq!(
+        r.decision.as_ref().map(|d| d.operator.as_str()),
+        Some("bob")
+    );
+    assert_eq!(r.status, RequestStatus::Sent);
+    // The console's queue shows who sent it and who approved it.
+    run_until(&mut h, "the approved command in the queue", &|h| {
+        h.query_all_by_label_contains("alice: risk settings gamma=0.85")
+            .next()
+            .is_some()
+            && h.query_all_by_label_contains("approved by bob")
+                .next()
+                .is_some()
+    });
+    assert!(h.query_by_label(&approve).is_none(), "no longer waiting");
+    // Bob sends risk settings from the console's form: the server queues them as his,
+    // and every client sees them.
+    h.get_by_label("gamma").focus();
+    h.run();
+    h.get_by_label("gamma").set_text_value_accesskit("0.6");
+    h.run();
+    h.get_by_label("Send risk settings").click();
+    h.run();
+    let s = wait_state(&c, "bob's risk settings applied", |s| {
+        s.requests.len() == 2 && applied(s) && s.telemetry.as_ref().is_some_and(|t| t.gamma == 0.6)
+    });
+    assert_eq!(s.requests[1].operator, "bob");
+    assert_eq!(s.requests[1].seq, Some(s.requests[0].seq.unwrap() + 1));
+    run_until(&mut h, "bob's command in the queue", &|h| {
+        h.query_all_by_label_contains("bob: risk settings gamma=0.6")
+            .next()
+            .is_some()
+    });
+    c.close();
 }

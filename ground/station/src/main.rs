@@ -70,6 +70,16 @@ enum Sub {
         /// Join the rehearsal whose run directory this is (its run.json).
         #[arg(long)]
         run: Option<PathBuf>,
+        /// Join a ground command server (its --listen endpoint) instead of the link: the
+        /// server signs and radiates, every console sees its queue (needs --operator).
+        #[arg(long, conflicts_with_all = ["run", "connect", "key_file"])]
+        server: Option<String>,
+        /// The operator this console acts as (with --server).
+        #[arg(long, requires = "server")]
+        operator: Option<String>,
+        /// A Zenoh configuration file for the console's session (with --server).
+        #[arg(long, requires = "server")]
+        zenoh_config: Option<PathBuf>,
         /// The link's ground-side endpoint, e.g. tcp/127.0.0.1:7447.
         #[arg(long)]
         connect: Option<String>,
@@ -414,6 +424,27 @@ fn report_shot(r: Option<(bool, String)>, wanted: bool) -> anyhow::Result<()> {
 fn gui(sub: Option<Sub>) -> anyhow::Result<()> {
     let (join, offline, w) = match sub {
         Some(Sub::Gui {
+            server: Some(server),
+            operator,
+            zenoh_config,
+            mission,
+            window,
+            ..
+        }) => {
+            let operator =
+                operator.ok_or_else(|| anyhow::anyhow!("--server needs --operator NAME"))?;
+            let mission =
+                mission.unwrap_or_else(|| shared::protocol::keys::DEFAULT_MISSION.to_string());
+            let size = parse_size(&window.size)?;
+            let backend =
+                console::ServerBackend::join(&[server], zenoh_config, &mission, &operator)?;
+            let st = console::initial_state(window.scenario.as_deref(), &window.goals)?;
+            let mut app = ConsoleApp::new(st, Box::new(backend));
+            app.screenshot = plan(&window);
+            let r = console::run_native(app, "RGD operator console (ground server)", size)?;
+            return report_shot(r, window.screenshot.is_some());
+        }
+        Some(Sub::Gui {
             run,
             connect,
             mission,
@@ -423,6 +454,7 @@ fn gui(sub: Option<Sub>) -> anyhow::Result<()> {
             time_scale,
             offline,
             window,
+            ..
         }) => {
             let clock = match clock_epoch_ms {
                 Some(e) => Some(

@@ -809,7 +809,50 @@ impl ConsoleApp {
             });
     }
 
+    /// Requests waiting for a second operator (a console on a ground server): approve
+    /// (not one's own) or cancel.
+    fn approvals(&mut self, ui: &mut egui::Ui) {
+        if self.state.approvals.is_empty() {
+            return;
+        }
+        ui.heading("Awaiting approval");
+        let me = self.state.operator.clone().unwrap_or_default();
+        let mut clicked: Option<(u64, bool)> = None;
+        // Buttons first, text wrapped below: the queue shares its row with the plots.
+        for a in &self.state.approvals {
+            ui.horizontal(|ui| {
+                let own = a.operator == me;
+                let b = ui
+                    .add_enabled(!own, egui::Button::new(format!("approve {}", a.request)))
+                    .on_disabled_hover_text("a second operator must approve it");
+                if b.clicked() {
+                    clicked = Some((a.request, true));
+                }
+                if ui.button(format!("cancel {}", a.request)).clicked() {
+                    clicked = Some((a.request, false));
+                }
+                ui.label(format!("request {} from {}", a.request, a.operator));
+            });
+            ui.label(&a.description);
+            ui.colored_label(Color32::from_rgb(255, 170, 60), &a.hazard);
+        }
+        if let Some((id, approve)) = clicked {
+            let r = if approve {
+                self.backend.approve(id)
+            } else {
+                self.backend.cancel(id)
+            };
+            let now = self.state.now;
+            match r {
+                Ok(m) => self.state.note(m),
+                Err(e) => self.state.note_error(now, e),
+            }
+        }
+        ui.separator();
+    }
+
     fn command_queue(&mut self, ui: &mut egui::Ui) {
+        self.approvals(ui);
         ui.heading("Command queue");
         if self.state.commands.is_empty() {
             ui.label("no commands sent");

@@ -42,6 +42,15 @@ pub trait Backend {
     }
     /// Moves a replay's cursor; starts or stops playing.
     fn seek(&mut self, _t: f64, _playing: bool, _speed: f64) {}
+    /// Approves a request waiting for a second operator (a console on a ground server);
+    /// what happened, or why not.
+    fn approve(&mut self, _request: u64) -> Result<String, String> {
+        Err("approvals are made on a ground server's console (ground gui --server)".into())
+    }
+    /// Cancels a request waiting for approval.
+    fn cancel(&mut self, _request: u64) -> Result<String, String> {
+        Err("approvals are made on a ground server's console (ground gui --server)".into())
+    }
 }
 
 /// What to do with the station when the console closes (finish recordings, write the

@@ -11,10 +11,12 @@ pub mod app;
 pub mod assets;
 pub mod backend;
 pub mod prediction;
+pub mod server_backend;
 pub mod state;
 
 pub use app::{ConsoleApp, ScreenshotPlan, run_native};
 pub use backend::{Backend, LiveBackend, ReplayBackend};
+pub use server_backend::ServerBackend;
 pub use state::ConsoleState;
 
 /// Builds the console's initial state: the scenario's terrain and goals and any goal

@@ -539,6 +539,17 @@ impl Default for MapView {
     }
 }
 
+/// A request waiting for a second operator's approval.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PendingApproval {
+    pub request: u64,
+    /// Who submitted it.
+    pub operator: String,
+    pub description: String,
+    /// Why it waits.
+    pub hazard: String,
+}
+
 /// Everything the console knows and shows.
 #[derive(Debug, Clone, Default)]
 pub struct ConsoleState {
@@ -553,6 +564,10 @@ pub struct ConsoleState {
     pub link: Option<(f64, LinkStatus)>,
     pub log: Vec<LogLine>,
     pub commands: Vec<CommandRecord>,
+    /// Requests waiting for a second operator's approval (a console on a ground server).
+    pub approvals: Vec<PendingApproval>,
+    /// The operator this console acts as (a console on a ground server).
+    pub operator: Option<String>,
     pub goals: Vec<GoalEntry>,
     pub selected_goal: Option<usize>,
     /// Goals of the route being built, in order (indices into `goals`).

@@ -144,6 +144,11 @@ impl Client {
         }
     }
 
+    /// The client's Zenoh session (to subscribe to the server's state and feed).
+    pub fn session(&self) -> &zenoh::Session {
+        &self.session
+    }
+
     pub fn close(self) {
         let _ = self.session.close().wait();
     }

@@ -131,6 +131,8 @@ pub struct TelemetryBrief {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ServerState {
     pub mission: String,
+    /// The mission clock the server runs on (a console joining it takes this one).
+    pub clock: MissionClock,
     /// Mission time the server (last) started, and how many starts its journal holds.
     pub started_t: f64,
     pub starts: u64,
@@ -154,6 +156,18 @@ pub struct Archived {
     /// The envelope as received.
     #[serde(with = "serde_bytes")]
     pub bytes: Vec<u8>,
+}
+
+/// Decodes one record of the consoles' live feed (`rgd/<m>/ground/tap`, a framed
+/// [`Archived`]) into its ground time and the opened bundle. The server verified the
+/// bundle before archiving it; a console on the site trusts its server (the site's
+/// router lets only the server publish there) and holds no mission key.
+pub fn open_tapped(frame: &[u8]) -> Option<(f64, shared::protocol::Opened)> {
+    let (rec, _) = shared::framing::frame_at::<Archived>(frame, 0, MAX_REQUEST_BYTES * 2)?;
+    let envelope = Envelope::decode_unverified(&rec.bytes).ok()?;
+    let payload = Payload::decode_body(envelope.kind, &envelope.body).ok()?;
+    payload.validate().ok()?;
+    Some((rec.t, shared::protocol::Opened { envelope, payload }))
 }
 
 /// Reads a server's telemetry archive (`DIR/archive.bin`): every intact record, oldest
@@ -190,6 +204,7 @@ pub struct CommandServer {
     started_t: f64,
     queryable: zenoh::query::Queryable<zenoh::handlers::FifoChannelHandler<zenoh::query::Query>>,
     state_pub: zenoh::pubsub::Publisher<'static>,
+    tap_pub: zenoh::pubsub::Publisher<'static>,
     dirty: bool,
     last_state: Option<Instant>,
 }
@@ -232,6 +247,10 @@ impl CommandServer {
             .declare_publisher(keys.ground_state.clone())
             .wait()
             .map_err(zerr)?;
+        let tap_pub = session
+            .declare_publisher(keys.ground_tap.clone())
+            .wait()
+            .map_err(zerr)?;
         let apath = state_dir.join("archive.bin");
         let mut archived = HashSet::new();
         if apath.exists() {
@@ -262,6 +281,7 @@ impl CommandServer {
             started_t: 0.0,
             queryable,
             state_pub,
+            tap_pub,
             dirty: true,
             last_state: None,
         };
@@ -652,6 +672,7 @@ impl CommandServer {
             .collect();
         ServerState {
             mission: self.mission.clone(),
+            clock: self.station.clock,
             started_t: self.started_t,
             starts: self.starts,
             next_seq: self.station.next_seq(),
@@ -723,13 +744,21 @@ impl CommandServer {
         let got = std::mem::take(tap);
         let mut wrote = false;
         for (t, o) in got {
-            if matches!(o.payload, Payload::LinkStatus(_)) || !self.archived.insert(o.envelope.id) {
+            let status = matches!(o.payload, Payload::LinkStatus(_));
+            if !status && !self.archived.insert(o.envelope.id) {
                 continue;
             }
-            let f = shared::framing::frame(&Archived {
+            let rec = Archived {
                 t,
                 bytes: o.envelope.encode(),
-            })?;
+            };
+            let f = shared::framing::frame(&rec)?;
+            // The consoles' live feed: the record, frame and all; the link's status goes
+            // to the consoles' link panel but not into the archive.
+            let _ = self.tap_pub.put(f.clone()).wait();
+            if status {
+                continue;
+            }
             self.archive.write_all(&f)?;
             wrote = true;
         }

@@ -11,6 +11,7 @@
 //! | `rgd/<m>/link/status`       | link -> both sides                 | link_status                  |
 //! | `rgd/<m>/ground/request`    | console, operations -> ground server (query, reply) | `ground::server` requests |
 //! | `rgd/<m>/ground/state`      | ground server -> consoles          | the server's queue and stages |
+//! | `rgd/<m>/ground/tap`        | ground server -> consoles          | each distinct downlink bundle, as archived |
 
 /// Default mission name.
 pub const DEFAULT_MISSION: &str = "demo";
@@ -33,6 +34,7 @@ pub struct Keys {
     /// reply is the server's answer) and the state it publishes (`ground::server`).
     pub ground_request: String,
     pub ground_state: String,
+    pub ground_tap: String,
 }
 
 /// Errors in a mission name.
@@ -62,6 +64,7 @@ impl Keys {
             lockstep_tock: format!("{root}/lockstep/tock"),
             ground_request: format!("{root}/ground/request"),
             ground_state: format!("{root}/ground/state"),
+            ground_tap: format!("{root}/ground/tap"),
         })
     }
 }

@@ -1,0 +1,159 @@
+//! The console as a client of the site's ground command server (`ground gui --server`):
+//! its commands are requests to the server (which signs and radiates them), its queue is
+//! the server's (every console sees the same one, and who sent what), its data is the
+//! server's live feed of what it archives, and it can approve or cancel what waits for
+//! a second operator. It holds no mission key.
+
+use std::time::Duration;
+
+use shared::clock::MissionClock;
+use shared::protocol::Command;
+use shared::protocol::keys::Keys;
+use zenoh::Wait;
+
+use super::backend::{Backend, COMMAND_LIFETIME_S};
+use super::state::{ConsoleState, PendingApproval};
+use crate::server::client::Client;
+use crate::server::{RequestStatus, ServerState};
+use crate::station::CommandRecord;
+
+/// How long the console waits for the server's answer to one click.
+const ANSWER_TIMEOUT: Duration = Duration::from_secs(3);
+
+type Sub = zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
+
+pub struct ServerBackend {
+    client: Client,
+    operator: String,
+    clock: MissionClock,
+    label: String,
+    tap: Sub,
+    state: Sub,
+    last: Option<ServerState>,
+}
+
+impl ServerBackend {
+    /// Joins the server at `connect` as `operator`; the mission clock comes from the
+    /// server.
+    pub fn join(
+        connect: &[String],
+        zenoh_config: Option<std::path::PathBuf>,
+        mission: &str,
+        operator: &str,
+    ) -> anyhow::Result<Self> {
+        crate::server::policy::check_name(operator)?;
+        let client = Client::connect(connect, zenoh_config, mission)?;
+        let keys = Keys::for_mission(mission)?;
+        let zerr = |e: zenoh::Error| anyhow::anyhow!("zenoh: {e}");
+        let tap = client
+            .session()
+            .declare_subscriber(keys.ground_tap.clone())
+            .wait()
+            .map_err(zerr)?;
+        let state = client
+            .session()
+            .declare_subscriber(keys.ground_state.clone())
+            .wait()
+            .map_err(zerr)?;
+        let first = client.state(Duration::from_secs(15))?;
+        Ok(Self {
+            clock: first.clock,
+            label: format!(
+                "server: mission {mission} via {} as {operator}",
+                connect.join(", ")
+            ),
+            client,
+            operator: operator.to_string(),
+            tap,
+            state,
+            last: Some(first),
+        })
+    }
+
+    fn show(&self, st: &mut ConsoleState, s: &ServerState) {
+        st.operator = Some(self.operator.clone());
+        st.commands = s
+            .requests
+            .iter()
+            .filter(|r| r.status == RequestStatus::Sent)
+            .map(|r| {
+                let mut rec = r.record.clone().unwrap_or_else(|| CommandRecord {
+                    seq: r.seq.unwrap_or(0),
+                    sent: r.submitted_t,
+                    ..CommandRecord::default()
+                });
+                rec.index = r.id as usize;
+                let approved = match &r.decision {
+                    Some(d) if d.approved => format!(", approved by {}", d.operator),
+                    _ => String::new(),
+                };
+                rec.description = format!("{}: {}{approved}", r.operator, r.description);
+                rec
+            })
+            .collect();
+        st.approvals = s
+            .requests
+            .iter()
+            .filter(|r| r.status == RequestStatus::AwaitingApproval)
+            .map(|r| PendingApproval {
+                request: r.id,
+                operator: r.operator.clone(),
+                description: r.description.clone(),
+                hazard: r.hazard.clone().unwrap_or_default(),
+            })
+            .collect();
+    }
+}
+
+impl Backend for ServerBackend {
+    fn describe(&self) -> String {
+        self.label.clone()
+    }
+    fn now(&self) -> f64 {
+        self.clock.now()
+    }
+    fn poll(&mut self, st: &mut ConsoleState) {
+        st.now = self.now();
+        while let Ok(Some(s)) = self.tap.try_recv() {
+            if let Some((rx, o)) = crate::server::open_tapped(&s.payload().to_bytes()) {
+                st.ingest(rx, &o);
+            }
+        }
+        while let Ok(Some(s)) = self.state.try_recv() {
+            if let Ok(state) = ciborium::from_reader::<ServerState, _>(&s.payload().to_bytes()[..])
+            {
+                self.last = Some(state);
+            }
+        }
+        if let Some(s) = self.last.take() {
+            self.show(st, &s);
+        }
+    }
+    fn send(&mut self, c: Command) -> Result<usize, String> {
+        c.validate().map_err(|e| e.to_string())?;
+        let r = self
+            .client
+            .submit(&self.operator, c, Some(COMMAND_LIFETIME_S), ANSWER_TIMEOUT)
+            .map_err(|e| format!("{e:#}"))?;
+        Ok(r.id as usize)
+    }
+    fn approve(&mut self, request: u64) -> Result<String, String> {
+        let r = self
+            .client
+            .approve(&self.operator, request, ANSWER_TIMEOUT)
+            .map_err(|e| format!("{e:#}"))?;
+        Ok(format!(
+            "request {} approved by {}: sent as seq {}",
+            r.id,
+            self.operator,
+            r.seq.unwrap_or(0)
+        ))
+    }
+    fn cancel(&mut self, request: u64) -> Result<String, String> {
+        let r = self
+            .client
+            .cancel(&self.operator, request, ANSWER_TIMEOUT)
+            .map_err(|e| format!("{e:#}"))?;
+        Ok(format!("request {} cancelled by {}", r.id, self.operator))
+    }
+}

@@ -1,0 +1,164 @@
+//! The ground site's router (`rgd-router` with the shipped `deploy/zenoh/ground-router.json5`,
+//! certificates from `scripts/make-certs`): mutual TLS, and access control that denies by
+//! default. The command server may publish on the uplink; a console (a valid certificate
+//! of another role) cannot, nor can a peer without a certificate; a console may still ask
+//! the server. Real router process, real Zenoh, real TLS.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use system_tests::{bin, temp_dir};
+use zenoh::Wait;
+
+struct Router(Child);
+
+impl Drop for Router {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+/// A client session of `role` (its certificate), or the error opening it.
+fn client(certs: &Path, port: u16, role: Option<&str>) -> Result<zenoh::Session, String> {
+    let mut c = zenoh::Config::default();
+    let mut set = |k: &str, v: String| c.insert_json5(k, &v).unwrap();
+    set("mode", "\"client\"".into());
+    set("connect/endpoints", format!("[\"tls/localhost:{port}\"]"));
+    set("connect/timeout_ms", "4000".into());
+    set("connect/exit_on_failure", "true".into());
+    set("scouting/multicast/enabled", "false".into());
+    set(
+        "transport/link/tls/root_ca_certificate",
+        format!("\"{}/ca.pem\"", certs.display()),
+    );
+    if let Some(r) = role {
+        set("transport/link/tls/enable_mtls", "true".into());
+        set(
+            "transport/link/tls/connect_private_key",
+            format!("\"{}/{r}.key\"", certs.display()),
+        );
+        set(
+            "transport/link/tls/connect_certificate",
+            format!("\"{}/{r}.pem\"", certs.display()),
+        );
+    }
+    zenoh::open(c).wait().map_err(|e| e.to_string())
+}
+
+#[test]
+fn the_ground_router_lets_only_the_server_publish_on_the_uplink() {
+    let dir = temp_dir("access_control");
+    let certs = dir.join("certs");
+    let out = Command::new(repo().join("scripts/make-certs"))
+        .arg(&certs)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let port = transport::free_local_port().unwrap();
+    let cfg = std::fs::read_to_string(repo().join("deploy/zenoh/ground-router.json5"))
+        .unwrap()
+        .replace("deploy/certs/", &format!("{}/", certs.display()))
+        .replace("tls/127.0.0.1:7460", &format!("tls/127.0.0.1:{port}"));
+    std::fs::write(dir.join("ground-router.json5"), cfg).unwrap();
+    let log = std::fs::File::create(dir.join("router.log")).unwrap();
+    let _router = Router(
+        Command::new(bin("rgd-router"))
+            .arg("--config")
+            .arg(dir.join("ground-router.json5"))
+            .stdin(Stdio::null())
+            .stdout(log.try_clone().unwrap())
+            .stderr(log)
+            .spawn()
+            .unwrap(),
+    );
+    // The link's ground side listens on the uplink.
+    let t0 = Instant::now();
+    let link = loop {
+        match client(&certs, port, Some("link")) {
+            Ok(s) => break s,
+            Err(_) if t0.elapsed() < Duration::from_secs(15) => {
+                std::thread::sleep(Duration::from_millis(200));
+            }
+            Err(e) => panic!(
+                "the link cannot join the router: {e}; see {}",
+                dir.display()
+            ),
+        }
+    };
+    let uplink = link.declare_subscriber("rgd/demo/uplink").wait().unwrap();
+    let server = client(&certs, port, Some("ground-server")).unwrap();
+    let console = client(&certs, port, Some("console")).unwrap();
+    // No certificate: mutual TLS refuses the connection.
+    let anonymous = client(&certs, port, None);
+    assert!(
+        anonymous.is_err(),
+        "a client without a certificate joined the router"
+    );
+    // The server answers requests; the console may ask.
+    let _q = server
+        .declare_queryable("rgd/demo/ground/request")
+        .callback(|query| {
+            let _ = query.reply(query.key_expr().clone(), "ok").wait();
+        })
+        .wait()
+        .unwrap();
+    let server_pub = server.declare_publisher("rgd/demo/uplink").wait().unwrap();
+    let console_pub = console.declare_publisher("rgd/demo/uplink").wait().unwrap();
+    std::thread::sleep(Duration::from_millis(500));
+    let mut heard: Vec<String> = Vec::new();
+    let t0 = Instant::now();
+    let mut answered = false;
+    while t0.elapsed() < Duration::from_secs(10)
+        && !(heard.iter().any(|h| h == "server") && answered)
+    {
+        console_pub.put("console").wait().unwrap();
+        server_pub.put("server").wait().unwrap();
+        let replies = console
+            .get("rgd/demo/ground/request")
+            .payload("state?")
+            .timeout(Duration::from_millis(300))
+            .wait()
+            .unwrap();
+        if let Ok(Some(r)) = replies.recv_timeout(Duration::from_millis(300))
+            && r.result().is_ok()
+        {
+            answered = true;
+        }
+        while let Ok(Some(s)) = uplink.try_recv() {
+            heard.push(String::from_utf8_lossy(&s.payload().to_bytes()).to_string());
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    while let Ok(Some(s)) = uplink.try_recv() {
+        heard.push(String::from_utf8_lossy(&s.payload().to_bytes()).to_string());
+    }
+    assert!(
+        heard.iter().any(|h| h == "server"),
+        "the server's uplink did not arrive: {heard:?}; see {}",
+        dir.display()
+    );
+    assert!(
+        answered,
+        "the console's request to the server got no answer"
+    );
+    assert!(
+        !heard.iter().any(|h| h == "console"),
+        "the router passed a console's uplink publication: {heard:?}"
+    );
+    for s in [link, server, console] {
+        let _ = s.close().wait();
+    }
+}
