@@ -10,7 +10,9 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use system_tests::{bin, temp_dir};
+use shared::clock::MissionClock;
+use shared::protocol::MissionKeys;
+use system_tests::{bin, simple_profile, temp_dir};
 use zenoh::Wait;
 
 struct Router(Child);
@@ -161,4 +163,163 @@ fn the_ground_router_lets_only_the_server_publish_on_the_uplink() {
     for s in [link, server, console] {
         let _ = s.close().wait();
     }
+}
+
+/// The shipped configuration `name` (deploy/zenoh/), its certificate paths pointed at
+/// `certs` and its ports 7460-7463 replaced by `ports`, written into `dir`.
+fn config(dir: &Path, certs: &Path, ports: &[u16; 4], name: &str) -> PathBuf {
+    let mut c = std::fs::read_to_string(repo().join("deploy/zenoh").join(name))
+        .unwrap()
+        .replace("deploy/certs/", &format!("{}/", certs.display()));
+    for (i, p) in ports.iter().enumerate() {
+        c = c.replace(&format!(":{}\"", 7460 + i), &format!(":{p}\""));
+    }
+    let out = dir.join(name);
+    std::fs::write(&out, c).unwrap();
+    out
+}
+
+fn spawn(dir: &Path, name: &str, args: &[String], log: &str) -> Router {
+    let f = std::fs::File::create(dir.join(log)).unwrap();
+    Router(
+        Command::new(bin(name))
+            .args(args)
+            .stdin(Stdio::null())
+            .stdout(f.try_clone().unwrap())
+            .stderr(f)
+            .spawn()
+            .unwrap(),
+    )
+}
+
+fn s(v: &[&str]) -> Vec<String> {
+    v.iter().map(|x| x.to_string()).collect()
+}
+
+#[test]
+fn a_routed_deployment_over_mutual_tls_carries_commands_and_telemetry() {
+    // ground site: router, server, a console; link site: two routers (ground and rover
+    // networks) and the link; rover site: router and rover. Four routers, all links TLS.
+    let dir = temp_dir("routed");
+    let certs = dir.join("certs");
+    let out = Command::new(repo().join("scripts/make-certs"))
+        .arg(&certs)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let ports = [0; 4].map(|_| transport::free_local_port().unwrap());
+    let mut procs = Vec::new();
+    for (name, log) in [
+        ("rover-router.json5", "rover-router.log"),
+        ("link-rover-router.json5", "link-rover-router.log"),
+        ("ground-router.json5", "ground-router.log"),
+        ("link-ground-router.json5", "link-ground-router.log"),
+    ] {
+        let c = config(&dir, &certs, &ports, name);
+        procs.push(spawn(
+            &dir,
+            "rgd-router",
+            &[s(&["--config"]), vec![c.display().to_string()]].concat(),
+            log,
+        ));
+    }
+    let keys = MissionKeys::generate();
+    let kp = keys.write(&dir).unwrap();
+    let clock = MissionClock::starting_in(Duration::from_millis(1500), 0.0, 10.0).unwrap();
+    let mission = "routed";
+    std::fs::write(
+        dir.join("link.toml"),
+        simple_profile((-1e6, 1e9), (-1e6, 1e9), 0.5, 0.0, 0.0),
+    )
+    .unwrap();
+    let common = |key: &Path| {
+        let mut a = s(&["--mission", mission, "--key-file"]);
+        a.push(key.display().to_string());
+        a.extend(clock.to_args());
+        a
+    };
+    let mut link = vec![
+        "--profile".to_string(),
+        dir.join("link.toml").display().to_string(),
+        "--ground-zenoh-config".into(),
+        config(&dir, &certs, &ports, "client-link-ground.json5")
+            .display()
+            .to_string(),
+        "--rover-zenoh-config".into(),
+        config(&dir, &certs, &ports, "client-link-rover.json5")
+            .display()
+            .to_string(),
+        "--status-period-ms".into(),
+        "100".into(),
+        "--state-dir".into(),
+        dir.join("link-state").display().to_string(),
+    ];
+    link.extend(common(&kp.link));
+    procs.push(spawn(&dir, "link", &link, "link.log"));
+    let mut rover = vec![
+        "--state-dir".to_string(),
+        dir.join("rover-state").display().to_string(),
+        "--zenoh-config".into(),
+        config(&dir, &certs, &ports, "client-rover.json5")
+            .display()
+            .to_string(),
+    ];
+    rover.extend(common(&kp.rover));
+    procs.push(spawn(&dir, "rover", &rover, "rover.log"));
+    let mut server = vec![
+        "serve".to_string(),
+        "--zenoh-config".into(),
+        config(&dir, &certs, &ports, "client-ground-server.json5")
+            .display()
+            .to_string(),
+        "--state-dir".into(),
+        dir.join("server").display().to_string(),
+    ];
+    server.extend(common(&kp.ground));
+    procs.push(spawn(&dir, "ground", &server, "server.log"));
+    // A console on the ground site's router: no mission key, no direct path to the link.
+    let console = ground::server::client::Client::connect(
+        &[],
+        Some(config(&dir, &certs, &ports, "client-console.json5")),
+        mission,
+    )
+    .unwrap();
+    let t = Duration::from_secs(20);
+    let cmd = shared::protocol::Command::RiskSettings {
+        settings: shared::protocol::RiskSettings {
+            gamma: 0.3,
+            ..Default::default()
+        },
+    };
+    let r = console.submit("alice", cmd, None, t).unwrap();
+    assert_eq!(r.status, ground::server::RequestStatus::Sent);
+    let t0 = Instant::now();
+    let st = loop {
+        let st = console.state(t).unwrap();
+        let done = st.requests[0]
+            .record
+            .as_ref()
+            .is_some_and(|c| c.applied.is_some())
+            && st.telemetry.as_ref().is_some_and(|x| x.gamma == 0.3);
+        if done {
+            break st;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(45),
+            "the command or the telemetry did not cross the routers: {st:#?}; see {}",
+            dir.display()
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    assert!(
+        st.link_heard,
+        "the link's status crossed the ground routers"
+    );
+    assert!(st.archived > 0);
+    console.close();
+    drop(procs);
 }
