@@ -589,6 +589,7 @@ impl Arm {
             seed,
             escape_gamma: opts.escape_gamma,
             stop_after_s: opts.stop_after_s,
+            arrival_steps: opts.arrival_steps,
             ..Default::default()
         };
         self.rule.apply(&mut cfg);
@@ -669,6 +670,9 @@ pub struct EvalOptions {
     /// latched safe stop, which ends the drive as a stall (`None`: never latch).
     pub escape_gamma: Option<f32>,
     pub stop_after_s: Option<f64>,
+    /// The arrival rule's threshold on the distance head's estimate, steps
+    /// (`ExecutiveConfig::arrival_steps`; a constant to choose on validation worlds).
+    pub arrival_steps: f32,
 }
 
 impl EvalOptions {
@@ -925,6 +929,8 @@ pub struct Drive {
     /// The escape and stop settings the drive ran with.
     pub escape_gamma: Option<f32>,
     pub stop_after_s: Option<f64>,
+    /// The arrival threshold the drive ran with, steps.
+    pub arrival_steps: f32,
     /// The body's closest approach to the goal over the drive (cycle ends), metres.
     pub closest_to_goal_m: f64,
 }
@@ -1148,6 +1154,7 @@ fn drive_from(
         }),
         escape_gamma: exec.cfg.escape_gamma,
         stop_after_s: exec.cfg.stop_after_s,
+        arrival_steps: exec.cfg.arrival_steps,
     })
 }
 
@@ -1260,10 +1267,18 @@ pub struct TrialRecord {
     pub escape_gamma: Option<f32>,
     #[serde(default)]
     pub stop_after_s: Option<f64>,
+    /// The arrival threshold, steps (records of runs before it was an option: 1, the
+    /// default they drove with).
+    #[serde(default = "legacy_arrival_steps")]
+    pub arrival_steps: f32,
 }
 
 fn legacy_escape_gamma() -> Option<f32> {
     Some(0.9)
+}
+
+fn legacy_arrival_steps() -> f32 {
+    1.0
 }
 
 impl TrialRecord {
@@ -1328,6 +1343,7 @@ impl TrialRecord {
             stage_pct_ms: d.stage_pct_ms,
             escape_gamma: d.escape_gamma,
             stop_after_s: d.stop_after_s,
+            arrival_steps: d.arrival_steps,
         }
     }
 }
@@ -2462,6 +2478,7 @@ pub fn run(opts: &EvalOptions, scenarios: &[ScenarioRun], jsonl: Option<&Path>) 
                         && r.seed == seed
                         && r.escape_gamma == opts.escape_gamma
                         && r.stop_after_s == opts.stop_after_s
+                        && r.arrival_steps == opts.arrival_steps
                 }) {
                     Some(i) => kept.push(previous[i].clone()),
                     None => jobs.push((ai, si, t)),

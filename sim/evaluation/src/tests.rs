@@ -163,6 +163,7 @@ fn record(arm: &Arm, scenario: &str, trial: u32, gs: bool, sf: bool) -> TrialRec
         cycle_max_ms: 70.0,
         escape_gamma: Some(0.9),
         stop_after_s: Some(10.0),
+        arrival_steps: 1.0,
     }
 }
 
@@ -317,6 +318,7 @@ fn options(scenarios: Vec<PathBuf>, out: PathBuf) -> EvalOptions {
         resume: false,
         escape_gamma: Some(0.9),
         stop_after_s: Some(10.0),
+        arrival_steps: autonomy::ExecutiveConfig::default().arrival_steps,
     }
 }
 

@@ -94,6 +94,10 @@ struct Args {
     /// ends the drive as a stall), or `never` (default: the protocol's default).
     #[arg(long)]
     stop_after: Option<String>,
+    /// The arrival rule's threshold on the distance head's estimate, steps of 0.25 s
+    /// (default: the executive's).
+    #[arg(long)]
+    arrival_steps: Option<f32>,
 }
 
 /// A number, or `never` (`None`); absent: `default`.
@@ -178,6 +182,11 @@ fn real_main(a: Args) -> anyhow::Result<()> {
             a.stop_after.as_deref(),
             shared::protocol::RiskSettings::default().stop_after_s,
         )?,
+        arrival_steps: match a.arrival_steps {
+            None => autonomy::ExecutiveConfig::default().arrival_steps,
+            Some(v) if v.is_finite() && (0.0..=20.0).contains(&v) => v,
+            Some(v) => anyhow::bail!("--arrival-steps must be in [0, 20], got {v}"),
+        },
     };
     if let Some(e) = opts.escape_gamma
         && e < opts.gamma

@@ -101,6 +101,7 @@ fn real_main(a: Args) -> anyhow::Result<()> {
             .escape_gamma
             .map(|g| g as f32),
         stop_after_s: shared::protocol::RiskSettings::default().stop_after_s,
+        arrival_steps: autonomy::ExecutiveConfig::default().arrival_steps,
     };
     opts.validate()?;
     let sc = load_scenario(&a.scenario, a.trial, 1, a.time_limit)?;
