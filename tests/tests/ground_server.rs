@@ -465,3 +465,70 @@ fn a_console_on_the_server_shows_the_shared_queue_and_approves() {
     });
     c.close();
 }
+
+#[test]
+fn a_bad_policy_or_request_is_refused_with_what_is_wrong() {
+    let dir = system_tests::temp_dir("ground_server_bad");
+    std::fs::write(dir.join("policy.toml"), "gama_limit = 0.5\n").unwrap();
+    let o = Proc::new(bin("ground"))
+        .args(["serve", "--state-dir"])
+        .arg(dir.join("s"))
+        .args([
+            "--key-file",
+            "/nonexistent",
+            "--clock-epoch-ms",
+            "0",
+            "--policy",
+        ])
+        .arg(dir.join("policy.toml"))
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains("gama_limit"), "{e}");
+    std::fs::write(dir.join("policy.toml"), "gamma_limit = 1.5\n").unwrap();
+    let o = Proc::new(bin("ground"))
+        .args(["serve", "--state-dir"])
+        .arg(dir.join("s"))
+        .args([
+            "--key-file",
+            "/nonexistent",
+            "--clock-epoch-ms",
+            "0",
+            "--policy",
+        ])
+        .arg(dir.join("policy.toml"))
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains("gamma_limit must be in [0, 1], got 1.5"), "{e}");
+    // ground ops: a command option it cannot read, and no server to ask.
+    let o = Proc::new(bin("ground"))
+        .args([
+            "ops",
+            "--connect",
+            "tcp/127.0.0.1:1",
+            "submit",
+            "--operator",
+            "alice",
+            "--mode",
+            "fly",
+        ])
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains("--mode 'fly'"), "{e}");
+    let o = Proc::new(bin("ground"))
+        .args([
+            "ops",
+            "--connect",
+            "tcp/127.0.0.1:1",
+            "--timeout-s",
+            "1",
+            "state",
+        ])
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains("no ground server answered"), "{e}");
+}
