@@ -64,10 +64,11 @@ CONFIG = {
     "goal_mask_prob": 0.5,
     "deploy_goal_prob": 0.25,  # goal = the drive's goal image (deploy-like) instead of a future frame
     "dist_weight": 0.5,  # weight of the distance loss, on (steps / 20)^2
-    # Deploy-like goals (the drive's goal image) are labelled with the frames left until the
-    # drive reached its goal, capped at max_goal_distance: the head the rover's arrival rule
-    # reads is then trained on the goals it is given (before recipe v3 they were unlabelled).
-    "deploy_distance_label": True,
+    # Recipe v3 (`train --deploy-distance-label`): deploy-like goals (the drive's goal image)
+    # are labelled with the frames left until the drive reached its goal, capped at
+    # max_goal_distance, so the head the rover's arrival rule reads is trained on the goals
+    # it is given. Off (the shipped models' recipe): they are unlabelled.
+    "deploy_distance_label": False,
     "noise_draws": 4,  # noise samples per encoded latent per iteration
 }
 
@@ -464,6 +465,8 @@ def validate(model, data, seed, n_loss=2048, n_wp=256, samples=8):
 
 def train(args):
     torch.set_num_threads(args.threads)
+    if args.deploy_distance_label:
+        CONFIG["deploy_distance_label"] = True
     torch.manual_seed(args.seed)
     rng = np.random.default_rng(args.seed)
     gen = torch.Generator().manual_seed(args.seed)
@@ -572,6 +575,8 @@ def export(args):
 
     torch.set_num_threads(2)
     ck = torch.load(args.checkpoint, map_location="cpu", weights_only=False)
+    # model.json records the recipe the checkpoint was trained with
+    CONFIG["deploy_distance_label"] = bool(ck.get("config", {}).get("deploy_distance_label", False))
     model = Policy()
     model.load_state_dict(ck["ema"])
     model.eval()
@@ -826,6 +831,7 @@ def main():
     t.add_argument("--max-steps", type=int, default=0, help="stop after this many optimiser steps (0 = all epochs); the reproducible budget")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--threads", type=int, default=2)
+    t.add_argument("--deploy-distance-label", action="store_true", help="recipe v3: train the distance head on deploy goals too (frames left to arrival)")
     e = sub.add_parser("export")
     e.add_argument("--checkpoint", required=True)
     e.add_argument("--out", required=True)
