@@ -55,9 +55,8 @@ fn client(certs: &Path, port: u16, role: Option<&str>) -> Result<zenoh::Session,
     zenoh::open(c).wait().map_err(|e| e.to_string())
 }
 
-#[test]
-fn the_ground_router_lets_only_the_server_publish_on_the_uplink() {
-    let dir = temp_dir("access_control");
+/// The mission's certificates from the project's script, in `dir/certs`.
+fn make_certs(dir: &Path) -> PathBuf {
     let certs = dir.join("certs");
     let out = Command::new(repo().join("scripts/make-certs"))
         .arg(&certs)
@@ -68,6 +67,13 @@ fn the_ground_router_lets_only_the_server_publish_on_the_uplink() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
+    certs
+}
+
+#[test]
+fn the_ground_router_lets_only_the_server_publish_on_the_uplink() {
+    let dir = temp_dir("access_control");
+    let certs = make_certs(&dir);
     let port = transport::free_local_port().unwrap();
     let cfg = std::fs::read_to_string(repo().join("deploy/zenoh/ground-router.json5"))
         .unwrap()
@@ -201,16 +207,7 @@ fn a_routed_deployment_over_mutual_tls_carries_commands_and_telemetry() {
     // ground site: router, server, a console; link site: two routers (ground and rover
     // networks) and the link; rover site: router and rover. Four routers, all links TLS.
     let dir = temp_dir("routed");
-    let certs = dir.join("certs");
-    let out = Command::new(repo().join("scripts/make-certs"))
-        .arg(&certs)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let certs = make_certs(&dir);
     let ports = [0; 4].map(|_| transport::free_local_port().unwrap());
     let mut procs = Vec::new();
     for (name, log) in [

@@ -466,10 +466,9 @@ fn a_console_on_the_server_shows_the_shared_queue_and_approves() {
     c.close();
 }
 
-#[test]
-fn a_bad_policy_or_request_is_refused_with_what_is_wrong() {
-    let dir = system_tests::temp_dir("ground_server_bad");
-    std::fs::write(dir.join("policy.toml"), "gama_limit = 0.5\n").unwrap();
+/// `ground serve` with `policy` as its policy file; its stderr (it must fail).
+fn serve_with_policy(dir: &std::path::Path, policy: &str) -> String {
+    std::fs::write(dir.join("policy.toml"), policy).unwrap();
     let o = Proc::new(bin("ground"))
         .args(["serve", "--state-dir"])
         .arg(dir.join("s"))
@@ -484,23 +483,15 @@ fn a_bad_policy_or_request_is_refused_with_what_is_wrong() {
         .output()
         .unwrap();
     assert!(!o.status.success());
-    let e = String::from_utf8_lossy(&o.stderr);
+    String::from_utf8_lossy(&o.stderr).to_string()
+}
+
+#[test]
+fn a_bad_policy_or_request_is_refused_with_what_is_wrong() {
+    let dir = system_tests::temp_dir("ground_server_bad");
+    let e = serve_with_policy(&dir, "gama_limit = 0.5\n");
     assert!(e.contains("gama_limit"), "{e}");
-    std::fs::write(dir.join("policy.toml"), "gamma_limit = 1.5\n").unwrap();
-    let o = Proc::new(bin("ground"))
-        .args(["serve", "--state-dir"])
-        .arg(dir.join("s"))
-        .args([
-            "--key-file",
-            "/nonexistent",
-            "--clock-epoch-ms",
-            "0",
-            "--policy",
-        ])
-        .arg(dir.join("policy.toml"))
-        .output()
-        .unwrap();
-    let e = String::from_utf8_lossy(&o.stderr);
+    let e = serve_with_policy(&dir, "gamma_limit = 1.5\n");
     assert!(e.contains("gamma_limit must be in [0, 1], got 1.5"), "{e}");
     // ground ops: a command option it cannot read, and no server to ask.
     let o = Proc::new(bin("ground"))

@@ -88,13 +88,8 @@ enum Sub {
         /// The ground's key file (`ground.keys`: `command` and `hop`).
         #[arg(long)]
         key_file: Option<PathBuf>,
-        /// Mission clock epoch, Unix ms (with --mission-start and --time-scale).
-        #[arg(long)]
-        clock_epoch_ms: Option<i64>,
-        #[arg(long, default_value_t = 0.0)]
-        mission_start: f64,
-        #[arg(long, default_value_t = 1.0)]
-        time_scale: f64,
+        #[command(flatten)]
+        clock: ClockArgs,
         /// Do not join anything: show the scenario and goals only.
         #[arg(long)]
         offline: bool,
@@ -133,6 +128,18 @@ struct ClockArgs {
     mission_start: f64,
     #[arg(long, default_value_t = 1.0)]
     time_scale: f64,
+}
+
+impl ClockArgs {
+    /// The clock these options give (`None` without --clock-epoch-ms).
+    fn mission_clock(&self) -> anyhow::Result<Option<shared::clock::MissionClock>> {
+        self.clock_epoch_ms
+            .map(|e| {
+                shared::clock::MissionClock::new(e, self.mission_start, self.time_scale)
+                    .map_err(|e| anyhow::anyhow!("mission clock: {e}"))
+            })
+            .transpose()
+    }
 }
 
 #[derive(ClapArgs, Debug)]
@@ -334,11 +341,8 @@ fn serve(a: ServeArgs) -> anyhow::Result<()> {
         .key_file
         .or_else(|| info.as_ref().map(|i| i.key_file.clone()))
         .ok_or_else(|| anyhow::anyhow!("ground serve needs --key-file (or --run)"))?;
-    let clock = match (a.clock.clock_epoch_ms, &info) {
-        (Some(e), _) => {
-            shared::clock::MissionClock::new(e, a.clock.mission_start, a.clock.time_scale)
-                .map_err(|e| anyhow::anyhow!("mission clock: {e}"))?
-        }
+    let clock = match (a.clock.mission_clock()?, &info) {
+        (Some(c), _) => c,
         (None, Some(i)) => i.clock,
         (None, None) => anyhow::bail!(
             "ground serve needs the mission clock (--clock-epoch-ms, --mission-start, --time-scale) or --run"
@@ -449,20 +453,12 @@ fn gui(sub: Option<Sub>) -> anyhow::Result<()> {
             connect,
             mission,
             key_file,
-            clock_epoch_ms,
-            mission_start,
-            time_scale,
+            clock,
             offline,
             window,
             ..
         }) => {
-            let clock = match clock_epoch_ms {
-                Some(e) => Some(
-                    shared::clock::MissionClock::new(e, mission_start, time_scale)
-                        .map_err(|e| anyhow::anyhow!("mission clock: {e}"))?,
-                ),
-                None => None,
-            };
+            let clock = clock.mission_clock()?;
             (
                 Join {
                     run,

@@ -187,6 +187,21 @@ struct Stored {
     record_index: Option<usize>,
 }
 
+impl Stored {
+    /// Records an operator's decision (live, or read back from the journal).
+    fn decide(&mut self, operator: String, t: f64, approved: bool) {
+        self.view.decision = Some(Decision {
+            operator,
+            t,
+            approved,
+        });
+        if !approved {
+            self.view.status = RequestStatus::Cancelled;
+            self.command = None;
+        }
+    }
+}
+
 /// The command server over a [`Station`].
 pub struct CommandServer {
     station: Station,
@@ -336,15 +351,7 @@ impl CommandServer {
                     approved,
                 } => {
                     if let Some(q) = s.get_mut(id) {
-                        q.view.decision = Some(Decision {
-                            operator,
-                            t,
-                            approved,
-                        });
-                        if !approved {
-                            q.view.status = RequestStatus::Cancelled;
-                            q.command = None;
-                        }
+                        q.decide(operator, t, approved);
                     }
                 }
                 Entry::Sent {
@@ -605,15 +612,7 @@ impl CommandServer {
             if approved { "approved" } else { "cancelled" }
         );
         if let Some(q) = self.get_mut(id) {
-            q.view.decision = Some(Decision {
-                operator,
-                t,
-                approved,
-            });
-            if !approved {
-                q.view.status = RequestStatus::Cancelled;
-                q.command = None;
-            }
+            q.decide(operator, t, approved);
         }
         self.dirty = true;
         if approved {
