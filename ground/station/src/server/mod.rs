@@ -188,6 +188,37 @@ struct Stored {
 }
 
 impl Stored {
+    /// A request just queued (live, or read back from the journal): awaiting approval
+    /// until it is sent.
+    fn queued(
+        id: u64,
+        operator: String,
+        token: String,
+        t: f64,
+        command: Command,
+        life_s: f64,
+        hazard: Option<String>,
+    ) -> Self {
+        Stored {
+            view: RequestView {
+                id,
+                operator,
+                token,
+                submitted_t: t,
+                description: command.describe(),
+                hazard,
+                decision: None,
+                status: RequestStatus::AwaitingApproval,
+                seq: None,
+                stage: None,
+                record: None,
+            },
+            command: Some(command),
+            life_s,
+            record_index: None,
+        }
+    }
+
     /// Records an operator's decision (live, or read back from the journal).
     fn decide(&mut self, operator: String, t: f64, approved: bool) {
         self.view.decision = Some(Decision {
@@ -325,24 +356,9 @@ impl CommandServer {
                         continue;
                     }
                     s.by_token.insert((operator.clone(), token.clone()), id);
-                    s.requests.push(Stored {
-                        view: RequestView {
-                            id,
-                            operator,
-                            token,
-                            submitted_t: t,
-                            description: command.describe(),
-                            hazard,
-                            decision: None,
-                            status: RequestStatus::AwaitingApproval,
-                            seq: None,
-                            stage: None,
-                            record: None,
-                        },
-                        command: Some(command),
-                        life_s,
-                        record_index: None,
-                    });
+                    s.requests.push(Stored::queued(
+                        id, operator, token, t, command, life_s, hazard,
+                    ));
                 }
                 Entry::Decided {
                     id,
@@ -546,24 +562,15 @@ impl CommandServer {
             ))
         );
         self.by_token.insert((operator.clone(), token.clone()), id);
-        self.requests.push(Stored {
-            view: RequestView {
-                id,
-                operator,
-                token,
-                submitted_t: t,
-                description: command.describe(),
-                hazard: hazard.clone(),
-                decision: None,
-                status: RequestStatus::AwaitingApproval,
-                seq: None,
-                stage: None,
-                record: None,
-            },
-            command: Some(command),
-            life_s: life,
-            record_index: None,
-        });
+        self.requests.push(Stored::queued(
+            id,
+            operator,
+            token,
+            t,
+            command,
+            life,
+            hazard.clone(),
+        ));
         self.dirty = true;
         if hazard.is_none() {
             self.send(id)?;
