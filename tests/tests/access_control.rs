@@ -224,6 +224,23 @@ fn a_routed_deployment_over_mutual_tls_carries_commands_and_telemetry() {
             log,
         ));
     }
+    // Routers first, as a site starts them: wait until each says it is up.
+    let t0 = Instant::now();
+    for log in [
+        "rover-router.log",
+        "link-rover-router.log",
+        "ground-router.log",
+        "link-ground-router.log",
+    ] {
+        while !std::fs::read_to_string(dir.join(log)).is_ok_and(|t| t.contains(" up (")) {
+            assert!(
+                t0.elapsed() < Duration::from_secs(20),
+                "{log}: the router did not start; see {}",
+                dir.display()
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
     let keys = MissionKeys::generate();
     let kp = keys.write(&dir).unwrap();
     let clock = MissionClock::starting_in(Duration::from_millis(1500), 0.0, 10.0).unwrap();
@@ -279,12 +296,21 @@ fn a_routed_deployment_over_mutual_tls_carries_commands_and_telemetry() {
     server.extend(common(&kp.ground));
     procs.push(spawn(&dir, "ground", &server, "server.log"));
     // A console on the ground site's router: no mission key, no direct path to the link.
-    let console = ground::server::client::Client::connect(
-        &[],
-        Some(config(&dir, &certs, &ports, "client-console.json5")),
-        mission,
-    )
-    .unwrap();
+    // (the routers were just started: try again until the ground router answers)
+    let console_cfg = config(&dir, &certs, &ports, "client-console.json5");
+    let t0 = Instant::now();
+    let console = loop {
+        match ground::server::client::Client::connect(&[], Some(console_cfg.clone()), mission) {
+            Ok(c) => break c,
+            Err(_) if t0.elapsed() < Duration::from_secs(20) => {
+                std::thread::sleep(Duration::from_millis(200))
+            }
+            Err(e) => panic!(
+                "the console cannot join the ground router: {e}; see {}",
+                dir.display()
+            ),
+        }
+    };
     let t = Duration::from_secs(20);
     let cmd = shared::protocol::Command::RiskSettings {
         settings: shared::protocol::RiskSettings {
