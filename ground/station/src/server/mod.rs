@@ -43,6 +43,9 @@ pub const MAX_STATE_REQUESTS: usize = 200;
 pub const MAX_TOKEN_LEN: usize = 64;
 /// Longest command lifetime a request may ask for, mission seconds (30 days).
 pub const MAX_LIFE_S: f64 = 30.0 * 86_400.0;
+/// Archived bundle ids the server remembers to deduplicate (the newest; a bundle the link
+/// redelivers after this many newer ones would be archived twice).
+pub const MAX_ARCHIVE_IDS: usize = 100_000;
 /// Telemetry, events and answers the server keeps in memory (the archive keeps all).
 pub const MAX_HEARD: usize = 10_000;
 
@@ -179,6 +182,31 @@ pub fn read_archive(dir: &Path) -> anyhow::Result<(Vec<Archived>, usize)> {
     Ok((s.records, s.skipped))
 }
 
+/// The ids of the newest [`MAX_ARCHIVE_IDS`] archived bundles, and how many were archived.
+#[derive(Default)]
+struct RecentIds {
+    set: HashSet<MessageId>,
+    order: std::collections::VecDeque<MessageId>,
+    count: u64,
+}
+
+impl RecentIds {
+    /// Whether `id` is new (then remembered and counted).
+    fn insert(&mut self, id: MessageId) -> bool {
+        if !self.set.insert(id) {
+            return false;
+        }
+        self.order.push_back(id);
+        if self.order.len() > MAX_ARCHIVE_IDS
+            && let Some(old) = self.order.pop_front()
+        {
+            self.set.remove(&old);
+        }
+        self.count += 1;
+        true
+    }
+}
+
 struct Stored {
     view: RequestView,
     /// The command, while it waits (dropped once sent or cancelled).
@@ -240,7 +268,7 @@ pub struct CommandServer {
     policy: Policy,
     journal: Journal,
     archive: std::fs::File,
-    archived: HashSet<MessageId>,
+    archived: RecentIds,
     requests: Vec<Stored>,
     by_token: HashMap<(String, String), u64>,
     /// Requests sent whose command has not settled (their stages still change).
@@ -298,7 +326,7 @@ impl CommandServer {
             .wait()
             .map_err(zerr)?;
         let apath = state_dir.join("archive.bin");
-        let mut archived = HashSet::new();
+        let mut archived = RecentIds::default();
         if apath.exists() {
             let (recs, _) = read_archive(state_dir)?;
             for r in recs {
@@ -691,7 +719,7 @@ impl CommandServer {
                 gamma: t.settings.gamma,
                 keep_out: t.keep_out.clone(),
             }),
-            archived: self.archived.len() as u64,
+            archived: self.archived.count,
             total_requests: n as u64,
             policy: self.policy.clone(),
             requests,
@@ -872,4 +900,28 @@ pub fn serve(opts: &ServeOptions, stop: &std::sync::atomic::AtomicBool) -> anyho
     }
     server.close();
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_dedup_memory_keeps_the_newest_ids_and_counts_them_all() {
+        let mut r = RecentIds::default();
+        let ids: Vec<MessageId> = (0..MAX_ARCHIVE_IDS + 10)
+            .map(|_| MessageId::random())
+            .collect();
+        for id in &ids {
+            assert!(r.insert(*id));
+        }
+        assert!(
+            !r.insert(ids[MAX_ARCHIVE_IDS + 9]),
+            "a recent id is a duplicate"
+        );
+        assert_eq!(r.set.len(), MAX_ARCHIVE_IDS);
+        assert_eq!(r.order.len(), MAX_ARCHIVE_IDS);
+        assert_eq!(r.count, (MAX_ARCHIVE_IDS + 10) as u64);
+        assert!(!r.set.contains(&ids[0]), "the oldest is forgotten");
+    }
 }
