@@ -54,7 +54,7 @@ def main():
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
     session = zenoh.open(conf)
-    root = f"rgd/{mission}"
+    root = f"rgd/{mission}/rover"  # the default rover name (docs/protocol.md)
     answers = {}
     hop = session.declare_publisher(f"{root}/hop_ack/downlink")
 

@@ -15,6 +15,7 @@ use std::time::{Duration, Instant};
 use ground::station::Station;
 use shared::clock::MissionClock;
 use shared::protocol::{KeyPaths, MissionKeys};
+use zenoh::Wait;
 
 /// Path of a workspace binary (`rover`, `link`, `ground`) built in the same profile.
 pub fn bin(name: &str) -> PathBuf {
@@ -50,6 +51,147 @@ pub fn rehearse_lockstep(scenario: &Path, out: &Path, args: &[&str]) {
         String::from_utf8_lossy(&o.stdout),
         String::from_utf8_lossy(&o.stderr)
     );
+}
+
+/// Starts binary `name` with `args`, its output appended to `dir/log`.
+pub fn spawn_logged(dir: &Path, name: &str, args: Vec<String>, log: &str) -> Child {
+    let f = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(dir.join(log))
+        .unwrap();
+    let f2 = f.try_clone().unwrap();
+    Command::new(bin(name))
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(f)
+        .stderr(f2)
+        .spawn()
+        .unwrap()
+}
+
+/// Several rovers of one mission behind one link process (`link --rover A ... --rover
+/// B ...`), each rover with its own keys, state directory and station.
+pub struct Fleet {
+    pub dir: PathBuf,
+    pub name: String,
+    pub rovers: Vec<String>,
+    /// Each rover's keys (in the order of `rovers`).
+    pub keys: Vec<MissionKeys>,
+    pub clock: MissionClock,
+    pub ground_port: u16,
+    pub rover_port: u16,
+    pub children: Vec<Child>,
+}
+
+impl Fleet {
+    /// Writes `profile`, starts one link serving `rovers` and one rover process each.
+    pub fn start(test: &str, profile: &str, time_scale: f64, rovers: &[&str]) -> Fleet {
+        let dir = temp_dir(test);
+        std::fs::write(dir.join("link.toml"), profile).unwrap();
+        let clock =
+            MissionClock::starting_in(Duration::from_millis(1500), 0.0, time_scale).unwrap();
+        let name = test.replace('_', "-");
+        let (ground_port, rover_port) = (
+            transport::free_local_port().unwrap(),
+            transport::free_local_port().unwrap(),
+        );
+        let mut common = vec!["--mission".to_string(), name.clone()];
+        common.extend(clock.to_args());
+        let mut link = vec![
+            "--profile".to_string(),
+            dir.join("link.toml").display().to_string(),
+            "--ground-listen".into(),
+            format!("tcp/127.0.0.1:{ground_port}"),
+            "--rover-listen".into(),
+            format!("tcp/127.0.0.1:{rover_port}"),
+            "--status-period-ms".into(),
+            "100".into(),
+            "--state-dir".into(),
+            dir.join("link-state").display().to_string(),
+        ];
+        link.extend(common.clone());
+        let mut keys = Vec::new();
+        let mut paths = Vec::new();
+        for r in rovers {
+            let d = dir.join(r);
+            std::fs::create_dir_all(&d).unwrap();
+            let k = MissionKeys::generate();
+            let p = k.write(&d).unwrap();
+            link.extend([
+                "--rover".to_string(),
+                r.to_string(),
+                "--key-file".into(),
+                p.link.display().to_string(),
+            ]);
+            keys.push(k);
+            paths.push(p);
+        }
+        let mut children = vec![spawn_logged(&dir, "link", link, "link.log")];
+        for (r, p) in rovers.iter().zip(&paths) {
+            let mut a = vec![
+                "--rover".to_string(),
+                r.to_string(),
+                "--connect".into(),
+                format!("tcp/127.0.0.1:{rover_port}"),
+                "--state-dir".into(),
+                dir.join(r).join("rover-state").display().to_string(),
+                "--key-file".into(),
+                p.rover.display().to_string(),
+                "--heartbeat-s".into(),
+                "5".into(),
+            ];
+            a.extend(common.clone());
+            children.push(spawn_logged(&dir, "rover", a, &format!("{r}.log")));
+        }
+        Fleet {
+            dir,
+            name,
+            rovers: rovers.iter().map(|r| r.to_string()).collect(),
+            keys,
+            clock,
+            ground_port,
+            rover_port,
+            children,
+        }
+    }
+
+    /// The key expressions of rover `i`.
+    pub fn key_exprs(&self, i: usize) -> shared::protocol::keys::Keys {
+        shared::protocol::keys::Keys::for_rover(&self.name, &self.rovers[i]).unwrap()
+    }
+
+    /// A station of rover `i` on the ground network, once the link is heard.
+    pub fn station(&self, i: usize) -> Station {
+        let session = transport::open_session(&transport::Endpoints {
+            connect: vec![format!("tcp/127.0.0.1:{}", self.ground_port)],
+            ..Default::default()
+        })
+        .unwrap();
+        let mut st = Station::new(
+            session,
+            &self.key_exprs(i),
+            self.keys[i].ground(),
+            self.clock,
+        )
+        .unwrap();
+        assert!(
+            wait_for(&mut st, Duration::from_secs(15), |s| s.link_heard()),
+            "link not heard by {}'s station; see {}",
+            self.rovers[i],
+            self.dir.display()
+        );
+        st
+    }
+}
+
+impl Drop for Fleet {
+    fn drop(&mut self) {
+        for c in &mut self.children {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
 }
 
 /// A fresh temporary directory for one test.
@@ -133,19 +275,7 @@ impl Mission {
     }
 
     fn spawn(&self, name: &str, args: Vec<String>, log: &str) -> Child {
-        let f = std::fs::OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(self.dir.join(log))
-            .unwrap();
-        let f2 = f.try_clone().unwrap();
-        Command::new(bin(name))
-            .args(args)
-            .stdin(Stdio::null())
-            .stdout(f)
-            .stderr(f2)
-            .spawn()
-            .unwrap()
+        spawn_logged(&self.dir, name, args, log)
     }
 
     pub fn start_link(&mut self) {
@@ -208,6 +338,12 @@ impl Mission {
             .is_some_and(|c| matches!(c.try_wait(), Ok(None)))
     }
 
+    /// The Zenoh key expressions of this mission's (one, default-named) rover.
+    pub fn key_exprs(&self) -> shared::protocol::keys::Keys {
+        shared::protocol::keys::Keys::for_rover(&self.name, shared::protocol::keys::DEFAULT_ROVER)
+            .unwrap()
+    }
+
     /// A ground station connected to the link's ground side, once the link is heard.
     pub fn station(&self) -> Station {
         let session = transport::open_session(&transport::Endpoints {
@@ -215,13 +351,31 @@ impl Mission {
             ..Default::default()
         })
         .unwrap();
-        let mut st = Station::new(session, &self.name, self.keys.ground(), self.clock).unwrap();
+        let mut st =
+            Station::new(session, &self.key_exprs(), self.keys.ground(), self.clock).unwrap();
         assert!(
             wait_for(&mut st, Duration::from_secs(15), |s| s.link_heard()),
             "link not heard; see {}",
             self.dir.display()
         );
         st
+    }
+
+    /// A blocking publisher on the rover's network for `key`, returned once the rover's
+    /// subscriber on it is known to this session (a put before that reaches nobody).
+    /// Panics if no subscriber appears within 20 s (the rover did not start).
+    pub fn rover_network_publisher(
+        &self,
+        session: &zenoh::Session,
+        key: &str,
+    ) -> zenoh::pubsub::Publisher<'static> {
+        let p = session
+            .declare_publisher(key.to_string())
+            .congestion_control(zenoh::qos::CongestionControl::Block)
+            .wait()
+            .unwrap();
+        wait_matched(&p, Duration::from_secs(20), &self.dir);
+        p
     }
 
     /// A session on the rover's network (an intruder, or a local test client).
@@ -249,6 +403,24 @@ impl Drop for Mission {
             let _ = c.kill();
             let _ = c.wait();
         }
+    }
+}
+
+/// Waits (bounded) until `p` has at least one matching subscriber; panics naming the
+/// test directory (with the processes' logs) if none appears.
+pub fn wait_matched(p: &zenoh::pubsub::Publisher<'_>, timeout: Duration, dir: &Path) {
+    let until = Instant::now() + timeout;
+    loop {
+        if p.matching_status().wait().is_ok_and(|m| m.matching()) {
+            return;
+        }
+        assert!(
+            Instant::now() < until,
+            "no subscriber on {} within {timeout:?}; see {}",
+            p.key_expr(),
+            dir.display()
+        );
+        std::thread::sleep(Duration::from_millis(20));
     }
 }
 

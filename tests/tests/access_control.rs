@@ -105,7 +105,10 @@ fn the_ground_router_lets_only_the_server_publish_on_the_uplink() {
             ),
         }
     };
-    let uplink = link.declare_subscriber("rgd/demo/uplink").wait().unwrap();
+    let uplink = link
+        .declare_subscriber("rgd/demo/rover/uplink")
+        .wait()
+        .unwrap();
     let server = client(&certs, port, Some("ground-server")).unwrap();
     let console = client(&certs, port, Some("console")).unwrap();
     // No certificate: mutual TLS refuses the connection.
@@ -116,14 +119,20 @@ fn the_ground_router_lets_only_the_server_publish_on_the_uplink() {
     );
     // The server answers requests; the console may ask.
     let _q = server
-        .declare_queryable("rgd/demo/ground/request")
+        .declare_queryable("rgd/demo/rover/ground/request")
         .callback(|query| {
             let _ = query.reply(query.key_expr().clone(), "ok").wait();
         })
         .wait()
         .unwrap();
-    let server_pub = server.declare_publisher("rgd/demo/uplink").wait().unwrap();
-    let console_pub = console.declare_publisher("rgd/demo/uplink").wait().unwrap();
+    let server_pub = server
+        .declare_publisher("rgd/demo/rover/uplink")
+        .wait()
+        .unwrap();
+    let console_pub = console
+        .declare_publisher("rgd/demo/rover/uplink")
+        .wait()
+        .unwrap();
     std::thread::sleep(Duration::from_millis(500));
     let mut heard: Vec<String> = Vec::new();
     let t0 = Instant::now();
@@ -134,7 +143,7 @@ fn the_ground_router_lets_only_the_server_publish_on_the_uplink() {
         console_pub.put("console").wait().unwrap();
         server_pub.put("server").wait().unwrap();
         let replies = console
-            .get("rgd/demo/ground/request")
+            .get("rgd/demo/rover/ground/request")
             .payload("state?")
             .timeout(Duration::from_millis(300))
             .wait()
@@ -298,9 +307,10 @@ fn a_routed_deployment_over_mutual_tls_carries_commands_and_telemetry() {
     // A console on the ground site's router: no mission key, no direct path to the link.
     // (the routers were just started: try again until the ground router answers)
     let console_cfg = config(&dir, &certs, &ports, "client-console.json5");
+    let keys = shared::protocol::keys::Keys::for_rover(mission, "rover").unwrap();
     let t0 = Instant::now();
     let console = loop {
-        match ground::server::client::Client::connect(&[], Some(console_cfg.clone()), mission) {
+        match ground::server::client::Client::connect(&[], Some(console_cfg.clone()), &keys) {
             Ok(c) => break c,
             Err(_) if t0.elapsed() < Duration::from_secs(20) => {
                 std::thread::sleep(Duration::from_millis(200))

@@ -68,7 +68,7 @@ fn start_server(m: &Mission, port: u16) -> Server {
 }
 
 fn client(m: &Mission, s: &Server) -> Client {
-    Client::connect(&[format!("tcp/127.0.0.1:{}", s.port)], None, &m.name).unwrap()
+    Client::connect(&[format!("tcp/127.0.0.1:{}", s.port)], None, &m.key_exprs()).unwrap()
 }
 
 /// `ground ops` as a separate process; its JSON answer, or its error text.
@@ -384,7 +384,7 @@ fn a_console_on_the_server_shows_the_shared_queue_and_approves() {
     assert_eq!(risky["status"], "awaiting_approval");
     let id = risky["id"].as_u64().unwrap();
     // Bob's console joins the server (no mission key: the server signs).
-    let backend = ServerBackend::join(&[ep], None, &m.name, "bob").unwrap();
+    let backend = ServerBackend::join(&[ep], None, &m.key_exprs(), "bob").unwrap();
     let app = ConsoleApp::new(ConsoleState::new(), Box::new(backend));
     let mut h = Harness::builder()
         .with_size(egui::Vec2::new(1600.0, 1000.0))

@@ -42,11 +42,10 @@ fn bad_commands_are_rejected_with_reasons_and_the_rover_keeps_running() {
     );
     let mut st = m.station();
     let intruder = m.rover_network_session();
-    let up = intruder
-        .declare_publisher(st.keys().uplink.clone())
-        .wait()
-        .unwrap();
-    std::thread::sleep(Duration::from_millis(500));
+    // Only once the rover's subscriber is known here: a put before that reaches nobody,
+    // and under load the rover can take seconds to start (a lost "accepted" made the
+    // replay case the accepted one, and the test waited for an answer that never came).
+    let up = m.rover_network_publisher(&intruder, &st.keys().uplink);
     let key = m.keys.ground();
     let start = Command::Mode {
         mode: ModeCommand::Start,

@@ -93,7 +93,7 @@ fn link_added_latency_zero_light_time(b: Bencher) {
             .spawn()
             .unwrap(),
     );
-    let keys = Keys::for_mission("bench").unwrap();
+    let keys = Keys::for_rover("bench", shared::protocol::keys::DEFAULT_ROVER).unwrap();
     let ep = |p: u16| transport::Endpoints {
         connect: vec![format!("tcp/127.0.0.1:{p}")],
         ..Default::default()

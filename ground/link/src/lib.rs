@@ -50,27 +50,39 @@ pub struct LinkConfig {
     pub rover: Endpoints,
     pub profile: LinkProfile,
     pub mission: String,
-    /// The key shared with the ground (`ground_hop`) and with the rover (`rover_hop`).
-    pub ground_key: MissionKey,
-    pub rover_key: MissionKey,
+    /// The rovers this link serves (at least one), each with its own keys, queues and
+    /// custody journal. They share the relay by [`LinkProfile::configs_shared`]'s rule:
+    /// every window, each of `n` rovers gets `1/n` of its rate and of the queues.
+    pub rovers: Vec<RoverLink>,
     pub clock: MissionClock,
     /// How often the link publishes its status, wall time.
     pub status_period: Duration,
-    /// Where to write the final status as JSON on exit.
+    /// Where to write the final status as JSON on exit (one rover: its status; several:
+    /// an object of statuses by rover name).
     pub status_out: Option<PathBuf>,
     /// Lock-step: mission time comes from the rehearsal's ticks (see [`run`]).
     pub lockstep: bool,
-    /// Where custody is journaled; `None` keeps it in memory only (lost on a crash).
+    /// Where custody is journaled (one rover: here; several: one directory per rover
+    /// under it); `None` keeps it in memory only (lost on a crash).
     pub state_dir: Option<PathBuf>,
 }
 
-enum Inbound {
-    Offer(Direction, Vec<u8>),
-    HopAck(Direction, Vec<u8>),
+/// One rover of the link: its name and the hop keys it and its ground share with the
+/// link (`ground_hop`, `rover_hop` of its `link.keys`).
+#[derive(Debug, Clone)]
+pub struct RoverLink {
+    pub name: String,
+    pub ground_key: MissionKey,
+    pub rover_key: MissionKey,
 }
 
+enum Inbound {
+    Offer(usize, Direction, Vec<u8>),
+    HopAck(usize, Direction, Vec<u8>),
+}
+
+/// One rover's publishers and subscribers on one network (the sessions are shared).
 struct Side {
-    session: zenoh::Session,
     deliver: zenoh::pubsub::Publisher<'static>,
     report: zenoh::pubsub::Publisher<'static>,
     status: zenoh::pubsub::Publisher<'static>,
@@ -89,22 +101,27 @@ fn zerr(e: zenoh::Error) -> anyhow::Error {
     anyhow::anyhow!("zenoh: {e}")
 }
 
-#[allow(clippy::too_many_arguments)]
-fn side(
-    ep: &Endpoints,
-    deliver_key: &str,
-    offer_key: &str,
-    hop_ack_key: &str,
-    keys: &Keys,
-    key: MissionKey,
+/// Where a side delivers, takes offers and takes hop acknowledgements, and which
+/// directions those are.
+struct SideKeys<'a> {
+    deliver: &'a str,
+    offer: &'a str,
+    hop_ack: &'a str,
     offer_dir: Direction,
     ack_dir: Direction,
+}
+
+fn side(
+    session: &zenoh::Session,
+    route: usize,
+    k: SideKeys<'_>,
+    keys: &Keys,
+    key: MissionKey,
     tx: &SyncSender<Inbound>,
     dropped: &Arc<AtomicU64>,
 ) -> anyhow::Result<Side> {
-    let session = open_session(ep)?;
     let deliver = session
-        .declare_publisher(deliver_key.to_string())
+        .declare_publisher(k.deliver.to_string())
         .wait()
         .map_err(zerr)?;
     let report = session
@@ -115,34 +132,31 @@ fn side(
         .declare_publisher(keys.link_status.clone())
         .wait()
         .map_err(zerr)?;
-    let push = |tx: SyncSender<Inbound>, dropped: Arc<AtomicU64>, f: fn(Vec<u8>) -> Inbound| {
+    let push = |tx: SyncSender<Inbound>, dropped: Arc<AtomicU64>, offer: bool, dir: Direction| {
         move |s: zenoh::sample::Sample| {
+            let bytes = s.payload().to_bytes().to_vec();
+            let item = if offer {
+                Inbound::Offer(route, dir, bytes)
+            } else {
+                Inbound::HopAck(route, dir, bytes)
+            };
             // Never block Zenoh's thread: a full channel drops (the sender offers again).
-            if let Err(TrySendError::Full(_)) = tx.try_send(f(s.payload().to_bytes().to_vec())) {
+            if let Err(TrySendError::Full(_)) = tx.try_send(item) {
                 dropped.fetch_add(1, Ordering::Relaxed);
             }
         }
     };
-    let offer_cb: fn(Vec<u8>) -> Inbound = match offer_dir {
-        Direction::Uplink => |b| Inbound::Offer(Direction::Uplink, b),
-        Direction::Downlink => |b| Inbound::Offer(Direction::Downlink, b),
-    };
-    let ack_cb: fn(Vec<u8>) -> Inbound = match ack_dir {
-        Direction::Uplink => |b| Inbound::HopAck(Direction::Uplink, b),
-        Direction::Downlink => |b| Inbound::HopAck(Direction::Downlink, b),
-    };
     let offers = session
-        .declare_subscriber(offer_key.to_string())
-        .callback(push(tx.clone(), dropped.clone(), offer_cb))
+        .declare_subscriber(k.offer.to_string())
+        .callback(push(tx.clone(), dropped.clone(), true, k.offer_dir))
         .wait()
         .map_err(zerr)?;
     let hop_acks = session
-        .declare_subscriber(hop_ack_key.to_string())
-        .callback(push(tx.clone(), dropped.clone(), ack_cb))
+        .declare_subscriber(k.hop_ack.to_string())
+        .callback(push(tx.clone(), dropped.clone(), false, k.ack_dir))
         .wait()
         .map_err(zerr)?;
     Ok(Side {
-        session,
         deliver,
         report,
         status,
@@ -159,12 +173,22 @@ fn side(
     })
 }
 
-/// Everything the loop works on.
-struct Link {
+/// One rover's share of the link: its model (queues, windows at its share of the rate,
+/// impairments), its two sides and its custody journal.
+struct Route {
+    name: String,
+    keys: Keys,
     model: LinkModel,
     ground: Side,
     rover: Side,
     journal: Option<CustodyJournal>,
+}
+
+/// Everything the loop works on.
+struct Link {
+    ground_session: zenoh::Session,
+    rover_session: zenoh::Session,
+    routes: Vec<Route>,
     inbound: Receiver<Inbound>,
     dropped_inbound: Arc<AtomicU64>,
     log: Throttle,
@@ -172,87 +196,135 @@ struct Link {
     started_at: f64,
 }
 
-/// Runs the link until `stop` is set. Returns the final status.
-pub fn run(cfg: LinkConfig, stop: Arc<AtomicBool>) -> anyhow::Result<LinkStatus> {
-    let keys = Keys::for_mission(&cfg.mission)?;
-    let (up, down) = cfg
-        .profile
-        .configs()
-        .map_err(|e| anyhow::anyhow!("link profile {}: {e}", cfg.profile.name))?;
-    let mut model = LinkModel::new(up, down);
-    let journal = match &cfg.state_dir {
-        Some(dir) => {
-            let (j, r) = CustodyJournal::open(dir, &mut model)?;
-            tracing::info!(
-                "custody journal {}: {} bundles back in custody ({} delivered before, unacknowledged), {} finished remembered{}",
-                dir.display(),
-                r.bundles,
-                r.delivered,
-                r.finished,
-                if r.damaged > 0 || r.torn_bytes > 0 {
-                    format!(
-                        "; {} damaged stretches skipped, a torn tail of {} bytes cut",
-                        r.damaged, r.torn_bytes
-                    )
-                } else {
-                    String::new()
-                }
-            );
-            Some(j)
+/// The most rovers one link serves.
+pub const MAX_ROVERS: usize = 16;
+
+/// Runs the link until `stop` is set. Returns the final status of each rover's share,
+/// in the order of `cfg.rovers`.
+pub fn run(cfg: LinkConfig, stop: Arc<AtomicBool>) -> anyhow::Result<Vec<LinkStatus>> {
+    let n = cfg.rovers.len();
+    if n == 0 || n > MAX_ROVERS {
+        anyhow::bail!("a link serves 1 to {MAX_ROVERS} rovers, got {n}");
+    }
+    for (i, r) in cfg.rovers.iter().enumerate() {
+        if cfg.rovers[..i].iter().any(|o| o.name == r.name) {
+            anyhow::bail!("rover '{}' is named twice", r.name);
         }
-        None => {
-            tracing::warn!(
-                "no --state-dir: custody is kept in memory only and lost if the link stops"
-            );
-            None
-        }
-    };
+    }
     let (tx, inbound) = std::sync::mpsc::sync_channel(INBOUND_CAPACITY);
     let dropped_inbound = Arc::new(AtomicU64::new(0));
-    // Ground side: ground offers on `uplink`, we deliver downlink bundles on `downlink`.
-    let ground = side(
-        &cfg.ground,
-        &keys.downlink,
-        &keys.uplink,
-        &keys.hop_ack_downlink,
-        &keys,
-        cfg.ground_key.clone(),
-        Direction::Uplink,
-        Direction::Downlink,
-        &tx,
-        &dropped_inbound,
-    )?;
-    // Rover side: rover offers on `downlink`, we deliver uplink bundles on `uplink`.
-    let rover = side(
-        &cfg.rover,
-        &keys.uplink,
-        &keys.downlink,
-        &keys.hop_ack_uplink,
-        &keys,
-        cfg.rover_key.clone(),
-        Direction::Downlink,
-        Direction::Uplink,
-        &tx,
-        &dropped_inbound,
-    )?;
+    let ground_session = open_session(&cfg.ground)?;
+    let rover_session = open_session(&cfg.rover)?;
+    let mut routes = Vec::with_capacity(n);
+    for (i, r) in cfg.rovers.iter().enumerate() {
+        let keys = Keys::for_rover(&cfg.mission, &r.name)?;
+        let (up, down) = cfg
+            .profile
+            .configs_shared(i, n)
+            .map_err(|e| anyhow::anyhow!("link profile {}: {e}", cfg.profile.name))?;
+        let mut model = LinkModel::new(up, down);
+        let dir = cfg
+            .state_dir
+            .as_ref()
+            .map(|d| if n == 1 { d.clone() } else { d.join(&r.name) });
+        let journal = match &dir {
+            Some(dir) => {
+                let (j, rep) = CustodyJournal::open(dir, &mut model)?;
+                tracing::info!(
+                    "rover '{}': custody journal {}: {} bundles back in custody ({} delivered before, unacknowledged), {} finished remembered{}",
+                    r.name,
+                    dir.display(),
+                    rep.bundles,
+                    rep.delivered,
+                    rep.finished,
+                    if rep.damaged > 0 || rep.torn_bytes > 0 {
+                        format!(
+                            "; {} damaged stretches skipped, a torn tail of {} bytes cut",
+                            rep.damaged, rep.torn_bytes
+                        )
+                    } else {
+                        String::new()
+                    }
+                );
+                Some(j)
+            }
+            None => {
+                tracing::warn!(
+                    "no --state-dir: custody is kept in memory only and lost if the link stops"
+                );
+                None
+            }
+        };
+        // Ground side: the ground offers on `uplink`, we deliver downlink bundles on
+        // `downlink`.
+        let ground = side(
+            &ground_session,
+            i,
+            SideKeys {
+                deliver: &keys.downlink,
+                offer: &keys.uplink,
+                hop_ack: &keys.hop_ack_downlink,
+                offer_dir: Direction::Uplink,
+                ack_dir: Direction::Downlink,
+            },
+            &keys,
+            r.ground_key.clone(),
+            &tx,
+            &dropped_inbound,
+        )?;
+        // Rover side: the rover offers on `downlink`, we deliver uplink bundles on
+        // `uplink`.
+        let rover = side(
+            &rover_session,
+            i,
+            SideKeys {
+                deliver: &keys.uplink,
+                offer: &keys.downlink,
+                hop_ack: &keys.hop_ack_uplink,
+                offer_dir: Direction::Downlink,
+                ack_dir: Direction::Uplink,
+            },
+            &keys,
+            r.rover_key.clone(),
+            &tx,
+            &dropped_inbound,
+        )?;
+        routes.push(Route {
+            name: r.name.clone(),
+            keys,
+            model,
+            ground,
+            rover,
+            journal,
+        });
+    }
     drop(tx);
     tracing::info!(
-        "link up: profile '{}', mission '{}'",
+        "link up: profile '{}', mission '{}', rovers {}{}",
         cfg.profile.name,
-        cfg.mission
+        cfg.mission,
+        cfg.rovers
+            .iter()
+            .map(|r| r.name.as_str())
+            .collect::<Vec<_>>()
+            .join(", "),
+        if n > 1 {
+            format!(" (each 1/{n} of every window's rate and of the queues)")
+        } else {
+            String::new()
+        }
     );
     let mut link = Link {
-        model,
-        ground,
-        rover,
-        journal,
+        ground_session,
+        rover_session,
+        routes,
         inbound,
         dropped_inbound,
         log: Throttle::default(),
         started_at: cfg.clock.now(),
     };
     if cfg.lockstep {
-        run_lockstep(&cfg, &keys, &mut link, &stop)?;
+        run_lockstep(&mut link, &stop)?;
     } else {
         let mut last_status = Instant::now() - cfg.status_period;
         while !stop.load(Ordering::Relaxed) {
@@ -265,8 +337,10 @@ pub fn run(cfg: LinkConfig, stop: Arc<AtomicBool>) -> anyhow::Result<LinkStatus>
             // Sleep until the next event, the next status, or an arrival.
             let until_status = cfg.status_period.saturating_sub(last_status.elapsed());
             let wait = link
-                .model
-                .next_event()
+                .routes
+                .iter()
+                .filter_map(|r| r.model.next_event())
+                .min_by(f64::total_cmp)
                 .map(|t| cfg.clock.wall_until(t))
                 .unwrap_or(until_status)
                 .min(until_status)
@@ -281,14 +355,27 @@ pub fn run(cfg: LinkConfig, stop: Arc<AtomicBool>) -> anyhow::Result<LinkStatus>
             }
         }
     }
-    let status = link.status(cfg.clock.now());
+    let now = cfg.clock.now();
+    let statuses: Vec<LinkStatus> = (0..link.routes.len())
+        .map(|i| link.status(i, now))
+        .collect();
     if let Some(p) = &cfg.status_out {
-        let json = serde_json::to_string_pretty(&status)?;
+        let json = if statuses.len() == 1 {
+            serde_json::to_string_pretty(&statuses[0])?
+        } else {
+            let by_name: serde_json::Map<String, serde_json::Value> = link
+                .routes
+                .iter()
+                .zip(&statuses)
+                .map(|(r, s)| Ok((r.name.clone(), serde_json::to_value(s)?)))
+                .collect::<Result<_, serde_json::Error>>()?;
+            serde_json::to_string_pretty(&by_name)?
+        };
         std::fs::write(p, json).map_err(|e| anyhow::anyhow!("writing {}: {e}", p.display()))?;
     }
-    let _ = link.ground.session.close().wait();
-    let _ = link.rover.session.close().wait();
-    Ok(status)
+    let _ = link.ground_session.close().wait();
+    let _ = link.rover_session.close().wait();
+    Ok(statuses)
 }
 
 /// Seals the link's own messages (reports, status) with increasing sequence numbers,
@@ -362,45 +449,54 @@ fn screen(bytes: &[u8], key: &MissionKey) -> Screen {
     }
 }
 
-impl Link {
+impl Route {
     fn side(&mut self, to_sender_of: Direction) -> &mut Side {
         match to_sender_of {
             Direction::Uplink => &mut self.ground,
             Direction::Downlink => &mut self.rover,
         }
     }
+}
 
-    fn status(&self, now: f64) -> LinkStatus {
-        let mut st = self.model.status(now);
+impl Link {
+    fn status(&self, route: usize, now: f64) -> LinkStatus {
+        let r = &self.routes[route];
+        let mut st = r.model.status(now);
         st.started_at = self.started_at;
-        st.uplink.counters.unanswered = self.ground.unanswered;
-        st.downlink.counters.unanswered = self.rover.unanswered;
-        st.uplink.counters.refused += self.ground.refused;
-        st.downlink.counters.refused += self.rover.refused;
-        st.uplink.counters.offered += self.ground.refused + self.ground.unanswered;
-        st.downlink.counters.offered += self.rover.refused + self.rover.unanswered;
+        st.uplink.counters.unanswered = r.ground.unanswered;
+        st.downlink.counters.unanswered = r.rover.unanswered;
+        st.uplink.counters.refused += r.ground.refused;
+        st.downlink.counters.refused += r.rover.refused;
+        st.uplink.counters.offered += r.ground.refused + r.ground.unanswered;
+        st.downlink.counters.offered += r.rover.refused + r.rover.unanswered;
+        // One inbound channel for every rover: each status shows the link's total.
         st.uplink.counters.inbound_dropped = self.dropped_inbound.load(Ordering::Relaxed);
         st
     }
 
     fn publish_status(&mut self, now: f64) {
-        let st = Payload::LinkStatus(Box::new(self.status(now)));
-        let g = self.ground.seal.seal(&st, now);
-        let _ = self.ground.status.put(g).wait();
-        let r = self.rover.seal.seal(&st, now);
-        let _ = self.rover.status.put(r).wait();
+        for i in 0..self.routes.len() {
+            let st = Payload::LinkStatus(Box::new(self.status(i, now)));
+            let r = &mut self.routes[i];
+            let g = r.ground.seal.seal(&st, now);
+            let _ = r.ground.status.put(g).wait();
+            let b = r.rover.seal.seal(&st, now);
+            let _ = r.rover.status.put(b).wait();
+        }
     }
 
-    /// One offer, screened, then to the model.
+    /// One offer of rover `i`'s traffic, screened, then to its model.
     fn offer(
         &mut self,
+        i: usize,
         dir: Direction,
         bytes: Vec<u8>,
         now: f64,
-        actions: &mut Vec<LinkAction>,
-        accepted: &mut Vec<(Direction, Offer)>,
+        actions: &mut Vec<(usize, LinkAction)>,
+        accepted: &mut Vec<(usize, Direction, Offer)>,
     ) {
-        let side = self.side(dir);
+        let r = &mut self.routes[i];
+        let side = r.side(dir);
         match screen(&bytes, &side.key) {
             Screen::Pass(env) => {
                 let offer = Offer {
@@ -410,16 +506,16 @@ impl Link {
                     expires_at: env.expires_at(),
                     bytes,
                 };
-                let new = !self.model.in_custody(dir, env.id);
+                let new = !r.model.in_custody(dir, env.id);
                 let kept = new.then(|| offer.clone());
-                let acts = self.model.offer(dir, offer, now);
+                let acts = r.model.offer(dir, offer, now);
                 if let Some(o) = kept
-                    && self.model.in_custody(dir, o.id)
+                    && r.model.in_custody(dir, o.id)
                 {
                     // Custody reports wait until the journal has the bundle.
-                    accepted.push((dir, o));
+                    accepted.push((i, dir, o));
                 }
-                actions.extend(acts);
+                actions.extend(acts.into_iter().map(|a| (i, a)));
             }
             Screen::Refuse(id, reason, unauthenticated) => {
                 let oversized = id.is_none() && bytes.len() > MAX_ENVELOPE_BYTES;
@@ -431,49 +527,54 @@ impl Link {
                 };
                 match report {
                     Some(id) => {
-                        self.side(dir).refused += 1;
+                        r.side(dir).refused += 1;
                         if let Some(held) = self.log.allow() {
                             tracing::warn!(
-                                "{}: refused an offer {}: {reason} ({held} such lines held back)",
+                                "rover '{}', {}: refused an offer {}: {reason} ({held} such lines held back)",
+                                r.name,
                                 dir.name(),
                                 id.short()
                             );
                         }
-                        actions.push(LinkAction::Report {
-                            direction: dir,
-                            report: LinkReport {
-                                bundle_id: id,
-                                event: BundleEvent::Refused { reason },
+                        actions.push((
+                            i,
+                            LinkAction::Report {
+                                direction: dir,
+                                report: LinkReport {
+                                    bundle_id: id,
+                                    event: BundleEvent::Refused { reason },
+                                },
                             },
-                        });
+                        ));
                     }
                     None => {
-                        let side = self.side(dir);
-                        side.unanswered += 1;
+                        r.side(dir).unanswered += 1;
                     }
                 }
             }
         }
     }
 
-    fn hop_ack(&mut self, dir: Direction, bytes: &[u8], now: f64) {
+    fn hop_ack(&mut self, i: usize, dir: Direction, bytes: &[u8], now: f64) {
+        let r = &mut self.routes[i];
         // Acks of `dir` come from its receiving side, with that side's key.
         let key = match dir {
-            Direction::Uplink => &self.rover.key,
-            Direction::Downlink => &self.ground.key,
+            Direction::Uplink => &r.rover.key,
+            Direction::Downlink => &r.ground.key,
         };
         match Envelope::open(bytes, key) {
             Ok(o) => {
                 if let Payload::HopAck(h) = o.payload {
                     for id in h.ids {
-                        self.model.hop_ack(dir, id, o.envelope.t, now);
+                        r.model.hop_ack(dir, id, o.envelope.t, now);
                     }
                 }
             }
             Err(e) => {
                 if let Some(held) = self.log.allow() {
                     tracing::warn!(
-                        "{}: ignored a hop acknowledgement: {e} ({held} such lines held back)",
+                        "rover '{}', {}: ignored a hop acknowledgement: {e} ({held} such lines held back)",
+                        r.name,
                         dir.name()
                     );
                 }
@@ -482,59 +583,66 @@ impl Link {
     }
 
     /// Takes `first` and every offer and hop acknowledgement waiting, at mission time
-    /// `now`, polls the model and carries out what it says (deliveries, reports).
+    /// `now`, polls every rover's model and carries out what they say (deliveries,
+    /// reports).
     fn exchange(&mut self, now: f64, first: Option<Inbound>) -> anyhow::Result<()> {
-        let mut actions = Vec::new();
-        let mut accepted: Vec<(Direction, Offer)> = Vec::new();
-        let mut next = first;
-        loop {
-            let item = match next.take() {
-                Some(i) => i,
-                None => match self.inbound.try_recv() {
-                    Ok(i) => i,
-                    Err(_) => break,
-                },
-            };
+        let mut actions: Vec<(usize, LinkAction)> = Vec::new();
+        let mut accepted: Vec<(usize, Direction, Offer)> = Vec::new();
+        let mut items: Vec<Inbound> = first.into_iter().collect();
+        while let Ok(i) = self.inbound.try_recv() {
+            items.push(i);
+        }
+        // Rover by rover (each rover's own order kept): how two rovers' messages
+        // interleaved on the wire changes nothing, so lock-step runs reproduce.
+        items.sort_by_key(|i| match i {
+            Inbound::Offer(r, ..) | Inbound::HopAck(r, ..) => *r,
+        });
+        for item in items {
             match item {
-                Inbound::Offer(dir, bytes) => {
-                    self.offer(dir, bytes, now, &mut actions, &mut accepted)
+                Inbound::Offer(i, dir, bytes) => {
+                    self.offer(i, dir, bytes, now, &mut actions, &mut accepted)
                 }
-                Inbound::HopAck(dir, bytes) => self.hop_ack(dir, &bytes, now),
+                Inbound::HopAck(i, dir, bytes) => self.hop_ack(i, dir, &bytes, now),
             }
         }
-        actions.extend(self.model.poll(now));
+        for (i, r) in self.routes.iter_mut().enumerate() {
+            actions.extend(r.model.poll(now).into_iter().map(|a| (i, a)));
+        }
         // Journal what was accepted before anyone hears of it.
-        if let Some(j) = &mut self.journal {
-            for dir in [Direction::Uplink, Direction::Downlink] {
-                let batch: Vec<(f64, &Offer)> = accepted
-                    .iter()
-                    .filter(|(d, o)| *d == dir && self.model.in_custody(dir, o.id))
-                    .map(|(_, o)| (now, o))
-                    .collect();
-                j.accepted(dir, &batch)?;
+        for (i, r) in self.routes.iter_mut().enumerate() {
+            if let Some(j) = &mut r.journal {
+                for dir in [Direction::Uplink, Direction::Downlink] {
+                    let batch: Vec<(f64, &Offer)> = accepted
+                        .iter()
+                        .filter(|(k, d, o)| *k == i && *d == dir && r.model.in_custody(dir, o.id))
+                        .map(|(_, _, o)| (now, o))
+                        .collect();
+                    j.accepted(dir, &batch)?;
+                }
             }
         }
-        for a in actions {
+        for (i, a) in actions {
+            let r = &mut self.routes[i];
             match a {
                 LinkAction::Deliver {
                     direction,
                     id,
                     bytes,
                 } => {
-                    if let Some(j) = &mut self.journal {
+                    if let Some(j) = &mut r.journal {
                         j.delivered(direction, id)?;
                     }
                     let to = if direction == Direction::Uplink {
-                        &self.rover
+                        &r.rover
                     } else {
-                        &self.ground
+                        &r.ground
                     };
                     if let Err(e) = to.deliver.put(bytes.as_ref().clone()).wait() {
                         tracing::warn!("delivery publish failed: {e}");
                     }
                 }
                 LinkAction::Report { direction, report } => {
-                    if let Some(j) = &mut self.journal
+                    if let Some(j) = &mut r.journal
                         && matches!(
                             report.event,
                             BundleEvent::Delivered { .. }
@@ -545,14 +653,16 @@ impl Link {
                     {
                         j.finished(direction, report.bundle_id, &report.event)?;
                     }
-                    let side = self.side(direction);
+                    let side = r.side(direction);
                     let bytes = side.seal.seal(&Payload::LinkReport(report), now);
                     let _ = side.report.put(bytes).wait();
                 }
             }
         }
-        if let Some(j) = &mut self.journal {
-            j.forget(now);
+        for r in &mut self.routes {
+            if let Some(j) = &mut r.journal {
+                j.forget(now);
+            }
         }
         Ok(())
     }
@@ -564,43 +674,41 @@ const LOCKSTEP_STATUS_S: f64 = 1.0;
 /// subscribed yet, at start-up).
 const TICK_RESEND: Duration = Duration::from_millis(200);
 
-/// The lock-step loop: per tick of the rehearsal (ground side), take what the ground
-/// sent, deliver what is due, pass the tick to the rover, wait for its answer, take what
-/// the rover sent, deliver what is due, answer the ground. Each side's messages arrive on
-/// the same session before its tick or answer (the callbacks queue them in order), so
-/// every message of a tick is handled at that tick, whatever the wall-clock timing.
-fn run_lockstep(
-    cfg: &LinkConfig,
-    keys: &Keys,
-    link: &mut Link,
-    stop: &AtomicBool,
-) -> anyhow::Result<()> {
+/// The lock-step loop: per tick of the rehearsal (ground side, on the first rover's
+/// tick key), take what the ground sent, deliver what is due, pass the tick to every
+/// rover, wait for all their answers, take what the rovers sent, deliver what is due,
+/// answer the ground. Each side's messages arrive on the same session before its tick
+/// or answer (the callbacks queue them in order), so every message of a tick is handled
+/// at that tick, whatever the wall-clock timing.
+fn run_lockstep(link: &mut Link, stop: &AtomicBool) -> anyhow::Result<()> {
     use shared::clock::lockstep;
+    let first = link.routes[0].keys.clone();
     let ground_ticks = link
-        .ground
-        .session
-        .declare_subscriber(keys.lockstep_tick.clone())
+        .ground_session
+        .declare_subscriber(first.lockstep_tick.clone())
         .wait()
         .map_err(zerr)?;
     let ground_tock = link
-        .ground
-        .session
-        .declare_publisher(keys.lockstep_tock.clone())
+        .ground_session
+        .declare_publisher(first.lockstep_tock.clone())
         .wait()
         .map_err(zerr)?;
-    let rover_tick = link
-        .rover
-        .session
-        .declare_publisher(keys.lockstep_tick.clone())
-        .wait()
-        .map_err(zerr)?;
-    let rover_tocks = link
-        .rover
-        .session
-        .declare_subscriber(keys.lockstep_tock.clone())
-        .wait()
-        .map_err(zerr)?;
-    let _ = cfg;
+    let mut rover_ticks = Vec::new();
+    let mut rover_tocks = Vec::new();
+    for r in &link.routes {
+        rover_ticks.push(
+            link.rover_session
+                .declare_publisher(r.keys.lockstep_tick.clone())
+                .wait()
+                .map_err(zerr)?,
+        );
+        rover_tocks.push(
+            link.rover_session
+                .declare_subscriber(r.keys.lockstep_tock.clone())
+                .wait()
+                .map_err(zerr)?,
+        );
+    }
     let mut done: Option<u64> = None;
     let mut next_status = f64::NEG_INFINITY;
     while !stop.load(Ordering::Relaxed) {
@@ -622,21 +730,24 @@ fn run_lockstep(
             next_status = t + LOCKSTEP_STATUS_S;
             link.publish_status(t);
         }
-        // The rover's part of the tick.
-        let mut answered = false;
-        while !answered && !stop.load(Ordering::Relaxed) {
-            let _ = rover_tick.put(lockstep::encode(k, t).to_vec()).wait();
+        // The rovers' part of the tick.
+        let mut answered = vec![false; rover_ticks.len()];
+        while !answered.iter().all(|a| *a) && !stop.load(Ordering::Relaxed) {
+            for (i, tick) in rover_ticks.iter().enumerate() {
+                if !answered[i] {
+                    let _ = tick.put(lockstep::encode(k, t).to_vec()).wait();
+                }
+            }
             let until = Instant::now() + TICK_RESEND;
-            while Instant::now() < until {
-                match rover_tocks.recv_timeout(Duration::from_millis(20)) {
-                    Ok(Some(s)) => {
-                        if lockstep::decode(&s.payload().to_bytes()).is_some_and(|(kk, _)| kk == k)
-                        {
-                            answered = true;
-                            break;
-                        }
+            // Blocking on one rover while another answers loses nothing: each
+            // subscriber queues its own answers.
+            for (i, tocks) in rover_tocks.iter().enumerate() {
+                while !answered[i] && Instant::now() < until {
+                    if let Ok(Some(s)) = tocks.recv_timeout(Duration::from_millis(20))
+                        && lockstep::decode(&s.payload().to_bytes()).is_some_and(|(kk, _)| kk == k)
+                    {
+                        answered[i] = true;
                     }
-                    _ => continue,
                 }
             }
         }

@@ -2,6 +2,7 @@
 //! and rover processes), the operator console (`console`) and the recordings (MCAP, rerun).
 
 pub mod console;
+pub mod fleet;
 pub mod predict;
 pub mod predict_report;
 pub mod recording;

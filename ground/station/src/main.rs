@@ -39,7 +39,8 @@ struct WindowArgs {
 enum Sub {
     /// Run a whole mission on loopback: link, rover and the scripted ground timeline.
     Rehearse {
-        /// Scenario file (scenarios/*.toml).
+        /// Scenario file (scenarios/*.toml), or a fleet file (a `[fleet]` of several
+        /// rovers on one link, e.g. scenarios/two-rovers.toml).
         scenario: PathBuf,
         /// Run directory (default logs/<scenario>-<unix time>).
         #[arg(long)]
@@ -67,13 +68,15 @@ enum Sub {
     },
     /// The operator console on a live mission (default: the newest rehearsal in logs/).
     Gui {
-        /// Join the rehearsal whose run directory this is (its run.json).
+        /// Join the rehearsal whose run directory this is (its run.json; a fleet
+        /// rehearsal's directory: every rover, switched in the top bar).
         #[arg(long)]
         run: Option<PathBuf>,
         /// Join a ground command server (its --listen endpoint) instead of the link: the
         /// server signs and radiates, every console sees its queue (needs --operator).
+        /// Repeatable with one --rover each: one console over several rovers' servers.
         #[arg(long, conflicts_with_all = ["run", "connect", "key_file"])]
-        server: Option<String>,
+        server: Vec<String>,
         /// The operator this console acts as (with --server).
         #[arg(long, requires = "server")]
         operator: Option<String>,
@@ -85,6 +88,10 @@ enum Sub {
         connect: Option<String>,
         #[arg(long)]
         mission: Option<String>,
+        /// The rover to command (default: the run's, or `rover`); with several --server,
+        /// one per server, in the same order.
+        #[arg(long)]
+        rover: Vec<String>,
         /// The ground's key file (`ground.keys`: `command` and `hop`).
         #[arg(long)]
         key_file: Option<PathBuf>,
@@ -150,6 +157,10 @@ struct ServeArgs {
     run: Option<PathBuf>,
     #[arg(long)]
     mission: Option<String>,
+    /// The rover this server commands (default: the run's, or `rover`). One server per
+    /// rover: each has its own queue, sequence, journal and archive.
+    #[arg(long)]
+    rover: Option<String>,
     /// The link's ground-side endpoint (repeatable).
     #[arg(long)]
     connect: Vec<String>,
@@ -188,6 +199,9 @@ struct OpsArgs {
     zenoh_config: Option<PathBuf>,
     #[arg(long, default_value = shared::protocol::keys::DEFAULT_MISSION)]
     mission: String,
+    /// The rover whose server to ask.
+    #[arg(long, default_value = shared::protocol::keys::DEFAULT_ROVER)]
+    rover: String,
     /// Seconds to wait for the server's answer.
     #[arg(long, default_value_t = 10.0)]
     timeout_s: f64,
@@ -330,6 +344,10 @@ fn serve(a: ServeArgs) -> anyhow::Result<()> {
         .mission
         .or_else(|| info.as_ref().map(|i| i.mission.clone()))
         .unwrap_or_else(|| shared::protocol::keys::DEFAULT_MISSION.to_string());
+    let rover = a
+        .rover
+        .or_else(|| info.as_ref().map(|i| i.rover.clone()))
+        .unwrap_or_else(|| shared::protocol::keys::DEFAULT_ROVER.to_string());
     let connect = if a.connect.is_empty() {
         info.as_ref()
             .map(|i| vec![i.ground_endpoint.clone()])
@@ -354,6 +372,7 @@ fn serve(a: ServeArgs) -> anyhow::Result<()> {
     };
     let opts = ground::server::ServeOptions {
         mission,
+        rover,
         connect,
         listen: a.listen,
         zenoh_config: a.zenoh_config,
@@ -378,8 +397,8 @@ fn ops(a: OpsArgs) -> anyhow::Result<()> {
         anyhow::bail!("ground ops needs the server's endpoint (--connect) or --zenoh-config");
     }
     let t = Duration::from_secs_f64(a.timeout_s);
-    let c =
-        ground::server::client::Client::connect(&a.connect, a.zenoh_config.clone(), &a.mission)?;
+    let keys = shared::protocol::keys::Keys::for_rover(&a.mission, &a.rover)?;
+    let c = ground::server::client::Client::connect(&a.connect, a.zenoh_config.clone(), &keys)?;
     let out = match &a.op {
         Op::Submit(s) => {
             let command = submitted_command(s)?;
@@ -428,22 +447,47 @@ fn report_shot(r: Option<(bool, String)>, wanted: bool) -> anyhow::Result<()> {
 fn gui(sub: Option<Sub>) -> anyhow::Result<()> {
     let (join, offline, w) = match sub {
         Some(Sub::Gui {
-            server: Some(server),
+            server,
             operator,
             zenoh_config,
             mission,
+            rover,
             window,
             ..
-        }) => {
+        }) if !server.is_empty() => {
             let operator =
                 operator.ok_or_else(|| anyhow::anyhow!("--server needs --operator NAME"))?;
             let mission =
                 mission.unwrap_or_else(|| shared::protocol::keys::DEFAULT_MISSION.to_string());
+            let rovers = match (server.len(), rover.len()) {
+                (1, 0) => vec![shared::protocol::keys::DEFAULT_ROVER.to_string()],
+                (s, r) if s == r => rover,
+                (s, r) => anyhow::bail!(
+                    "{s} --server but {r} --rover: name one rover per server, in the same order"
+                ),
+            };
             let size = parse_size(&window.size)?;
-            let backend =
-                console::ServerBackend::join(&[server], zenoh_config, &mission, &operator)?;
-            let st = console::initial_state(window.scenario.as_deref(), &window.goals)?;
-            let mut app = ConsoleApp::new(st, Box::new(backend));
+            let mut others = Vec::new();
+            for (ep, name) in server.iter().zip(&rovers) {
+                let keys = shared::protocol::keys::Keys::for_rover(&mission, name)?;
+                let backend = console::ServerBackend::join(
+                    std::slice::from_ref(ep),
+                    zenoh_config.clone(),
+                    &keys,
+                    &operator,
+                )?;
+                others.push(console::OtherRover {
+                    name: name.clone(),
+                    state: console::initial_state(window.scenario.as_deref(), &window.goals)?,
+                    backend: Box::new(backend),
+                });
+            }
+            let mut app = if others.len() == 1 {
+                let o = others.remove(0);
+                ConsoleApp::new(o.state, o.backend)
+            } else {
+                ConsoleApp::fleet(others)?
+            };
             app.screenshot = plan(&window);
             let r = console::run_native(app, "RGD operator console (ground server)", size)?;
             return report_shot(r, window.screenshot.is_some());
@@ -452,6 +496,7 @@ fn gui(sub: Option<Sub>) -> anyhow::Result<()> {
             run,
             connect,
             mission,
+            rover,
             key_file,
             clock,
             offline,
@@ -459,11 +504,17 @@ fn gui(sub: Option<Sub>) -> anyhow::Result<()> {
             ..
         }) => {
             let clock = clock.mission_clock()?;
+            if rover.len() > 1 {
+                anyhow::bail!(
+                    "several --rover need one --server each (or --run on a fleet rehearsal's directory)"
+                );
+            }
             (
                 Join {
                     run,
                     connect,
                     mission,
+                    rover: rover.into_iter().next(),
                     key_file,
                     clock,
                 },
@@ -481,6 +532,31 @@ fn gui(sub: Option<Sub>) -> anyhow::Result<()> {
     let mut join = join;
     if !offline && join.run.is_none() && join.connect.is_none() {
         join.run = console::newest_run(std::path::Path::new("logs"));
+    }
+    // A fleet rehearsal's run directory: one console over every rover, switched in the
+    // top bar.
+    if let Some(dir) = join.run.clone()
+        && !offline
+        && let Some(rovers) = console::fleet_runs(&dir)
+    {
+        let mut others = Vec::new();
+        for (name, rdir) in rovers {
+            let j = console::Join {
+                run: Some(rdir),
+                ..Default::default()
+            };
+            let (station, label, scenario) = console::join_live(&j)?;
+            let sc = w.scenario.clone().or(scenario);
+            others.push(console::OtherRover {
+                name,
+                state: console::initial_state(sc.as_deref(), &w.goals)?,
+                backend: Box::new(console::LiveBackend::new(station, label)),
+            });
+        }
+        let mut app = ConsoleApp::fleet(others)?;
+        app.screenshot = plan(&w);
+        let r = console::run_native(app, "RGD operator console (fleet)", size)?;
+        return report_shot(r, w.screenshot.is_some());
     }
     let joined = if offline || (join.run.is_none() && join.connect.is_none()) {
         None
@@ -519,6 +595,12 @@ fn main() {
             window,
             ..
         }) => parse_size(&window.size).and_then(|size| {
+            if ground::fleet::is_fleet(&scenario) {
+                anyhow::bail!(
+                    "{} is a fleet file: `ground rehearse` runs it without --gui; join one rover's console with `ground gui --run RUN_DIR/<rover>`",
+                    scenario.display()
+                );
+            }
             let opts = RehearseOptions {
                 scenario,
                 out,
@@ -528,6 +610,31 @@ fn main() {
             };
             let r = console::rehearse_gui(&opts, &window.goals, plan(&window), size)?;
             report_shot(r, window.screenshot.is_some())
+        }),
+        Some(Sub::Rehearse {
+            scenario,
+            out,
+            time_scale,
+            full_duration,
+            gui: false,
+            lockstep,
+            seed,
+            ..
+        }) if ground::fleet::is_fleet(&scenario) => ground::fleet::run(
+            &scenario,
+            &RehearseOptions {
+                scenario: scenario.clone(),
+                out,
+                time_scale,
+                full_duration,
+                lockstep: lockstep.then(|| seed.unwrap_or(1)),
+            },
+        )
+        .map(|(r, _)| {
+            let unsettled: usize = r.rovers.iter().map(|v| v.summary.unsettled).sum();
+            if unsettled > 0 {
+                eprintln!("ground: {unsettled} command(s) did not settle; see the report");
+            }
         }),
         Some(Sub::Rehearse {
             scenario,

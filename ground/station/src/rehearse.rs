@@ -111,6 +111,10 @@ pub struct Summary {
     pub downlink_duplicates_dropped: u64,
     pub goals_reached: usize,
     pub safety_failures: usize,
+    /// Length of the rover's track in its telemetry (poses in cycle order), metres: a
+    /// lower bound on what it drove (telemetry is thinned).
+    #[serde(default)]
+    pub driven_m: f64,
 }
 
 #[derive(Debug, Serialize)]
@@ -247,7 +251,7 @@ pub fn sibling_binary(name: &str) -> anyhow::Result<PathBuf> {
     )
 }
 
-fn spawn(name: &str, args: &[String], log: &Path) -> anyhow::Result<Child> {
+pub(crate) fn spawn(name: &str, args: &[String], log: &Path) -> anyhow::Result<Child> {
     let bin = sibling_binary(name)?;
     let f = std::fs::File::create(log).with_context(|| format!("creating {}", log.display()))?;
     let f2 = f.try_clone()?;
@@ -306,8 +310,20 @@ pub fn goal_image(
     }
 }
 
+thread_local! {
+    /// What this thread's progress lines start with (a fleet rehearsal's rover name).
+    static PROGRESS_PREFIX: std::cell::RefCell<String> = const { std::cell::RefCell::new(String::new()) };
+}
+
+/// Starts this thread's progress lines with `prefix` (one thread per rover of a fleet).
+pub fn set_progress_prefix(prefix: &str) {
+    PROGRESS_PREFIX.with(|p| *p.borrow_mut() = prefix.to_string());
+}
+
 fn progress(clock: &MissionClock, msg: &str) {
-    println!("[mission t = {:>9.1} s] {msg}", clock.now());
+    PROGRESS_PREFIX.with(|p| {
+        println!("[mission t = {:>9.1} s] {}{msg}", clock.now(), p.borrow());
+    });
     let _ = std::io::stdout().flush();
 }
 
@@ -341,12 +357,19 @@ pub struct Started {
 #[derive(Debug, Clone, Serialize, serde::Deserialize)]
 pub struct RunInfo {
     pub mission: String,
+    /// The rover's name in the mission (absent in run.json files of older versions).
+    #[serde(default = "default_rover")]
+    pub rover: String,
     /// The link's ground-side endpoint.
     pub ground_endpoint: String,
     pub clock: MissionClock,
     /// The ground's key file (`ground.keys`), for a console joining the run.
     pub key_file: PathBuf,
     pub scenario: PathBuf,
+}
+
+fn default_rover() -> String {
+    shared::protocol::keys::DEFAULT_ROVER.to_string()
 }
 
 /// Runs a rehearsal and returns the report (also written to the run directory).
@@ -358,6 +381,30 @@ pub fn run(opts: &RehearseOptions) -> anyhow::Result<(Report, PathBuf)> {
 
 /// Starts the link and the rover and connects the station; waits for the link.
 pub fn start(opts: &RehearseOptions) -> anyhow::Result<Started> {
+    start_in(opts, None)
+}
+
+/// What a fleet rehearsal ([`crate::fleet`]) gives each of its rovers: the one link
+/// (already started), the one clock, and the rover's own name, keys and directory.
+pub struct FleetPart {
+    pub rover: String,
+    pub clock: MissionClock,
+    pub time_scale: f64,
+    pub duration: f64,
+    pub mission: String,
+    /// The rover's own directory in the fleet's run directory.
+    pub run_dir: PathBuf,
+    /// The link's ground-side and rover-side ports.
+    pub ports: (u16, u16),
+    pub keys: MissionKeys,
+    pub key_paths: shared::protocol::KeyPaths,
+    /// Further arguments of its rover process (its share of the fleet's link).
+    pub rover_args: Vec<String>,
+}
+
+/// [`start`], or with `part` one rover of a fleet: then the link is the fleet's (not
+/// started here) and the clock, duration, mission, keys and ports are the fleet's.
+pub fn start_in(opts: &RehearseOptions, part: Option<FleetPart>) -> anyhow::Result<Started> {
     let sc = Scenario::load(&opts.scenario)?;
     if let Some(seed) = opts.lockstep {
         shared::protocol::MessageId::seed_all(shared::protocol::mix_seed(
@@ -367,15 +414,24 @@ pub fn start(opts: &RehearseOptions) -> anyhow::Result<Started> {
     }
     let profile = sc.link_profile()?;
     let s = &sc.scenario;
-    let time_scale = opts
-        .time_scale
-        .or(s.clock.as_ref().map(|c| c.time_scale))
-        .unwrap_or(1.0);
-    let mission_start = s.clock.as_ref().map(|c| c.mission_start_s).unwrap_or(0.0);
+    let time_scale = match &part {
+        Some(p) => p.time_scale,
+        None => opts
+            .time_scale
+            .or(s.clock.as_ref().map(|c| c.time_scale))
+            .unwrap_or(1.0),
+    };
+    let mission_start = match &part {
+        Some(p) => p.clock.mission_start_s,
+        None => s.clock.as_ref().map(|c| c.mission_start_s).unwrap_or(0.0),
+    };
     if opts.lockstep.is_some() {
         shared::clock::lockstep::set(mission_start);
     }
-    let duration = s.rehearsal.as_ref().map(|r| r.duration_s).unwrap_or(3600.0);
+    let duration = match &part {
+        Some(p) => p.duration,
+        None => s.rehearsal.as_ref().map(|r| r.duration_s).unwrap_or(3600.0),
+    };
     let world = match (&s.terrain, &s.rover) {
         (Some(_), Some(_)) => Some(
             sim::World::from_scenario(s)
@@ -427,39 +483,66 @@ pub fn start(opts: &RehearseOptions) -> anyhow::Result<Started> {
     }
     actions.sort_by(|a, b| a.0.total_cmp(&b.0));
 
-    let run_dir = match &opts.out {
-        Some(d) => d.clone(),
-        None => PathBuf::from("logs").join(format!(
+    let run_dir = match (&part, &opts.out) {
+        (Some(p), _) => p.run_dir.clone(),
+        (None, Some(d)) => d.clone(),
+        (None, None) => PathBuf::from("logs").join(format!(
             "{}-{}",
             s.name,
             shared::clock::unix_ms_now() / 1000
         )),
     };
     std::fs::create_dir_all(&run_dir).with_context(|| format!("creating {}", run_dir.display()))?;
-    // Keys per association: each process gets only its own key file.
-    let mission_keys = MissionKeys::generate();
-    let key_paths = mission_keys
-        .write(&run_dir)
-        .context("writing the mission's key files")?;
+    let in_fleet = part.is_some();
+    let mut extra_rover_args = Vec::new();
+    let (mission_keys, key_paths, (g_port, r_port), clock, mission, rover) = match part {
+        Some(p) => {
+            extra_rover_args = p.rover_args;
+            (p.keys, p.key_paths, p.ports, p.clock, p.mission, p.rover)
+        }
+        None => {
+            // Keys per association: each process gets only its own key file.
+            let mission_keys = MissionKeys::generate();
+            let key_paths = mission_keys
+                .write(&run_dir)
+                .context("writing the mission's key files")?;
+            let ports = (transport::free_local_port()?, transport::free_local_port()?);
+            let clock =
+                MissionClock::starting_in(Duration::from_secs(2), mission_start, time_scale)?;
+            (
+                mission_keys,
+                key_paths,
+                ports,
+                clock,
+                s.mission(),
+                s.rover_name(),
+            )
+        }
+    };
     let key = mission_keys.ground();
     let key_file = key_paths.ground.clone();
-    let g_port = transport::free_local_port()?;
-    let r_port = transport::free_local_port()?;
-    let clock = MissionClock::starting_in(Duration::from_secs(2), mission_start, time_scale)?;
-    let mission = s.mission();
+    let keys = shared::protocol::keys::Keys::for_rover(&mission, &rover)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", opts.scenario.display()))?;
     let profile_path = sc.resolve(
         &s.link
             .as_ref()
             .map(|l| l.profile.clone())
             .unwrap_or_default(),
     );
-    println!(
-        "rehearsal '{}': link profile '{}', time scale {time_scale}x, duration {duration} s mission; run dir {}",
-        s.name,
-        profile.name,
-        run_dir.display()
-    );
-    let mut common = vec!["--mission".to_string(), mission.clone()];
+    if !in_fleet {
+        println!(
+            "rehearsal '{}': link profile '{}', time scale {time_scale}x, duration {duration} s mission; run dir {}",
+            s.name,
+            profile.name,
+            run_dir.display()
+        );
+    }
+    let mut common = vec![
+        "--mission".to_string(),
+        mission.clone(),
+        "--rover".into(),
+        rover.clone(),
+    ];
     common.extend(clock.to_args());
     let mut link_args = vec![
         "--profile".to_string(),
@@ -500,11 +583,14 @@ pub fn start(opts: &RehearseOptions) -> anyhow::Result<Started> {
         rover_args.push(opts.scenario.display().to_string());
     }
     rover_args.extend(common);
+    rover_args.extend(extra_rover_args);
     let mut children = Children(Vec::new(), RssLog::default());
-    children.0.push((
-        "link".into(),
-        spawn("link", &link_args, &run_dir.join("link.log"))?,
-    ));
+    if !in_fleet {
+        children.0.push((
+            "link".into(),
+            spawn("link", &link_args, &run_dir.join("link.log"))?,
+        ));
+    }
     children.0.push((
         "rover".into(),
         spawn("rover", &rover_args, &run_dir.join("rover.log"))?,
@@ -514,7 +600,7 @@ pub fn start(opts: &RehearseOptions) -> anyhow::Result<Started> {
         connect: vec![format!("tcp/127.0.0.1:{g_port}")],
         ..Default::default()
     })?;
-    let mut st = Station::new(session, &mission, key, clock)?;
+    let mut st = Station::new(session, &keys, key, clock)?;
     st.record_to(&run_dir.join("recording.mcap"))?;
     let terrain = world.as_ref().map(|w| crate::rrd::TerrainImage {
         nx: w.terrain.nx(),
@@ -529,6 +615,7 @@ pub fn start(opts: &RehearseOptions) -> anyhow::Result<Started> {
     let ground_endpoint = format!("tcp/127.0.0.1:{g_port}");
     let info = RunInfo {
         mission: mission.clone(),
+        rover: rover.clone(),
         ground_endpoint: ground_endpoint.clone(),
         clock,
         key_file: key_file.clone(),
@@ -1018,6 +1105,19 @@ fn build_report(
         downlink_duplicates_dropped: st.heard.downlink_duplicates,
         goals_reached: count_events(shared::protocol::EventKind::GoalReached),
         safety_failures: count_events(shared::protocol::EventKind::SimSafetyFailure),
+        driven_m: {
+            let mut track: Vec<(u64, f64, f64)> = st
+                .heard
+                .telemetry
+                .iter()
+                .map(|t| (t.cycle, t.pose.x, t.pose.y))
+                .collect();
+            track.sort_by_key(|p| p.0);
+            track
+                .windows(2)
+                .map(|w| (w[1].1 - w[0].1).hypot(w[1].2 - w[0].2))
+                .sum()
+        },
     };
     Report {
         scenario: s.name.clone(),

@@ -110,6 +110,17 @@ impl CommandRecord {
         }
     }
 
+    /// The rover's `command_applied` event for this command, made at rover time `t`
+    /// (the event's own time: its `applied` answer, when it comes, has the cycle's).
+    pub fn on_applied_event(&mut self, t: f64) {
+        if self.status.is_none() {
+            self.status = Some("accepted".into());
+        }
+        if self.applied.is_none() {
+            self.applied = Some(t);
+        }
+    }
+
     /// No further stage is expected.
     pub fn settled(&self) -> bool {
         match self.status.as_deref() {
@@ -230,11 +241,11 @@ fn zerr(e: zenoh::Error) -> anyhow::Error {
 impl Station {
     pub fn new(
         session: zenoh::Session,
-        mission: &str,
+        keys: &Keys,
         key: Keyring,
         clock: MissionClock,
     ) -> anyhow::Result<Self> {
-        let keys = Keys::for_mission(mission)?;
+        let keys = keys.clone();
         let uplink = session
             .declare_publisher(keys.uplink.clone())
             .wait()
@@ -726,7 +737,18 @@ impl Station {
                 h.telemetry_gen.insert(k, key);
                 h.telemetry.insert(k, *t);
             }
-            Payload::Event(e) => self.heard.events.push((o.envelope.t, e)),
+            Payload::Event(e) => {
+                // The rover's `command_applied` event says what its `applied` answer says.
+                // They are separate bundles: when the answer's transmission is lost late
+                // in a pass, its retransmission waits for the next pass, and the event
+                // may have come through.
+                if e.kind == shared::protocol::EventKind::CommandApplied
+                    && let Some(i) = e.command_id.and_then(|id| self.by_id.get(&id).copied())
+                {
+                    self.commands[i].on_applied_event(o.envelope.t);
+                }
+                self.heard.events.push((o.envelope.t, e))
+            }
             Payload::PredictionState(p) => {
                 if self.heard.planner_states.len() >= MAX_PLANNER_STATES {
                     self.heard.planner_states.remove(0);

@@ -31,9 +31,12 @@ struct Args {
     /// Directory of the command journal (created if missing).
     #[arg(long)]
     state_dir: PathBuf,
-    /// Mission name (key expressions rgd/<mission>/...).
+    /// Mission name (key expressions rgd/<mission>/<rover>/...).
     #[arg(long, default_value = shared::protocol::keys::DEFAULT_MISSION)]
     mission: String,
+    /// This rover's name in the mission (several rovers may share one link).
+    #[arg(long, default_value = shared::protocol::keys::DEFAULT_ROVER)]
+    rover: String,
     /// Mission clock epoch, Unix milliseconds (default: now).
     #[arg(long)]
     clock_epoch_ms: Option<i64>,
@@ -101,6 +104,14 @@ struct Args {
     /// plan of the scenario's `[link]` profile; none without one. 0: no budget.
     #[arg(long)]
     downlink_budget_bps: Option<f64>,
+    /// The link profile the default downlink budget is computed from, instead of the
+    /// scenario's (a fleet rehearsal's relay).
+    #[arg(long)]
+    link_profile: Option<PathBuf>,
+    /// This rover's share of the link is 1/N of its rate (N rovers share one relay):
+    /// the default downlink budget is divided by N.
+    #[arg(long, default_value_t = 1)]
+    link_share: u32,
 }
 
 /// `rover replay`: re-runs the autonomy on a flight recording.
@@ -194,14 +205,22 @@ fn real_main(a: Args) -> anyhow::Result<()> {
         Some(s) => Some(onboard(&a, s, start_pose)?),
         None => None,
     };
-    let downlink_budget_bps = match (a.downlink_budget_bps, &a.scenario) {
-        (Some(b), _) if !(b.is_finite() && b >= 0.0) => {
+    if !(1..=16).contains(&a.link_share) {
+        anyhow::bail!("--link-share must be 1 to 16 rovers, got {}", a.link_share);
+    }
+    let downlink_budget_bps = match (a.downlink_budget_bps, &a.link_profile, &a.scenario) {
+        (Some(b), _, _) if !(b.is_finite() && b >= 0.0) => {
             anyhow::bail!("--downlink-budget-bps must be finite and >= 0, got {b}")
         }
-        (Some(b), _) => (b > 0.0).then_some(b),
-        (None, Some(path)) => scenario_budget(path)?,
-        (None, None) => None,
-    };
+        (Some(b), _, _) => (b > 0.0).then_some(b),
+        (None, Some(p), _) => {
+            let profile = shared::scenario::LinkProfile::load(p)?;
+            profile_budget(&profile, &format!("--link-profile {}", p.display()))?
+        }
+        (None, None, Some(path)) => scenario_budget(path)?,
+        (None, None, None) => None,
+    }
+    .map(|b| b / f64::from(a.link_share));
     if a.lockstep {
         shared::clock::lockstep::set(a.mission_start);
         shared::protocol::MessageId::seed_all(shared::protocol::mix_seed(
@@ -224,6 +243,7 @@ fn real_main(a: Args) -> anyhow::Result<()> {
             key_file: a.key_file,
             state_dir: a.state_dir,
             mission: a.mission,
+            rover: a.rover,
             clock,
             cycle_hz: a.cycle_hz,
             heartbeat_s: a.heartbeat_s,
@@ -357,9 +377,17 @@ fn scenario_budget(path: &std::path::Path) -> anyhow::Result<Option<f64>> {
     let profile = loaded
         .link_profile()
         .with_context(|| format!("--scenario {}: its [link] profile", path.display()))?;
+    profile_budget(&profile, &format!("--scenario {}", path.display()))
+}
+
+/// [`DEFAULT_BUDGET_FRACTION`] of a link profile's mean downlink rate.
+fn profile_budget(
+    profile: &shared::scenario::LinkProfile,
+    what: &str,
+) -> anyhow::Result<Option<f64>> {
     let plan = profile
         .downlink
         .plan()
-        .map_err(|e| anyhow::anyhow!("--scenario {}: downlink: {e}", path.display()))?;
+        .map_err(|e| anyhow::anyhow!("{what}: downlink: {e}"))?;
     Ok(plan.mean_rate_bps().map(|r| DEFAULT_BUDGET_FRACTION * r))
 }

@@ -160,6 +160,8 @@ pub struct RoverConfig {
     pub key_file: PathBuf,
     pub state_dir: PathBuf,
     pub mission: String,
+    /// This rover's name (its key expressions are `rgd/<mission>/<rover>/...`).
+    pub rover: String,
     pub clock: MissionClock,
     /// Control cycle rate, Hz of mission time.
     pub cycle_hz: f64,
@@ -303,7 +305,7 @@ pub fn run(
     stop: Arc<AtomicBool>,
 ) -> anyhow::Result<()> {
     let key = Keyring::load(&cfg.key_file)?;
-    let keys = Keys::for_mission(&cfg.mission)?;
+    let keys = Keys::for_rover(&cfg.mission, &cfg.rover)?;
     let mut gate = CommandGate::open(&cfg.state_dir, key.command.clone())
         .with_context(|| format!("opening the journal in {}", cfg.state_dir.display()))?;
     tracing::info!(

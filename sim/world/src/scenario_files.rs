@@ -40,6 +40,10 @@ fn every_scenario_with_a_world_builds() {
         let path = entry.unwrap().path();
         if path.extension().is_some_and(|e| e == "toml") {
             let text = std::fs::read_to_string(&path).unwrap();
+            // A fleet file (several rovers, `ground::fleet`) names scenarios; it is not one.
+            if text.lines().any(|l| l.trim() == "[fleet]") {
+                continue;
+            }
             let s = Scenario::from_toml_str(&text)
                 .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
             if s.terrain.is_some() {

@@ -37,9 +37,15 @@ struct Args {
     #[arg(long)]
     rover_zenoh_config: Option<PathBuf>,
     /// The link's key file (`link.keys`: `ground_hop` and `rover_hop`, the keys it
-    /// shares with each side; it holds no command key).
+    /// shares with each side; it holds no command key). One per rover, in the order of
+    /// `--rover`.
+    #[arg(long, required = true)]
+    key_file: Vec<PathBuf>,
+    /// A rover this link serves (repeatable; default one rover named `rover`). Rovers
+    /// share the relay: each gets an equal share of every window's rate and of the
+    /// queues.
     #[arg(long)]
-    key_file: PathBuf,
+    rover: Vec<String>,
     /// Directory of the custody journal: a restarted link resumes what it had in
     /// custody. Without it custody is in memory only.
     #[arg(long)]
@@ -88,8 +94,28 @@ fn real_main(a: Args) -> anyhow::Result<()> {
             shared::protocol::SEED_LINK,
         ));
     }
-    let keys = KeyFile::load(&a.key_file)?;
-    let (ground_key, rover_key) = (keys.key("ground_hop")?, keys.key("rover_hop")?);
+    let names = if a.rover.is_empty() {
+        vec![shared::protocol::keys::DEFAULT_ROVER.to_string()]
+    } else {
+        a.rover.clone()
+    };
+    if names.len() != a.key_file.len() {
+        anyhow::bail!(
+            "{} rovers (--rover) but {} key files (--key-file): give one key file per rover, in the same order",
+            names.len(),
+            a.key_file.len()
+        );
+    }
+    let mut rovers = Vec::new();
+    for (name, path) in names.into_iter().zip(&a.key_file) {
+        shared::protocol::keys::check_name("rover", &name)?;
+        let keys = KeyFile::load(path)?;
+        rovers.push(link::RoverLink {
+            name,
+            ground_key: keys.key("ground_hop")?,
+            rover_key: keys.key("rover_hop")?,
+        });
+    }
     let clock = MissionClock::new(
         a.clock_epoch_ms.unwrap_or_else(shared::clock::unix_ms_now),
         a.mission_start,
@@ -112,8 +138,7 @@ fn real_main(a: Args) -> anyhow::Result<()> {
             },
             profile,
             mission: a.mission,
-            ground_key,
-            rover_key,
+            rovers,
             clock,
             status_period: Duration::from_millis(a.status_period_ms.max(10)),
             status_out: a.status_out,

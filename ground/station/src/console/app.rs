@@ -50,6 +50,17 @@ pub struct ConsoleApp {
     pub predictor: Option<PredictWorker>,
     /// The model the prediction uses (default: the shipped one).
     pub model: Option<std::path::PathBuf>,
+    /// With several rovers: the name of the one shown (`state`, `backend`) and the others,
+    /// each kept up to date in the background; the top bar switches between them.
+    pub rover: Option<String>,
+    pub others: Vec<OtherRover>,
+}
+
+/// A rover the console is not showing now: its own state and backend, polled every frame.
+pub struct OtherRover {
+    pub name: String,
+    pub state: ConsoleState,
+    pub backend: Box<dyn Backend>,
 }
 
 fn stage_color(stage: &str) -> Color32 {
@@ -76,7 +87,39 @@ impl ConsoleApp {
             shot: Default::default(),
             predictor: None,
             model: None,
+            rover: None,
+            others: Vec::new(),
         }
+    }
+
+    /// A console over several rovers (`rovers[0]` shown first), each with its own state
+    /// and backend; the top bar switches between them.
+    pub fn fleet(mut rovers: Vec<OtherRover>) -> anyhow::Result<Self> {
+        if rovers.is_empty() {
+            anyhow::bail!("a fleet console needs at least one rover");
+        }
+        let first = rovers.remove(0);
+        let mut app = Self::new(first.state, first.backend);
+        app.rover = Some(first.name);
+        app.others = rovers;
+        Ok(app)
+    }
+
+    /// Shows rover `name` (one of [`ConsoleApp::others`]); false when there is none by
+    /// that name. Its textures are made again from its own state.
+    pub fn switch_to(&mut self, name: &str) -> bool {
+        let Some(i) = self.others.iter().position(|o| o.name == name) else {
+            return false;
+        };
+        let o = &mut self.others[i];
+        std::mem::swap(&mut self.state, &mut o.state);
+        std::mem::swap(&mut self.backend, &mut o.backend);
+        if let Some(cur) = self.rover.as_mut() {
+            std::mem::swap(cur, &mut o.name);
+        }
+        self.tex = Textures::default();
+        self.predictor = None;
+        true
     }
 
     /// Starts a prediction on the newest planner state with the Predict panel's draft
@@ -319,6 +362,9 @@ impl ConsoleApp {
     pub fn frame(&mut self, ui: &mut egui::Ui) {
         self.frames += 1;
         self.backend.poll(&mut self.state);
+        for o in &mut self.others {
+            o.backend.poll(&mut o.state);
+        }
         self.poll_prediction();
         egui::Panel::top("top").show(ui, |ui| self.top_bar(ui));
         egui::Panel::left("left")
@@ -363,6 +409,29 @@ impl ConsoleApp {
     }
 
     fn top_bar(&mut self, ui: &mut egui::Ui) {
+        if let Some(cur) = self.rover.clone() {
+            let mut to = None;
+            ui.horizontal(|ui| {
+                let _ = ui.selectable_label(true, format!("rover {cur}"));
+                for o in &self.others {
+                    let mode = o
+                        .state
+                        .latest
+                        .as_ref()
+                        .map(|(_, _, t)| format!(" ({:?})", t.mode))
+                        .unwrap_or_default();
+                    if ui
+                        .selectable_label(false, format!("rover {}{mode}", o.name))
+                        .clicked()
+                    {
+                        to = Some(o.name.clone());
+                    }
+                }
+            });
+            if let Some(name) = to {
+                self.switch_to(&name);
+            }
+        }
         ui.horizontal(|ui| {
             ui.strong("RGD operator console");
             ui.label(self.backend.describe());

@@ -14,7 +14,7 @@ pub mod prediction;
 pub mod server_backend;
 pub mod state;
 
-pub use app::{ConsoleApp, ScreenshotPlan, run_native};
+pub use app::{ConsoleApp, OtherRover, ScreenshotPlan, run_native};
 pub use backend::{Backend, LiveBackend, ReplayBackend};
 pub use server_backend::ServerBackend;
 pub use state::ConsoleState;
@@ -56,6 +56,7 @@ pub struct Join {
     pub run: Option<std::path::PathBuf>,
     pub connect: Option<String>,
     pub mission: Option<String>,
+    pub rover: Option<String>,
     pub key_file: Option<std::path::PathBuf>,
     pub clock: Option<shared::clock::MissionClock>,
 }
@@ -74,13 +75,30 @@ pub fn newest_run(logs: &std::path::Path) -> Option<std::path::PathBuf> {
     best.map(|(_, p)| p)
 }
 
+/// The rovers of a fleet rehearsal's run directory (no `run.json` of its own, one
+/// sub-directory with a `run.json` per rover), by name; `None` for anything else.
+pub fn fleet_runs(dir: &std::path::Path) -> Option<Vec<(String, std::path::PathBuf)>> {
+    if dir.join("run.json").is_file() {
+        return None;
+    }
+    let mut rovers: Vec<(String, std::path::PathBuf)> = std::fs::read_dir(dir)
+        .ok()?
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.join("run.json").is_file())
+        .filter_map(|p| Some((p.file_name()?.to_str()?.to_string(), p)))
+        .collect();
+    rovers.sort();
+    (!rovers.is_empty()).then_some(rovers)
+}
+
 /// Connects a station as `join` says; returns it with a title line and the scenario the
 /// run used (if known).
 pub fn join_live(
     join: &Join,
 ) -> anyhow::Result<(crate::station::Station, String, Option<std::path::PathBuf>)> {
     use anyhow::Context;
-    let (mission, endpoint, key_file, clock, scenario) = match &join.run {
+    let (mission, rover, endpoint, key_file, clock, scenario) = match &join.run {
         Some(dir) => {
             let p = dir.join("run.json");
             let text = std::fs::read_to_string(&p).with_context(|| {
@@ -93,6 +111,7 @@ pub fn join_live(
                 .with_context(|| format!("{} is not a run description", p.display()))?;
             (
                 join.mission.clone().unwrap_or(info.mission),
+                join.rover.clone().unwrap_or(info.rover),
                 join.connect.clone().unwrap_or(info.ground_endpoint),
                 join.key_file.clone().unwrap_or(info.key_file),
                 join.clock.unwrap_or(info.clock),
@@ -105,6 +124,9 @@ pub fn join_live(
             };
             (
                 need(join.mission.clone(), "--mission")?,
+                join.rover
+                    .clone()
+                    .unwrap_or_else(|| shared::protocol::keys::DEFAULT_ROVER.to_string()),
                 need(join.connect.clone(), "--connect")?,
                 join.key_file
                     .clone()
@@ -124,12 +146,9 @@ pub fn join_live(
         connect: vec![endpoint.clone()],
         ..Default::default()
     })?;
-    let st = crate::station::Station::new(session, &mission, key, clock)?;
-    Ok((
-        st,
-        format!("live: mission {mission} via {endpoint}"),
-        scenario,
-    ))
+    let keys = shared::protocol::keys::Keys::for_rover(&mission, &rover)?;
+    let st = crate::station::Station::new(session, &keys, key, clock)?;
+    Ok((st, format!("live: {} via {endpoint}", keys.root), scenario))
 }
 
 /// `ground rehearse SCENARIO --gui`: starts the rehearsal's link and rover and opens the

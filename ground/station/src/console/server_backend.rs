@@ -38,12 +38,11 @@ impl ServerBackend {
     pub fn join(
         connect: &[String],
         zenoh_config: Option<std::path::PathBuf>,
-        mission: &str,
+        keys: &Keys,
         operator: &str,
     ) -> anyhow::Result<Self> {
         crate::server::policy::check_name(operator)?;
-        let client = Client::connect(connect, zenoh_config, mission)?;
-        let keys = Keys::for_mission(mission)?;
+        let client = Client::connect(connect, zenoh_config, keys)?;
         let zerr = |e: zenoh::Error| anyhow::anyhow!("zenoh: {e}");
         let tap = client
             .session()
@@ -59,7 +58,8 @@ impl ServerBackend {
         Ok(Self {
             clock: first.clock,
             label: format!(
-                "server: mission {mission} via {} as {operator}",
+                "server: {} via {} as {operator}",
+                keys.root,
                 connect.join(", ")
             ),
             client,

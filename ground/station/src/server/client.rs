@@ -19,9 +19,9 @@ impl Client {
     pub fn connect(
         connect: &[String],
         zenoh_config: Option<std::path::PathBuf>,
-        mission: &str,
+        keys: &Keys,
     ) -> anyhow::Result<Client> {
-        let keys = Keys::for_mission(mission)?;
+        let keys = keys.clone();
         let session = transport::open_session(&transport::Endpoints {
             listen: Vec::new(),
             connect: connect.to_vec(),

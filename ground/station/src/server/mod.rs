@@ -134,6 +134,9 @@ pub struct TelemetryBrief {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ServerState {
     pub mission: String,
+    /// The rover this server commands (one server per rover and site).
+    #[serde(default)]
+    pub rover: String,
     /// The mission clock the server runs on (a console joining it takes this one).
     pub clock: MissionClock,
     /// Mission time the server (last) started, and how many starts its journal holds.
@@ -304,7 +307,6 @@ impl CommandServer {
     /// lock-step).
     pub fn open(
         station: Station,
-        mission: &str,
         policy: Policy,
         state_dir: &Path,
         first_seq: Option<u64>,
@@ -342,7 +344,7 @@ impl CommandServer {
             .map_err(|e| anyhow::anyhow!("{}: {e}", apath.display()))?;
         let mut s = CommandServer {
             station,
-            mission: mission.to_string(),
+            mission: keys.mission.clone(),
             policy,
             journal,
             archive,
@@ -706,6 +708,7 @@ impl CommandServer {
             .collect();
         ServerState {
             mission: self.mission.clone(),
+            rover: self.station.keys().rover.clone(),
             clock: self.station.clock,
             started_t: self.started_t,
             starts: self.starts,
@@ -847,6 +850,8 @@ impl CommandServer {
 #[derive(Debug, Clone)]
 pub struct ServeOptions {
     pub mission: String,
+    /// The rover this server commands.
+    pub rover: String,
     /// The link's ground-side endpoint(s).
     pub connect: Vec<String>,
     /// Where clients connect.
@@ -867,17 +872,17 @@ pub fn serve(opts: &ServeOptions, stop: &std::sync::atomic::AtomicBool) -> anyho
         connect: opts.connect.clone(),
         config_file: opts.zenoh_config.clone(),
     })?;
-    let station = Station::new(session, &opts.mission, key, opts.clock)?;
+    let keys = shared::protocol::keys::Keys::for_rover(&opts.mission, &opts.rover)?;
+    let station = Station::new(session, &keys, key, opts.clock)?;
     let (mut server, restored) = CommandServer::open(
         station,
-        &opts.mission,
         opts.policy.clone(),
         &opts.state_dir,
         opts.first_seq,
     )?;
     tracing::warn!(
-        "ground server for mission {}: {} request(s) restored ({} sent), next uplink seq {}{}",
-        opts.mission,
+        "ground server for {}: {} request(s) restored ({} sent), next uplink seq {}{}",
+        keys.root,
         restored.requests,
         restored.sent,
         restored.next_seq,

@@ -1,24 +1,31 @@
 //! Zenoh key expressions. Each network (ground side, rover side) uses the same names,
-//! rooted at `rgd/<mission>`; the link process bridges them.
+//! rooted at `rgd/<mission>/<rover>` (one root per rover: its own queue, keys, journal
+//! and telemetry); the link process bridges them, for every rover it serves.
 //!
 //! | key                         | publisher -> subscriber            | payloads                     |
 //! |-----------------------------|------------------------------------|------------------------------|
-//! | `rgd/<m>/uplink`            | ground -> link; link -> rover      | command                      |
-//! | `rgd/<m>/downlink`          | rover -> link; link -> ground      | ack, telemetry, event, bulk  |
-//! | `rgd/<m>/hop_ack/uplink`    | rover -> link                      | hop_ack (of uplink bundles)  |
-//! | `rgd/<m>/hop_ack/downlink`  | ground -> link                     | hop_ack (of downlink bundles)|
-//! | `rgd/<m>/link/report`       | link -> the side that sent         | link_report                  |
-//! | `rgd/<m>/link/status`       | link -> both sides                 | link_status                  |
-//! | `rgd/<m>/ground/request`    | console, operations -> ground server (query, reply) | `ground::server` requests |
-//! | `rgd/<m>/ground/state`      | ground server -> consoles          | the server's queue and stages |
-//! | `rgd/<m>/ground/tap`        | ground server -> consoles          | each distinct downlink bundle, as archived |
+//! | `rgd/<m>/<r>/uplink`            | ground -> link; link -> rover      | command                      |
+//! | `rgd/<m>/<r>/downlink`          | rover -> link; link -> ground      | ack, telemetry, event, bulk  |
+//! | `rgd/<m>/<r>/hop_ack/uplink`    | rover -> link                      | hop_ack (of uplink bundles)  |
+//! | `rgd/<m>/<r>/hop_ack/downlink`  | ground -> link                     | hop_ack (of downlink bundles)|
+//! | `rgd/<m>/<r>/link/report`       | link -> the side that sent         | link_report                  |
+//! | `rgd/<m>/<r>/link/status`       | link -> both sides                 | link_status                  |
+//! | `rgd/<m>/<r>/ground/request`    | console, operations -> ground server (query, reply) | `ground::server` requests |
+//! | `rgd/<m>/<r>/ground/state`      | ground server -> consoles          | the server's queue and stages |
+//! | `rgd/<m>/<r>/ground/tap`        | ground server -> consoles          | each distinct downlink bundle, as archived |
 
 /// Default mission name.
 pub const DEFAULT_MISSION: &str = "demo";
+/// Default rover (asset) name: a mission with one rover need not name it.
+pub const DEFAULT_ROVER: &str = "rover";
 
-/// Key expressions of one mission.
+/// Key expressions of one rover of a mission (everything under `rgd/<mission>/<rover>`).
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Keys {
+    pub mission: String,
+    pub rover: String,
+    /// `rgd/<mission>/<rover>`.
+    pub root: String,
     pub uplink: String,
     pub downlink: String,
     pub hop_ack_uplink: String,
@@ -37,22 +44,38 @@ pub struct Keys {
     pub ground_tap: String,
 }
 
-/// Errors in a mission name.
+/// A mission or rover name that cannot be a key expression chunk.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("mission name '{0}' must be 1-32 characters of a-z, 0-9, '-' or '_'")]
-pub struct BadMissionName(pub String);
+#[error("{what} name '{name}' must be 1-32 characters of a-z, 0-9, '-' or '_'")]
+pub struct BadName {
+    /// `"mission"` or `"rover"`.
+    pub what: &'static str,
+    pub name: String,
+}
+
+/// Checks a mission or rover name (`what` names which, for the error).
+pub fn check_name(what: &'static str, name: &str) -> Result<(), BadName> {
+    let ok = !name.is_empty()
+        && name.len() <= 32
+        && name
+            .chars()
+            .all(|c| c.is_ascii_lowercase() || c.is_ascii_digit() || c == '-' || c == '_');
+    if ok {
+        Ok(())
+    } else {
+        Err(BadName {
+            what,
+            name: name.to_string(),
+        })
+    }
+}
 
 impl Keys {
-    pub fn for_mission(mission: &str) -> Result<Self, BadMissionName> {
-        let ok = !mission.is_empty()
-            && mission.len() <= 32
-            && mission
-                .chars()
-                .all(|c| c.is_ascii_lowercase() || c.is_ascii_digit() || c == '-' || c == '_');
-        if !ok {
-            return Err(BadMissionName(mission.to_string()));
-        }
-        let root = format!("rgd/{mission}");
+    /// The keys of `rover` in `mission`.
+    pub fn for_rover(mission: &str, rover: &str) -> Result<Self, BadName> {
+        check_name("mission", mission)?;
+        check_name("rover", rover)?;
+        let root = format!("rgd/{mission}/{rover}");
         Ok(Self {
             uplink: format!("{root}/uplink"),
             downlink: format!("{root}/downlink"),
@@ -65,6 +88,33 @@ impl Keys {
             ground_request: format!("{root}/ground/request"),
             ground_state: format!("{root}/ground/state"),
             ground_tap: format!("{root}/ground/tap"),
+            root,
+            mission: mission.to_string(),
+            rover: rover.to_string(),
         })
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn keys_carry_the_mission_and_the_rover() {
+        let k = Keys::for_rover("demo", "alpha").unwrap();
+        assert_eq!(k.uplink, "rgd/demo/alpha/uplink");
+        assert_eq!(k.ground_tap, "rgd/demo/alpha/ground/tap");
+        let other = Keys::for_rover("demo", "beta").unwrap();
+        assert_ne!(k.downlink, other.downlink);
+        let e = Keys::for_rover("demo", "Alpha").unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "rover name 'Alpha' must be 1-32 characters of a-z, 0-9, '-' or '_'"
+        );
+        let e = Keys::for_rover("a/b", "alpha").unwrap_err();
+        assert_eq!(e.what, "mission");
+        assert!(Keys::for_rover("demo", "").is_err());
+        assert!(Keys::for_rover("demo", &"x".repeat(33)).is_err());
     }
 }

@@ -230,6 +230,41 @@ impl LinkProfile {
         };
         Ok((mk(&self.uplink, 1)?, mk(&self.downlink, 2)?))
     }
+
+    /// The share of rover `index` of `n` rovers that one link (one relay) serves: the
+    /// link's sharing rule. Every rover sees every contact window, with its light time,
+    /// at `1/n` of the window's data rate, and gets `1/n` of each queue (bundles and
+    /// bytes, at least one bundle); its impairments draw from a seed of its own (rover 0
+    /// keeps the profile's, so a one-rover link is exactly [`LinkProfile::configs`]).
+    ///
+    /// A fixed equal split, as a relay that gives each asset a fixed slice of every pass:
+    /// one rover's flood of telemetry can never delay another rover's commands or fill
+    /// its queue. The price is that a share a rover leaves unused is not lent to the
+    /// others.
+    pub fn configs_shared(
+        &self,
+        index: usize,
+        n: usize,
+    ) -> Result<(DirectionConfig, DirectionConfig), String> {
+        if n == 0 || index >= n {
+            return Err(format!("rover {index} of {n}: no such share"));
+        }
+        let (mut up, mut down) = self.configs()?;
+        if n == 1 {
+            return Ok((up, down));
+        }
+        for d in [&mut up, &mut down] {
+            for c in &mut d.plan.contacts {
+                c.rate_bps /= n as f64;
+            }
+            d.queue_bundles = (d.queue_bundles / n).max(1);
+            d.queue_bytes = (d.queue_bytes / n).max(1);
+            if index > 0 {
+                d.seed = crate::protocol::mix_seed(d.seed, index as u64);
+            }
+        }
+        Ok((up, down))
+    }
 }
 
 #[cfg(test)]
@@ -248,6 +283,31 @@ contacts = [ { start = 0, end = 100, rate_bps = 1000, light_time_s = 5 } ]
 [downlink]
 periodic = { first_start = 0, period_s = 100, duration_s = 50, count = 3, rate_bps = 1000, light_time_s = 5, light_time_drift_s = 1 }
 "#;
+
+    #[test]
+    fn rovers_share_each_window_equally_and_rover_0_keeps_the_profile() {
+        let p = LinkProfile::from_toml_named(P, "p.toml").unwrap();
+        assert_eq!(p.configs_shared(0, 1).unwrap(), p.configs().unwrap());
+        let (u, d) = p.configs().unwrap();
+        let (u0, d0) = p.configs_shared(0, 3).unwrap();
+        let (u2, d2) = p.configs_shared(2, 3).unwrap();
+        for (shared, whole) in [(&u0, &u), (&d0, &d), (&u2, &u), (&d2, &d)] {
+            assert_eq!(shared.plan.contacts.len(), whole.plan.contacts.len());
+            for (c, w) in shared.plan.contacts.iter().zip(&whole.plan.contacts) {
+                assert!((c.rate_bps * 3.0 - w.rate_bps).abs() < 1e-9);
+                assert_eq!(
+                    (c.start, c.end, c.light_time_s),
+                    (w.start, w.end, w.light_time_s)
+                );
+            }
+            assert_eq!((shared.queue_bundles, shared.queue_bytes), (3, 33333));
+        }
+        assert_eq!((u0.seed, d0.seed), (u.seed, d.seed));
+        assert_ne!(u2.seed, u.seed);
+        assert_ne!(d2.seed, d.seed);
+        assert!(p.configs_shared(3, 3).is_err());
+        assert!(p.configs_shared(0, 0).is_err());
+    }
 
     #[test]
     fn periodic_contacts_expand_with_drift() {

@@ -75,6 +75,10 @@ pub struct RehearsalSpec {
     /// Mission name (key expressions); default: the scenario name.
     #[serde(default)]
     pub mission: Option<String>,
+    /// The rover's name in the mission (key expressions `rgd/<mission>/<rover>/...`);
+    /// default `rover`.
+    #[serde(default)]
+    pub rover: Option<String>,
 }
 
 /// A scenario file.
@@ -188,6 +192,14 @@ impl Scenario {
             .as_ref()
             .and_then(|r| r.mission.clone())
             .unwrap_or_else(|| self.name.clone())
+    }
+
+    /// The rover's name in the mission (`[rehearsal] rover`, default `rover`).
+    pub fn rover_name(&self) -> String {
+        self.rehearsal
+            .as_ref()
+            .and_then(|r| r.rover.clone())
+            .unwrap_or_else(|| crate::protocol::keys::DEFAULT_ROVER.to_string())
     }
 }
 

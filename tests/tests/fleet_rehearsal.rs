@@ -1,0 +1,97 @@
+//! The shipped two-rover rehearsal (`ground rehearse scenarios/two-rovers.toml`): one
+//! link serves both rovers, each rover runs its own timeline with its own keys, and both
+//! drive.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::path::Path;
+
+use system_tests::{bin, temp_dir};
+
+fn scenarios() -> std::path::PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios")
+}
+
+#[test]
+fn the_two_rover_rehearsal_drives_both_rovers_over_one_link() {
+    let out = temp_dir("fleet-rehearsal");
+    let o = std::process::Command::new(bin("ground"))
+        .arg("rehearse")
+        .arg(scenarios().join("two-rovers.toml"))
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .expect("running ground rehearse");
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "the fleet rehearsal failed:\n{stdout}\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    let rovers = report["rovers"].as_array().unwrap();
+    let names: Vec<&str> = rovers.iter().map(|r| r["name"].as_str().unwrap()).collect();
+    assert_eq!(names, ["alpha", "beta"]);
+    for r in rovers {
+        let name = r["name"].as_str().unwrap();
+        let s = &r["summary"];
+        // risk settings, route, start (and alpha's prediction request) applied;
+        // nothing left unsettled.
+        assert!(s["applied"].as_u64().unwrap() >= 3, "{name}: {s}");
+        assert_eq!(s["unsettled"].as_u64().unwrap(), 0, "{name}: {s}");
+        assert!(
+            s["telemetry_received"].as_u64().unwrap() >= 5,
+            "{name}: {s}"
+        );
+        // Its own run directory with its own report and keys.
+        let dir = out.join(name);
+        assert!(dir.join("report.md").is_file(), "{name}: no report.md");
+        assert!(dir.join("ground.keys").is_file(), "{name}: no keys");
+        let own: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("report.json")).unwrap())
+                .unwrap();
+        // Every injected fault was refused, with its reason (by the rover, or by the
+        // link for a bad tag).
+        let faults = own["commands"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|c| !c["expect_rejection"].is_null())
+            .count() as u64;
+        assert!(faults >= 1, "{name}: no fault injected");
+        assert_eq!(
+            s["rejected_as_expected"].as_u64().unwrap(),
+            faults,
+            "{name}: {s}"
+        );
+        // It drove: the track in its telemetry is metres long.
+        assert!(
+            s["driven_m"].as_f64().unwrap() >= 2.0,
+            "{name} did not drive: {s}"
+        );
+        // Its share of the link: half the relay's rate in every window (mars-relay:
+        // 8000 bit/s up, 64000 down), and it carried this rover's traffic.
+        let link = &r["link"];
+        assert_eq!(
+            link["uplink"]["contacts"][0]["rate_bps"].as_f64(),
+            Some(4000.0),
+            "{name}: {link}"
+        );
+        assert_eq!(
+            link["downlink"]["contacts"][0]["rate_bps"].as_f64(),
+            Some(32000.0)
+        );
+        assert!(
+            link["uplink"]["counters"]["delivered"].as_u64().unwrap() >= 3,
+            "{name}: {link}"
+        );
+        assert!(link["downlink"]["counters"]["delivered"].as_u64().unwrap() >= 5);
+    }
+    // The two rovers' keys differ: one rover's ground cannot command the other.
+    let a = std::fs::read_to_string(out.join("alpha").join("ground.keys")).unwrap();
+    let b = std::fs::read_to_string(out.join("beta").join("ground.keys")).unwrap();
+    assert_ne!(a, b);
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(md.contains("| alpha |") && md.contains("| beta |"), "{md}");
+}
