@@ -50,6 +50,14 @@ Usage (from the repository root):
         records the rewrite in model.json ("noise_pred_graph"). A graph that was already
         rewritten is left alone; --src names an exported graph elsewhere.
 
+    .venv/bin/python rover/training/optimize_onnx.py --count-macs rover/models/base [...]
+        counts the multiply-accumulates DIR/noise_pred.onnx executes per call (every Gemm and
+        MatMul at its inferred shapes, the zeros of the conv matrices included), per sample
+        and for the condition path that a shared condition runs once per call, and records
+        them in model.json ("noise_pred_graph": "macs_per_call"); the bench
+        `cargo bench -p evaluation --bench policy` sets its times against them. The rewrite
+        records them too.
+
     .venv/bin/python rover/training/optimize_onnx.py --bench rover/models/base --src EXPORTED.onnx
         times the exported graph and the rewritten DIR/noise_pred.onnx back to back in one
         process (interleaved rounds, median), 1 intra-op thread, batch 8 and 50. The exported
@@ -474,6 +482,69 @@ def bench(orig, new, batches=(8, 50), reps=400, rounds=5):
     return out
 
 
+def executed_macs(model, batch, cond):
+    """Multiply-accumulates of one call of the rewritten graph `model` (an onnx.ModelProto)
+    with `batch` samples and `cond` condition rows: every Gemm and MatMul at the shapes
+    onnx's shape inference gives (structural zeros of the conv matrices count: they are
+    executed). Any other op with MACs (Conv, ConvTranspose) is an error: it would be
+    missed."""
+    m = onnx.ModelProto()
+    m.CopyFrom(model)
+    for i in m.graph.input:
+        d = i.type.tensor_type.shape.dim
+        if d and d[0].dim_param == "batch":
+            d[0].dim_value = batch
+        elif d and d[0].dim_param == "cond":
+            d[0].dim_value = cond
+    m = onnx.shape_inference.infer_shapes(m, strict_mode=True)
+    shapes = {v.name: [d.dim_value for d in v.type.tensor_type.shape.dim]
+              for v in list(m.graph.value_info) + list(m.graph.input) + list(m.graph.output)}
+    shapes.update({t.name: list(t.dims) for t in m.graph.initializer})
+    total = 0
+    for n in m.graph.node:
+        if n.op_type == "Gemm":
+            a, b = shapes[n.input[0]], shapes[n.input[1]]
+            att = {x.name: x.i for x in n.attribute}
+            rows, k = (a[1], a[0]) if att.get("transA", 0) else (a[0], a[1])
+            cols = b[0] if att.get("transB", 0) else b[1]
+            total += rows * k * cols
+        elif n.op_type == "MatMul":
+            a, b = shapes[n.input[0]], shapes[n.input[1]]
+            if len(b) != 2 or min(a + b) <= 0:
+                raise SystemExit(f"MatMul {n.name}: shapes {a} x {b} not counted")
+            total += int(np.prod(a[:-1])) * a[-1] * b[-1]
+        elif n.op_type in ("Conv", "ConvTranspose", "Einsum", "Attention"):
+            raise SystemExit(f"{n.op_type} {n.name}: not counted by executed_macs")
+    return int(total)
+
+
+def macs_per_call(model):
+    """{"per_sample": ..., "shared": ...}: a call with N samples and one shared condition
+    row executes N * per_sample + shared MACs; with one condition row per sample,
+    N * (per_sample + shared)."""
+    one, two = executed_macs(model, 1, 1), executed_macs(model, 2, 1)
+    per_sample = two - one
+    shared = one - per_sample
+    if executed_macs(model, 2, 2) != 2 * (per_sample + shared):
+        raise SystemExit("the graph's MACs are not linear in the batch: not counted")
+    return {"per_sample": per_sample, "shared": shared}
+
+
+def record_macs(d):
+    """Counts DIR/noise_pred.onnx's executed MACs and records them in DIR/model.json."""
+    d = Path(d)
+    model = onnx.load(str(d / "noise_pred.onnx"))
+    if model.producer_name != TAG:
+        raise SystemExit(f"{d}: noise_pred.onnx is not rewritten by {TAG}; rewrite it first")
+    macs = macs_per_call(model)
+    meta_path = d / "model.json"
+    meta = json.loads(meta_path.read_text())
+    meta.setdefault("noise_pred_graph", {})["macs_per_call"] = macs
+    meta_path.write_text(json.dumps(meta, indent=1))
+    print(json.dumps({"dir": str(d), "macs_per_call": macs}))
+    return macs
+
+
 def optimize_dir(d, src=None, out=None, tol=1e-5):
     """Rewrite DIR/noise_pred.onnx (or `src`) into `out` (default: DIR/noise_pred.onnx in place),
     after checking it; records the rewrite in DIR/model.json when writing in place. Returns
@@ -499,7 +570,8 @@ def optimize_dir(d, src=None, out=None, tol=1e-5):
     if out is None:
         meta_path = d / "model.json"
         meta = json.loads(meta_path.read_text())
-        meta["noise_pred_graph"] = {"rewritten_by": f"rover/training/{TAG}", "max_abs_err_vs_export": res}
+        meta["noise_pred_graph"] = {"rewritten_by": f"rover/training/{TAG}", "max_abs_err_vs_export": res,
+                                    "macs_per_call": macs_per_call(new)}
         meta_path.write_text(json.dumps(meta, indent=1))
     print(f"wrote {dst} ({dst.stat().st_size} bytes)")
     return res
@@ -512,6 +584,7 @@ def main():
     ap.add_argument("--out", type=Path, help="write here instead of DIR/noise_pred.onnx (one dir only); with --bench the rewritten graph")
     ap.add_argument("--tol", type=float, default=1e-5)
     ap.add_argument("--bench", action="store_true", help="only time --src (original) against DIR/noise_pred.onnx or --out")
+    ap.add_argument("--count-macs", action="store_true", help="only count the rewritten graph's executed MACs per call into model.json")
     ap.add_argument("--reps", type=int, default=400)
     ap.add_argument("--gn", choices=["gemm", "in", "ln"], default=GN_OP, help="GroupNorm formulation (see GN_OP)")
     args = ap.parse_args()
@@ -519,7 +592,9 @@ def main():
     if (args.src or args.out) and len(args.dirs) > 1:
         ap.error("--src/--out take one directory")
     for d in args.dirs:
-        if args.bench:
+        if args.count_macs:
+            record_macs(d)
+        elif args.bench:
             if not args.src:
                 ap.error("--bench needs --src (the exported graph, e.g. from git history)")
             new = args.out or d / "noise_pred.onnx"

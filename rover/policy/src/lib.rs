@@ -13,7 +13,7 @@ pub mod image;
 pub mod model;
 pub mod runtime;
 
-pub use model::{ModelConfig, ModelMeta, OnnxModel, OnnxNoisePredictor, Policy};
+pub use model::{GraphMacs, ModelConfig, ModelMeta, OnnxModel, OnnxNoisePredictor, Policy};
 
 use thiserror::Error;
 

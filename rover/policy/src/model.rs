@@ -64,6 +64,26 @@ pub struct ModelMeta {
 pub struct NoisePredGraph {
     /// `rover/training/optimize_onnx.py vN`.
     pub rewritten_by: String,
+    /// Multiply-accumulates the rewritten graph executes per call (counted by
+    /// `optimize_onnx.py --count-macs`; absent in older model directories).
+    #[serde(default)]
+    pub macs_per_call: Option<GraphMacs>,
+}
+
+/// `noise_pred_graph.macs_per_call`: a call with `n` samples and one shared condition row
+/// executes `n * per_sample + shared` multiply-accumulates (the zeros of the rewritten
+/// graph's conv matrices included: they are executed).
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+pub struct GraphMacs {
+    pub per_sample: u64,
+    pub shared: u64,
+}
+
+impl GraphMacs {
+    /// Executed MACs of one call with `n` samples sharing one condition row.
+    pub fn call(&self, n: usize) -> u64 {
+        self.per_sample * n as u64 + self.shared
+    }
 }
 
 impl ModelMeta {

@@ -3,14 +3,26 @@
 //!
 //! - `encoder_per_cycle`: one planning cycle's latent (4 context frames + goal, 64 x 64,
 //!   from 96 x 96 camera images: resampling included);
-//! - `noise_step`: one denoising step (one batched noise-predictor call) for N = 8 and
-//!   N = 50 samples;
-//! - `denoise_10_steps`: the 10 noise-predictor calls of a whole vanilla sampling run.
+//! - `noise_step`: one denoising step (one batched noise-predictor call, one condition row
+//!   shared by the samples, as the planner calls it) for N = 1, 8, 50 and 200 samples. Its
+//!   throughput is in executed multiply-accumulates per second (`model.json`'s
+//!   `noise_pred_graph.macs_per_call`, counted by `optimize_onnx.py --count-macs`);
+//! - `denoise_10_steps`: the 10 noise-predictor calls of a whole vanilla sampling run;
+//! - `fma_peak`: one core's fp32 multiply-accumulate peak, measured: 16 independent chains
+//!   of fused multiply-adds in the widest vectors the processor has (AVX-512, else
+//!   AVX2 + FMA, else scalar), so that `noise_step`'s throughput over `fma_peak`'s is the
+//!   model's share of the peak;
+//! - `ort_node_floor`: ONNX Runtime's cost per graph node, on a chain of as many `Add`
+//!   nodes as `noise_pred.onnx` has nodes, on the (N, 128) activations of one call: the
+//!   floor under a call that no faster GEMM can remove.
 //!
-//! The multiply-accumulate counts per call (from `model.json`, counted by the exporter)
-//! are printed first, so the times can be set against one core's peak.
+//! The multiply-accumulate counts per call are printed first.
 //!
-//! Run: `cargo bench -p rover --bench policy`.
+//! Run: `cargo bench -p evaluation --bench policy`.
+
+// `fma_peak` calls a function compiled for AVX-512 or AVX2 + FMA, after checking at run
+// time that the processor has them: that call is the only unsafe code, and only here.
+#![allow(unsafe_code)]
 
 use std::hint::black_box;
 use std::path::Path;
@@ -21,6 +33,20 @@ use vehicle::Image;
 
 fn main() {
     let p = policy();
+    if let Some(g) = executed_macs(&p) {
+        println!(
+            "noise_pred.onnx executes {} MACs per sample and {} per call for the shared \
+             condition: {:.2} M at N=1, {:.2} M at N=8, {:.2} M at N=50, {:.2} M at N=200; \
+             fma_peak uses {}",
+            g.per_sample,
+            g.shared,
+            g.call(1) as f64 / 1e6,
+            g.call(8) as f64 / 1e6,
+            g.call(50) as f64 / 1e6,
+            g.call(200) as f64 / 1e6,
+            fma::isa()
+        );
+    }
     let m = p.meta().macs_per_sample;
     println!(
         "model {}: MACs per call: encoder {:.1} M (1 cycle), noise step {:.3} M per sample \
@@ -75,9 +101,20 @@ fn latent(p: &mut Policy) -> Vec<f32> {
     }
 }
 
-#[divan::bench(args = [8, 50])]
+fn executed_macs(p: &Policy) -> Option<policy::GraphMacs> {
+    p.meta()
+        .noise_pred_graph
+        .as_ref()
+        .and_then(|g| g.macs_per_call)
+}
+
+#[divan::bench(args = [1, 8, 50, 200])]
 fn noise_step(bencher: divan::Bencher, n: usize) {
     let mut p = policy();
+    let bencher = match executed_macs(&p) {
+        Some(g) => bencher.counter(divan::counter::ItemsCount::new(g.call(n))),
+        None => bencher,
+    };
     let z = latent(&mut p);
     let np = p.noise_predictor();
     if let Err(e) = np.set_latent(&z) {
@@ -116,4 +153,127 @@ fn denoise_10_steps(bencher: divan::Bencher, n: usize) {
             }
         }
     });
+}
+
+/// Multiply-accumulates of one `fma_peak` call (16.8 M: about 0.2 ms at 100 GMAC/s).
+const PEAK_MACS: u64 = 1 << 24;
+
+#[divan::bench(args = [1, 8, 50, 200])]
+fn ort_node_floor(bencher: divan::Bencher, n: usize) {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("benches/data/add_chain.onnx");
+    let mut m = match policy::OnnxModel::load(&path, 1, &["x", "y"], &["out"]) {
+        Ok(m) => m,
+        Err(e) => panic!("{e}"),
+    };
+    let x: Vec<f32> = (0..n * 128).map(|i| (i % 17) as f32 * 0.01).collect();
+    let y = vec![1e-3f32; 128];
+    let mut out = vec![0.0; n * 128];
+    bencher.bench_local(|| {
+        if let Err(e) = m.run(
+            &[
+                ("x", &[n, 128], black_box(&x)),
+                ("y", &[1, 128], black_box(&y)),
+            ],
+            "out",
+            &mut out,
+        ) {
+            panic!("{e}");
+        }
+    });
+}
+
+#[divan::bench]
+fn fma_peak(bencher: divan::Bencher) {
+    bencher
+        .counter(divan::counter::ItemsCount::new(PEAK_MACS))
+        .bench_local(|| fma::run(black_box(PEAK_MACS), black_box(0.5)));
+}
+
+/// One core's fp32 FMA peak: independent chains of `acc = acc * b + a` (b < 1, so nothing
+/// overflows), 16 of them to cover the FMA latency on two pipes.
+mod fma {
+    pub fn isa() -> &'static str {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                return "AVX-512 (16 fp32 lanes)";
+            }
+            if std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma")
+            {
+                return "AVX2 + FMA (8 fp32 lanes)";
+            }
+        }
+        "scalar mul_add"
+    }
+
+    /// Runs `macs` multiply-accumulates (a multiple of 256) and returns a value that
+    /// depends on all of them.
+    pub fn run(macs: u64, a: f32) -> f32 {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                // SAFETY: the processor has AVX-512F (checked just above).
+                return unsafe { avx512(macs / 256, a) };
+            }
+            if std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma")
+            {
+                // SAFETY: the processor has AVX2 and FMA (checked just above).
+                return unsafe { avx2(macs / 128, a) };
+            }
+        }
+        scalar(macs / 16, a)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    fn avx512(iters: u64, a: f32) -> f32 {
+        use std::arch::x86_64::*;
+        let va = _mm512_set1_ps(a);
+        let vb = _mm512_set1_ps(0.999_9);
+        let mut acc = [_mm512_set1_ps(0.0); 16];
+        for _ in 0..iters {
+            for r in acc.iter_mut() {
+                *r = _mm512_fmadd_ps(*r, vb, va);
+            }
+        }
+        let mut s = _mm512_set1_ps(0.0);
+        for r in acc {
+            s = _mm512_add_ps(s, r);
+        }
+        _mm512_reduce_add_ps(s)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    fn avx2(iters: u64, a: f32) -> f32 {
+        use std::arch::x86_64::*;
+        let va = _mm256_set1_ps(a);
+        let vb = _mm256_set1_ps(0.999_9);
+        let mut acc = [_mm256_set1_ps(0.0); 16];
+        for _ in 0..iters {
+            for r in acc.iter_mut() {
+                *r = _mm256_fmadd_ps(*r, vb, va);
+            }
+        }
+        let mut out = [0.0f32; 8];
+        let mut s = _mm256_set1_ps(0.0);
+        for r in acc {
+            s = _mm256_add_ps(s, r);
+        }
+        // SAFETY: `out` holds the 8 floats an unaligned 256-bit store writes.
+        unsafe { _mm256_storeu_ps(out.as_mut_ptr(), s) };
+        out.iter().sum()
+    }
+
+    fn scalar(iters: u64, a: f32) -> f32 {
+        let mut acc = [0.0f32; 16];
+        for _ in 0..iters {
+            for r in acc.iter_mut() {
+                *r = r.mul_add(0.999_9, a);
+            }
+        }
+        acc.iter().sum()
+    }
 }
