@@ -119,7 +119,7 @@ fn the_ground_router_lets_only_the_server_publish_on_the_uplink() {
     );
     // The server answers requests; the console may ask.
     let _q = server
-        .declare_queryable("rgd/demo/rover/ground/request")
+        .declare_queryable("rgd/demo/rover/ground/main/request")
         .callback(|query| {
             let _ = query.reply(query.key_expr().clone(), "ok").wait();
         })
@@ -143,7 +143,7 @@ fn the_ground_router_lets_only_the_server_publish_on_the_uplink() {
         console_pub.put("console").wait().unwrap();
         server_pub.put("server").wait().unwrap();
         let replies = console
-            .get("rgd/demo/rover/ground/request")
+            .get("rgd/demo/rover/ground/main/request")
             .payload("state?")
             .timeout(Duration::from_millis(300))
             .wait()
@@ -307,7 +307,10 @@ fn a_routed_deployment_over_mutual_tls_carries_commands_and_telemetry() {
     // A console on the ground site's router: no mission key, no direct path to the link.
     // (the routers were just started: try again until the ground router answers)
     let console_cfg = config(&dir, &certs, &ports, "client-console.json5");
-    let keys = shared::protocol::keys::Keys::for_rover(mission, "rover").unwrap();
+    let keys = shared::protocol::keys::Keys::for_rover(mission, "rover")
+        .unwrap()
+        .site("main")
+        .unwrap();
     let t0 = Instant::now();
     let console = loop {
         match ground::server::client::Client::connect(&[], Some(console_cfg.clone()), &keys) {

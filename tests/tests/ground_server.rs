@@ -30,7 +30,18 @@ impl Drop for Server {
 }
 
 fn start_server(m: &Mission, port: u16) -> Server {
-    let dir = m.dir.join("server");
+    start_site(m, port, "main", &[], &[])
+}
+
+/// `ground serve` as ground site `site` (state in `server` for `main`, else
+/// `server-<site>`), filling its archive from the sites `peers`, connected to the other
+/// servers listening on `servers` too (besides the link).
+fn start_site(m: &Mission, port: u16, site: &str, peers: &[&str], servers: &[u16]) -> Server {
+    let dir = if site == "main" {
+        m.dir.join("server")
+    } else {
+        m.dir.join(format!("server-{site}"))
+    };
     std::fs::write(
         m.dir.join("policy.toml"),
         "operators = [\"alice\", \"bob\", \"carol\"]\ngamma_limit = 0.7\n",
@@ -39,7 +50,7 @@ fn start_server(m: &Mission, port: u16) -> Server {
     let log = std::fs::OpenOptions::new()
         .create(true)
         .append(true)
-        .open(m.dir.join("server.log"))
+        .open(m.dir.join(format!("server-{site}.log")))
         .unwrap();
     let mut a: Vec<String> = vec![
         "serve".into(),
@@ -55,7 +66,15 @@ fn start_server(m: &Mission, port: u16) -> Server {
         dir.display().to_string(),
         "--policy".into(),
         m.dir.join("policy.toml").display().to_string(),
+        "--site".into(),
+        site.into(),
     ];
+    for p in peers {
+        a.extend(["--peer-site".to_string(), p.to_string()]);
+    }
+    for p in servers {
+        a.extend(["--connect".to_string(), format!("tcp/127.0.0.1:{p}")]);
+    }
     a.extend(m.clock.to_args());
     let child = Proc::new(bin("ground"))
         .args(a)
@@ -68,7 +87,16 @@ fn start_server(m: &Mission, port: u16) -> Server {
 }
 
 fn client(m: &Mission, s: &Server) -> Client {
-    Client::connect(&[format!("tcp/127.0.0.1:{}", s.port)], None, &m.key_exprs()).unwrap()
+    client_of(m, s, "main")
+}
+
+fn client_of(m: &Mission, s: &Server, site: &str) -> Client {
+    Client::connect(
+        &[format!("tcp/127.0.0.1:{}", s.port)],
+        None,
+        &m.key_exprs().site(site).unwrap(),
+    )
+    .unwrap()
 }
 
 /// `ground ops` as a separate process; its JSON answer, or its error text.
@@ -384,7 +412,8 @@ fn a_console_on_the_server_shows_the_shared_queue_and_approves() {
     assert_eq!(risky["status"], "awaiting_approval");
     let id = risky["id"].as_u64().unwrap();
     // Bob's console joins the server (no mission key: the server signs).
-    let backend = ServerBackend::join(&[ep], None, &m.key_exprs(), "bob").unwrap();
+    let backend =
+        ServerBackend::join(&[ep], None, &m.key_exprs().site("main").unwrap(), "bob").unwrap();
     let app = ConsoleApp::new(ConsoleState::new(), Box::new(backend));
     let mut h = Harness::builder()
         .with_size(egui::Vec2::new(1600.0, 1000.0))
@@ -522,4 +551,148 @@ fn a_bad_policy_or_request_is_refused_with_what_is_wrong() {
         .unwrap();
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(e.contains("no ground server answered"), "{e}");
+}
+
+/// The ids of the bundles in a server's archive.
+fn archive_ids(dir: &std::path::Path) -> std::collections::HashSet<shared::protocol::MessageId> {
+    if !dir.join("archive.bin").exists() {
+        return Default::default();
+    }
+    ground::server::read_archive(dir)
+        .unwrap()
+        .0
+        .iter()
+        .filter_map(|r| shared::protocol::Envelope::decode_unverified(&r.bytes).ok())
+        .map(|e| e.id)
+        .collect()
+}
+
+/// A backup ground site started late fills its archive from the main site's, takes the
+/// uplink authority, and from its first command on the rover refuses the main site's
+/// as older than its anti-replay window: every command in effect once, both archives
+/// complete.
+#[test]
+fn a_backup_site_fills_its_archive_and_takes_over_the_uplink() {
+    let m = Mission::start(
+        "ground_backup_site",
+        &simple_profile((-1e6, 1e9), (-1e6, 1e9), 0.5, 0.0, 0.0),
+        10.0,
+    );
+    let main = start_site(
+        &m,
+        transport::free_local_port().unwrap(),
+        "main",
+        &["backup"],
+        &[],
+    );
+    let cm = client_of(&m, &main, "main");
+    cm.submit("alice", gamma(0.3), None, T).unwrap();
+    wait_state(&cm, "the main site's gamma applied", |s| {
+        applied(s) && s.telemetry.as_ref().is_some_and(|t| t.gamma == 0.3)
+    });
+    // The backup site starts later: it heard none of that from the link.
+    let backup = start_site(
+        &m,
+        transport::free_local_port().unwrap(),
+        "backup",
+        &["main"],
+        &[main.port],
+    );
+    let cb = client_of(&m, &backup, "backup");
+    let (dm, db) = (m.dir.join("server"), m.dir.join("server-backup"));
+    let t0 = Instant::now();
+    loop {
+        let (a, b) = (archive_ids(&dm), archive_ids(&db));
+        if !a.is_empty() && a.is_subset(&b) {
+            break;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "the backup's archive ({} bundles) did not fill from main's ({}); see {}",
+            b.len(),
+            a.len(),
+            m.dir.display()
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    let s = cb.state(T).unwrap();
+    assert_eq!(s.site, "backup");
+    assert!(
+        s.peers.iter().any(|(p, n)| p == "main" && *n > 0),
+        "{:?}",
+        s.peers
+    );
+    // It knows the rover's state from main's archive: the gamma main commanded.
+    assert_eq!(s.telemetry.as_ref().map(|t| t.gamma), Some(0.3));
+    // Carol takes the uplink authority at the backup site.
+    let main_next = cm.state(T).unwrap().next_seq;
+    let s = cb.takeover("carol", T).unwrap();
+    let auth = s.authority.clone().unwrap();
+    assert_eq!(auth.operator, "carol");
+    assert!(
+        s.next_seq >= main_next + ground::server::TAKEOVER_JUMP,
+        "{} vs {main_next}",
+        s.next_seq
+    );
+    cb.submit("carol", gamma(0.45), None, T).unwrap();
+    wait_state(&cb, "the backup's gamma applied", |s| {
+        applied(s) && s.telemetry.as_ref().is_some_and(|t| t.gamma == 0.45)
+    });
+    // The main site, still up, sends one more: fenced, refused as stale, never applied.
+    let r = cm.submit("alice", gamma(0.6), None, T).unwrap();
+    let s = wait_state(&cm, "the main site's late command answered", |s| {
+        s.requests
+            .iter()
+            .find(|q| q.id == r.id)
+            .and_then(|q| q.record.as_ref())
+            .is_some_and(|c| c.settled())
+    });
+    let rec = s
+        .requests
+        .iter()
+        .find(|q| q.id == r.id)
+        .unwrap()
+        .record
+        .clone()
+        .unwrap();
+    assert_eq!(rec.rejection_code.as_deref(), Some("stale"), "{rec:?}");
+    assert!(rec.applied.is_none());
+    std::thread::sleep(Duration::from_secs(1));
+    assert_eq!(
+        cb.state(T).unwrap().telemetry.map(|t| t.gamma),
+        Some(0.45),
+        "the rover keeps the backup's gamma"
+    );
+    // Both archives end up complete: each holds every bundle the other has.
+    let t0 = Instant::now();
+    loop {
+        let (a, b) = (archive_ids(&dm), archive_ids(&db));
+        if a == b {
+            break;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "the archives differ: {} only at main, {} only at the backup",
+            a.difference(&b).count(),
+            b.difference(&a).count()
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    // A takeover is journaled: restarted, the backup keeps its authority and sequence.
+    let next = cb.state(T).unwrap().next_seq;
+    cb.close();
+    drop(backup);
+    let backup = start_site(
+        &m,
+        transport::free_local_port().unwrap(),
+        "backup",
+        &["main"],
+        &[main.port],
+    );
+    let cb = client_of(&m, &backup, "backup");
+    let s = cb.state(T).unwrap();
+    assert_eq!(s.authority.map(|a| a.operator), Some("carol".to_string()));
+    assert!(s.next_seq >= next);
+    cb.close();
+    cm.close();
 }

@@ -207,7 +207,7 @@ contacts = [ {{ start = -1000000, end = 1000000000, rate_bps = {RATE}, light_tim
         |h: &mut Harness<'_, ConsoleApp>, what: &str, cond: &dyn Fn(&ConsoleApp) -> bool| {
             let t0 = Instant::now();
             loop {
-                h.run();
+                h.run_steps(8);
                 if cond(h.state()) {
                     return;
                 }
@@ -229,7 +229,7 @@ contacts = [ {{ start = -1000000, end = 1000000000, rate_bps = {RATE}, light_tim
     assert_eq!(h.state().rover.as_deref(), Some("alpha"));
     // Switch to beta in the top bar.
     h.get_by_label_contains("rover beta").click();
-    h.run();
+    h.run_steps(8);
     assert_eq!(h.state().rover.as_deref(), Some("beta"));
     assert_eq!(
         shown_gamma(h.state()),
@@ -239,11 +239,11 @@ contacts = [ {{ start = -1000000, end = 1000000000, rate_bps = {RATE}, light_tim
     assert_eq!(h.state().others[0].name, "alpha");
     // A command from the form goes to beta only.
     h.get_by_label("gamma").focus();
-    h.run();
+    h.run_steps(8);
     h.get_by_label("gamma").set_text_value_accesskit("0.52");
-    h.run();
+    h.run_steps(8);
     h.get_by_label("Send risk settings").click();
-    h.run();
+    h.run_steps(8);
     run_until(&mut h, "beta applying the console's gamma", &|app| {
         shown_gamma(app) == Some(0.52)
     });
@@ -255,7 +255,7 @@ contacts = [ {{ start = -1000000, end = 1000000000, rate_bps = {RATE}, light_tim
     assert_eq!(alpha_gamma, Some(0.31), "alpha keeps its own gamma");
     // And back to alpha.
     h.get_by_label_contains("rover alpha").click();
-    h.run();
+    h.run_steps(8);
     assert_eq!(h.state().rover.as_deref(), Some("alpha"));
     assert_eq!(shown_gamma(h.state()), Some(0.31));
 }

@@ -92,6 +92,9 @@ enum Sub {
         /// one per server, in the same order.
         #[arg(long)]
         rover: Vec<String>,
+        /// The ground site whose server to join (with --server).
+        #[arg(long, default_value = shared::protocol::keys::DEFAULT_SITE)]
+        site: String,
         /// The ground's key file (`ground.keys`: `command` and `hop`).
         #[arg(long)]
         key_file: Option<PathBuf>,
@@ -161,6 +164,15 @@ struct ServeArgs {
     /// rover: each has its own queue, sequence, journal and archive.
     #[arg(long)]
     rover: Option<String>,
+    /// This ground site's name (default `main`): its request, state and feed keys are
+    /// `rgd/<mission>/<rover>/ground/<site>/...`. A backup site runs its own server
+    /// under another name.
+    #[arg(long, default_value = shared::protocol::keys::DEFAULT_SITE)]
+    site: String,
+    /// Another ground site of the mission whose archive fills this one's (what this
+    /// site missed, during a partition or before it started); repeatable.
+    #[arg(long)]
+    peer_site: Vec<String>,
     /// The link's ground-side endpoint (repeatable).
     #[arg(long)]
     connect: Vec<String>,
@@ -202,6 +214,9 @@ struct OpsArgs {
     /// The rover whose server to ask.
     #[arg(long, default_value = shared::protocol::keys::DEFAULT_ROVER)]
     rover: String,
+    /// The ground site whose server to ask.
+    #[arg(long, default_value = shared::protocol::keys::DEFAULT_SITE)]
+    site: String,
     /// Seconds to wait for the server's answer.
     #[arg(long, default_value_t = 10.0)]
     timeout_s: f64,
@@ -227,6 +242,13 @@ enum Op {
     },
     /// The server's queue, stages and the newest telemetry.
     State,
+    /// Take the uplink authority for this site (a backup site taking over): its
+    /// sequence jumps past every number it knows of, so that after its first command the
+    /// rover refuses the old site's as older than its anti-replay window.
+    Takeover {
+        #[arg(long)]
+        operator: String,
+    },
 }
 
 #[derive(ClapArgs, Debug)]
@@ -373,6 +395,8 @@ fn serve(a: ServeArgs) -> anyhow::Result<()> {
     let opts = ground::server::ServeOptions {
         mission,
         rover,
+        site: a.site,
+        peers: a.peer_site,
         connect,
         listen: a.listen,
         zenoh_config: a.zenoh_config,
@@ -397,7 +421,7 @@ fn ops(a: OpsArgs) -> anyhow::Result<()> {
         anyhow::bail!("ground ops needs the server's endpoint (--connect) or --zenoh-config");
     }
     let t = Duration::from_secs_f64(a.timeout_s);
-    let keys = shared::protocol::keys::Keys::for_rover(&a.mission, &a.rover)?;
+    let keys = shared::protocol::keys::Keys::for_rover(&a.mission, &a.rover)?.site(&a.site)?;
     let c = ground::server::client::Client::connect(&a.connect, a.zenoh_config.clone(), &keys)?;
     let out = match &a.op {
         Op::Submit(s) => {
@@ -411,6 +435,7 @@ fn ops(a: OpsArgs) -> anyhow::Result<()> {
             serde_json::to_string_pretty(&c.cancel(operator, *request, t)?)?
         }
         Op::State => serde_json::to_string_pretty(&c.state(t)?)?,
+        Op::Takeover { operator } => serde_json::to_string_pretty(&c.takeover(operator, t)?)?,
     };
     println!("{out}");
     c.close();
@@ -452,6 +477,7 @@ fn gui(sub: Option<Sub>) -> anyhow::Result<()> {
             zenoh_config,
             mission,
             rover,
+            site,
             window,
             ..
         }) if !server.is_empty() => {
@@ -469,7 +495,7 @@ fn gui(sub: Option<Sub>) -> anyhow::Result<()> {
             let size = parse_size(&window.size)?;
             let mut others = Vec::new();
             for (ep, name) in server.iter().zip(&rovers) {
-                let keys = shared::protocol::keys::Keys::for_rover(&mission, name)?;
+                let keys = shared::protocol::keys::Keys::for_rover(&mission, name)?.site(&site)?;
                 let backend = console::ServerBackend::join(
                     std::slice::from_ref(ep),
                     zenoh_config.clone(),

@@ -672,7 +672,21 @@ impl Station {
         }
     }
 
+    /// Takes a downlink bundle that another ground site heard (its archive): checked
+    /// end to end with the mission key like one from the link, then heard as if it had
+    /// come from the link (no hop acknowledgement: the link is not waiting for one).
+    /// Returns whether it was new here.
+    pub fn import(&mut self, bytes: Vec<u8>) -> bool {
+        let before = self.heard.downlink_bundles;
+        self.receive(bytes, false);
+        self.heard.downlink_bundles > before
+    }
+
     fn on_downlink(&mut self, bytes: Vec<u8>) {
+        self.receive(bytes, true);
+    }
+
+    fn receive(&mut self, bytes: Vec<u8>, from_link: bool) {
         let now = self.clock.now();
         let o = match Envelope::open(&bytes, &self.key.command) {
             Ok(o) => o,
@@ -682,6 +696,12 @@ impl Station {
                 return;
             }
         };
+        if !from_link {
+            if !self.seen_downlink.insert(o.envelope.id) {
+                return;
+            }
+            return self.heard_bundle(now, &bytes, o);
+        }
         // Hop acknowledgement to the link, also for duplicates (our earlier ack may be lost).
         let h = Header {
             id: MessageId::random(),
@@ -703,12 +723,17 @@ impl Station {
             self.heard.downlink_duplicates += 1;
             return;
         }
+        self.heard_bundle(now, &bytes, o);
+    }
+
+    /// A new, authenticated downlink bundle, heard at `now`.
+    fn heard_bundle(&mut self, now: f64, bytes: &[u8], o: shared::protocol::Opened) {
         self.heard.downlink_bundles += 1;
         self.heard
             .arrivals
             .push((now, o.envelope.kind, o.envelope.t, o.envelope.prio));
         if let Some(r) = &mut self.recorder {
-            r.received(&bytes, &o);
+            r.received(bytes, &o);
         }
         if let Some(r) = &mut self.rrd {
             r.received(now, &o);

@@ -8,7 +8,7 @@ use std::time::Duration;
 
 use shared::clock::MissionClock;
 use shared::protocol::Command;
-use shared::protocol::keys::Keys;
+use shared::protocol::keys::SiteKeys;
 use zenoh::Wait;
 
 use super::backend::{Backend, COMMAND_LIFETIME_S};
@@ -38,7 +38,7 @@ impl ServerBackend {
     pub fn join(
         connect: &[String],
         zenoh_config: Option<std::path::PathBuf>,
-        keys: &Keys,
+        keys: &SiteKeys,
         operator: &str,
     ) -> anyhow::Result<Self> {
         crate::server::policy::check_name(operator)?;
@@ -46,12 +46,12 @@ impl ServerBackend {
         let zerr = |e: zenoh::Error| anyhow::anyhow!("zenoh: {e}");
         let tap = client
             .session()
-            .declare_subscriber(keys.ground_tap.clone())
+            .declare_subscriber(keys.tap.clone())
             .wait()
             .map_err(zerr)?;
         let state = client
             .session()
-            .declare_subscriber(keys.ground_state.clone())
+            .declare_subscriber(keys.state.clone())
             .wait()
             .map_err(zerr)?;
         let first = client.state(Duration::from_secs(15))?;
@@ -59,7 +59,7 @@ impl ServerBackend {
             clock: first.clock,
             label: format!(
                 "server: {} via {} as {operator}",
-                keys.root,
+                keys.request.trim_end_matches("/request"),
                 connect.join(", ")
             ),
             client,

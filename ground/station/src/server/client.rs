@@ -3,7 +3,7 @@
 use std::time::{Duration, Instant};
 
 use shared::protocol::Command;
-use shared::protocol::keys::Keys;
+use shared::protocol::keys::SiteKeys;
 use zenoh::Wait;
 
 use super::{Reply, Request, RequestView, ServerState};
@@ -11,7 +11,7 @@ use super::{Reply, Request, RequestView, ServerState};
 /// One client session.
 pub struct Client {
     session: zenoh::Session,
-    keys: Keys,
+    keys: SiteKeys,
 }
 
 impl Client {
@@ -19,7 +19,7 @@ impl Client {
     pub fn connect(
         connect: &[String],
         zenoh_config: Option<std::path::PathBuf>,
-        keys: &Keys,
+        keys: &SiteKeys,
     ) -> anyhow::Result<Client> {
         let keys = keys.clone();
         let session = transport::open_session(&transport::Endpoints {
@@ -45,7 +45,7 @@ impl Client {
                 .max(Duration::from_millis(50));
             let replies = self
                 .session
-                .get(self.keys.ground_request.clone())
+                .get(self.keys.request.clone())
                 .payload(body.clone())
                 .timeout(per)
                 .wait()
@@ -70,7 +70,7 @@ impl Client {
             if t0.elapsed() >= timeout {
                 anyhow::bail!(
                     "no ground server answered on {} within {:.1} s",
-                    self.keys.ground_request,
+                    self.keys.request,
                     timeout.as_secs_f64()
                 );
             }
@@ -82,6 +82,7 @@ impl Client {
             Reply::Request { request } => Ok(*request),
             Reply::Error { message } => anyhow::bail!("{message}"),
             Reply::State { .. } => anyhow::bail!("the server answered with its state"),
+            Reply::Archive { .. } => anyhow::bail!("the server answered with its archive"),
         }
     }
 
@@ -137,10 +138,26 @@ impl Client {
     }
 
     pub fn state(&self, timeout: Duration) -> anyhow::Result<ServerState> {
-        match self.call(&Request::State, timeout)? {
+        self.state_of(&Request::State, timeout)
+    }
+
+    /// Takes the uplink authority for the server's site as `operator`
+    /// ([`Request::Takeover`]); returns the server's state after it.
+    pub fn takeover(&self, operator: &str, timeout: Duration) -> anyhow::Result<ServerState> {
+        self.state_of(
+            &Request::Takeover {
+                operator: operator.to_string(),
+            },
+            timeout,
+        )
+    }
+
+    fn state_of(&self, req: &Request, timeout: Duration) -> anyhow::Result<ServerState> {
+        match self.call(req, timeout)? {
             Reply::State { state } => Ok(*state),
             Reply::Error { message } => anyhow::bail!("{message}"),
             Reply::Request { .. } => anyhow::bail!("the server answered with a request"),
+            Reply::Archive { .. } => anyhow::bail!("the server answered with its archive"),
         }
     }
 

@@ -59,6 +59,13 @@ pub enum Entry {
     },
     /// The stages of request `id`'s command as heard so far.
     Stage { id: u64, record: Box<CommandRecord> },
+    /// `operator` took the uplink authority for this site at `t`; the sequence went on
+    /// at `next_seq`.
+    Takeover {
+        operator: String,
+        t: f64,
+        next_seq: u64,
+    },
 }
 
 /// What opening the journal found.
@@ -83,6 +90,11 @@ fn io(path: &Path, e: std::io::Error) -> anyhow::Error {
 }
 
 impl Journal {
+    /// The state directory the journal is in.
+    pub fn dir(&self) -> &Path {
+        self.path.parent().unwrap_or(Path::new("."))
+    }
+
     /// Opens (or creates) `dir/server.bin` and reads it back.
     pub fn open(dir: &Path) -> anyhow::Result<(Journal, Opened)> {
         std::fs::create_dir_all(dir).map_err(|e| io(dir, e))?;

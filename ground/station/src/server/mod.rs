@@ -48,6 +48,14 @@ pub const MAX_LIFE_S: f64 = 30.0 * 86_400.0;
 pub const MAX_ARCHIVE_IDS: usize = 100_000;
 /// Telemetry, events and answers the server keeps in memory (the archive keeps all).
 pub const MAX_HEARD: usize = 10_000;
+/// How far a takeover moves the uplink sequence beyond every number this site knows of:
+/// more than the rover's anti-replay window (1024), so that once the new site has
+/// radiated, every number the old site used or will use is older than the window.
+pub const TAKEOVER_JUMP: u64 = 1 << 20;
+/// Archive bytes in one answer to another site's `archive` request, at most.
+pub const ARCHIVE_REPLY_BYTES: usize = 256 * 1024;
+/// Other ground sites a server exchanges its archive with, at most.
+pub const MAX_PEERS: usize = 8;
 
 /// A client's request.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -68,15 +76,45 @@ pub enum Request {
     Cancel { operator: String, request: u64 },
     /// The server's state.
     State,
+    /// This site takes the uplink authority: its sequence jumps [`TAKEOVER_JUMP`] past
+    /// every number it knows of (its own, and every one the rover answered), so that
+    /// after its first command the rover refuses the old site's as older than its
+    /// anti-replay window. Answered with the state.
+    Takeover { operator: String },
+    /// Archive records from byte `from_byte` of the archive file on (another site
+    /// filling what it missed). Answered with [`Reply::Archive`].
+    Archive { from_byte: u64 },
 }
 
 /// The server's answer.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "reply", rename_all = "snake_case")]
 pub enum Reply {
-    Request { request: Box<RequestView> },
-    State { state: Box<ServerState> },
-    Error { message: String },
+    Request {
+        request: Box<RequestView>,
+    },
+    State {
+        state: Box<ServerState>,
+    },
+    /// Records from `from_byte`, at most [`ARCHIVE_REPLY_BYTES`]; ask again from
+    /// `next_byte` while it is below `total_bytes`.
+    Archive {
+        records: Vec<Archived>,
+        next_byte: u64,
+        total_bytes: u64,
+    },
+    Error {
+        message: String,
+    },
+}
+
+/// When and by whom this site took the uplink authority ([`Request::Takeover`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Authority {
+    pub operator: String,
+    pub t: f64,
+    /// The first sequence number after the jump.
+    pub next_seq: u64,
 }
 
 /// Where a request is.
@@ -134,6 +172,16 @@ pub struct TelemetryBrief {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ServerState {
     pub mission: String,
+    /// This ground site's name.
+    #[serde(default)]
+    pub site: String,
+    /// The last takeover of the uplink authority by this site, if any.
+    #[serde(default)]
+    pub authority: Option<Authority>,
+    /// Other sites whose archives this one fills its own from, with the bundles it took
+    /// from each.
+    #[serde(default)]
+    pub peers: Vec<(String, u64)>,
     /// The rover this server commands (one server per rover and site).
     #[serde(default)]
     pub rover: String,
@@ -284,6 +332,27 @@ pub struct CommandServer {
     tap_pub: zenoh::pubsub::Publisher<'static>,
     dirty: bool,
     last_state: Option<Instant>,
+    site: String,
+    authority: Option<Authority>,
+    /// Bytes in `archive.bin` (the file is only appended to).
+    archive_bytes: u64,
+    peers: Vec<Peer>,
+}
+
+type ReplyRx = zenoh::handlers::FifoChannelHandler<zenoh::query::Reply>;
+
+/// Another ground site whose archive this server reads after what it already took.
+struct Peer {
+    site: String,
+    request: String,
+    /// Byte of the peer's archive to ask from next (from 0 after a restart: what is
+    /// known already is deduplicated).
+    cursor: u64,
+    pending: Option<(ReplyRx, Instant)>,
+    last_ask: Option<Instant>,
+    /// The peer said there is more after the last answer.
+    more: bool,
+    taken: u64,
 }
 
 fn zerr(e: zenoh::Error) -> anyhow::Error {
@@ -311,20 +380,59 @@ impl CommandServer {
         state_dir: &Path,
         first_seq: Option<u64>,
     ) -> anyhow::Result<(Self, Restored)> {
+        Self::open_site(
+            station,
+            policy,
+            state_dir,
+            first_seq,
+            shared::protocol::keys::DEFAULT_SITE,
+            &[],
+        )
+    }
+
+    /// [`CommandServer::open`] as ground site `site`, filling its archive from the
+    /// archives of the sites `peers` (each a site of the same mission and rover).
+    pub fn open_site(
+        station: Station,
+        policy: Policy,
+        state_dir: &Path,
+        first_seq: Option<u64>,
+        site: &str,
+        peers: &[String],
+    ) -> anyhow::Result<(Self, Restored)> {
         policy.validate()?;
+        if peers.len() > MAX_PEERS {
+            anyhow::bail!("at most {MAX_PEERS} peer sites, got {}", peers.len());
+        }
+        let keys = station.keys().clone();
+        let sk = keys.site(site)?;
+        let mut peer_list = Vec::new();
+        for p in peers {
+            if p == site {
+                anyhow::bail!("site '{site}' cannot be its own peer");
+            }
+            peer_list.push(Peer {
+                site: p.clone(),
+                request: keys.site(p)?.request,
+                cursor: 0,
+                pending: None,
+                last_ask: None,
+                more: false,
+                taken: 0,
+            });
+        }
         let (journal, opened) = Journal::open(state_dir)?;
         let session = station.session().clone();
-        let keys = station.keys().clone();
         let queryable = session
-            .declare_queryable(keys.ground_request.clone())
+            .declare_queryable(sk.request.clone())
             .wait()
             .map_err(zerr)?;
         let state_pub = session
-            .declare_publisher(keys.ground_state.clone())
+            .declare_publisher(sk.state.clone())
             .wait()
             .map_err(zerr)?;
         let tap_pub = session
-            .declare_publisher(keys.ground_tap.clone())
+            .declare_publisher(sk.tap.clone())
             .wait()
             .map_err(zerr)?;
         let apath = state_dir.join("archive.bin");
@@ -360,6 +468,10 @@ impl CommandServer {
             tap_pub,
             dirty: true,
             last_state: None,
+            site: site.to_string(),
+            authority: None,
+            archive_bytes: std::fs::metadata(&apath).map(|m| m.len()).unwrap_or(0),
+            peers: peer_list,
         };
         let mut r = Restored {
             damaged: opened.damaged,
@@ -373,6 +485,18 @@ impl CommandServer {
             match e {
                 Entry::Start { .. } => s.starts += 1,
                 Entry::Seq { next_seq: n } => next_seq = next_seq.max(n),
+                Entry::Takeover {
+                    operator,
+                    t,
+                    next_seq: n,
+                } => {
+                    next_seq = next_seq.max(n);
+                    s.authority = Some(Authority {
+                        operator,
+                        t,
+                        next_seq: n,
+                    });
+                }
                 Entry::Submitted {
                     id,
                     token,
@@ -515,6 +639,24 @@ impl CommandServer {
             } => self.submit(operator, token, command, life_s),
             Request::Approve { operator, request } => self.decide(operator, request, true),
             Request::Cancel { operator, request } => self.decide(operator, request, false),
+            Request::Takeover { operator } => {
+                return match self.takeover(operator) {
+                    Ok(()) => Reply::State {
+                        state: Box::new(self.state()),
+                    },
+                    Err(e) => Reply::Error {
+                        message: format!("{e:#}"),
+                    },
+                };
+            }
+            Request::Archive { from_byte } => {
+                return match self.archive_from(from_byte) {
+                    Ok(r) => r,
+                    Err(e) => Reply::Error {
+                        message: format!("{e:#}"),
+                    },
+                };
+            }
         };
         match r {
             Ok(id) => match self.get(id) {
@@ -528,6 +670,202 @@ impl CommandServer {
             Err(e) => Reply::Error {
                 message: format!("{e:#}"),
             },
+        }
+    }
+
+    /// [`Request::Takeover`].
+    fn takeover(&mut self, operator: String) -> anyhow::Result<()> {
+        self.policy.check_operator(&operator)?;
+        let answered = self
+            .station
+            .heard
+            .acks
+            .iter()
+            .filter_map(|a| a.command_seq)
+            .max()
+            .unwrap_or(0);
+        let mut base = self.station.next_seq().max(answered.saturating_add(1));
+        if !shared::clock::lockstep::is_on() {
+            base = base.max(shared::clock::unix_ms_now().max(0) as u64);
+        }
+        let next_seq = base
+            .checked_add(TAKEOVER_JUMP)
+            .ok_or_else(|| anyhow::anyhow!("the uplink sequence is exhausted"))?;
+        let t = self.station.clock.now();
+        self.journal.append(
+            &Entry::Takeover {
+                operator: operator.clone(),
+                t,
+                next_seq,
+            },
+            false,
+        )?;
+        self.journal.append(&Entry::Seq { next_seq }, true)?;
+        self.station.set_next_seq(next_seq);
+        tracing::warn!(
+            "site {}: {operator} took the uplink authority at t = {t:.1} s; next uplink seq {next_seq}",
+            self.site
+        );
+        self.authority = Some(Authority {
+            operator,
+            t,
+            next_seq,
+        });
+        self.dirty = true;
+        Ok(())
+    }
+
+    /// [`Request::Archive`]: whole records from byte `from` of `archive.bin`.
+    fn archive_from(&self, from: u64) -> anyhow::Result<Reply> {
+        use std::io::{Read, Seek, SeekFrom};
+        let total = self.archive_bytes;
+        if from >= total {
+            return Ok(Reply::Archive {
+                records: Vec::new(),
+                next_byte: total,
+                total_bytes: total,
+            });
+        }
+        let path = self.archive_path();
+        let mut f =
+            std::fs::File::open(&path).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        f.seek(SeekFrom::Start(from))?;
+        let want = usize::try_from((total - from).min(ARCHIVE_REPLY_BYTES as u64)).unwrap_or(0);
+        let mut buf = vec![0u8; want];
+        f.read_exact(&mut buf)?;
+        let mut records = Vec::new();
+        let mut off = 0usize;
+        while let Some((rec, len)) =
+            shared::framing::frame_at::<Archived>(&buf, off, MAX_REQUEST_BYTES * 2)
+        {
+            records.push(rec);
+            off += len;
+        }
+        if off == 0 {
+            if want < ARCHIVE_REPLY_BYTES {
+                anyhow::bail!("byte {from} of the archive is not the start of a record");
+            }
+            // One record larger than a reply: send it alone.
+            let mut big = vec![0u8; (MAX_REQUEST_BYTES * 2 + 64).min((total - from) as usize)];
+            f.seek(SeekFrom::Start(from))?;
+            f.read_exact(&mut big)?;
+            match shared::framing::frame_at::<Archived>(&big, 0, MAX_REQUEST_BYTES * 2) {
+                Some((rec, len)) => {
+                    records.push(rec);
+                    off = len;
+                }
+                None => anyhow::bail!("byte {from} of the archive is not the start of a record"),
+            }
+        }
+        Ok(Reply::Archive {
+            records,
+            next_byte: from + off as u64,
+            total_bytes: total,
+        })
+    }
+
+    fn archive_path(&self) -> std::path::PathBuf {
+        self.journal.dir().join("archive.bin")
+    }
+
+    /// Asks each peer site for its archive after what was taken from it, and takes in
+    /// what arrives: every bundle checked end to end, new ones archived here.
+    fn sync_peers(&mut self) {
+        for k in 0..self.peers.len() {
+            let p = &mut self.peers[k];
+            if let Some((rx, asked)) = &p.pending {
+                let mut got = None;
+                match rx.try_recv() {
+                    Ok(Some(r)) => got = Some(r),
+                    Ok(None) if asked.elapsed() < Duration::from_secs(5) => continue,
+                    _ => {}
+                }
+                p.pending = None;
+                let Some(reply) = got else { continue };
+                let sample = match reply.result() {
+                    Ok(s) => s,
+                    Err(e) => {
+                        tracing::warn!(
+                            "site {}: site {}'s archive: an error reply: {}",
+                            self.site,
+                            p.site,
+                            String::from_utf8_lossy(&e.payload().to_bytes())
+                        );
+                        continue;
+                    }
+                };
+                let b = sample.payload().to_bytes();
+                let (records, next_byte, total_bytes) =
+                    match ciborium::from_reader::<Reply, _>(&b[..]) {
+                        Ok(Reply::Archive {
+                            records,
+                            next_byte,
+                            total_bytes,
+                        }) => (records, next_byte, total_bytes),
+                        Ok(Reply::Error { message }) => {
+                            tracing::warn!(
+                                "site {}: site {} refused its archive: {message}",
+                                self.site,
+                                p.site
+                            );
+                            continue;
+                        }
+                        other => {
+                            tracing::warn!(
+                                "site {}: site {}'s archive answer is not one: {other:?}",
+                                self.site,
+                                p.site
+                            );
+                            continue;
+                        }
+                    };
+                p.more = next_byte < total_bytes;
+                p.cursor = next_byte.max(p.cursor);
+                let mut n = 0u64;
+                for rec in records {
+                    if self.station.import(rec.bytes) {
+                        n += 1;
+                    }
+                }
+                let p = &mut self.peers[k];
+                p.taken += n;
+                if n > 0 {
+                    tracing::info!(
+                        "site {}: {n} bundle(s) from site {}'s archive",
+                        self.site,
+                        p.site
+                    );
+                }
+                continue;
+            }
+            let due = p.more
+                || p.last_ask
+                    .is_none_or(|t| t.elapsed() >= Duration::from_secs(1));
+            if !due {
+                continue;
+            }
+            let mut body = Vec::new();
+            if ciborium::into_writer(
+                &Request::Archive {
+                    from_byte: p.cursor,
+                },
+                &mut body,
+            )
+            .is_err()
+            {
+                continue;
+            }
+            p.last_ask = Some(Instant::now());
+            if let Ok(rx) = self
+                .station
+                .session()
+                .get(p.request.clone())
+                .payload(body)
+                .timeout(Duration::from_secs(4))
+                .wait()
+            {
+                p.pending = Some((rx, Instant::now()));
+            }
         }
     }
 
@@ -708,6 +1046,13 @@ impl CommandServer {
             .collect();
         ServerState {
             mission: self.mission.clone(),
+            site: self.site.clone(),
+            authority: self.authority.clone(),
+            peers: self
+                .peers
+                .iter()
+                .map(|p| (p.site.clone(), p.taken))
+                .collect(),
             rover: self.station.keys().rover.clone(),
             clock: self.station.clock,
             started_t: self.started_t,
@@ -753,6 +1098,7 @@ impl CommandServer {
                 let _ = q.reply(q.key_expr().clone(), out).wait();
             }
         }
+        self.sync_peers();
         self.archive_heard()?;
         self.track_stages()?;
         self.station.trim_heard(MAX_HEARD);
@@ -797,6 +1143,7 @@ impl CommandServer {
                 continue;
             }
             self.archive.write_all(&f)?;
+            self.archive_bytes += f.len() as u64;
             wrote = true;
         }
         if wrote {
@@ -852,6 +1199,10 @@ pub struct ServeOptions {
     pub mission: String,
     /// The rover this server commands.
     pub rover: String,
+    /// This ground site's name (its request, state and feed keys).
+    pub site: String,
+    /// Other ground sites whose archives fill this one's.
+    pub peers: Vec<String>,
     /// The link's ground-side endpoint(s).
     pub connect: Vec<String>,
     /// Where clients connect.
@@ -874,15 +1225,18 @@ pub fn serve(opts: &ServeOptions, stop: &std::sync::atomic::AtomicBool) -> anyho
     })?;
     let keys = shared::protocol::keys::Keys::for_rover(&opts.mission, &opts.rover)?;
     let station = Station::new(session, &keys, key, opts.clock)?;
-    let (mut server, restored) = CommandServer::open(
+    let (mut server, restored) = CommandServer::open_site(
         station,
         opts.policy.clone(),
         &opts.state_dir,
         opts.first_seq,
+        &opts.site,
+        &opts.peers,
     )?;
     tracing::warn!(
-        "ground server for {}: {} request(s) restored ({} sent), next uplink seq {}{}",
+        "ground server for {}, site {}: {} request(s) restored ({} sent), next uplink seq {}{}",
         keys.root,
+        opts.site,
         restored.requests,
         restored.sent,
         restored.next_seq,

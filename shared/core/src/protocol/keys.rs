@@ -10,9 +10,9 @@
 //! | `rgd/<m>/<r>/hop_ack/downlink`  | ground -> link                     | hop_ack (of downlink bundles)|
 //! | `rgd/<m>/<r>/link/report`       | link -> the side that sent         | link_report                  |
 //! | `rgd/<m>/<r>/link/status`       | link -> both sides                 | link_status                  |
-//! | `rgd/<m>/<r>/ground/request`    | console, operations -> ground server (query, reply) | `ground::server` requests |
-//! | `rgd/<m>/<r>/ground/state`      | ground server -> consoles          | the server's queue and stages |
-//! | `rgd/<m>/<r>/ground/tap`        | ground server -> consoles          | each distinct downlink bundle, as archived |
+//! | `rgd/<m>/<r>/ground/<site>/request` | console, operations, other sites -> the site's ground server (query, reply) | `ground::server` requests |
+//! | `rgd/<m>/<r>/ground/<site>/state`   | ground server -> consoles          | the server's queue and stages |
+//! | `rgd/<m>/<r>/ground/<site>/tap`     | ground server -> consoles          | each distinct downlink bundle, as archived |
 
 /// Default mission name.
 pub const DEFAULT_MISSION: &str = "demo";
@@ -37,18 +37,27 @@ pub struct Keys {
     /// rehearsal). See `docs/architecture.md`.
     pub lockstep_tick: String,
     pub lockstep_tock: String,
-    /// Ground site only: requests to the ground command server (Zenoh queries; the
-    /// reply is the server's answer) and the state it publishes (`ground::server`).
-    pub ground_request: String,
-    pub ground_state: String,
-    pub ground_tap: String,
+}
+
+/// Default ground site name (`ground serve --site`).
+pub const DEFAULT_SITE: &str = "main";
+
+/// Key expressions of one ground site's command server for one rover (ground network
+/// only): requests (Zenoh queries; the reply is the server's answer), the state it
+/// publishes, and its live feed (`ground::server`).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct SiteKeys {
+    pub site: String,
+    pub request: String,
+    pub state: String,
+    pub tap: String,
 }
 
 /// A mission or rover name that cannot be a key expression chunk.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[error("{what} name '{name}' must be 1-32 characters of a-z, 0-9, '-' or '_'")]
 pub struct BadName {
-    /// `"mission"` or `"rover"`.
+    /// `"mission"`, `"rover"` or `"site"`.
     pub what: &'static str,
     pub name: String,
 }
@@ -85,12 +94,22 @@ impl Keys {
             link_status: format!("{root}/link/status"),
             lockstep_tick: format!("{root}/lockstep/tick"),
             lockstep_tock: format!("{root}/lockstep/tock"),
-            ground_request: format!("{root}/ground/request"),
-            ground_state: format!("{root}/ground/state"),
-            ground_tap: format!("{root}/ground/tap"),
             root,
             mission: mission.to_string(),
             rover: rover.to_string(),
+        })
+    }
+
+    /// The keys of ground site `site`'s server for this rover:
+    /// `rgd/<mission>/<rover>/ground/<site>/...`.
+    pub fn site(&self, site: &str) -> Result<SiteKeys, BadName> {
+        check_name("site", site)?;
+        let r = format!("{}/ground/{site}", self.root);
+        Ok(SiteKeys {
+            site: site.to_string(),
+            request: format!("{r}/request"),
+            state: format!("{r}/state"),
+            tap: format!("{r}/tap"),
         })
     }
 }
@@ -104,7 +123,15 @@ mod tests {
     fn keys_carry_the_mission_and_the_rover() {
         let k = Keys::for_rover("demo", "alpha").unwrap();
         assert_eq!(k.uplink, "rgd/demo/alpha/uplink");
-        assert_eq!(k.ground_tap, "rgd/demo/alpha/ground/tap");
+        assert_eq!(
+            k.site("main").unwrap().tap,
+            "rgd/demo/alpha/ground/main/tap"
+        );
+        assert_eq!(
+            k.site("backup").unwrap().request,
+            "rgd/demo/alpha/ground/backup/request"
+        );
+        assert!(k.site("Main").is_err());
         let other = Keys::for_rover("demo", "beta").unwrap();
         assert_ne!(k.downlink, other.downlink);
         let e = Keys::for_rover("demo", "Alpha").unwrap_err();
