@@ -411,6 +411,15 @@ fn a_console_on_the_server_shows_the_shared_queue_and_approves() {
     .unwrap();
     assert_eq!(risky["status"], "awaiting_approval");
     let id = risky["id"].as_u64().unwrap();
+    // The server has archived some telemetry before the console joins.
+    let c0 = client(&m, &srv);
+    let before = wait_state(&c0, "telemetry archived before the console joins", |s| {
+        s.telemetry.is_some()
+    })
+    .telemetry
+    .unwrap()
+    .t;
+    c0.close();
     // Bob's console joins the server (no mission key: the server signs).
     let backend =
         ServerBackend::join(&[ep], None, &m.key_exprs().site("main").unwrap(), "bob").unwrap();
@@ -443,8 +452,21 @@ fn a_console_on_the_server_shows_the_shared_queue_and_approves() {
             .next()
             .is_some()
     );
-    // The rover's telemetry reaches the console through the server's feed.
+    // The rover's telemetry reaches the console through the server's feed, and what was
+    // archived before it joined through the archive, each sample once.
     run_until(&mut h, "telemetry", &|h| h.state().state.latest.is_some());
+    // (That sample was archived, and so left the live feed, before the console joined.)
+    run_until(&mut h, "the telemetry from before it joined", &|h| {
+        h.state().state.telemetry.iter().any(|s| s.t <= before)
+    });
+    let ts: Vec<f64> = h.state().state.telemetry.iter().map(|s| s.t).collect();
+    let mut dedup = ts.clone();
+    dedup.dedup();
+    assert_eq!(
+        ts.len(),
+        dedup.len(),
+        "a telemetry sample shown twice: {ts:?}"
+    );
     // Bob approves it with a click: the server radiates it, the rover applies it.
     h.get_by_label(&approve).click();
     h.run();

@@ -2,7 +2,10 @@
 //! its commands are requests to the server (which signs and radiates them), its queue is
 //! the server's (every console sees the same one, and who sent what), its data is the
 //! server's live feed of what it archives, and it can approve or cancel what waits for
-//! a second operator. It holds no mission key.
+//! a second operator. It holds no mission key. Joining late, it reads the server's
+//! archive from its start (a reply of at most 256 KiB per frame, up to
+//! [`MAX_HISTORY_BYTES`]) while the live feed goes on: the telemetry and events from
+//! before it joined, each bundle once.
 
 use std::time::Duration;
 
@@ -19,6 +22,11 @@ use crate::station::CommandRecord;
 
 /// How long the console waits for the server's answer to one click.
 const ANSWER_TIMEOUT: Duration = Duration::from_secs(3);
+/// Archive bytes a console joining late reads back, at most (the oldest first).
+pub const MAX_HISTORY_BYTES: u64 = 64 << 20;
+/// Bundle ids the console remembers to take each bundle once from the feed and the
+/// archive (the newest).
+const MAX_SEEN: usize = 100_000;
 
 type Sub = zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
 
@@ -30,6 +38,10 @@ pub struct ServerBackend {
     tap: Sub,
     state: Sub,
     last: Option<ServerState>,
+    /// The next archive byte to read back (`None`: the history is read).
+    history: Option<u64>,
+    seen: std::collections::HashSet<shared::protocol::MessageId>,
+    seen_order: std::collections::VecDeque<shared::protocol::MessageId>,
 }
 
 impl ServerBackend {
@@ -67,7 +79,69 @@ impl ServerBackend {
             tap,
             state,
             last: Some(first),
+            history: Some(0),
+            seen: Default::default(),
+            seen_order: Default::default(),
         })
+    }
+
+    /// Whether bundle `id` is new to the console (then remembered).
+    fn first_time(&mut self, id: shared::protocol::MessageId) -> bool {
+        if !self.seen.insert(id) {
+            return false;
+        }
+        self.seen_order.push_back(id);
+        if self.seen_order.len() > MAX_SEEN
+            && let Some(old) = self.seen_order.pop_front()
+        {
+            self.seen.remove(&old);
+        }
+        true
+    }
+
+    /// One reply's worth of the archive's past. Telemetry, events and planner states
+    /// go in; a camera frame, risk map or link status only while the console has none
+    /// (the live feed's are newer).
+    fn read_history(&mut self, st: &mut ConsoleState) {
+        let Some(from) = self.history else { return };
+        let (records, next, total) = match self.client.archive(from, ANSWER_TIMEOUT) {
+            Ok(r) => r,
+            Err(e) => {
+                st.note_error(st.now, format!("the server's archive: {e:#}"));
+                self.history = None;
+                return;
+            }
+        };
+        for rec in &records {
+            let Some((rx, o)) = crate::server::open_archived(rec) else {
+                continue;
+            };
+            if !self.first_time(o.envelope.id) {
+                continue;
+            }
+            use shared::protocol::Payload;
+            let take = match &o.payload {
+                Payload::CameraFrame(_) => st.camera.is_none(),
+                Payload::RiskMap(_) => st.risk.is_none(),
+                Payload::LinkStatus(_) => st.link.is_none(),
+                _ => true,
+            };
+            if take {
+                st.ingest(rx, &o);
+            }
+        }
+        self.history = if next >= total || records.is_empty() {
+            None
+        } else if next >= MAX_HISTORY_BYTES {
+            st.note(format!(
+                "history: the first {} MiB of the server's archive read back, {} MiB not",
+                MAX_HISTORY_BYTES >> 20,
+                (total - next) >> 20
+            ));
+            None
+        } else {
+            Some(next)
+        };
     }
 
     fn show(&self, st: &mut ConsoleState, s: &ServerState) {
@@ -115,10 +189,14 @@ impl Backend for ServerBackend {
     fn poll(&mut self, st: &mut ConsoleState) {
         st.now = self.now();
         while let Ok(Some(s)) = self.tap.try_recv() {
-            if let Some((rx, o)) = crate::server::open_tapped(&s.payload().to_bytes()) {
+            if let Some((rx, o)) = crate::server::open_tapped(&s.payload().to_bytes())
+                && (matches!(o.payload, shared::protocol::Payload::LinkStatus(_))
+                    || self.first_time(o.envelope.id))
+            {
                 st.ingest(rx, &o);
             }
         }
+        self.read_history(st);
         while let Ok(Some(s)) = self.state.try_recv() {
             if let Ok(state) = ciborium::from_reader::<ServerState, _>(&s.payload().to_bytes()[..])
             {

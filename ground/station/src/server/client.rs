@@ -152,6 +152,24 @@ impl Client {
         )
     }
 
+    /// Archive records from byte `from_byte` of the server's archive: (records, the byte
+    /// to ask from next, the archive's size).
+    pub fn archive(
+        &self,
+        from_byte: u64,
+        timeout: Duration,
+    ) -> anyhow::Result<(Vec<super::Archived>, u64, u64)> {
+        match self.call(&Request::Archive { from_byte }, timeout)? {
+            Reply::Archive {
+                records,
+                next_byte,
+                total_bytes,
+            } => Ok((records, next_byte, total_bytes)),
+            Reply::Error { message } => anyhow::bail!("{message}"),
+            _ => anyhow::bail!("the server did not answer with its archive"),
+        }
+    }
+
     fn state_of(&self, req: &Request, timeout: Duration) -> anyhow::Result<ServerState> {
         match self.call(req, timeout)? {
             Reply::State { state } => Ok(*state),

@@ -218,6 +218,11 @@ pub struct Archived {
 /// router lets only the server publish there) and holds no mission key.
 pub fn open_tapped(frame: &[u8]) -> Option<(f64, shared::protocol::Opened)> {
     let (rec, _) = shared::framing::frame_at::<Archived>(frame, 0, MAX_REQUEST_BYTES * 2)?;
+    open_archived(&rec)
+}
+
+/// Decodes one archive record (as [`open_tapped`] does a frame of the feed).
+pub fn open_archived(rec: &Archived) -> Option<(f64, shared::protocol::Opened)> {
     let envelope = Envelope::decode_unverified(&rec.bytes).ok()?;
     let payload = Payload::decode_body(envelope.kind, &envelope.body).ok()?;
     payload.validate().ok()?;
