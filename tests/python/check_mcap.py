@@ -19,6 +19,7 @@ REQUIRED = {
     "foxglove.CompressedImage": {"timestamp", "frame_id", "data", "format"},
     "foxglove.Grid": {"timestamp", "frame_id", "pose", "column_count", "cell_size", "row_stride", "cell_stride", "fields", "data"},
     "rgd.LinkStatus": {"mission_t", "uplink", "downlink"},
+    "rgd.Operation": {"mission_t", "op", "operator", "site", "request", "seq", "description", "detail"},
 }
 
 
@@ -26,6 +27,7 @@ def main():
     counts = {}
     kinds = {}
     commands = {}
+    operations = []
     with open(sys.argv[1], "rb") as f:
         reader = make_reader(f)
         summary = reader.get_summary()
@@ -48,6 +50,8 @@ def main():
                 msg = json.loads(message.data)
                 missing = REQUIRED[schema.name] - set(msg)
                 assert not missing, (topic, missing)
+                if schema.name == "rgd.Operation":
+                    operations.append([msg["op"], msg["operator"], msg["request"], msg["site"]])
             else:
                 raise AssertionError(f"unexpected encoding {channel.message_encoding} on {topic}")
     print(json.dumps({
@@ -56,6 +60,7 @@ def main():
         "counts": counts,
         "envelope_kinds": kinds,
         "command_types": commands,
+        "operations": operations,
     }))
 
 

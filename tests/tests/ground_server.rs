@@ -22,6 +22,24 @@ struct Server {
     port: u16,
 }
 
+impl Server {
+    /// Stops the server as an operator would (SIGTERM): it closes its recording.
+    fn stop(mut self) {
+        let _ = Proc::new("kill")
+            .arg("-TERM")
+            .arg(self.child.id().to_string())
+            .status();
+        let t0 = Instant::now();
+        while matches!(self.child.try_wait(), Ok(None)) {
+            assert!(
+                t0.elapsed() < Duration::from_secs(10),
+                "the server did not stop on SIGTERM"
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+}
+
 impl Drop for Server {
     fn drop(&mut self) {
         let _ = self.child.kill();
@@ -387,6 +405,48 @@ fn a_hazardous_command_waits_for_a_second_operator() {
     let n = a.state(T).unwrap().total_requests;
     assert_eq!(n, 4);
     a.close();
+    // The server's recording says who did what, read back by the Python `mcap` library.
+    srv.stop();
+    let root = env!("CARGO_MANIFEST_DIR").to_string() + "/..";
+    let o = Proc::new(format!("{root}/.venv/bin/python"))
+        .arg(format!("{root}/tests/python/check_mcap.py"))
+        .arg(m.dir.join("server").join("recording-1.mcap"))
+        .output()
+        .unwrap();
+    assert!(
+        o.status.success(),
+        "MCAP check failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let ops: Vec<(String, String, Option<u64>)> = v["operations"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|o| {
+            assert_eq!(o[3], "main", "{o}");
+            (
+                o[0].as_str().unwrap().to_string(),
+                o[1].as_str().unwrap().to_string(),
+                o[2].as_u64(),
+            )
+        })
+        .collect();
+    let has = |op: &str, who: &str, req: Option<u64>| {
+        ops.iter()
+            .any(|(o, w, r)| o == op && w == who && (req.is_none() || *r == req))
+    };
+    assert!(has("submitted", "alice", Some(risky.id)), "{ops:?}");
+    assert!(has("approved", "bob", Some(risky.id)), "{ops:?}");
+    assert!(has("cancelled", "carol", None), "{ops:?}");
+    assert!(
+        has("sent", "alice", None) && has("sent", "carol", None),
+        "{ops:?}"
+    );
+    assert!(
+        !has("sent", "bob", None),
+        "bob approved, he sent nothing: {ops:?}"
+    );
 }
 
 #[test]

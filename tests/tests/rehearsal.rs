@@ -92,6 +92,17 @@ fn short_rehearsal_writes_a_report_with_every_command_settled() {
         "every command sent is recorded: {v}"
     );
     assert_eq!(v["command_types"]["keep_out"], 1, "the keep-out zones: {v}");
+    // Who sent each: the scripted timeline (in the recording and the report).
+    let ops = v["operations"].as_array().unwrap();
+    assert_eq!(ops.len(), 6, "{v}");
+    assert!(
+        ops.iter().all(|o| o[0] == "sent" && o[1] == "timeline"),
+        "{v}"
+    );
+    assert!(
+        md.contains("| timeline |"),
+        "the report says who sent each command"
+    );
     assert!(v["envelope_kinds"]["ack"].as_u64().unwrap() >= 6, "{v}");
     assert!(v["counts"]["/rover/pose"].as_u64().unwrap() >= 1, "{v}");
     // The rerun recording, checked by `rerun rrd verify` of the PyPI rerun-sdk (same minor

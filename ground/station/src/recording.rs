@@ -13,6 +13,7 @@
 //! | `/rover/risk_map`  | json     | `foxglove.Grid`          | downlinked CVaR maps                      |
 //! | `/events`          | json     | `foxglove.Log`           | rover events                              |
 //! | `/link/status`     | json     | `rgd.LinkStatus`         | the link's state                          |
+//! | `/ground/operations` | json   | `rgd.Operation`          | who did what: each command sent (by whom), and on a ground server each request, decision and takeover |
 //!
 //! The `foxglove.*` schemas are Foxglove's well-known message schemas (JSON Schema
 //! encoding, bytes as base64), so Foxglove shows the pose, images, grid and log directly.
@@ -43,6 +44,7 @@ struct Channels {
     grid: u16,
     log: u16,
     link_status: u16,
+    operations: u16,
 }
 
 /// An open MCAP recording.
@@ -58,6 +60,7 @@ const POSE_SCHEMA: &str = r#"{"title":"foxglove.PoseInFrame","type":"object","pr
 const IMAGE_SCHEMA: &str = r#"{"title":"foxglove.CompressedImage","type":"object","properties":{"timestamp":{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},"frame_id":{"type":"string"},"data":{"type":"string","contentEncoding":"base64"},"format":{"type":"string"}}}"#;
 const GRID_SCHEMA: &str = r#"{"title":"foxglove.Grid","type":"object","properties":{"timestamp":{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},"frame_id":{"type":"string"},"pose":{"type":"object"},"column_count":{"type":"integer"},"cell_size":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"}}},"row_stride":{"type":"integer"},"cell_stride":{"type":"integer"},"fields":{"type":"array","items":{"type":"object","properties":{"name":{"type":"string"},"offset":{"type":"integer"},"type":{"type":"integer"}}}},"data":{"type":"string","contentEncoding":"base64"}}}"#;
 const LOG_SCHEMA: &str = r#"{"title":"foxglove.Log","type":"object","properties":{"timestamp":{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},"level":{"type":"integer"},"message":{"type":"string"},"name":{"type":"string"},"file":{"type":"string"},"line":{"type":"integer"}}}"#;
+const OPERATION_SCHEMA: &str = r#"{"title":"rgd.Operation","type":"object","description":"Who did what on the ground (docs/deployment.md)","properties":{"mission_t":{"type":"number"},"op":{"type":"string","description":"sent, submitted, approved, cancelled, takeover"},"operator":{"type":"string"},"site":{"type":"string"},"request":{"type":["integer","null"]},"seq":{"type":["integer","null"]},"description":{"type":"string"},"detail":{"type":"string"}}}"#;
 const LINK_STATUS_SCHEMA: &str = r#"{"title":"rgd.LinkStatus","type":"object","description":"The link's state, see docs/protocol.md (link_status)","properties":{"mission_t":{"type":"number"},"uplink":{"type":"object"},"downlink":{"type":"object"}}}"#;
 
 fn stamp(unix_ns: u64) -> serde_json::Value {
@@ -85,6 +88,7 @@ impl Recorder {
         let grid_s = schema("foxglove.Grid", GRID_SCHEMA).map_err(|e| err(&e))?;
         let log_s = schema("foxglove.Log", LOG_SCHEMA).map_err(|e| err(&e))?;
         let link_s = schema("rgd.LinkStatus", LINK_STATUS_SCHEMA).map_err(|e| err(&e))?;
+        let op_s = schema("rgd.Operation", OPERATION_SCHEMA).map_err(|e| err(&e))?;
         let mut chan =
             |schema: u16, topic: &str, enc: &str| w.add_channel(schema, topic, enc, &meta);
         let ch = Channels {
@@ -96,6 +100,7 @@ impl Recorder {
             grid: chan(grid_s, "/rover/risk_map", "json").map_err(|e| err(&e))?,
             log: chan(log_s, "/events", "json").map_err(|e| err(&e))?,
             link_status: chan(link_s, "/link/status", "json").map_err(|e| err(&e))?,
+            operations: chan(op_s, "/ground/operations", "json").map_err(|e| err(&e))?,
         };
         Ok(Recorder {
             path: p,
@@ -161,6 +166,15 @@ impl Recorder {
         let ns = now_ns();
         let v = json!({ "mission_t": mission_t, "uplink": st.uplink, "downlink": st.downlink });
         self.json(self.ch.link_status, ns, v);
+    }
+
+    /// Records what an operator did (see [`crate::station::Operation`]).
+    pub fn operation(&mut self, op: &crate::station::Operation) {
+        let ns = now_ns();
+        match serde_json::to_value(op) {
+            Ok(v) => self.json(self.ch.operations, ns, v),
+            Err(e) => tracing::warn!("recording {}: {e}", self.path),
+        }
     }
 
     /// Records a distinct downlink envelope and what it carries.

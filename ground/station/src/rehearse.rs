@@ -601,6 +601,8 @@ pub fn start_in(opts: &RehearseOptions, part: Option<FleetPart>) -> anyhow::Resu
         ..Default::default()
     })?;
     let mut st = Station::new(session, &keys, key, clock)?;
+    // The scripted operations timeline sends every command of a rehearsal.
+    st.operator = "timeline".into();
     st.record_to(&run_dir.join("recording.mcap"))?;
     let terrain = world.as_ref().map(|w| crate::rrd::TerrainImage {
         nx: w.terrain.nx(),
@@ -1319,7 +1321,7 @@ pub fn report_markdown(r: &Report) -> String {
         "Goals reached: {}. Safety failures (simulator ground truth): {}. Telemetry messages received: {}; downlink duplicates dropped: {}.\n\n",
         s.goals_reached, s.safety_failures, s.telemetry_received, s.downlink_duplicates_dropped
     );
-    m += "## Commands (mission times, seconds)\n\n| # | seq | command | sent | queued at link | radiated | attempts | received by rover | one-way delay | answer | applied | note |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n";
+    m += "## Commands (mission times, seconds)\n\n| # | seq | command | by | sent | queued at link | radiated | attempts | received by rover | one-way delay | answer | applied | note |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n";
     for c in &r.commands {
         let note = c
             .reason
@@ -1328,10 +1330,11 @@ pub fn report_markdown(r: &Report) -> String {
             .or(c.link_outcome.clone())
             .unwrap_or_default();
         m += &format!(
-            "| {} | {} | {} | {:.1} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
+            "| {} | {} | {} | {} | {:.1} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
             c.index,
             c.seq,
             c.description,
+            c.operator.as_deref().unwrap_or("-"),
             c.sent,
             opt(c.custody),
             opt(c.radiated),

@@ -16,6 +16,20 @@ use shared::protocol::{
 use transport::PendingOffers;
 use zenoh::Wait;
 
+/// What someone on the ground did, for the recording's `/ground/operations` channel.
+#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
+pub struct Operation {
+    pub mission_t: f64,
+    /// `sent`, `submitted`, `approved`, `cancelled`, `takeover`.
+    pub op: String,
+    pub operator: String,
+    pub site: String,
+    pub request: Option<u64>,
+    pub seq: Option<u64>,
+    pub description: String,
+    pub detail: String,
+}
+
 /// Stages of a command on the mission clock.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, serde::Deserialize)]
 pub struct CommandRecord {
@@ -23,6 +37,10 @@ pub struct CommandRecord {
     pub id: String,
     pub seq: u64,
     pub description: String,
+    /// Who sent it (the station's operator when it was sent: `timeline` for a
+    /// rehearsal's script, `console`, or a ground server's request's operator).
+    #[serde(default)]
+    pub operator: Option<String>,
     /// Expected rejection code for injected faults.
     pub expect_rejection: Option<String>,
     pub sent: f64,
@@ -232,6 +250,10 @@ pub struct Station {
     /// start time, means it restarted.
     link_seq: u64,
     link_started: Option<f64>,
+    /// Who sends the commands now (recorded with each): `ground` unless set.
+    pub operator: String,
+    /// The ground site's name in the recording's operations (`main` unless set).
+    pub site: String,
 }
 
 fn zerr(e: zenoh::Error) -> anyhow::Error {
@@ -300,6 +322,8 @@ impl Station {
             unsettled: HashMap::new(),
             link_seq: 0,
             link_started: None,
+            operator: "ground".into(),
+            site: shared::protocol::keys::DEFAULT_SITE.into(),
         })
     }
 
@@ -399,6 +423,7 @@ impl Station {
             seq,
             description,
             expect_rejection: expect,
+            operator: Some(self.operator.clone()),
             sent: now,
             predicted: self
                 .heard
@@ -408,6 +433,11 @@ impl Station {
             ..Default::default()
         });
         self.by_id.insert(id, index);
+        let (operator, description) = (
+            self.operator.clone(),
+            self.commands[index].description.clone(),
+        );
+        self.record_operation("sent", &operator, None, Some(seq), &description, "");
         index
     }
 
@@ -483,6 +513,31 @@ impl Station {
         let i = self.publish(s.id, s.bytes, s.life, description, None, s.seq);
         self.commands[i].command = Some(s.command);
         i
+    }
+
+    /// Records what an operator did into the MCAP recording, if there is one.
+    pub fn record_operation(
+        &mut self,
+        op: &str,
+        operator: &str,
+        request: Option<u64>,
+        seq: Option<u64>,
+        description: &str,
+        detail: &str,
+    ) {
+        let o = Operation {
+            mission_t: self.clock.now(),
+            op: op.into(),
+            operator: operator.into(),
+            site: self.site.clone(),
+            request,
+            seq,
+            description: description.into(),
+            detail: detail.into(),
+        };
+        if let Some(r) = &mut self.recorder {
+            r.operation(&o);
+        }
     }
 
     /// Sends a deliberately faulty command (rehearsing the rover's refusals).

@@ -67,6 +67,8 @@ pub struct LiveBackend {
 impl LiveBackend {
     pub fn new(mut station: Station, label: String) -> Self {
         station.heard.tap = Some(Vec::new());
+        // What is sent from here is the console operator's.
+        station.operator = "console".into();
         Self {
             station,
             label,

@@ -596,6 +596,12 @@ impl CommandServer {
         )?;
         s.journal.append(&Entry::Seq { next_seq }, true)?;
         s.station.heard.tap = Some(Vec::new());
+        // One MCAP recording per start (an MCAP file is finished, not appended to).
+        s.station.site = s.site.clone();
+        let rec = state_dir.join(format!("recording-{}.mcap", s.starts));
+        s.station
+            .record_to(&rec)
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
         Ok((s, r))
     }
 
@@ -707,6 +713,14 @@ impl CommandServer {
         )?;
         self.journal.append(&Entry::Seq { next_seq }, true)?;
         self.station.set_next_seq(next_seq);
+        self.station.record_operation(
+            "takeover",
+            &operator,
+            None,
+            Some(next_seq),
+            "took the uplink authority",
+            "",
+        );
         tracing::warn!(
             "site {}: {operator} took the uplink authority at t = {t:.1} s; next uplink seq {next_seq}",
             self.site
@@ -935,6 +949,14 @@ impl CommandServer {
             ))
         );
         self.by_token.insert((operator.clone(), token.clone()), id);
+        self.station.record_operation(
+            "submitted",
+            &operator,
+            Some(id),
+            None,
+            &command.describe(),
+            hazard.as_deref().unwrap_or(""),
+        );
         self.requests.push(Stored::queued(
             id,
             operator,
@@ -991,6 +1013,18 @@ impl CommandServer {
             "request {id} {} by {operator}",
             if approved { "approved" } else { "cancelled" }
         );
+        let description = self
+            .get(id)
+            .map(|q| q.view.description.clone())
+            .unwrap_or_default();
+        self.station.record_operation(
+            if approved { "approved" } else { "cancelled" },
+            &operator,
+            Some(id),
+            None,
+            &description,
+            "",
+        );
         if let Some(q) = self.get_mut(id) {
             q.decide(operator, t, approved);
         }
@@ -1009,9 +1043,11 @@ impl CommandServer {
         let (Some(command), life) = (q.command.take(), q.life_s) else {
             anyhow::bail!("request {id} has no command left to send");
         };
+        let operator = q.view.operator.clone();
         if let Command::KeepOut { zones } = &command {
             self.last_keep_out = zones.iter().map(|z| z.name.clone()).collect();
         }
+        self.station.operator = operator;
         let sealed = self.station.seal_command(command, life);
         self.journal.append(
             &Entry::Sent {
@@ -1193,7 +1229,11 @@ impl CommandServer {
     }
 
     /// Closes the session.
-    pub fn close(self) {
+    pub fn close(mut self) {
+        match self.station.finish_recording() {
+            Ok(n) => tracing::warn!("site {}: recording closed ({n} messages)", self.site),
+            Err(e) => tracing::warn!("site {}: {e}", self.site),
+        }
         self.station.close();
     }
 }
