@@ -28,6 +28,20 @@ use mcap::records::MessageHeader;
 use serde_json::json;
 use shared::protocol::{Opened, Payload};
 
+/// What someone on the ground did, for the recording's `/ground/operations` channel.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Operation {
+    pub mission_t: f64,
+    /// `sent`, `submitted`, `approved`, `cancelled`, `takeover`.
+    pub op: String,
+    pub operator: String,
+    pub site: String,
+    pub request: Option<u64>,
+    pub seq: Option<u64>,
+    pub description: String,
+    pub detail: String,
+}
+
 /// Errors of the recorder.
 #[derive(Debug, thiserror::Error)]
 pub enum RecordingError {
@@ -168,8 +182,8 @@ impl Recorder {
         self.json(self.ch.link_status, ns, v);
     }
 
-    /// Records what an operator did (see [`crate::station::Operation`]).
-    pub fn operation(&mut self, op: &crate::station::Operation) {
+    /// Records what an operator did.
+    pub fn operation(&mut self, op: &Operation) {
         let ns = now_ns();
         match serde_json::to_value(op) {
             Ok(v) => self.json(self.ch.operations, ns, v),

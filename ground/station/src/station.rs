@@ -16,20 +16,6 @@ use shared::protocol::{
 use transport::PendingOffers;
 use zenoh::Wait;
 
-/// What someone on the ground did, for the recording's `/ground/operations` channel.
-#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
-pub struct Operation {
-    pub mission_t: f64,
-    /// `sent`, `submitted`, `approved`, `cancelled`, `takeover`.
-    pub op: String,
-    pub operator: String,
-    pub site: String,
-    pub request: Option<u64>,
-    pub seq: Option<u64>,
-    pub description: String,
-    pub detail: String,
-}
-
 /// Stages of a command on the mission clock.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, serde::Deserialize)]
 pub struct CommandRecord {
@@ -525,7 +511,7 @@ impl Station {
         description: &str,
         detail: &str,
     ) {
-        let o = Operation {
+        let o = crate::recording::Operation {
             mission_t: self.clock.now(),
             op: op.into(),
             operator: operator.into(),
