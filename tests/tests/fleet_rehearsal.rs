@@ -94,4 +94,8 @@ fn the_two_rover_rehearsal_drives_both_rovers_over_one_link() {
     assert_ne!(a, b);
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
     assert!(md.contains("| alpha |") && md.contains("| beta |"), "{md}");
+    assert!(
+        md.contains("| 4000 |") && md.contains("| 32000 |"),
+        "each rover's share of the rate: {md}"
+    );
 }

@@ -381,7 +381,7 @@ pub fn markdown(r: &FleetReport) -> String {
     }
     s.push_str(
         "\nThe link per rover (its share): bundles delivered, lost, retransmitted, bytes \
-         radiated, rate while in contact.\n\n\
+         radiated, and its data rate in the contact windows (the highest of its plan).\n\n\
          | rover | uplink delivered / lost / retransmitted | uplink bytes | uplink rate bps | \
          downlink delivered / lost / retransmitted | downlink bytes | downlink rate bps |\n\
          |---|---|---|---|---|---|---|\n",
@@ -390,6 +390,9 @@ pub fn markdown(r: &FleetReport) -> String {
         match &v.link {
             Some(l) => {
                 let (u, d) = (&l.uplink, &l.downlink);
+                let rate = |s: &shared::protocol::DirectionStatus| {
+                    s.contacts.iter().map(|c| c.rate_bps).fold(0.0, f64::max)
+                };
                 s.push_str(&format!(
                     "| {} | {} / {} / {} | {} | {} | {} / {} / {} | {} | {} |\n",
                     v.name,
@@ -397,12 +400,12 @@ pub fn markdown(r: &FleetReport) -> String {
                     u.counters.lost,
                     u.counters.retransmitted,
                     u.counters.bytes_radiated,
-                    u.rate_bps,
+                    rate(u),
                     d.counters.delivered,
                     d.counters.lost,
                     d.counters.retransmitted,
                     d.counters.bytes_radiated,
-                    d.rate_bps
+                    rate(d)
                 ));
             }
             None => s.push_str(&format!(
