@@ -57,11 +57,17 @@ fn client(certs: &Path, port: u16, role: Option<&str>) -> Result<zenoh::Session,
 
 /// The mission's certificates from the project's script, in `dir/certs`.
 fn make_certs(dir: &Path) -> PathBuf {
+    make_certs_for(dir, None)
+}
+
+/// [`make_certs`] for the roles `roles` (the script's `ROLES`), or its default ones.
+fn make_certs_for(dir: &Path, roles: Option<&str>) -> PathBuf {
     let certs = dir.join("certs");
-    let out = Command::new(repo().join("scripts/make-certs"))
-        .arg(&certs)
-        .output()
-        .unwrap();
+    let mut cmd = Command::new(repo().join("scripts/make-certs"));
+    if let Some(r) = roles {
+        cmd.env("ROLES", r);
+    }
+    let out = cmd.arg(&certs).output().unwrap();
     assert!(
         out.status.success(),
         "{}",
@@ -358,4 +364,138 @@ fn a_routed_deployment_over_mutual_tls_carries_commands_and_telemetry() {
     assert!(st.archived > 0);
     console.close();
     drop(procs);
+}
+
+/// The shipped two-rover site router: each rover's certificate publishes its own
+/// downlink and hears its own uplink, and no other rover's; the link's router carries
+/// both.
+#[test]
+fn a_rover_cannot_publish_as_another_rover() {
+    let dir = temp_dir("access_control_rovers");
+    let certs = make_certs_for(
+        &dir,
+        Some("rover-alpha rover-beta link-router rover-router"),
+    );
+    let port = transport::free_local_port().unwrap();
+    let cfg = std::fs::read_to_string(repo().join("deploy/zenoh/fleet/rover-site-router.json5"))
+        .unwrap()
+        .replace("deploy/certs/", &format!("{}/", certs.display()))
+        .replace("tls/127.0.0.1:7464", &format!("tls/127.0.0.1:{port}"));
+    std::fs::write(dir.join("rover-site-router.json5"), cfg).unwrap();
+    let log = std::fs::File::create(dir.join("router.log")).unwrap();
+    let _router = Router(
+        Command::new(bin("rgd-router"))
+            .arg("--config")
+            .arg(dir.join("rover-site-router.json5"))
+            .stdin(Stdio::null())
+            .stdout(log.try_clone().unwrap())
+            .stderr(log)
+            .spawn()
+            .unwrap(),
+    );
+    let t0 = Instant::now();
+    let link = loop {
+        match client(&certs, port, Some("link-router")) {
+            Ok(s) => break s,
+            Err(_) if t0.elapsed() < Duration::from_secs(15) => {
+                std::thread::sleep(Duration::from_millis(200));
+            }
+            Err(e) => panic!(
+                "the link cannot join the router: {e}; see {}",
+                dir.display()
+            ),
+        }
+    };
+    let alpha = client(&certs, port, Some("rover-alpha")).unwrap();
+    let beta = client(&certs, port, Some("rover-beta")).unwrap();
+    let heard_a = link
+        .declare_subscriber("rgd/demo/alpha/downlink")
+        .wait()
+        .unwrap();
+    let heard_b = link
+        .declare_subscriber("rgd/demo/beta/downlink")
+        .wait()
+        .unwrap();
+    let beta_uplink = beta
+        .declare_subscriber("rgd/demo/beta/uplink")
+        .wait()
+        .unwrap();
+    let alpha_on_beta_uplink = alpha
+        .declare_subscriber("rgd/demo/beta/uplink")
+        .wait()
+        .unwrap();
+    let alpha_own = alpha
+        .declare_publisher("rgd/demo/alpha/downlink")
+        .wait()
+        .unwrap();
+    let alpha_as_beta = alpha
+        .declare_publisher("rgd/demo/beta/downlink")
+        .wait()
+        .unwrap();
+    let beta_own = beta
+        .declare_publisher("rgd/demo/beta/downlink")
+        .wait()
+        .unwrap();
+    let link_to_beta = link
+        .declare_publisher("rgd/demo/beta/uplink")
+        .wait()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(500));
+    let mut got: Vec<(String, String)> = Vec::new();
+    let (mut beta_got, mut alpha_snooped) = (0, 0);
+    let t0 = Instant::now();
+    while t0.elapsed() < Duration::from_secs(10) {
+        alpha_own.put("alpha").wait().unwrap();
+        alpha_as_beta.put("alpha pretending").wait().unwrap();
+        beta_own.put("beta").wait().unwrap();
+        link_to_beta.put("command for beta").wait().unwrap();
+        std::thread::sleep(Duration::from_millis(100));
+        for heard in [&heard_a, &heard_b] {
+            while let Ok(Some(s)) = heard.try_recv() {
+                got.push((
+                    s.key_expr().to_string(),
+                    String::from_utf8_lossy(&s.payload().to_bytes()).to_string(),
+                ));
+            }
+        }
+        while let Ok(Some(_)) = beta_uplink.try_recv() {
+            beta_got += 1;
+        }
+        while let Ok(Some(_)) = alpha_on_beta_uplink.try_recv() {
+            alpha_snooped += 1;
+        }
+        if got.iter().any(|g| g.1 == "alpha") && got.iter().any(|g| g.1 == "beta") && beta_got > 0 {
+            break;
+        }
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    for heard in [&heard_a, &heard_b] {
+        while let Ok(Some(s)) = heard.try_recv() {
+            got.push((
+                s.key_expr().to_string(),
+                String::from_utf8_lossy(&s.payload().to_bytes()).to_string(),
+            ));
+        }
+    }
+    while let Ok(Some(_)) = alpha_on_beta_uplink.try_recv() {
+        alpha_snooped += 1;
+    }
+    assert!(
+        got.iter()
+            .any(|g| g == &("rgd/demo/alpha/downlink".into(), "alpha".into())),
+        "alpha's own downlink did not arrive: {got:?}"
+    );
+    assert!(
+        got.iter().any(|g| g.1 == "beta"),
+        "beta's own downlink did not arrive: {got:?}"
+    );
+    assert!(beta_got > 0, "beta does not hear its own uplink");
+    assert!(
+        !got.iter().any(|g| g.1 == "alpha pretending"),
+        "the router passed alpha's publication on beta's downlink: {got:?}"
+    );
+    assert_eq!(alpha_snooped, 0, "alpha heard beta's uplink");
+    for s in [link, alpha, beta] {
+        let _ = s.close().wait();
+    }
 }
