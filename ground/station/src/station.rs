@@ -2,7 +2,7 @@
 //! until the link takes custody, acknowledges downlink bundles, deduplicates them, and
 //! tracks every command through its stages.
 
-use std::collections::{HashMap, HashSet};
+use std::collections::HashMap;
 use std::time::Duration;
 
 use serde::Serialize;
@@ -203,6 +203,9 @@ pub struct Heard {
 
 /// Planner states the station keeps (about 90 KB each).
 pub const MAX_PLANNER_STATES: usize = 64;
+/// Downlink bundle ids a station remembers to take each bundle once (the newest; the
+/// link redelivers a bundle only while it awaits its acknowledgement).
+pub const MAX_SEEN_DOWNLINK: usize = 200_000;
 
 /// The ground station.
 pub struct Station {
@@ -220,7 +223,8 @@ pub struct Station {
     offers: PendingOffers,
     pub commands: Vec<CommandRecord>,
     by_id: HashMap<MessageId, usize>,
-    seen_downlink: HashSet<MessageId>,
+    /// Downlink bundle ids heard (the newest [`MAX_SEEN_DOWNLINK`]), to take each once.
+    seen_downlink: shared::bounded::BoundedMap<MessageId, ()>,
     pub heard: Heard,
     /// MCAP recording of everything sent and received, when enabled.
     recorder: Option<crate::recording::Recorder>,
@@ -300,7 +304,7 @@ impl Station {
             }),
             commands: Vec::new(),
             by_id: HashMap::new(),
-            seen_downlink: HashSet::new(),
+            seen_downlink: shared::bounded::BoundedMap::new(MAX_SEEN_DOWNLINK),
             heard: Heard::default(),
             recorder: None,
             rrd: None,
@@ -738,7 +742,7 @@ impl Station {
             }
         };
         if !from_link {
-            if !self.seen_downlink.insert(o.envelope.id) {
+            if !self.first_heard(o.envelope.id) {
                 return;
             }
             return self.heard_bundle(now, &bytes, o);
@@ -760,11 +764,20 @@ impl Station {
             &self.key.hop,
         );
         let _ = self.hop_ack.put(ack).wait();
-        if !self.seen_downlink.insert(o.envelope.id) {
+        if !self.first_heard(o.envelope.id) {
             self.heard.downlink_duplicates += 1;
             return;
         }
         self.heard_bundle(now, &bytes, o);
+    }
+
+    /// Whether downlink bundle `id` is heard for the first time (then remembered).
+    fn first_heard(&mut self, id: MessageId) -> bool {
+        if self.seen_downlink.get(&id).is_some() {
+            return false;
+        }
+        self.seen_downlink.insert(id, ());
+        true
     }
 
     /// A new, authenticated downlink bundle, heard at `now`.

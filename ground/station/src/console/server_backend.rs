@@ -40,8 +40,7 @@ pub struct ServerBackend {
     last: Option<ServerState>,
     /// The next archive byte to read back (`None`: the history is read).
     history: Option<u64>,
-    seen: std::collections::HashSet<shared::protocol::MessageId>,
-    seen_order: std::collections::VecDeque<shared::protocol::MessageId>,
+    seen: shared::bounded::BoundedMap<shared::protocol::MessageId, ()>,
 }
 
 impl ServerBackend {
@@ -80,22 +79,16 @@ impl ServerBackend {
             state,
             last: Some(first),
             history: Some(0),
-            seen: Default::default(),
-            seen_order: Default::default(),
+            seen: shared::bounded::BoundedMap::new(MAX_SEEN),
         })
     }
 
     /// Whether bundle `id` is new to the console (then remembered).
     fn first_time(&mut self, id: shared::protocol::MessageId) -> bool {
-        if !self.seen.insert(id) {
+        if self.seen.get(&id).is_some() {
             return false;
         }
-        self.seen_order.push_back(id);
-        if self.seen_order.len() > MAX_SEEN
-            && let Some(old) = self.seen_order.pop_front()
-        {
-            self.seen.remove(&old);
-        }
+        self.seen.insert(id, ());
         true
     }
 

@@ -18,7 +18,7 @@ pub mod client;
 pub mod journal;
 pub mod policy;
 
-use std::collections::{HashMap, HashSet};
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
@@ -239,25 +239,27 @@ pub fn read_archive(dir: &Path) -> anyhow::Result<(Vec<Archived>, usize)> {
 }
 
 /// The ids of the newest [`MAX_ARCHIVE_IDS`] archived bundles, and how many were archived.
-#[derive(Default)]
 struct RecentIds {
-    set: HashSet<MessageId>,
-    order: std::collections::VecDeque<MessageId>,
+    ids: shared::bounded::BoundedMap<MessageId, ()>,
     count: u64,
+}
+
+impl Default for RecentIds {
+    fn default() -> Self {
+        Self {
+            ids: shared::bounded::BoundedMap::new(MAX_ARCHIVE_IDS),
+            count: 0,
+        }
+    }
 }
 
 impl RecentIds {
     /// Whether `id` is new (then remembered and counted).
     fn insert(&mut self, id: MessageId) -> bool {
-        if !self.set.insert(id) {
+        if self.ids.get(&id).is_some() {
             return false;
         }
-        self.order.push_back(id);
-        if self.order.len() > MAX_ARCHIVE_IDS
-            && let Some(old) = self.order.pop_front()
-        {
-            self.set.remove(&old);
-        }
+        self.ids.insert(id, ());
         self.count += 1;
         true
     }
@@ -1323,9 +1325,8 @@ mod tests {
             !r.insert(ids[MAX_ARCHIVE_IDS + 9]),
             "a recent id is a duplicate"
         );
-        assert_eq!(r.set.len(), MAX_ARCHIVE_IDS);
-        assert_eq!(r.order.len(), MAX_ARCHIVE_IDS);
+        assert_eq!(r.ids.len(), MAX_ARCHIVE_IDS);
         assert_eq!(r.count, (MAX_ARCHIVE_IDS + 10) as u64);
-        assert!(!r.set.contains(&ids[0]), "the oldest is forgotten");
+        assert!(r.ids.get(&ids[0]).is_none(), "the oldest is forgotten");
     }
 }
