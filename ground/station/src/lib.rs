@@ -9,4 +9,5 @@ pub mod recording;
 pub mod rehearse;
 pub mod rrd;
 pub mod server;
+pub mod sites;
 pub mod station;

@@ -646,6 +646,26 @@ fn main() {
             lockstep,
             seed,
             ..
+        }) if ground::sites::is_sites(&scenario) => ground::sites::run(
+            &scenario,
+            &RehearseOptions {
+                scenario: scenario.clone(),
+                out,
+                time_scale,
+                full_duration,
+                lockstep: lockstep.then(|| seed.unwrap_or(1)),
+            },
+        )
+        .map(|_| ()),
+        Some(Sub::Rehearse {
+            scenario,
+            out,
+            time_scale,
+            full_duration,
+            gui: false,
+            lockstep,
+            seed,
+            ..
         }) if ground::fleet::is_fleet(&scenario) => ground::fleet::run(
             &scenario,
             &RehearseOptions {

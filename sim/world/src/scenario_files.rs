@@ -40,8 +40,12 @@ fn every_scenario_with_a_world_builds() {
         let path = entry.unwrap().path();
         if path.extension().is_some_and(|e| e == "toml") {
             let text = std::fs::read_to_string(&path).unwrap();
-            // A fleet file (several rovers, `ground::fleet`) names scenarios; it is not one.
-            if text.lines().any(|l| l.trim() == "[fleet]") {
+            // A fleet or sites file (`ground::fleet`, `ground::sites`) names scenarios; it
+            // is not one.
+            if text
+                .lines()
+                .any(|l| l.trim() == "[fleet]" || l.trim() == "[sites]")
+            {
                 continue;
             }
             let s = Scenario::from_toml_str(&text)
