@@ -194,6 +194,25 @@ impl Drop for Fleet {
     }
 }
 
+/// Reads an MCAP recording back with the Python `mcap` library
+/// (`tests/python/check_mcap.py`: every channel's encoding and schema, every message
+/// decoded) and returns its JSON summary; panics with the checker's error.
+pub fn check_mcap(path: &Path) -> serde_json::Value {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let o = Command::new(root.join(".venv/bin/python"))
+        .arg(root.join("tests/python/check_mcap.py"))
+        .arg(path)
+        .output()
+        .unwrap();
+    assert!(
+        o.status.success(),
+        "MCAP check of {} failed: {}",
+        path.display(),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    serde_json::from_slice(&o.stdout).unwrap()
+}
+
 /// A fresh temporary directory for one test.
 pub fn temp_dir(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!(

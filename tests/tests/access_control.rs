@@ -76,41 +76,54 @@ fn make_certs_for(dir: &Path, roles: Option<&str>) -> PathBuf {
     certs
 }
 
-#[test]
-fn the_ground_router_lets_only_the_server_publish_on_the_uplink() {
-    let dir = temp_dir("access_control");
-    let certs = make_certs(&dir);
+/// Starts `rgd-router` on the shipped configuration `name` (deploy/zenoh/), its
+/// certificates pointed at `certs` and its port `shipped_port` moved to a free one.
+fn one_router(dir: &Path, certs: &Path, name: &str, shipped_port: u16) -> (Router, u16) {
     let port = transport::free_local_port().unwrap();
-    let cfg = std::fs::read_to_string(repo().join("deploy/zenoh/ground-router.json5"))
+    let cfg = std::fs::read_to_string(repo().join("deploy/zenoh").join(name))
         .unwrap()
         .replace("deploy/certs/", &format!("{}/", certs.display()))
-        .replace("tls/127.0.0.1:7460", &format!("tls/127.0.0.1:{port}"));
-    std::fs::write(dir.join("ground-router.json5"), cfg).unwrap();
+        .replace(
+            &format!("tls/127.0.0.1:{shipped_port}"),
+            &format!("tls/127.0.0.1:{port}"),
+        );
+    let path = dir.join(name.replace('/', "-"));
+    std::fs::write(&path, cfg).unwrap();
     let log = std::fs::File::create(dir.join("router.log")).unwrap();
-    let _router = Router(
+    let router = Router(
         Command::new(bin("rgd-router"))
             .arg("--config")
-            .arg(dir.join("ground-router.json5"))
+            .arg(&path)
             .stdin(Stdio::null())
             .stdout(log.try_clone().unwrap())
             .stderr(log)
             .spawn()
             .unwrap(),
     );
-    // The link's ground side listens on the uplink.
+    (router, port)
+}
+
+/// The first client of a router just started, as `role` (tried again until it answers).
+fn first_client(dir: &Path, certs: &Path, port: u16, role: &str) -> zenoh::Session {
     let t0 = Instant::now();
-    let link = loop {
-        match client(&certs, port, Some("link")) {
-            Ok(s) => break s,
+    loop {
+        match client(certs, port, Some(role)) {
+            Ok(s) => return s,
             Err(_) if t0.elapsed() < Duration::from_secs(15) => {
                 std::thread::sleep(Duration::from_millis(200));
             }
-            Err(e) => panic!(
-                "the link cannot join the router: {e}; see {}",
-                dir.display()
-            ),
+            Err(e) => panic!("{role} cannot join the router: {e}; see {}", dir.display()),
         }
-    };
+    }
+}
+
+#[test]
+fn the_ground_router_lets_only_the_server_publish_on_the_uplink() {
+    let dir = temp_dir("access_control");
+    let certs = make_certs(&dir);
+    let (_router, port) = one_router(&dir, &certs, "ground-router.json5", 7460);
+    // The link's ground side listens on the uplink.
+    let link = first_client(&dir, &certs, port, "link");
     let uplink = link
         .declare_subscriber("rgd/demo/rover/uplink")
         .wait()
@@ -376,36 +389,8 @@ fn a_rover_cannot_publish_as_another_rover() {
         &dir,
         Some("rover-alpha rover-beta link-router rover-router"),
     );
-    let port = transport::free_local_port().unwrap();
-    let cfg = std::fs::read_to_string(repo().join("deploy/zenoh/fleet/rover-site-router.json5"))
-        .unwrap()
-        .replace("deploy/certs/", &format!("{}/", certs.display()))
-        .replace("tls/127.0.0.1:7464", &format!("tls/127.0.0.1:{port}"));
-    std::fs::write(dir.join("rover-site-router.json5"), cfg).unwrap();
-    let log = std::fs::File::create(dir.join("router.log")).unwrap();
-    let _router = Router(
-        Command::new(bin("rgd-router"))
-            .arg("--config")
-            .arg(dir.join("rover-site-router.json5"))
-            .stdin(Stdio::null())
-            .stdout(log.try_clone().unwrap())
-            .stderr(log)
-            .spawn()
-            .unwrap(),
-    );
-    let t0 = Instant::now();
-    let link = loop {
-        match client(&certs, port, Some("link-router")) {
-            Ok(s) => break s,
-            Err(_) if t0.elapsed() < Duration::from_secs(15) => {
-                std::thread::sleep(Duration::from_millis(200));
-            }
-            Err(e) => panic!(
-                "the link cannot join the router: {e}; see {}",
-                dir.display()
-            ),
-        }
-    };
+    let (_router, port) = one_router(&dir, &certs, "fleet/rover-site-router.json5", 7464);
+    let link = first_client(&dir, &certs, port, "link-router");
     let alpha = client(&certs, port, Some("rover-alpha")).unwrap();
     let beta = client(&certs, port, Some("rover-beta")).unwrap();
     let heard_a = link

@@ -407,18 +407,7 @@ fn a_hazardous_command_waits_for_a_second_operator() {
     a.close();
     // The server's recording says who did what, read back by the Python `mcap` library.
     srv.stop();
-    let root = env!("CARGO_MANIFEST_DIR").to_string() + "/..";
-    let o = Proc::new(format!("{root}/.venv/bin/python"))
-        .arg(format!("{root}/tests/python/check_mcap.py"))
-        .arg(m.dir.join("server").join("recording-1.mcap"))
-        .output()
-        .unwrap();
-    assert!(
-        o.status.success(),
-        "MCAP check failed: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
-    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let v = system_tests::check_mcap(&m.dir.join("server").join("recording-1.mcap"));
     let ops: Vec<(String, String, Option<u64>)> = v["operations"]
         .as_array()
         .unwrap()

@@ -70,18 +70,7 @@ fn short_rehearsal_writes_a_report_with_every_command_settled() {
     let info = dec.read_info().unwrap();
     assert!(info.info().width >= 400 && info.info().height >= 300);
     // The MCAP recording, read back by the Python `mcap` library: every message decodes.
-    let python = format!("{root}/.venv/bin/python");
-    let o = Command::new(&python)
-        .arg(format!("{root}/tests/python/check_mcap.py"))
-        .arg(out.join("recording.mcap"))
-        .output()
-        .unwrap();
-    assert!(
-        o.status.success(),
-        "MCAP check failed: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
-    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let v = system_tests::check_mcap(&out.join("recording.mcap"));
     assert_eq!(
         v["channels"]["/rover/pose"]["schema"],
         "foxglove.PoseInFrame"

@@ -21,11 +21,11 @@ fn gamma(g: f64) -> Command {
 /// The profile's rate (both directions): 100 kbit/s.
 const RATE: f64 = 100_000.0;
 
-#[test]
-fn two_rovers_share_one_link_and_are_commanded_apart() {
-    let profile = format!(
+/// One window each way for the whole test, 0.5 s light time, no impairments.
+fn relay(seed: u64) -> String {
+    format!(
         r#"name = "shared-relay"
-seed = 5
+seed = {seed}
 queue_bundles = 1000
 queue_bytes = 10000000
 [uplink]
@@ -33,7 +33,12 @@ contacts = [ {{ start = -1000000, end = 1000000000, rate_bps = {RATE}, light_tim
 [downlink]
 contacts = [ {{ start = -1000000, end = 1000000000, rate_bps = {RATE}, light_time_s = 0.5 }} ]
 "#
-    );
+    )
+}
+
+#[test]
+fn two_rovers_share_one_link_and_are_commanded_apart() {
+    let profile = relay(5);
     let f = Fleet::start("several_rovers", &profile, 10.0, &["alpha", "beta"]);
     let mut a = f.station(0);
     let mut b = f.station(1);
@@ -169,17 +174,7 @@ fn one_console_switches_between_two_rovers() {
     use ground::console::{ConsoleApp, ConsoleState, LiveBackend, OtherRover};
     use std::time::Instant;
 
-    let profile = format!(
-        r#"name = "shared-relay"
-seed = 6
-queue_bundles = 1000
-queue_bytes = 10000000
-[uplink]
-contacts = [ {{ start = -1000000, end = 1000000000, rate_bps = {RATE}, light_time_s = 0.5 }} ]
-[downlink]
-contacts = [ {{ start = -1000000, end = 1000000000, rate_bps = {RATE}, light_time_s = 0.5 }} ]
-"#
-    );
+    let profile = relay(6);
     let f = Fleet::start("fleet_console", &profile, 10.0, &["alpha", "beta"]);
     let mut a = f.station(0);
     let mut b = f.station(1);
