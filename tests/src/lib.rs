@@ -213,6 +213,15 @@ pub fn check_mcap(path: &Path) -> serde_json::Value {
     serde_json::from_slice(&o.stdout).unwrap()
 }
 
+/// Whether a command record (as in a report's JSON) may be waiting for the relay's next
+/// pass: radiated and not answered. On the 2 %-loss relay a lost transmission, of the
+/// command or of the rover's answer, is sent again about a round trip (960 s) later, late
+/// in or after the 1200 s pass, and then waits in the link for the pass at 7200 s, after a
+/// one-hour rehearsal's end. Callers check that their link lost something.
+pub fn awaits_next_pass(c: &serde_json::Value) -> bool {
+    c["attempts"].as_u64().unwrap_or(0) >= 1 && c["applied"].is_null() && c["status"].is_null()
+}
+
 /// A fresh temporary directory for one test.
 pub fn temp_dir(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!(

@@ -36,10 +36,29 @@ fn the_two_rover_rehearsal_drives_both_rovers_over_one_link() {
     for r in rovers {
         let name = r["name"].as_str().unwrap();
         let s = &r["summary"];
-        // risk settings, route, start (and alpha's prediction request) applied;
-        // nothing left unsettled.
-        assert!(s["applied"].as_u64().unwrap() >= 3, "{name}: {s}");
-        assert_eq!(s["unsettled"].as_u64().unwrap(), 0, "{name}: {s}");
+        // risk settings, route, start (and alpha's prediction request) applied; nothing
+        // left unsettled but what waits for the relay's next pass.
+        let own: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(out.join(name).join("report.json")).unwrap(),
+        )
+        .unwrap();
+        let waiting = own["commands"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|c| system_tests::awaits_next_pass(c))
+            .count() as u64;
+        assert!(s["applied"].as_u64().unwrap() + waiting >= 3, "{name}: {s}");
+        assert!(s["unsettled"].as_u64().unwrap() <= waiting, "{name}: {s}");
+        if s["unsettled"].as_u64().unwrap() > 0 {
+            let l = &r["link"];
+            let lost = l["uplink"]["counters"]["lost"].as_u64().unwrap()
+                + l["downlink"]["counters"]["lost"].as_u64().unwrap();
+            assert!(
+                lost > 0,
+                "{name}: unanswered commands on a link that lost nothing: {l}"
+            );
+        }
         assert!(
             s["telemetry_received"].as_u64().unwrap() >= 5,
             "{name}: {s}"

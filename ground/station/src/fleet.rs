@@ -67,6 +67,11 @@ pub struct FleetSection {
     pub mission_start_s: f64,
     pub duration_s: f64,
     pub rovers: Vec<FleetRover>,
+    /// Two ground sites for every rover (`ground::sites`, without `scenario`): each
+    /// rover's timeline goes through its own main and backup command servers, with the
+    /// takeover, the backup's and the main site's own commands as given here.
+    #[serde(default)]
+    pub sites: Option<crate::sites::SitesSection>,
 }
 
 /// One rover of `[fleet] rovers`.
@@ -137,6 +142,16 @@ impl FleetFile {
         if !s.mission_start_s.is_finite() {
             return Err(bad("[fleet] mission_start_s must be finite".into()));
         }
+        if let Some(sites) = &s.sites {
+            if sites.scenario.is_some() {
+                return Err(bad(
+                    "[fleet.sites] has no scenario: each rover's is in [fleet] rovers".into(),
+                ));
+            }
+            sites
+                .check()
+                .map_err(|e| bad(format!("[fleet.sites] {e}")))?;
+        }
         let link = f.resolve(path, &s.link);
         shared::scenario::LinkProfile::load(&link)
             .map_err(|e| bad(format!("[fleet] link: {e}")))?;
@@ -164,6 +179,8 @@ pub struct FleetRoverReport {
     pub summary: Summary,
     /// Its share of the link at the end (from the link's final status).
     pub link: Option<LinkStatus>,
+    /// With `[fleet.sites]`: its two sites (`sites.json` in its directory).
+    pub sites: Option<crate::sites::SitesReport>,
 }
 
 /// `report.json` of a fleet rehearsal.
@@ -283,15 +300,21 @@ pub fn run(path: &Path, opts: &RehearseOptions) -> anyhow::Result<(FleetReport, 
         let st = start_in(&o, Some(part)).with_context(|| format!("starting rover {}", r.name))?;
         started.push((r.clone(), o, st));
     }
-    let outcomes: Vec<anyhow::Result<(String, Report, PathBuf)>> = std::thread::scope(|sc| {
+    type Outcome = (String, Report, PathBuf, Option<crate::sites::SitesReport>);
+    let sites = s.sites.as_ref();
+    let outcomes: Vec<anyhow::Result<Outcome>> = std::thread::scope(|sc| {
         let handles: Vec<_> = started
             .into_iter()
             .map(|(r, o, mut st)| {
                 sc.spawn(move || {
                     set_progress_prefix(&format!("{}: ", r.name));
+                    if let Some(sites) = sites {
+                        let (sr, report, dir) = crate::sites::drive(&r.name, sites, st, &o)?;
+                        return Ok((r.name, report, dir, Some(sr)));
+                    }
                     let why = run_timeline(&mut st, &o)?;
                     let (report, dir) = finish(st, why)?;
-                    Ok((r.name, report, dir))
+                    Ok((r.name, report, dir, None))
                 })
             })
             .collect();
@@ -313,7 +336,8 @@ pub fn run(path: &Path, opts: &RehearseOptions) -> anyhow::Result<(FleetReport, 
     let mut errors = Vec::new();
     for (r, o) in s.rovers.iter().zip(outcomes) {
         match o {
-            Ok((name, report, dir)) => rovers.push(FleetRoverReport {
+            Ok((name, report, dir, sites)) => rovers.push(FleetRoverReport {
+                sites,
                 link: link_final
                     .as_ref()
                     .and_then(|m| m.get(&name))
@@ -377,6 +401,38 @@ pub fn markdown(r: &FleetReport) -> String {
             m.safety_failures,
             m.telemetry_received,
             v.ended_because
+        ));
+    }
+    if r.rovers.iter().any(|v| v.sites.is_some()) {
+        s.push_str(
+            "\nWith two ground sites per rover the rehearsal's stations only listen: the \
+             commands above are theirs (none); the sites' are below.\n",
+        );
+    }
+    for v in &r.rovers {
+        let Some(sr) = &v.sites else { continue };
+        let count = |site: usize, f: &dyn Fn(&crate::server::RequestView) -> bool| {
+            sr.sites
+                .get(site)
+                .map_or(0, |x| x.requests.iter().filter(|q| f(q)).count())
+        };
+        let applied =
+            |q: &crate::server::RequestView| q.record.as_ref().is_some_and(|c| c.applied.is_some());
+        let stale = |q: &crate::server::RequestView| {
+            q.record
+                .as_ref()
+                .is_some_and(|c| c.rejection_code.as_deref() == Some("stale"))
+        };
+        s.push_str(&format!(
+            "\n{}'s two sites (its `sites.md`): main applied {}, refused as stale {}; the backup (took over at t = {} s) applied {}; archives {} and {} bundles, {} only at one.\n",
+            v.name,
+            count(0, &applied),
+            count(0, &stale),
+            sr.takeover_at_s,
+            count(1, &applied),
+            sr.archive_main,
+            sr.archive_backup,
+            sr.only_main + sr.only_backup
         ));
     }
     s.push_str(

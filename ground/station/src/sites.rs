@@ -54,8 +54,10 @@ pub struct SitesFile {
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SitesSection {
-    /// The rover's scenario, relative to the sites file.
-    pub scenario: String,
+    /// The rover's scenario, relative to the sites file (absent in a fleet file's
+    /// `[fleet.sites]`: each rover has its own).
+    #[serde(default)]
+    pub scenario: Option<String>,
     pub takeover_at_s: f64,
     pub takeover_operator: String,
     #[serde(default = "default_main")]
@@ -170,33 +172,12 @@ pub fn run(path: &Path, opts: &RehearseOptions) -> anyhow::Result<(SitesReport, 
     let f: SitesFile =
         toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
     let s = &f.sites;
-    for (what, name) in [
-        ("takeover_operator", &s.takeover_operator),
-        ("main_operator", &s.main_operator),
-        ("backup_operator", &s.backup_operator),
-        ("approver", &s.approver),
-    ] {
-        crate::server::policy::check_name(name)
-            .map_err(|e| anyhow::anyhow!("{}: [sites] {what}: {e}", path.display()))?;
-    }
-    if !(s.takeover_at_s.is_finite() && s.takeover_at_s >= 0.0) {
-        bail!(
-            "{}: [sites] takeover_at_s must be a mission time >= 0, got {}",
-            path.display(),
-            s.takeover_at_s
-        );
-    }
-    let mut backup_ops = Vec::new();
-    for (i, op) in s.operations.iter().enumerate() {
-        backup_ops.push((op.at_s, op.lifetime(), command_of(op, i)?));
-    }
-    backup_ops.sort_by(|a, b| a.0.total_cmp(&b.0));
-    let mut main_ops = Vec::new();
-    for (i, op) in s.main_operations.iter().enumerate() {
-        main_ops.push((op.at_s, op.lifetime(), command_of(op, i)?));
-    }
-    main_ops.sort_by(|a, b| a.0.total_cmp(&b.0));
-    let scenario = resolve(path, &s.scenario);
+    s.check()
+        .map_err(|e| anyhow::anyhow!("{}: [sites] {e}", path.display()))?;
+    let Some(rel) = &s.scenario else {
+        bail!("{}: [sites] needs scenario = \"FILE\"", path.display());
+    };
+    let scenario = resolve(path, rel);
     let mut o = opts.clone();
     o.scenario = scenario;
     if o.out.is_none() {
@@ -206,7 +187,59 @@ pub fn run(path: &Path, opts: &RehearseOptions) -> anyhow::Result<(SitesReport, 
             shared::clock::unix_ms_now() / 1000
         )));
     }
-    let mut r = start(&o)?;
+    let r = start(&o)?;
+    let (report, _, dir) = drive(&f.name, s, r, opts)?;
+    Ok((report, dir))
+}
+
+impl SitesSection {
+    /// Names, times and commands, each error naming its field.
+    pub fn check(&self) -> anyhow::Result<()> {
+        self.commands().map(|_| ())
+    }
+
+    /// The backup's and the main site's own commands, by time.
+    #[allow(clippy::type_complexity)]
+    fn commands(&self) -> anyhow::Result<(Vec<(f64, f64, Cmd)>, Vec<(f64, f64, Cmd)>)> {
+        let s = self;
+        for (what, name) in [
+            ("takeover_operator", &s.takeover_operator),
+            ("main_operator", &s.main_operator),
+            ("backup_operator", &s.backup_operator),
+            ("approver", &s.approver),
+        ] {
+            crate::server::policy::check_name(name).map_err(|e| anyhow::anyhow!("{what}: {e}"))?;
+        }
+        if !(s.takeover_at_s.is_finite() && s.takeover_at_s >= 0.0) {
+            bail!(
+                "takeover_at_s must be a mission time >= 0, got {}",
+                s.takeover_at_s
+            );
+        }
+        let mut backup_ops = Vec::new();
+        for (i, op) in s.operations.iter().enumerate() {
+            backup_ops.push((op.at_s, op.lifetime(), command_of(op, i)?));
+        }
+        backup_ops.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let mut main_ops = Vec::new();
+        for (i, op) in s.main_operations.iter().enumerate() {
+            main_ops.push((op.at_s, op.lifetime(), command_of(op, i)?));
+        }
+        main_ops.sort_by(|a, b| a.0.total_cmp(&b.0));
+        Ok((backup_ops, main_ops))
+    }
+}
+
+/// Runs the two sites over a started rehearsal `r` (its link, rover and listening
+/// station) as `s` says, then finishes it: `sites.md`/`sites.json` and the rehearsal's
+/// own report in its run directory. Returns both reports.
+pub fn drive(
+    name: &str,
+    s: &SitesSection,
+    mut r: crate::rehearse::Started,
+    opts: &RehearseOptions,
+) -> anyhow::Result<(SitesReport, crate::rehearse::Report, PathBuf)> {
+    let (backup_ops, main_ops) = s.commands()?;
     let run_dir = r.run_dir.clone();
     let keys = r.station.keys().clone();
     let ports = (transport::free_local_port()?, transport::free_local_port()?);
@@ -363,10 +396,19 @@ pub fn run(path: &Path, opts: &RehearseOptions) -> anyhow::Result<(SitesReport, 
         }
         std::thread::sleep(Duration::from_millis(20));
     };
-    // Both archives a moment to exchange the last bundles.
-    let until = Instant::now() + Duration::from_secs(4);
+    // The two archives exchange their last bundles (a sync round a second): wait until
+    // they hold the same, for at most 15 s (the report says if they do not).
+    let until = Instant::now() + Duration::from_secs(15);
+    let mut last_check = Instant::now();
     while Instant::now() < until {
         r.station.poll();
+        if last_check.elapsed() >= Duration::from_millis(500) {
+            last_check = Instant::now();
+            if archive_ids(&run_dir.join("site-main")) == archive_ids(&run_dir.join("site-backup"))
+            {
+                break;
+            }
+        }
         std::thread::sleep(Duration::from_millis(20));
     }
     let (a, b) = (main.state(t_out)?, backup.state(t_out)?);
@@ -385,7 +427,7 @@ pub fn run(path: &Path, opts: &RehearseOptions) -> anyhow::Result<(SitesReport, 
         requests: st.requests,
     };
     let report = SitesReport {
-        name: f.name.clone(),
+        name: name.to_string(),
         takeover_at_s: s.takeover_at_s,
         sites: vec![site(a), site(b)],
         archive_main: am.len(),
@@ -409,7 +451,7 @@ pub fn run(path: &Path, opts: &RehearseOptions) -> anyhow::Result<(SitesReport, 
         wall0,
         ..
     } = r;
-    finish_station(
+    let (rehearsal, _) = finish_station(
         &mut station,
         children,
         &clock,
@@ -423,7 +465,7 @@ pub fn run(path: &Path, opts: &RehearseOptions) -> anyhow::Result<(SitesReport, 
     )?;
     station.close();
     println!("sites report: {}", run_dir.join("sites.md").display());
-    Ok((report, run_dir))
+    Ok((report, rehearsal, run_dir))
 }
 
 /// `sites.md`.
