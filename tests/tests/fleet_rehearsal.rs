@@ -84,9 +84,14 @@ fn the_two_rover_rehearsal_drives_both_rovers_over_one_link() {
             faults,
             "{name}: {s}"
         );
-        // It drove: the track in its telemetry is metres long.
+        // It drove: the track in its telemetry is metres long (unless its route or start
+        // command waits for the relay's next pass).
+        let held_back = own["commands"].as_array().unwrap().iter().any(|c| {
+            let d = c["description"].as_str().unwrap_or("");
+            (d == "mode start" || d.starts_with("route")) && system_tests::awaits_next_pass(c)
+        });
         assert!(
-            s["driven_m"].as_f64().unwrap() >= 2.0,
+            held_back || s["driven_m"].as_f64().unwrap() >= 2.0,
             "{name} did not drive: {s}"
         );
         // Its share of the link: half the relay's rate in every window (mars-relay:

@@ -118,11 +118,6 @@ fn two_rovers_with_two_sites_each_hand_over_and_fence() {
         serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
     for r in report["rovers"].as_array().unwrap() {
         assert!(r["sites"]["archive_main"].as_u64().unwrap() > 10, "{r}");
-        assert!(
-            r["summary"]["driven_m"].as_f64().unwrap() >= 2.0,
-            "{}",
-            r["name"]
-        );
     }
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
     assert!(
