@@ -398,14 +398,21 @@ pub fn drive(
     };
     // The two archives exchange their last bundles (a sync round a second): wait until
     // they hold the same, for at most 15 s (the report says if they do not).
+    // The comparison is taken then: the rover goes on downlinking, and a bundle that one
+    // server has archived and the other not yet would otherwise count as a difference.
     let until = Instant::now() + Duration::from_secs(15);
     let mut last_check = Instant::now();
+    let mut compared = None;
     while Instant::now() < until {
         r.station.poll();
         if last_check.elapsed() >= Duration::from_millis(500) {
             last_check = Instant::now();
-            if archive_ids(&run_dir.join("site-main")) == archive_ids(&run_dir.join("site-backup"))
-            {
+            let (m, b) = (
+                archive_ids(&run_dir.join("site-main")),
+                archive_ids(&run_dir.join("site-backup")),
+            );
+            if m == b {
+                compared = Some((m, b));
                 break;
             }
         }
@@ -415,10 +422,12 @@ pub fn drive(
     main.close();
     backup.close();
     drop(servers);
-    let (am, ab) = (
-        archive_ids(&run_dir.join("site-main")),
-        archive_ids(&run_dir.join("site-backup")),
-    );
+    let (am, ab) = compared.unwrap_or_else(|| {
+        (
+            archive_ids(&run_dir.join("site-main")),
+            archive_ids(&run_dir.join("site-backup")),
+        )
+    });
     let site = |st: ServerState| SiteReport {
         site: st.site.clone(),
         authority: st.authority.clone(),
