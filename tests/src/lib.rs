@@ -36,10 +36,16 @@ pub fn bin(name: &str) -> PathBuf {
 
 /// Runs `ground rehearse SCENARIO --lockstep ARGS --out OUT` and asserts it succeeded.
 pub fn rehearse_lockstep(scenario: &Path, out: &Path, args: &[&str]) {
+    let mut a = vec!["--lockstep"];
+    a.extend_from_slice(args);
+    rehearse(scenario, out, &a);
+}
+
+/// Runs `ground rehearse SCENARIO ARGS --out OUT` and asserts it succeeded.
+pub fn rehearse(scenario: &Path, out: &Path, args: &[&str]) {
     let o = std::process::Command::new(bin("ground"))
         .arg("rehearse")
         .arg(scenario)
-        .arg("--lockstep")
         .args(args)
         .arg("--out")
         .arg(out)
@@ -47,7 +53,8 @@ pub fn rehearse_lockstep(scenario: &Path, out: &Path, args: &[&str]) {
         .expect("running ground rehearse");
     assert!(
         o.status.success(),
-        "ground rehearse --lockstep failed:\n{}\n{}",
+        "ground rehearse {} {args:?} failed:\n{}\n{}",
+        scenario.display(),
         String::from_utf8_lossy(&o.stdout),
         String::from_utf8_lossy(&o.stderr)
     );

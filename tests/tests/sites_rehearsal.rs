@@ -13,25 +13,13 @@
 
 use std::path::Path;
 
-use system_tests::{awaits_next_pass, bin, temp_dir};
+use system_tests::{awaits_next_pass, temp_dir};
 
 fn rehearse(scenario: &str, out: &Path) {
     let path = Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("../scenarios")
         .join(scenario);
-    let o = std::process::Command::new(bin("ground"))
-        .arg("rehearse")
-        .arg(&path)
-        .arg("--out")
-        .arg(out)
-        .output()
-        .expect("running ground rehearse");
-    assert!(
-        o.status.success(),
-        "{scenario} failed:\n{}\n{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    );
+    system_tests::rehearse(&path, out, &[]);
 }
 
 /// Checks one rover's two sites (`dir/sites.json`, `dir/report.json`); `main_timeline` is

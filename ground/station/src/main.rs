@@ -646,66 +646,29 @@ fn main() {
             lockstep,
             seed,
             ..
-        }) if ground::sites::is_sites(&scenario) => ground::sites::run(
-            &scenario,
-            &RehearseOptions {
+        }) => {
+            let opts = RehearseOptions {
                 scenario: scenario.clone(),
                 out,
                 time_scale,
                 full_duration,
                 lockstep: lockstep.then(|| seed.unwrap_or(1)),
-            },
-        )
-        .map(|_| ()),
-        Some(Sub::Rehearse {
-            scenario,
-            out,
-            time_scale,
-            full_duration,
-            gui: false,
-            lockstep,
-            seed,
-            ..
-        }) if ground::fleet::is_fleet(&scenario) => ground::fleet::run(
-            &scenario,
-            &RehearseOptions {
-                scenario: scenario.clone(),
-                out,
-                time_scale,
-                full_duration,
-                lockstep: lockstep.then(|| seed.unwrap_or(1)),
-            },
-        )
-        .map(|(r, _)| {
-            let unsettled: usize = r.rovers.iter().map(|v| v.summary.unsettled).sum();
-            if unsettled > 0 {
-                eprintln!("ground: {unsettled} command(s) did not settle; see the report");
-            }
-        }),
-        Some(Sub::Rehearse {
-            scenario,
-            out,
-            time_scale,
-            full_duration,
-            gui: false,
-            lockstep,
-            seed,
-            ..
-        }) => run(&RehearseOptions {
-            scenario,
-            out,
-            time_scale,
-            full_duration,
-            lockstep: lockstep.then(|| seed.unwrap_or(1)),
-        })
-        .map(|(r, _)| {
-            if r.summary.unsettled > 0 {
-                eprintln!(
-                    "ground: {} command(s) did not settle; see the report",
-                    r.summary.unsettled
-                );
-            }
-        }),
+            };
+            // One rover, a fleet of rovers on one link, or two ground sites.
+            let unsettled = if ground::sites::is_sites(&scenario) {
+                ground::sites::run(&scenario, &opts).map(|_| 0)
+            } else if ground::fleet::is_fleet(&scenario) {
+                ground::fleet::run(&scenario, &opts)
+                    .map(|(r, _)| r.rovers.iter().map(|v| v.summary.unsettled).sum())
+            } else {
+                run(&opts).map(|(r, _)| r.summary.unsettled)
+            };
+            unsettled.map(|n| {
+                if n > 0 {
+                    eprintln!("ground: {n} command(s) did not settle; see the report");
+                }
+            })
+        }
         Some(Sub::Predict(opts)) => ground::predict_report::run(&opts)
         .map(|s| {
             println!(

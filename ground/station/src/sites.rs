@@ -37,7 +37,7 @@ use serde::{Deserialize, Serialize};
 use shared::protocol::Command as Cmd;
 use shared::scenario::{OpsAction, OpsEntry};
 
-use crate::rehearse::{Children, RehearseOptions, RssLog, finish_station, spawn, start};
+use crate::rehearse::{Children, RehearseOptions, RssLog, finish, spawn, start};
 use crate::server::client::Client;
 use crate::server::{RequestView, ServerState};
 
@@ -450,29 +450,7 @@ pub fn drive(
         serde_json::to_string_pretty(&report)?,
     )?;
     std::fs::write(run_dir.join("sites.md"), markdown(&report))?;
-    let crate::rehearse::Started {
-        children,
-        mut station,
-        clock,
-        mission,
-        scenario,
-        time_scale,
-        wall0,
-        ..
-    } = r;
-    let (rehearsal, _) = finish_station(
-        &mut station,
-        children,
-        &clock,
-        &run_dir,
-        &mission,
-        &scenario,
-        time_scale,
-        wall0,
-        ended_because,
-        None,
-    )?;
-    station.close();
+    let (rehearsal, _) = finish(r, ended_because)?;
     println!("sites report: {}", run_dir.join("sites.md").display());
     Ok((report, rehearsal, run_dir))
 }
