@@ -8,7 +8,11 @@
 //! - `range_scan_and_fuse`: one default range-sensor scan (ray marching through an
 //!   analytic height field) fused into the elevation map;
 //! - `range_scan_mars_sim`: the same through the `mars-sim` scenario's terrain, facing
-//!   its ditch from (17.5, 5);
+//!   its ditch from (17.5, 5): exact crossings with the bilinear grid;
+//! - `range_scan_mars_sim_marched`: the same terrain seen only through
+//!   `HeightField::height`, so the sensor marches and bisects as for any field;
+//! - `range_scan_attitude_mars_sim`: the same scan with a body attitude (the mismatch
+//!   arm's tilted sensor: one walk per ray instead of one per azimuth);
 //! - `perceive_and_update_mars_sim`: one full perception + System 2 cycle there
 //!   (`RangeSensor::perceive` and `RiskMap::update`).
 //!
@@ -169,6 +173,41 @@ fn range_scan_mars_sim(bencher: divan::Bencher) {
     bencher.bench_local(|| {
         sensor
             .scan(&world.terrain, pose, &mut rng)
+            .unwrap()
+            .points
+            .len()
+    });
+}
+
+/// The terrain without its grid: only `height`, as an analytic field would be.
+struct HeightOnly<'a>(&'a sim::Terrain);
+
+impl HeightField for HeightOnly<'_> {
+    fn height(&self, x: f64, y: f64) -> Option<f64> {
+        self.0.height_at(x, y)
+    }
+}
+
+#[divan::bench(sample_count = 20)]
+fn range_scan_mars_sim_marched(bencher: divan::Bencher) {
+    let world = mars_sim();
+    let sensor = RangeSensor::new(RangeSensorConfig::default()).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    let pose = Pose2::new(17.5, 5.0, 0.0);
+    let field = HeightOnly(&world.terrain);
+    bencher.bench_local(|| sensor.scan(&field, pose, &mut rng).unwrap().points.len());
+}
+
+#[divan::bench(sample_count = 20)]
+fn range_scan_attitude_mars_sim(bencher: divan::Bencher) {
+    let world = mars_sim();
+    let sensor = RangeSensor::new(RangeSensorConfig::default()).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    let ground = world.terrain.height_at(17.5, 5.0).unwrap();
+    let origin = [17.5, 5.0, ground + 0.8];
+    bencher.bench_local(|| {
+        sensor
+            .scan_attitude(&world.terrain, origin, [0.0, 0.05, -0.03], &mut rng)
             .unwrap()
             .points
             .len()

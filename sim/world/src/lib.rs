@@ -29,6 +29,7 @@
 pub mod body;
 pub mod camera;
 pub mod controller;
+pub mod grid_ray;
 pub mod ground_truth;
 pub mod hazards;
 pub mod range;
@@ -53,6 +54,12 @@ pub use vehicle::{OdometryDrift, SimVehicle, SimVehicleConfig, capability_of};
 /// point. Points outside the world return `None`.
 pub trait HeightField {
     fn height(&self, x: f64, y: f64) -> Option<f64>;
+
+    /// The field as a bilinear grid, where it is one ([`Terrain`]): the range sensor then
+    /// crosses its rays with the surface exactly ([`grid_ray`]) instead of marching.
+    fn grid(&self) -> Option<grid_ray::GridView<'_>> {
+        None
+    }
 }
 
 /// A world section of a scenario that cannot be turned into a world.

@@ -12,11 +12,15 @@
 //!   `-atan(mount_height / d)`), plus `upward_beams` beams from 0 up to `max_up_angle`
 //!   (evenly spread) that see tall obstacles.
 //!
-//! # Ray marching
-//! Each ray is marched from the sensor at steps of `march_step` metres; the first sample
-//! below the surface is refined by 8 bisection steps. A ray that reaches `max_range`, or
-//! leaves the world (the height field returns `None`), returns nothing; a hit closer
-//! than `min_range` is discarded (blind zone). Cells that no ray reaches stay unknown in
+//! # Ray casting
+//! On a grid field ([`HeightField::grid`]: the simulator's [`crate::Terrain`]) each ray's
+//! first crossing with the bilinear surface is exact: a walk over the grid cells under
+//! the ray, a quadratic per cell ([`crate::grid_ray`]; a level scan walks once per
+//! azimuth for all its beams). On any other field each ray is marched from the sensor at
+//! steps of `march_step` metres and the first sample below the surface is refined by 8
+//! bisection steps. A ray that reaches `max_range`, or leaves the world (the height
+//! field returns `None`), returns nothing; a hit closer than `min_range` is discarded
+//! (blind zone). Cells that no ray reaches stay unknown in
 //! the map: behind a wall or a ridge, and inside a pit seen from afar (its near part is
 //! shadowed by its rim) - never filled in as flat.
 //!
@@ -36,6 +40,7 @@ use rand_distr::StandardNormal;
 use thiserror::Error;
 
 use super::HeightField;
+use crate::grid_ray::{FanBeam, cross_fan};
 use risk::elevation_map::{ElevationMap, HeightMeasurement};
 use vehicle::frame::Pose2;
 
@@ -238,6 +243,11 @@ pub struct RangeSensor {
     cfg: RangeSensorConfig,
     /// Unit directions in the sensor frame.
     rays: Vec<[f64; 3]>,
+    /// The level fan of one azimuth on a grid (the same for every azimuth): each beam's
+    /// rise per horizontal metre and reach, in beam order.
+    fan: Vec<FanBeam>,
+    /// Cosine of each beam's elevation, in beam order.
+    fan_cos: Vec<f64>,
 }
 
 impl RangeSensor {
@@ -275,7 +285,20 @@ impl RangeSensor {
                 rays.push([ce * ca, ce * sa, se]);
             }
         }
-        Ok(Self { cfg, rays })
+        let fan = elevations
+            .iter()
+            .map(|&el: &f64| FanBeam {
+                tan: el.tan(),
+                d_limit: cfg.max_range * el.cos(),
+            })
+            .collect();
+        let fan_cos = elevations.iter().map(|el| el.cos()).collect();
+        Ok(Self {
+            cfg,
+            rays,
+            fan,
+            fan_cos,
+        })
     }
 
     /// Settings.
@@ -379,6 +402,7 @@ impl RangeSensor {
         let beams = self.beams_per_azimuth();
         let step = self.cfg.march_step;
         let max = self.cfg.max_range;
+        let grid = field.grid();
         let mut hits: Vec<Option<f64>> = vec![None; beams];
         let mut brackets: Vec<Bracket> = Vec::with_capacity(beams);
         for chunk in self.rays.chunks(beams) {
@@ -391,6 +415,15 @@ impl RangeSensor {
             } else {
                 (1.0, 0.0)
             };
+            if let Some(grid) = &grid {
+                // Exact crossings, all beams of the azimuth in one walk.
+                cross_fan(grid, origin, [ux, uy], max, &self.fan, &mut hits);
+                for (h, ce) in hits.iter_mut().zip(&self.fan_cos) {
+                    *h = h.map(|d| d / ce).filter(|&r| r >= self.cfg.min_range);
+                }
+                self.push_returns(chunk, &hits, origin, &dir, t2, rng, &mut points);
+                continue;
+            }
             hits.iter_mut().for_each(|h| *h = None);
             brackets.clear();
             let mut next = 0usize; // first beam not yet hit
@@ -428,30 +461,58 @@ impl RangeSensor {
                 d += step;
             }
             self.refine_all(field, origin, &mut brackets, &mut hits);
-            for (k, r) in chunk.iter().enumerate() {
-                let Some(range) = hits[k] else { continue };
-                let d = dir(r);
-                let sigma = self.sigma(range);
-                let s2 = d[2] * d[2];
-                let sigma_z = sigma * (s2 + (1.0 - s2) * t2).sqrt();
-                let rm = self.measured(range, sigma, rng.sample(StandardNormal));
-                points.push(RangePoint {
-                    point: [
-                        origin[0] + rm * d[0],
-                        origin[1] + rm * d[1],
-                        origin[2] + rm * d[2],
-                    ],
-                    range: rm,
-                    sigma,
-                    sigma_z,
-                });
-            }
+            self.push_returns(chunk, &hits, origin, &dir, t2, rng, &mut points);
         }
         Ok(Scan {
             origin,
             yaw,
             points,
         })
+    }
+
+    /// The returns of one azimuth's beams (`hits`: true ranges), with their noise, in
+    /// beam order.
+    #[allow(clippy::too_many_arguments)]
+    fn push_returns<R: Rng + ?Sized>(
+        &self,
+        chunk: &[[f64; 3]],
+        hits: &[Option<f64>],
+        origin: [f64; 3],
+        dir: &impl Fn(&[f64; 3]) -> [f64; 3],
+        t2: f64,
+        rng: &mut R,
+        points: &mut Vec<RangePoint>,
+    ) {
+        for (r, hit) in chunk.iter().zip(hits) {
+            let Some(range) = *hit else { continue };
+            points.push(self.point(origin, dir(r), range, t2, rng));
+        }
+    }
+
+    /// One return along the world direction `d` at the true `range`: the noise draw,
+    /// the measured point and its standard deviations.
+    fn point<R: Rng + ?Sized>(
+        &self,
+        origin: [f64; 3],
+        d: [f64; 3],
+        range: f64,
+        t2: f64,
+        rng: &mut R,
+    ) -> RangePoint {
+        let sigma = self.sigma(range);
+        let s2 = d[2] * d[2];
+        let sigma_z = sigma * (s2 + (1.0 - s2) * t2).sqrt();
+        let rm = self.measured(range, sigma, rng.sample(StandardNormal));
+        RangePoint {
+            point: [
+                origin[0] + rm * d[0],
+                origin[1] + rm * d[1],
+                origin[2] + rm * d[2],
+            ],
+            range: rm,
+            sigma,
+            sigma_z,
+        }
     }
 
     /// Beams (elevations) per azimuth.
@@ -550,26 +611,17 @@ impl RangeSensor {
         let (sr, cr) = roll.sin_cos();
         let t2 = self.cfg.noise_slope.tan().powi(2);
         let mut points = Vec::new();
+        let grid = field.grid();
+        let above = field
+            .height(origin[0], origin[1])
+            .is_some_and(|h| origin[2] > h);
         for r in &self.rays {
             // Rx(roll), then Ry(-pitch), then Rz(yaw).
             let a = [r[0], cr * r[1] - sr * r[2], sr * r[1] + cr * r[2]];
             let b = [cp * a[0] + sp * a[2], a[1], -sp * a[0] + cp * a[2]];
             let d = [cy * b[0] - sy * b[1], sy * b[0] + cy * b[1], b[2]];
-            if let Some(range) = self.march(field, origin, d) {
-                let sigma = self.sigma(range);
-                let s2 = d[2] * d[2];
-                let sigma_z = sigma * (s2 + (1.0 - s2) * t2).sqrt();
-                let rm = self.measured(range, sigma, rng.sample(StandardNormal));
-                points.push(RangePoint {
-                    point: [
-                        origin[0] + rm * d[0],
-                        origin[1] + rm * d[1],
-                        origin[2] + rm * d[2],
-                    ],
-                    range: rm,
-                    sigma,
-                    sigma_z,
-                });
+            if let Some(range) = self.ray_range(field, grid.as_ref(), above, origin, d) {
+                points.push(self.point(origin, d, range, t2, rng));
             }
         }
         Ok(Scan {
@@ -577,6 +629,38 @@ impl RangeSensor {
             yaw,
             points,
         })
+    }
+
+    /// True range of the first surface crossing along the unit direction `d` from `o`, if
+    /// within range: exact on a grid ([`cross_fan`] with one beam; `above`: the origin is
+    /// above the surface), marched otherwise, and for a vertical ray.
+    fn ray_range<H: HeightField + ?Sized>(
+        &self,
+        field: &H,
+        grid: Option<&crate::grid_ray::GridView>,
+        above: bool,
+        o: [f64; 3],
+        d: [f64; 3],
+    ) -> Option<f64> {
+        let horiz = (d[0] * d[0] + d[1] * d[1]).sqrt();
+        match grid {
+            Some(grid) if horiz > 1e-9 => {
+                if !above {
+                    return None;
+                }
+                let beam = [FanBeam {
+                    tan: d[2] / horiz,
+                    d_limit: self.cfg.max_range * horiz,
+                }];
+                let mut hit = [None];
+                let u = [d[0] / horiz, d[1] / horiz];
+                cross_fan(grid, o, u, self.cfg.max_range, &beam, &mut hit);
+                hit[0]
+                    .map(|dh| dh / horiz)
+                    .filter(|&r| r >= self.cfg.min_range)
+            }
+            _ => self.march(field, o, d),
+        }
     }
 
     /// True range of the first surface crossing along `d` from `o`, if within range.
@@ -853,6 +937,56 @@ mod tests {
             }
         }
         assert!(found > 500 && missed > 500, "{found} hits, {missed} misses");
+    }
+
+    /// The terrain seen only through `height`: the sensor marches and bisects.
+    struct HeightOnly<'a>(&'a crate::Terrain);
+    impl HeightField for HeightOnly<'_> {
+        fn height(&self, x: f64, y: f64) -> Option<f64> {
+            self.0.height_at(x, y)
+        }
+    }
+
+    /// Exact crossings against the march and bisection, ray by ray, over full scans at
+    /// three poses on mars-sim (ditch, crater, rocks): the same ranges within the
+    /// bisection's resolution (0.05 m / 2^8, 0.2 mm) except where the 5 cm march stepped
+    /// over a crossing, which exact crossing does not.
+    #[test]
+    fn exact_crossings_are_the_bisection_within_its_resolution() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../scenarios/mars-sim.toml");
+        let world = crate::sim::World::load(std::path::Path::new(path)).unwrap();
+        let s = RangeSensor::new(RangeSensorConfig::default()).unwrap();
+        let grid = world.terrain.grid().unwrap();
+        let marched = HeightOnly(&world.terrain);
+        let (mut same, mut close, mut differ, mut both_none) = (0, 0, 0, 0);
+        for (x, y, yaw) in [(17.5, 5.0, 0.0), (10.0, 15.0, 1.0), (30.0, 20.0, -2.0)] {
+            let o = [x, y, world.terrain.height_at(x, y).unwrap() + 0.8];
+            let (sy, cy) = f64::sin_cos(yaw);
+            for r in &s.rays {
+                let d = [cy * r[0] - sy * r[1], sy * r[0] + cy * r[1], r[2]];
+                let exact = s.ray_range(&world.terrain, Some(&grid), true, o, d);
+                let bisected = s.march(&marched, o, d);
+                match (exact, bisected) {
+                    (Some(a), Some(b)) if (a - b).abs() < 2.5e-4 => same += 1,
+                    (Some(a), Some(b)) if (a - b).abs() < 1e-2 => close += 1,
+                    (None, None) => both_none += 1,
+                    _ => differ += 1,
+                }
+            }
+        }
+        let all = (same + close + differ + both_none) as f64;
+        assert!(
+            same as f64 > 0.99 * (all - both_none as f64),
+            "{same} {close} {differ}"
+        );
+        assert!(
+            (differ as f64) < 0.002 * all,
+            "{same} {close} {differ} of {all}"
+        );
+        assert!(
+            both_none > 100,
+            "the scans see past some edges: {both_none}"
+        );
     }
 
     #[test]

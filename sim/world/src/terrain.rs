@@ -316,6 +316,15 @@ impl HeightField for Terrain {
     fn height(&self, x: f64, y: f64) -> Option<f64> {
         self.height_at(x, y)
     }
+
+    fn grid(&self) -> Option<crate::grid_ray::GridView<'_>> {
+        Some(crate::grid_ray::GridView {
+            nx: self.nx,
+            ny: self.ny,
+            resolution: self.resolution,
+            heights: &self.heights,
+        })
+    }
 }
 
 /// Rendering surface: nearest sample; beyond the terrain's edge the edge samples extend
