@@ -5,7 +5,8 @@ Subcommands (see rover/training/README.md for the full recipe):
 
   train   train (or continue training) a model on drive directories written by gen-drives
   export  ONNX export of a checkpoint (encoder, noise predictor, distance head) + fixtures,
-          then optimize_onnx.py's rewrite of noise_pred.onnx (unless --no-optimize)
+          then optimize_onnx.py's rewrite of noise_pred.onnx (unless --no-optimize) and
+          split_encoder.py's split of encoder.onnx
   curve   training-curve picture of one or more runs
 
 Everything is seeded; CPU only; torch.set_num_threads(2).
@@ -674,6 +675,14 @@ def export(args):
         from optimize_onnx import optimize_dir
 
         optimize_dir(out)
+    # The rover encodes each camera frame once: split_encoder.py cuts encoder.onnx into a
+    # per-frame encoder and a head, checks them against it (<= 1e-5 abs) and notes the
+    # split in model.json.
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from split_encoder import split_dir
+
+    if not split_dir(out, 1e-5):
+        sys.exit("export: the split encoder differs from encoder.onnx")
 
 
 def curve(args):

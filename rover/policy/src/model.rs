@@ -12,7 +12,18 @@
 //! | encoder | `obs (B, C, 3, S, S)` pixels 0..255, oldest frame first; `goal (B, 3, S, S)`; `goal_mask (B)` 1 = masked | `latent (B, D)` |
 //! | noise_pred | `sample (N, H, 2)` normalised deltas; `timestep (N)` scheduler step `k`; `latent (N, D)` | `eps (N, H, 2)` |
 //! | dist | `latent (B, D)` | `distance (B)` steps of 0.25 s |
+//!
+//! Where `model.json` has `encoder_split` (`rover/training/split_encoder.py`), the
+//! directory also holds the encoder cut in two, which the policy uses instead of
+//! `encoder.onnx` so that each camera frame is encoded once, not once per cycle it stays
+//! in the context:
+//!
+//! | model | inputs | output |
+//! |---|---|---|
+//! | frame_enc | `frames (F, 3, S, S)` pixels 0..255 | `tokens (F, D)` |
+//! | encoder_head | `tokens (B, C, D)`, oldest first; `last (B, 3, S, S)` the newest frame; `goal (B, 3, S, S)`; `goal_mask (B)` | `latent (B, D)` |
 
+use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
 
 use ort::session::Session;
@@ -57,6 +68,20 @@ pub struct ModelMeta {
     /// How `noise_pred.onnx` was rewritten (absent: the plain export).
     #[serde(default)]
     pub noise_pred_graph: Option<NoisePredGraph>,
+    /// The encoder split into `frame_enc.onnx` and `encoder_head.onnx` (absent: only
+    /// `encoder.onnx`).
+    #[serde(default)]
+    pub encoder_split: Option<EncoderSplit>,
+}
+
+/// `model.json`'s `encoder_split`.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct EncoderSplit {
+    /// `rover/training/split_encoder.py vN`.
+    pub split_by: String,
+    /// Largest difference of the split's latent from `encoder.onnx`'s on the fixtures and
+    /// random inputs, as checked when it was written.
+    pub max_abs_err_vs_encoder: f64,
 }
 
 /// `model.json`'s `noise_pred_graph`.
@@ -372,8 +397,104 @@ impl NoisePredictor for OnnxNoisePredictor {
 pub struct Policy {
     meta: ModelMeta,
     encoder: OnnxModel,
+    /// The split encoder, where the directory has one.
+    split: Option<SplitEncoder>,
+    /// Whether [`Policy::encode`] uses the split encoder (where there is one).
+    use_split: bool,
     dist: OnnxModel,
     noise: OnnxNoisePredictor,
+}
+
+/// Camera frames whose tokens the split encoder keeps, per context frame: a frame stays
+/// in the context for `C` cycles, so `C` entries would do; twice that leaves room for a
+/// caller that alternates between two contexts.
+const FRAME_CACHE_PER_CONTEXT: usize = 2;
+
+/// System 1's encoder as a per-frame encoder and a head, with the tokens of the frames
+/// seen last. A frame's token depends on that frame alone and is always computed alone
+/// (a batch of one), so a kept token is the one that would be computed again: the latent
+/// does not depend on what was kept.
+#[derive(Debug)]
+struct SplitEncoder {
+    frame: OnnxModel,
+    head: OnnxModel,
+    /// (frame, its planes, its token), oldest first; at most `FRAME_CACHE_PER_CONTEXT * C`.
+    kept: VecDeque<(Image, Vec<f32>, Vec<f32>)>,
+    /// The last goal image and its planes.
+    goal: Option<(Image, Vec<f32>)>,
+}
+
+impl SplitEncoder {
+    fn encode(
+        &mut self,
+        cfg: &ModelConfig,
+        context: &[Image],
+        goal: Option<&Image>,
+    ) -> Result<Vec<f32>, PolicyError> {
+        let (c, d, s) = (cfg.context, cfg.latent_dim, cfg.image_size);
+        let su = s as usize;
+        let mut tokens = Vec::with_capacity(c * d);
+        let mut last = 0;
+        for img in context {
+            if let Some(k) = self.kept.iter().position(|(i, _, _)| i == img) {
+                tokens.extend_from_slice(&self.kept[k].2);
+                last = k;
+                continue;
+            }
+            let mut p = Vec::with_capacity(3 * su * su);
+            planes(img, s, &mut p);
+            let mut t = vec![0.0; d];
+            self.frame
+                .run(&[("frames", &[1, 3, su, su], &p)], "tokens", &mut t)?;
+            tokens.extend_from_slice(&t);
+            if self.kept.len() >= FRAME_CACHE_PER_CONTEXT * c {
+                self.kept.pop_front();
+            }
+            self.kept.push_back((img.clone(), p, t));
+            last = self.kept.len() - 1;
+        }
+        // `last`: the newest context frame's entry (just found or just kept; the frames
+        // before it in this call cannot have pushed it out, there are at most C of them).
+        let last = &self.kept[last].1;
+        let g = match goal {
+            Some(img) => {
+                if self.goal.as_ref().is_none_or(|(i, _)| i != img) {
+                    let mut p = Vec::with_capacity(3 * su * su);
+                    planes(img, s, &mut p);
+                    self.goal = Some((img.clone(), p));
+                }
+                self.goal.as_ref().map_or(last, |(_, p)| p)
+            }
+            None => last,
+        };
+        let mask = [if goal.is_some() { 0.0 } else { 1.0 }];
+        let mut out = vec![0.0; d];
+        self.head.run(
+            &[
+                ("tokens", &[1, c, d], &tokens),
+                ("last", &[1, 3, su, su], last),
+                ("goal", &[1, 3, su, su], g),
+                ("goal_mask", &[1], &mask),
+            ],
+            "latent",
+            &mut out,
+        )?;
+        Ok(out)
+    }
+}
+
+/// Converts a camera image to the model's `(3, S, S)` planes, pixels 0..255, appended to
+/// `out` (area-resampled to `S x S` first).
+fn planes(img: &Image, s: u32, out: &mut Vec<f32>) {
+    let img = resize_area(img, s, s);
+    let n = (s * s) as usize;
+    let base = out.len();
+    out.resize(base + 3 * n, 0.0);
+    for (i, p) in img.rgb.chunks_exact(3).enumerate() {
+        for c in 0..3 {
+            out[base + c * n + i] = f32::from(p[c]);
+        }
+    }
 }
 
 impl Policy {
@@ -410,11 +531,32 @@ impl Policy {
             &["eps"],
         )?;
         let dist = OnnxModel::load(&dir.join("dist.onnx"), threads, &["latent"], &["distance"])?;
+        let split = match meta.encoder_split {
+            Some(_) => Some(SplitEncoder {
+                frame: OnnxModel::load(
+                    &dir.join("frame_enc.onnx"),
+                    threads,
+                    &["frames"],
+                    &["tokens"],
+                )?,
+                head: OnnxModel::load(
+                    &dir.join("encoder_head.onnx"),
+                    threads,
+                    &["tokens", "last", "goal", "goal_mask"],
+                    &["latent"],
+                )?,
+                kept: VecDeque::new(),
+                goal: None,
+            }),
+            None => None,
+        };
         let latent_dim = c.latent_dim;
         let shared_condition = meta.shared_condition();
         Ok(Self {
             meta,
             encoder,
+            use_split: split.is_some(),
+            split,
             dist,
             noise: OnnxNoisePredictor {
                 model: noise,
@@ -446,19 +588,22 @@ impl Policy {
         self.noise.shared_condition = shared && self.meta.shared_condition();
     }
 
+    /// Whether [`Policy::encode`] runs the split encoder, keeping each frame's token
+    /// (the default where the model directory has one), or `encoder.onnx` on the whole
+    /// context every cycle (the plain path, to check the faster one against).
+    pub fn set_split_encoder(&mut self, split: bool) {
+        self.use_split = split && self.split.is_some();
+    }
+
+    /// Whether [`Policy::encode`] runs the split encoder.
+    pub fn split_encoder(&self) -> bool {
+        self.use_split
+    }
+
     /// Converts camera images to the model's `(3, S, S)` planes, pixels 0..255, appended
     /// to `out` (each image area-resampled to `S x S` first).
     pub fn push_planes(&self, img: &Image, out: &mut Vec<f32>) {
-        let s = self.meta.config.image_size;
-        let img = resize_area(img, s, s);
-        let n = (s * s) as usize;
-        let base = out.len();
-        out.resize(base + 3 * n, 0.0);
-        for (i, p) in img.rgb.chunks_exact(3).enumerate() {
-            for c in 0..3 {
-                out[base + c * n + i] = f32::from(p[c]);
-            }
-        }
+        planes(img, self.meta.config.image_size, out);
     }
 
     /// Latents of a batch given as model planes: `obs` `B x C x 3 x S x S`, `goal`
@@ -508,6 +653,11 @@ impl Policy {
                 "the model takes {c} context frames, got {}",
                 context.len()
             )));
+        }
+        if self.use_split
+            && let Some(split) = self.split.as_mut()
+        {
+            return split.encode(&self.meta.config, context, goal);
         }
         let mut obs = Vec::new();
         for img in context {

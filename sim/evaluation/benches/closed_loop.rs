@@ -6,7 +6,10 @@
 //! mission time with the shipped ONNX model (ort, one intra-op thread) through the one
 //! closed-loop driver, and prints per stage (sense, risk, encode, sample, select) and for
 //! the whole cycle the median, the 99th percentile (nearest rank) and the maximum over
-//! every cycle of the three drives. The methods drive different paths, so their cycles
+//! every cycle of the three drives. Beside them, **scan**: the simulator's range scan
+//! (13,320 rays, outside the executive), timed again after each cycle from the rover's
+//! pose with the vehicle's own sensor, and **sense + scan**: sensing and map fusion
+//! together, issue 15's 1.5 ms target. The methods drive different paths, so their cycles
 //! are not the same states; `rover-eval`'s `trials.csv` has the same figures per trial.
 //!
 //! Then, on the **same states**: the planner states of every cycle of the projection
@@ -25,6 +28,7 @@ use autonomy::executive::{Executive, ExecutiveConfig, PlanState, STAGES};
 use evaluation::{drive_observed, trial_seed};
 use guidance::GuidanceMethod;
 use policy::Policy;
+use rand::SeedableRng;
 use sim::World;
 
 const WORLDS: [&str; 3] = ["mars-sim", "mars-yard-easy", "mars-yard-hard"];
@@ -155,12 +159,17 @@ fn main() {
         "closed-loop cycle time by stage, ms: p50 / p99 / max over every cycle of trial 0 of {} ({LIMIT_S} s limit each), one thread",
         WORLDS.join(", ")
     );
-    println!("| method | N | cycles | {} | cycle |", STAGES.join(" | "));
-    println!("|---|---|---|{}---|", "---|".repeat(STAGES.len()));
+    println!(
+        "| method | N | cycles | {} | cycle | scan | sense + scan |",
+        STAGES.join(" | ")
+    );
+    println!("|---|---|---|{}---|---|---|", "---|".repeat(STAGES.len()));
     for n in [8usize, 50] {
         for (name, method) in methods() {
             let mut stages: [Vec<f32>; 5] = Default::default();
             let mut cycle = Vec::new();
+            let (mut scan, mut sensing) = (Vec::new(), Vec::new());
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
             for w in &worlds {
                 let mut t = match w.trial(0) {
                     Ok(t) => t,
@@ -174,11 +183,18 @@ fn main() {
                     seed: trial_seed(1, 0),
                     ..Default::default()
                 };
-                let r = drive_observed(w.clone(), &t, policy, cfg, |_, st, _, _| {
+                let r = drive_observed(w.clone(), &t, policy, cfg, |_, st, _, v| {
                     for (v, ms) in stages.iter_mut().zip(st.report.stage_ms()) {
                         v.push(ms);
                     }
                     cycle.push(st.report.total_ms());
+                    let t0 = std::time::Instant::now();
+                    let pose = v.sim.state().pose;
+                    let s = v.range_sensor().scan(&v.world().terrain, pose, &mut rng);
+                    let ms = t0.elapsed().as_secs_f32() * 1e3;
+                    std::hint::black_box(s.map(|s| s.points.len()).unwrap_or(0));
+                    scan.push(ms);
+                    sensing.push(ms + st.report.stage_ms()[0]);
                 });
                 if let Err(e) = r {
                     panic!("closed-loop bench: {e}");
@@ -193,8 +209,10 @@ fn main() {
                 .collect();
             let n_cycles = cycle.len();
             let [a, b, c] = pct(cycle);
+            let [d, e, f] = pct(scan);
+            let [g, h, i] = pct(sensing);
             println!(
-                "| {name} | {n} | {n_cycles} | {} | {a:.2} / {b:.2} / {c:.2} |",
+                "| {name} | {n} | {n_cycles} | {} | {a:.2} / {b:.2} / {c:.2} | {d:.2} / {e:.2} / {f:.2} | {g:.2} / {h:.2} / {i:.2} |",
                 cells.join(" | ")
             );
         }

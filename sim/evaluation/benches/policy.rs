@@ -2,7 +2,9 @@
 //! intra-op thread (one core).
 //!
 //! - `encoder_per_cycle`: one planning cycle's latent (4 context frames + goal, 64 x 64,
-//!   from 96 x 96 camera images: resampling included);
+//!   from 96 x 96 camera images: resampling included), the context sliding by one new
+//!   frame per call as in a drive: `split` (the split encoder: one new frame's token, the
+//!   head) and `plain` (`encoder.onnx` on the whole context);
 //! - `noise_step`: one denoising step (one batched noise-predictor call, one condition row
 //!   shared by the samples, as the planner calls it) for N = 1, 8, 50 and 200 samples. Its
 //!   throughput is in executed multiply-accumulates per second (`model.json`'s
@@ -78,16 +80,25 @@ fn camera_image(seed: u8) -> Image {
     img
 }
 
-#[divan::bench]
-fn encoder_per_cycle(bencher: divan::Bencher) {
+/// One cycle's encoding: the context slides by one new frame per call, as in a drive,
+/// so the split encoder computes one frame's token and reuses the others.
+#[divan::bench(args = ["split", "plain"])]
+fn encoder_per_cycle(bencher: divan::Bencher, path: &str) {
     let mut p = policy();
-    let ctx: Vec<Image> = (0..p.meta().config.context as u8)
-        .map(camera_image)
-        .collect();
+    p.set_split_encoder(path == "split");
+    let c = p.meta().config.context;
+    let mut ctx: std::collections::VecDeque<Image> = (0..c as u8).map(camera_image).collect();
+    let mut next = c as u8;
     let goal = camera_image(200);
-    bencher.bench_local(|| match p.encode(black_box(&ctx), Some(black_box(&goal))) {
-        Ok(z) => z,
-        Err(e) => panic!("{e}"),
+    bencher.bench_local(|| {
+        ctx.pop_front();
+        ctx.push_back(camera_image(next));
+        next = next.wrapping_add(1) % 199;
+        let frames: Vec<Image> = ctx.iter().cloned().collect();
+        match p.encode(black_box(&frames), Some(black_box(&goal))) {
+            Ok(z) => z,
+            Err(e) => panic!("{e}"),
+        }
     });
 }
 

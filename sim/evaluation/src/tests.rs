@@ -328,7 +328,51 @@ fn options(scenarios: Vec<PathBuf>, out: PathBuf) -> EvalOptions {
 /// same executed trajectory (within 1 mm; the two paths differ by about 1e-6 in eps).
 #[test]
 fn the_shared_condition_path_makes_the_same_decisions() {
-    let dir = temp_dir("shared-cond");
+    let mut plain = Policy::load(&model_dir()).unwrap();
+    plain.set_shared_condition(false);
+    fast_path_makes_the_same_decisions("shared-cond", plain);
+}
+
+/// The split encoder (each frame's token kept) against `encoder.onnx` on the whole
+/// context: over the recorded states, the same latent within 1e-5 (a replay encodes
+/// every state's context from scratch, a drive keeps tokens: both are checked) and the
+/// same decisions.
+#[test]
+fn the_split_encoder_makes_the_same_decisions() {
+    let mut split = Policy::load(&model_dir()).unwrap();
+    assert!(
+        split.split_encoder(),
+        "the shipped model has a split encoder"
+    );
+    let mut plain = Policy::load(&model_dir()).unwrap();
+    plain.set_split_encoder(false);
+    assert!(!plain.split_encoder());
+    let states = fast_path_makes_the_same_decisions("split-enc", plain);
+    let mut plain = Policy::load(&model_dir()).unwrap();
+    plain.set_split_encoder(false);
+    let mut worst = 0.0f32;
+    for ps in &states {
+        let ctx: Vec<_> = ps.state.context.iter().cloned().collect();
+        let goal = ps.inputs.goal.as_ref().map(|g| &g.image);
+        let a = split.encode(&ctx, goal).unwrap();
+        let b = plain.encode(&ctx, goal).unwrap();
+        worst = a
+            .iter()
+            .zip(&b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(worst, f32::max);
+    }
+    assert!(worst < 1e-5, "latents differ by {worst}");
+}
+
+/// Re-plans the recorded planner states of a short projection drive with the shipped
+/// policy (every fast path on) and with `plain`: the same candidate chosen and the same
+/// trajectory executed (within 1 mm) in every state. Returns the states.
+fn fast_path_makes_the_same_decisions(
+    name: &str,
+    plain_policy: Policy,
+) -> Vec<autonomy::executive::PlanState> {
+    let dir = temp_dir(name);
     let path = dir.join("eval-small.toml");
     std::fs::write(&path, SMALL_WORLD).unwrap();
     let sc = load_scenario(&path, 0, 1, Some(8.0)).unwrap();
@@ -350,8 +394,6 @@ fn the_shared_condition_path_makes_the_same_decisions() {
         .unwrap()
         .capability();
     assert!(states.len() >= 10, "{} states", states.len());
-    let mut plain_policy = Policy::load(&model_dir()).unwrap();
-    plain_policy.set_shared_condition(false);
     let mut fast = Executive::new(
         Policy::load(&model_dir()).unwrap(),
         capability,
@@ -383,6 +425,7 @@ fn the_shared_condition_path_makes_the_same_decisions() {
         "only {moved} of {} states chose a trajectory",
         states.len()
     );
+    states
 }
 
 #[test]

@@ -294,6 +294,15 @@ fn missing_or_corrupt_model_files_are_clear_errors() {
     .unwrap();
     let e = Policy::load(&dir).unwrap_err();
     assert!(e.to_string().contains("expected"), "{e}");
+    // model.json names a split encoder that is not there.
+    for f in ["noise_pred.onnx", "dist.onnx"] {
+        std::fs::copy(model_dir("base").join(f), dir.join(f)).unwrap();
+    }
+    let e = Policy::load(&dir).unwrap_err();
+    assert!(
+        matches!(&e, PolicyError::Load { path, reason } if path.ends_with("frame_enc.onnx") && reason.contains("no such file")),
+        "{e}"
+    );
     // A model.json that disagrees with the sampler's schedule.
     let text = std::fs::read_to_string(model_dir("base").join("model.json")).unwrap();
     std::fs::write(

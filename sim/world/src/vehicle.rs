@@ -125,6 +125,11 @@ impl SimVehicle {
         self.sim.world()
     }
 
+    /// Its range sensor (settings and rays).
+    pub fn range_sensor(&self) -> &RangeSensor {
+        &self.sensor
+    }
+
     /// The capability System 2 should assume for this body.
     pub fn capability(&self) -> RoverCapability {
         capability_of(&self.sim.world().body)
