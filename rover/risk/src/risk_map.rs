@@ -565,17 +565,23 @@ fn running_max(
     g.resize(m, 0.0);
     h.clear();
     h.resize(m, 0.0);
+    // Block starts every `l` elements, counted rather than computed as `t % l` (an
+    // integer division per element).
+    let mut phase = 0;
     for t in 0..m {
         let v = p(t);
-        g[t] = if t % l == 0 { v } else { g[t - 1].max(v) };
+        g[t] = if phase == 0 { v } else { g[t - 1].max(v) };
+        phase = if phase == l - 1 { 0 } else { phase + 1 };
     }
+    let mut phase = (m - 1) % l;
     for t in (0..m).rev() {
         let v = p(t);
-        h[t] = if t % l == l - 1 || t == m - 1 {
+        h[t] = if phase == l - 1 || t == m - 1 {
             v
         } else {
             h[t + 1].max(v)
         };
+        phase = if phase == 0 { l - 1 } else { phase - 1 };
     }
     for (x, o) in out.iter_mut().enumerate() {
         *o = h[x].max(g[x + l - 1]);
