@@ -388,7 +388,7 @@ impl RangeSensor {
         }
         let (sy, cy) = yaw.sin_cos();
         let t2 = self.cfg.noise_slope.tan().powi(2);
-        let mut points = Vec::new();
+        let mut points = Vec::with_capacity(self.rays.len());
         let inside = field
             .height(origin[0], origin[1])
             .is_none_or(|h| origin[2] <= h);
@@ -610,7 +610,7 @@ impl RangeSensor {
         let (sp, cp) = (-pitch).sin_cos();
         let (sr, cr) = roll.sin_cos();
         let t2 = self.cfg.noise_slope.tan().powi(2);
-        let mut points = Vec::new();
+        let mut points = Vec::with_capacity(self.rays.len());
         let grid = field.grid();
         let above = field
             .height(origin[0], origin[1])
