@@ -328,6 +328,9 @@ fn the_consoles_predict_panel_shows_the_predicted_trajectory_and_the_gamma_plot(
     // A gamma sweep with the draft settings of the form.
     h.state_mut().state.predict.draft_settings = true;
     h.state_mut().state.form.gamma = "0.3".into();
+    // Lay the panel out with the draft before clicking: a click lands where the last
+    // frame drew the button.
+    h.run();
     h.get_by_label("Gamma sweep").click();
     wait_prediction(&mut h);
     let v = h.state().state.prediction.clone().expect("a sweep");
@@ -346,6 +349,7 @@ fn the_consoles_predict_panel_shows_the_predicted_trajectory_and_the_gamma_plot(
         st.selected_goal = Some(0);
     }
     let label = h.state().state.goals[0].label.clone();
+    h.run();
     h.get_by_label("Predict").click();
     wait_prediction(&mut h);
     let v = h

@@ -129,7 +129,7 @@ pub(crate) fn cross_fan(
         iy += if step_y { sy } else { 0 };
         tx += if step_x { dtx } else { 0.0 };
         ty += if step_y { dty } else { 0.0 };
-        if ix < 0 || iy < 0 || ix > last_x || iy > last_y {
+        if (ix < 0) | (iy < 0) | (ix > last_x) | (iy > last_y) {
             break; // the line leaves the grid
         }
         d0 = d1;
@@ -148,13 +148,14 @@ fn first_nonneg(q2: f64, q1: f64, q0: f64, lo: f64, len: f64) -> Option<f64> {
     // puts the vertex inside, and there `f = -(q1^2 - 4 q2 q0) / (4 q2)`, so it is
     // non-negative when the discriminant is (no division on the way: this runs for
     // every cell a beam passes over).
+    // `&` and `|`, not `&&` and `||`: the sign of q2 is a coin toss from cell to cell, a
+    // branch on it is mispredicted half the time, and every operand is cheap.
     let at_end = f(len) >= 0.0;
-    let at_vertex = !at_end
-        && q2 < 0.0
-        && 2.0 * q2 * lo + q1 > 0.0
-        && 2.0 * q2 * len + q1 < 0.0
-        && q1 * q1 - 4.0 * q2 * q0 >= 0.0;
-    if !(at_end || at_vertex) {
+    let at_vertex = (q2 < 0.0)
+        & (2.0 * q2 * lo + q1 > 0.0)
+        & (2.0 * q2 * len + q1 < 0.0)
+        & (q1 * q1 - 4.0 * q2 * q0 >= 0.0);
+    if !(at_end | at_vertex) {
         return None;
     }
     let vertex = (q2 < 0.0).then(|| -q1 / (2.0 * q2));
