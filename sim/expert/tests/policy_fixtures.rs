@@ -13,9 +13,22 @@ use guidance::diffusion::NoisePredictor;
 use guidance::testing::DiscObstacles;
 use guidance::{GuidanceMethod, plan};
 use policy::*;
+use vehicle::Image;
 
 /// Shipped models with fixtures.
-const MODELS: [&str; 5] = ["base", "finetuned", "base-s1", "base-s2", "finetuned-v2-s1"];
+const MODELS: [&str; 11] = [
+    "base",
+    "finetuned",
+    "base-s1",
+    "base-s2",
+    "finetuned-v2-s1",
+    "v3-base-s0",
+    "v3-base-s1",
+    "v3-base-s2",
+    "v3-finetuned-s0",
+    "v3-finetuned-s1",
+    "v3-finetuned-s2",
+];
 
 /// Largest accepted |Rust - Python| difference: absolute 1e-4 plus 1e-4 relative to the
 /// value (both run the same ONNX Runtime CPU kernels, so differences are float rounding
@@ -77,6 +90,36 @@ fn outputs_match_python_onnxruntime_fixtures() {
         assert_eq!(shape[0], mask.len());
         let latent = p.encode_raw(&obs, &goal, &mask).unwrap();
         assert_close(&format!("{m} encoder"), &latent, &f32s(m, "latent").data);
+        // The split encoder (each frame's token kept, as the planner encodes) on the same
+        // frames, given as camera images of the model's size, one sample at a time.
+        if p.split_encoder() {
+            let c = shape[1];
+            let plane = 3 * shape[3] * shape[4];
+            let image = |planes: &[f32]| {
+                let n = shape[3] * shape[4];
+                let mut img = Image::new(shape[4] as u32, shape[3] as u32);
+                for i in 0..n {
+                    for ch in 0..3 {
+                        img.rgb[3 * i + ch] = planes[ch * n + i] as u8;
+                    }
+                }
+                img
+            };
+            let mut split = Vec::new();
+            for (b, &masked) in mask.iter().enumerate() {
+                let ctx: Vec<Image> = (0..c)
+                    .map(|k| image(&obs[(b * c + k) * plane..(b * c + k + 1) * plane]))
+                    .collect();
+                let g = image(&goal[b * plane..(b + 1) * plane]);
+                let goal = (masked == 0.0).then_some(&g);
+                split.extend(p.encode(&ctx, goal).unwrap());
+            }
+            assert_close(
+                &format!("{m} split encoder"),
+                &split,
+                &f32s(m, "latent").data,
+            );
+        }
         let dist = p.distance(&f32s(m, "latent").data).unwrap();
         assert_close(&format!("{m} dist"), &dist, &f32s(m, "distance").data);
         let x = f32s(m, "sample");
