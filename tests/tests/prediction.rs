@@ -402,7 +402,25 @@ fn the_rehearsal_report_says_what_the_ground_predicted_and_what_happened() {
             c["index"]
         );
     }
+    // Every arrival the rover declared is checked against the goal pose the ground sent.
+    let arrivals = report["arrivals"].as_array().unwrap();
+    assert_eq!(
+        arrivals.len() as u64,
+        report["summary"]["goals_reached"].as_u64().unwrap()
+    );
+    assert!(!arrivals.is_empty(), "the drive declared goals");
+    let labels = ["flag-west", "flag-east", "home"];
+    for a in arrivals {
+        assert!(labels.contains(&a["label"].as_str().unwrap()), "{a}");
+        let r = a["rover_at"].as_array().unwrap();
+        let g = a["goal_at"].as_array().unwrap();
+        let d = (r[0].as_f64().unwrap() - g[0].as_f64().unwrap())
+            .hypot(r[1].as_f64().unwrap() - g[1].as_f64().unwrap());
+        assert!((a["distance_m"].as_f64().unwrap() - d).abs() < 1e-9, "{a}");
+        assert_eq!(a["within_tolerance"].as_bool().unwrap(), d <= 1.0, "{a}");
+    }
     let md = std::fs::read_to_string(run_dir().join("report.md")).unwrap();
+    assert!(md.contains("## Arrivals declared"));
     assert!(md.contains("## Predicted and observed stage times"));
     assert!(md.contains("## What the ground predicted each command would do"));
 }

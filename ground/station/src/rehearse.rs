@@ -50,6 +50,9 @@ pub struct Report {
     pub link: Option<LinkStatus>,
     pub rover_final: Option<RoverFinal>,
     pub events: Vec<EventLine>,
+    /// Every arrival the rover declared, against the goal pose the ground sent with the
+    /// goal (see [`declared_arrivals`]).
+    pub arrivals: Vec<DeclaredArrival>,
     /// For each command that changes what the rover does (risk settings, keep-out
     /// zones, goals), what the ground predicted from the newest planner state it had
     /// when it sent the command, and what the rover then did.
@@ -57,6 +60,87 @@ pub struct Report {
     /// Every wall-clock figure of the run, under one key (remove it to compare two
     /// lock-step runs byte for byte).
     pub wall: WallFigures,
+}
+
+/// How far from the goal a declared arrival may be and still count as an arrival, metres:
+/// the evaluation's goal tolerance (`[trials] goal_tolerance_m`'s default).
+pub const ARRIVAL_TOLERANCE_M: f64 = 1.0;
+
+/// An arrival the rover declared (its `GoalReached` event), checked on the ground: where
+/// the rover was (the position in the event, else the telemetry generated nearest to it)
+/// against where the goal is (the pose the ground sent with the goal image,
+/// `GoalImage::at`).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct DeclaredArrival {
+    /// Mission time of the event.
+    pub t: f64,
+    pub label: String,
+    pub rover_at: Option<[f64; 2]>,
+    pub goal_at: Option<[f64; 2]>,
+    pub distance_m: Option<f64>,
+    /// `distance_m <= ARRIVAL_TOLERANCE_M`; `None` when either position is unknown.
+    pub within_tolerance: Option<bool>,
+}
+
+/// The rover's declared arrivals, each against the newest goal of that label the ground
+/// sent before it (in a route or as a single goal).
+pub fn declared_arrivals(st: &Station) -> Vec<DeclaredArrival> {
+    use shared::protocol::{Command as Cmd, EventKind};
+    let mut out = Vec::new();
+    for (t, e) in &st.heard.events {
+        if e.kind != EventKind::GoalReached {
+            continue;
+        }
+        // The rover's event reads "goal 'LABEL' (k of n) reached: ...".
+        let label = e
+            .detail
+            .strip_prefix("goal '")
+            .and_then(|r| r.rsplit_once("' ("))
+            .map(|(l, _)| l.to_string())
+            .unwrap_or_default();
+        let goal_at = st
+            .commands
+            .iter()
+            .filter(|c| c.sent <= *t)
+            .rev()
+            .find_map(|c| match &c.command {
+                Some(Cmd::Route { goals }) => goals.iter().find(|g| g.label == label).map(|g| g.at),
+                Some(Cmd::Goal { goal }) if goal.label == label => Some(goal.at),
+                _ => None,
+            })
+            .flatten();
+        // Where the rover was: the position the event gives ("... (at x X m, y Y m)"),
+        // else the telemetry generated nearest to it.
+        let rover_at = event_position(&e.detail).or_else(|| {
+            st.heard
+                .telemetry_gen
+                .iter()
+                .zip(&st.heard.telemetry)
+                .min_by(|(a, _), (b, _)| (a.0 - t).abs().total_cmp(&(b.0 - t).abs()))
+                .map(|(_, tm)| [tm.pose.x, tm.pose.y])
+        });
+        let distance_m = rover_at
+            .zip(goal_at)
+            .map(|(r, g)| (r[0] - g[0]).hypot(r[1] - g[1]));
+        out.push(DeclaredArrival {
+            t: *t,
+            label,
+            rover_at,
+            goal_at,
+            distance_m,
+            within_tolerance: distance_m.map(|d| d <= ARRIVAL_TOLERANCE_M),
+        });
+    }
+    out
+}
+
+/// The rover's position in a `GoalReached` event's text, "... (at x X m, y Y m)".
+fn event_position(detail: &str) -> Option<[f64; 2]> {
+    let (_, rest) = detail.rsplit_once("(at x ")?;
+    let (x, rest) = rest.split_once(" m, y ")?;
+    let (y, _) = rest.split_once(" m)")?;
+    let p = [x.trim().parse().ok()?, y.trim().parse().ok()?];
+    p.iter().all(|v: &f64| v.is_finite()).then_some(p)
 }
 
 /// What the ground predicted a command would do, and what happened.
@@ -1148,6 +1232,7 @@ fn build_report(
                 detail: e.detail.clone(),
             })
             .collect(),
+        arrivals: declared_arrivals(st),
         predictions: Vec::new(),
         wall,
     }
@@ -1317,8 +1402,20 @@ pub fn report_markdown(r: &Report) -> String {
         opt(s.mean_one_way_delay_s),
         opt(s.max_one_way_delay_s)
     );
+    let far = r
+        .arrivals
+        .iter()
+        .filter(|a| a.within_tolerance == Some(false))
+        .count();
+    let far_note = if far > 0 {
+        format!(
+            " ({far} of them declared more than {ARRIVAL_TOLERANCE_M} m from the goal's pose: see \"Arrivals declared\")"
+        )
+    } else {
+        String::new()
+    };
     m += &format!(
-        "Goals reached: {}. Safety failures (simulator ground truth): {}. Telemetry messages received: {}; downlink duplicates dropped: {}.\n\n",
+        "Goals reached (declared by the rover): {}{far_note}. Safety failures (simulator ground truth): {}. Telemetry messages received: {}; downlink duplicates dropped: {}.\n\n",
         s.goals_reached, s.safety_failures, s.telemetry_received, s.downlink_duplicates_dropped
     );
     m += "## Commands (mission times, seconds)\n\n| # | seq | command | by | sent | queued at link | radiated | attempts | received by rover | one-way delay | answer | applied | note |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n";
@@ -1450,9 +1547,47 @@ pub fn report_markdown(r: &Report) -> String {
             f.rejected
         );
     }
+    if !r.arrivals.is_empty() {
+        m += &format!(
+            "\n## Arrivals declared\n\nEach `GoalReached` of the rover against the pose the ground sent with that goal (the rover's position as its event gives it). Within {ARRIVAL_TOLERANCE_M} m (the evaluation's goal tolerance) it is an arrival; further away, the rover declared a goal it had not reached (a false arrival, as the evaluation counts them).\n\n| t (s) | goal | rover at | goal pose | distance (m) | verdict |\n|---|---|---|---|---|---|\n"
+        );
+        let xy = |p: Option<[f64; 2]>| {
+            p.map_or_else(|| "-".into(), |p| format!("({:.2}, {:.2})", p[0], p[1]))
+        };
+        for a in &r.arrivals {
+            m += &format!(
+                "| {:.1} | {} | {} | {} | {} | {} |\n",
+                a.t,
+                a.label,
+                xy(a.rover_at),
+                xy(a.goal_at),
+                a.distance_m
+                    .map_or_else(|| "-".into(), |d| format!("{d:.2}")),
+                match a.within_tolerance {
+                    Some(true) => "arrived",
+                    Some(false) => "**false arrival**",
+                    None => "no goal pose sent",
+                }
+            );
+        }
+    }
     m += "\n## Events from the rover\n\n";
     for e in &r.events {
         m += &format!("- t = {:.1} s, {}: {}\n", e.t, e.kind, e.detail);
     }
     m
+}
+
+#[cfg(test)]
+mod arrival_tests {
+    use super::event_position;
+
+    #[test]
+    fn the_position_of_a_goal_reached_event_is_read_back() {
+        let d = "goal 'home' (3 of 3) reached: the policy's distance estimate is 5.8 steps (at x 13.42 m, y -5.24 m)";
+        assert_eq!(event_position(d), Some([13.42, -5.24]));
+        assert_eq!(event_position("goal 'a' reached"), None);
+        assert_eq!(event_position("(at x nan m, y 1 m)"), None);
+        assert_eq!(event_position("(at x 1 m, y two m)"), None);
+    }
 }
