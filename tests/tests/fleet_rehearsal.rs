@@ -71,17 +71,22 @@ fn the_two_rover_rehearsal_drives_both_rovers_over_one_link() {
             serde_json::from_str(&std::fs::read_to_string(dir.join("report.json")).unwrap())
                 .unwrap();
         // Every injected fault was refused, with its reason (by the rover, or by the
-        // link for a bad tag).
-        let faults = own["commands"]
+        // link for a bad tag), except one whose bundle was lost and whose retransmission
+        // (a round trip later) or answer waits for the relay's next pass.
+        let faults: Vec<&serde_json::Value> = own["commands"]
             .as_array()
             .unwrap()
             .iter()
             .filter(|c| !c["expect_rejection"].is_null())
+            .collect();
+        assert!(!faults.is_empty(), "{name}: no fault injected");
+        let answered = faults
+            .iter()
+            .filter(|c| !system_tests::awaits_next_pass(c))
             .count() as u64;
-        assert!(faults >= 1, "{name}: no fault injected");
         assert_eq!(
             s["rejected_as_expected"].as_u64().unwrap(),
-            faults,
+            answered,
             "{name}: {s}"
         );
         // It drove: the track in its telemetry is metres long (unless its route or start
