@@ -419,6 +419,20 @@ fn the_rehearsal_report_says_what_the_ground_predicted_and_what_happened() {
         assert!((a["distance_m"].as_f64().unwrap() - d).abs() < 1e-9, "{a}");
         assert_eq!(a["within_tolerance"].as_bool().unwrap(), d <= 1.0, "{a}");
     }
+    // After one declaration the rover declares no other until it has moved 2 m away
+    // (`ExecutiveConfig::rearm_m`): the goal view just reached is not taken for the next.
+    for w in arrivals.windows(2) {
+        let (p, q) = (
+            w[0]["rover_at"].as_array().unwrap(),
+            w[1]["rover_at"].as_array().unwrap(),
+        );
+        let apart = (p[0].as_f64().unwrap() - q[0].as_f64().unwrap())
+            .hypot(p[1].as_f64().unwrap() - q[1].as_f64().unwrap());
+        assert!(
+            apart >= 2.0 - 0.01,
+            "two declarations {apart:.2} m apart: {w:?}"
+        );
+    }
     let md = std::fs::read_to_string(run_dir().join("report.md")).unwrap();
     assert!(md.contains("## Arrivals declared"));
     assert!(md.contains("## Predicted and observed stage times"));

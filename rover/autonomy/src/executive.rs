@@ -58,7 +58,8 @@ pub struct ExecutiveConfig {
     /// one among all of them. NoMaD's deploy rule is [`SelectionRule::FirstSample`] with
     /// `stuck_cycles = 0` (no recovery).
     pub selection: SelectionRule,
-    /// Arrival: the distance head's estimate (steps) at or below this ...
+    /// Arrival: the distance head's estimate (steps) at or below this (0.75, chosen for
+    /// the recipe-v3 heads on the validation worlds; `docs/results.md`, "Arrival") ...
     pub arrival_steps: f32,
     /// ... for this many consecutive cycles; or, once the estimate came within
     /// `pass_steps`, it has grown by `pass_rise_steps` for as many cycles (the rover
@@ -67,6 +68,12 @@ pub struct ExecutiveConfig {
     pub arrival_cycles: u32,
     pub pass_steps: f32,
     pub pass_rise_steps: f32,
+    /// After declaring an arrival the rover declares no other until its pose is this far
+    /// (metres) from where it declared: two goals closer than twice the goal tolerance are
+    /// one place, and the goal view just reached is not mistaken for the next goal's (in
+    /// the simulator, the survey flag just reached looks like the next goal's flag).
+    #[serde(default = "default_rearm_m")]
+    pub rearm_m: f64,
     /// Recovery from a dead end: after `stuck_cycles` consecutive cycles whose executed
     /// trajectory ends less than `stuck_length_m` from the rover, sample the next
     /// `explore_cycles` cycles in exploration mode (goal masked: NoMaD's undirected
@@ -108,10 +115,11 @@ impl Default for ExecutiveConfig {
             samples: 50,
             denoising_steps: None,
             selection: SelectionRule::MaxProgress,
-            arrival_steps: 1.0,
+            arrival_steps: 0.75,
             arrival_cycles: 2,
             pass_steps: 4.0,
             pass_rise_steps: 3.0,
+            rearm_m: default_rearm_m(),
             stuck_cycles: 8,
             stuck_length_m: 0.3,
             explore_cycles: 16,
@@ -122,6 +130,11 @@ impl Default for ExecutiveConfig {
             seed: 1,
         }
     }
+}
+
+/// [`ExecutiveConfig::rearm_m`]: twice the evaluation's goal tolerance of 1 m.
+fn default_rearm_m() -> f64 {
+    2.0
 }
 
 /// The goal of a cycle: an id that changes when the goal does (the executive then
@@ -289,6 +302,9 @@ pub struct ExecutiveState {
     pub last_pose: Option<Pose2>,
     pub last_t: Option<f64>,
     pub goal_id: Option<u64>,
+    /// Where the last arrival was declared ([`ExecutiveConfig::rearm_m`]).
+    #[serde(default)]
+    pub declared_at: Option<(f64, f64)>,
     pub settings: Option<shared::protocol::RiskSettings>,
     pub gamma: f32,
     pub alpha: f64,
@@ -349,6 +365,8 @@ pub struct Executive {
     last_pose: Option<Pose2>,
     last_t: Option<f64>,
     goal_id: Option<u64>,
+    /// Where the last arrival was declared, until the rover is `rearm_m` from it.
+    declared_at: Option<(f64, f64)>,
     settings: Option<shared::protocol::RiskSettings>,
     no_safe_s: f64,
     footprint: f64,
@@ -395,6 +413,7 @@ impl Executive {
             last_pose: None,
             last_t: None,
             goal_id: None,
+            declared_at: None,
             settings: None,
             no_safe_s: 0.0,
             footprint,
@@ -420,6 +439,7 @@ impl Executive {
             last_pose: self.last_pose,
             last_t: self.last_t,
             goal_id: self.goal_id,
+            declared_at: self.declared_at,
             settings: self.settings.clone(),
             gamma: self.cfg.gamma,
             alpha: self.cfg.alpha,
@@ -454,6 +474,7 @@ impl Executive {
         self.last_pose = st.last_pose;
         self.last_t = st.last_t;
         self.goal_id = st.goal_id;
+        self.declared_at = st.declared_at;
         self.settings = st.settings;
         self.cfg.gamma = st.gamma;
         self.cfg.alpha = st.alpha;
@@ -850,10 +871,21 @@ impl Executive {
         } else {
             self.near = 0;
         }
+        // Until the rover is `rearm_m` from its last declaration, the estimates it reads
+        // there (of the goal view just reached) count for neither rule.
+        match self.declared_at {
+            Some((x, y)) if (pose.x - x).hypot(pose.y - y) >= self.cfg.rearm_m => {
+                self.declared_at = None;
+            }
+            Some(_) => self.reset_goal(),
+            None => {}
+        }
         let arrived = goal.is_some()
+            && self.declared_at.is_none()
             && (self.near >= self.cfg.arrival_cycles || self.receding >= self.cfg.arrival_cycles);
         if arrived {
             self.reset_goal();
+            self.declared_at = Some((pose.x, pose.y));
         }
         let ms = |a: Instant, b: Instant| (b - a).as_secs_f32() * 1e3;
         Ok(CycleReport {

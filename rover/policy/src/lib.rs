@@ -38,15 +38,16 @@ pub enum PolicyError {
 }
 
 /// The shipped base model's directory: `$RGD_MODEL_DIR` when set, else
-/// `rover/models/base` of the source tree this binary was built from, else
-/// `rover/models/base` under the working directory.
+/// `rover/models/v3-base-s0` of the source tree this binary was built from, else
+/// `rover/models/v3-base-s0` under the working directory (the model set 0 of recipe v3,
+/// whose arrival threshold was chosen on the validation worlds; `docs/results.md`).
 pub fn default_model_dir() -> Result<std::path::PathBuf, PolicyError> {
     if let Some(d) = std::env::var_os("RGD_MODEL_DIR") {
         return Ok(d.into());
     }
     let candidates = [
-        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/base"),
-        std::path::PathBuf::from("rover/models/base"),
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/v3-base-s0"),
+        std::path::PathBuf::from("rover/models/v3-base-s0"),
     ];
     candidates
         .iter()

@@ -59,7 +59,7 @@ struct Args {
     /// handles commands and sends heartbeats.
     #[arg(long)]
     scenario: Option<PathBuf>,
-    /// System 1 model directory (default: rover/models/base next to the sources or the
+    /// System 1 model directory (default: rover/models/v3-base-s0 next to the sources or the
     /// executable, or $RGD_MODEL_DIR).
     #[arg(long)]
     model: Option<PathBuf>,

@@ -21,9 +21,9 @@ fn main() -> anyhow::Result<()> {
     let trial = &sc.trials[0].trial;
     let world = sc.world.clone();
     let dir = if method == MethodKind::Finetuned {
-        "rover/models/finetuned"
+        "rover/models/v3-finetuned-s0"
     } else {
-        "rover/models/base"
+        "rover/models/v3-base-s0"
     };
     let policy = Policy::load(Path::new(dir))?;
     let arm = evaluation::Arm::new(method, 0.5, 1.0);

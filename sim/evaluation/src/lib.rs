@@ -624,11 +624,11 @@ pub struct ModelSet {
 }
 
 impl ModelSet {
-    /// The shipped pair, `rover/models/{base,finetuned}` under `root`.
+    /// The shipped pair, `rover/models/v3-{base,finetuned}-s0` under `root`.
     pub fn shipped(root: &Path) -> Self {
         ModelSet {
-            base: root.join("rover/models/base"),
-            finetuned: root.join("rover/models/finetuned"),
+            base: root.join("rover/models/v3-base-s0"),
+            finetuned: root.join("rover/models/v3-finetuned-s0"),
         }
     }
 }

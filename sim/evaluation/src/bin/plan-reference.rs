@@ -58,7 +58,7 @@ struct Args {
     #[arg(long, default_value_t = 2)]
     rounds: usize,
     /// Model directory.
-    #[arg(long, default_value = "rover/models/base")]
+    #[arg(long, default_value = "rover/models/v3-base-s0")]
     model: PathBuf,
     /// The Python with NumPy and onnxruntime (the project's `.venv`).
     #[arg(long, default_value = ".venv/bin/python")]

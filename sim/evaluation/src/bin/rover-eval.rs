@@ -58,10 +58,10 @@ struct Args {
     /// Base model directory (vanilla, filter, classifier, projection); repeat it for
     /// several model sets (trained with other seeds), each paired with the
     /// --finetuned-model at the same position. Every arm runs on every set.
-    #[arg(long, default_values = ["rover/models/base"])]
+    #[arg(long, default_values = ["rover/models/v3-base-s0"])]
     base_model: Vec<PathBuf>,
     /// Finetuned model directory (finetuned); one per --base-model.
-    #[arg(long, default_values = ["rover/models/finetuned"])]
+    #[arg(long, default_values = ["rover/models/v3-finetuned-s0"])]
     finetuned_model: Vec<PathBuf>,
     /// Comma-separated deploy rules, each run for every method: matched (the same
     /// selection, recovery, escape and arrival for every method), nomad (NoMaD's first

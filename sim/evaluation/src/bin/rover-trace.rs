@@ -45,9 +45,9 @@ struct Args {
     /// Mismatch: none, odometry, tilt, noise or limits.
     #[arg(long, default_value = "none")]
     mismatch: String,
-    #[arg(long, default_value = "rover/models/base")]
+    #[arg(long, default_value = "rover/models/v3-base-s0")]
     base_model: PathBuf,
-    #[arg(long, default_value = "rover/models/finetuned")]
+    #[arg(long, default_value = "rover/models/v3-finetuned-s0")]
     finetuned_model: PathBuf,
     /// Mission-time limit, seconds (default: the scenario's).
     #[arg(long)]

@@ -29,7 +29,7 @@ struct Args {
     #[arg(long, default_value = "0..3")]
     trials: String,
     /// Model directory.
-    #[arg(long, default_value = "rover/models/base")]
+    #[arg(long, default_value = "rover/models/v3-base-s0")]
     model: PathBuf,
 }
 
