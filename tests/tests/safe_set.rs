@@ -29,6 +29,7 @@ fn the_consoles_safe_set_is_the_rovers_in_every_cell() {
         let goal = Goal {
             id: 1,
             image: world.goal_image(&trial).unwrap(),
+            route: 1,
         };
         let mut vehicle = evaluation::trial_vehicle(world.clone(), &trial, 3).unwrap();
         let cfg = ExecutiveConfig {

@@ -1277,6 +1277,8 @@ fn predict_commands(s: &Scenario, st: &Station) -> Vec<CommandPrediction> {
                     goal: Some(Some(autonomy::Goal {
                         id: u64::MAX - c.index as u64,
                         image,
+                        // A goal command is a new route.
+                        route: u64::MAX - c.index as u64,
                     })),
                     goal_at: goal.at,
                     ..Draft::default()

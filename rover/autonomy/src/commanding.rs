@@ -117,6 +117,10 @@ pub struct CommandState {
     pub route: Vec<GoalImage>,
     /// Index of the current subgoal.
     pub route_index: usize,
+    /// Goal and route commands applied so far: the autonomy's route id
+    /// ([`crate::executive::Goal::route`]).
+    #[serde(default)]
+    pub route_epoch: u64,
     /// The commanded keep-out zones (each applies until its expiry).
     pub keep_out: Vec<KeepOutZone>,
     /// Planner-state downlinks asked for (each `prediction_state` command adds one; the
@@ -134,6 +138,7 @@ impl Default for CommandState {
             settings: RiskSettings::default(),
             route: Vec::new(),
             route_index: 0,
+            route_epoch: 0,
             keep_out: Vec::new(),
             prediction_requests: 0,
             prediction_period_s: None,
@@ -148,10 +153,12 @@ impl CommandState {
             Command::Goal { goal } => {
                 self.route = vec![goal.clone()];
                 self.route_index = 0;
+                self.route_epoch += 1;
             }
             Command::Route { goals } => {
                 self.route = goals.clone();
                 self.route_index = 0;
+                self.route_epoch += 1;
             }
             Command::RiskSettings { settings } => self.settings = settings.clone(),
             Command::KeepOut { zones } => self.keep_out = zones.clone(),

@@ -68,10 +68,12 @@ pub struct ExecutiveConfig {
     pub arrival_cycles: u32,
     pub pass_steps: f32,
     pub pass_rise_steps: f32,
-    /// After declaring an arrival the rover declares no other until its pose is this far
-    /// (metres) from where it declared: two goals closer than twice the goal tolerance are
-    /// one place, and the goal view just reached is not mistaken for the next goal's (in
-    /// the simulator, the survey flag just reached looks like the next goal's flag).
+    /// The rover declares no arrival within this distance (metres) of a place where it
+    /// declared one on the same route (the last [`MAX_DECLARATIONS`]): two goals
+    /// closer than twice the goal tolerance are one place, and a goal view already reached
+    /// is not taken for the next goal's (in the simulator the survey flag just reached
+    /// looks like the next goal's flag; `docs/results.md`, "The Quick start's second
+    /// leg"). A route that returns to a goal it declared cannot declare it again.
     #[serde(default = "default_rearm_m")]
     pub rearm_m: f64,
     /// Recovery from a dead end: after `stuck_cycles` consecutive cycles whose executed
@@ -132,6 +134,9 @@ impl Default for ExecutiveConfig {
     }
 }
 
+/// The declarations [`ExecutiveConfig::rearm_m`] keeps (the oldest is forgotten).
+pub const MAX_DECLARATIONS: usize = 64;
+
 /// [`ExecutiveConfig::rearm_m`]: twice the evaluation's goal tolerance of 1 m.
 fn default_rearm_m() -> f64 {
     2.0
@@ -143,6 +148,10 @@ fn default_rearm_m() -> f64 {
 pub struct Goal {
     pub id: u64,
     pub image: Image,
+    /// The ground's goal or route command it belongs to: a new one forgets where
+    /// arrivals were declared ([`ExecutiveConfig::rearm_m`]).
+    #[serde(default)]
+    pub route: u64,
 }
 
 /// Everything one cycle decides from besides the executive's own state: what the
@@ -302,9 +311,11 @@ pub struct ExecutiveState {
     pub last_pose: Option<Pose2>,
     pub last_t: Option<f64>,
     pub goal_id: Option<u64>,
-    /// Where the last arrival was declared ([`ExecutiveConfig::rearm_m`]).
+    /// Where arrivals were declared on the current route ([`ExecutiveConfig::rearm_m`]).
     #[serde(default)]
-    pub declared_at: Option<(f64, f64)>,
+    pub declared: VecDeque<(f64, f64)>,
+    #[serde(default)]
+    pub route: Option<u64>,
     pub settings: Option<shared::protocol::RiskSettings>,
     pub gamma: f32,
     pub alpha: f64,
@@ -365,8 +376,9 @@ pub struct Executive {
     last_pose: Option<Pose2>,
     last_t: Option<f64>,
     goal_id: Option<u64>,
-    /// Where the last arrival was declared, until the rover is `rearm_m` from it.
-    declared_at: Option<(f64, f64)>,
+    /// Where arrivals were declared on the current route (at most [`MAX_DECLARATIONS`]).
+    declared: VecDeque<(f64, f64)>,
+    route: Option<u64>,
     settings: Option<shared::protocol::RiskSettings>,
     no_safe_s: f64,
     footprint: f64,
@@ -413,7 +425,8 @@ impl Executive {
             last_pose: None,
             last_t: None,
             goal_id: None,
-            declared_at: None,
+            declared: VecDeque::new(),
+            route: None,
             settings: None,
             no_safe_s: 0.0,
             footprint,
@@ -439,7 +452,8 @@ impl Executive {
             last_pose: self.last_pose,
             last_t: self.last_t,
             goal_id: self.goal_id,
-            declared_at: self.declared_at,
+            declared: self.declared.clone(),
+            route: self.route,
             settings: self.settings.clone(),
             gamma: self.cfg.gamma,
             alpha: self.cfg.alpha,
@@ -474,7 +488,8 @@ impl Executive {
         self.last_pose = st.last_pose;
         self.last_t = st.last_t;
         self.goal_id = st.goal_id;
-        self.declared_at = st.declared_at;
+        self.declared = st.declared;
+        self.route = st.route;
         self.settings = st.settings;
         self.cfg.gamma = st.gamma;
         self.cfg.alpha = st.alpha;
@@ -539,11 +554,18 @@ impl Executive {
         error
     }
 
-    /// Takes the goal's id: a new goal forgets the arrival state.
-    pub fn take_goal(&mut self, goal_id: Option<u64>) {
+    /// Takes the goal: a new goal forgets the arrival state; a new route (or none)
+    /// forgets where arrivals were declared.
+    pub fn take_goal(&mut self, goal: Option<&Goal>) {
+        let goal_id = goal.map(|g| g.id);
         if goal_id != self.goal_id {
             self.reset_goal();
             self.goal_id = goal_id;
+        }
+        let route = goal.map(|g| g.route);
+        if route != self.route {
+            self.declared.clear();
+            self.route = route;
         }
     }
 
@@ -622,7 +644,7 @@ impl Executive {
             .settings
             .as_ref()
             .and_then(|st| self.take_settings(st));
-        self.take_goal(inputs.goal.as_ref().map(|g| g.id));
+        self.take_goal(inputs.goal.as_ref());
         let pose = inputs.pose.pose;
         let travelled = self
             .last_pose
@@ -871,21 +893,24 @@ impl Executive {
         } else {
             self.near = 0;
         }
-        // Until the rover is `rearm_m` from its last declaration, the estimates it reads
-        // there (of the goal view just reached) count for neither rule.
-        match self.declared_at {
-            Some((x, y)) if (pose.x - x).hypot(pose.y - y) >= self.cfg.rearm_m => {
-                self.declared_at = None;
-            }
-            Some(_) => self.reset_goal(),
-            None => {}
+        // Within `rearm_m` of a place where it declared an arrival, the estimates the
+        // rover reads (of a goal view already reached) count for neither rule.
+        let declared_here = self
+            .declared
+            .iter()
+            .any(|&(x, y)| (pose.x - x).hypot(pose.y - y) < self.cfg.rearm_m);
+        if declared_here {
+            self.reset_goal();
         }
         let arrived = goal.is_some()
-            && self.declared_at.is_none()
+            && !declared_here
             && (self.near >= self.cfg.arrival_cycles || self.receding >= self.cfg.arrival_cycles);
         if arrived {
             self.reset_goal();
-            self.declared_at = Some((pose.x, pose.y));
+            if self.declared.len() >= MAX_DECLARATIONS {
+                self.declared.pop_front();
+            }
+            self.declared.push_back((pose.x, pose.y));
         }
         let ms = |a: Instant, b: Instant| (b - a).as_secs_f32() * 1e3;
         Ok(CycleReport {

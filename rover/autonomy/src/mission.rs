@@ -204,7 +204,7 @@ impl Autonomy {
             return out;
         }
         let goal = match state.current_goal() {
-            Some(g) => match self.goal_image(g) {
+            Some(g) => match self.goal_image(g, state.route_epoch) {
                 Ok(img) => Some(img),
                 Err(e) => {
                     out.changes.push(AutonomyChange::SafeStopped {
@@ -519,11 +519,13 @@ impl Autonomy {
         Some(CameraFrame { cycle, png })
     }
 
-    /// The goal of the cycle; a new id whenever the commanded image changes.
-    fn goal_image(&mut self, g: &GoalImage) -> Result<Goal, String> {
-        if let Some((png, goal)) = &self.goal
+    /// The goal of the cycle on route `route` (the command state's `route_epoch`); a new
+    /// id whenever the commanded image changes.
+    fn goal_image(&mut self, g: &GoalImage, route: u64) -> Result<Goal, String> {
+        if let Some((png, goal)) = &mut self.goal
             && *png == g.png
         {
+            goal.route = route;
             return Ok(goal.clone());
         }
         let image = Image::decode_png(&g.png)?;
@@ -531,6 +533,7 @@ impl Autonomy {
         let goal = Goal {
             id: self.next_goal_id,
             image,
+            route,
         };
         self.goal = Some((g.png.clone(), goal.clone()));
         Ok(goal)

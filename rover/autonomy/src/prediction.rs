@@ -121,7 +121,7 @@ pub fn predict_cycle(
     }
     if let Some(g) = &draft.goal {
         inputs.goal = g.clone();
-        exec.take_goal(inputs.goal.as_ref().map(|g| g.id));
+        exec.take_goal(inputs.goal.as_ref());
     }
     exec.plan(&inputs)
 }

@@ -148,7 +148,11 @@ fn cycle_setup(cfg: ExecutiveConfig) -> (Executive, autonomy::executive::CycleIn
         Ok(e) => e,
         Err(e) => panic!("evaluation bench: {e}"),
     };
-    let goal = autonomy::executive::Goal { id: 1, image };
+    let goal = autonomy::executive::Goal {
+        id: 1,
+        image,
+        route: 1,
+    };
     match autonomy::driver::sense(
         &mut vehicle,
         &vehicle::ManualClock::default(),

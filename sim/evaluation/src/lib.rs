@@ -1015,7 +1015,15 @@ fn trial_setup(
     let vehicle = trial_vehicle_with(world.clone(), trial, cfg.seed, mismatch)?;
     let capability = mismatch.capability(vehicle.capability());
     let exec = Executive::new(policy, capability, trial.start, cfg)?;
-    Ok((exec, vehicle, Goal { id: 1, image }))
+    Ok((
+        exec,
+        vehicle,
+        Goal {
+            id: 1,
+            image,
+            route: 1,
+        },
+    ))
 }
 
 fn drive_from(

@@ -65,6 +65,7 @@ fn cycles(
     let goal = Goal {
         id: 1,
         image: world.goal_image(&trial).unwrap(),
+        route: 1,
     };
     let seed = cfg.seed;
     let mut vehicle = evaluation::trial_vehicle(world.clone(), &trial, seed).unwrap();
@@ -271,4 +272,56 @@ fn vanilla_runs_the_same_selection_rule_as_the_guarded_methods() {
     }
     let (nomad, _, _) = cycles("drive-open.toml", cfg(SelectionRule::FirstSample, 0), 12);
     assert!(nomad.iter().all(|r| r.chosen == Some(0)));
+}
+
+/// After an arrival the rover declares the next goal of the same route nowhere within
+/// 2 m of where it declared (a goal view already reached, such as the survey flag it just
+/// reached, is not taken for the next goal's); a new route forgets the declarations.
+/// The threshold is set so high that the distance rule fires on every cycle.
+#[test]
+fn a_route_goal_is_not_declared_where_the_last_one_was() {
+    use autonomy::executive::{Executive, Goal};
+    let (world, trial, policy) = load("drive-open.toml");
+    let image = world.goal_image(&trial).unwrap();
+    let cfg = ExecutiveConfig {
+        samples: 8,
+        arrival_steps: 1e6,
+        seed: 1,
+        ..Default::default()
+    };
+    assert_eq!(cfg.rearm_m, 2.0);
+    let mut vehicle = evaluation::trial_vehicle(world.clone(), &trial, 1).unwrap();
+    let mut exec = Executive::new(policy, vehicle.capability(), trial.start, cfg).unwrap();
+    let mut clock = vehicle::ManualClock::default();
+    let mut cycle = |exec: &mut Executive, id: u64, route: u64| {
+        clock.t = vehicle.sim.time_s();
+        let goal = Goal {
+            id,
+            image: image.clone(),
+            route,
+        };
+        let st = autonomy::step(exec, &mut vehicle, &clock, Some(goal), None, &[], None).unwrap();
+        (st.report.arrived, st.report.pose)
+    };
+    // The first goal arrives after `arrival_cycles` (2) cycles.
+    assert!(!cycle(&mut exec, 1, 1).0);
+    let (arrived, at) = cycle(&mut exec, 1, 1);
+    assert!(arrived, "the distance rule fires on the second cycle");
+    // The route's next goal: not while the rover is within 2 m of that spot.
+    let mut near = 0;
+    for _ in 0..40 {
+        let (arrived, p) = cycle(&mut exec, 2, 1);
+        let d = (p.x - at.x).hypot(p.y - at.y);
+        if d < 2.0 {
+            assert!(!arrived, "declared {d:.2} m from the last declaration");
+            near += 1;
+        } else if arrived {
+            break;
+        }
+    }
+    assert!(near >= 3, "only {near} cycles near the last declaration");
+    // A new route (the ground's goal command) may be declared right there.
+    let (first, _) = cycle(&mut exec, 3, 2);
+    let (arrived, _) = cycle(&mut exec, 3, 2);
+    assert!(!first && arrived, "a new route arrives after two cycles");
 }

@@ -172,6 +172,7 @@ fn every_executed_trajectory_is_within_the_gamma_in_force_on_hundreds_of_random_
         let goal = Goal {
             id: 1,
             image: world.goal_image(&trial).unwrap(),
+            route: 1,
         };
         let mut vehicle = evaluation::trial_vehicle(world.clone(), &trial, seed).unwrap();
         let radius = vehicle.capability().footprint_radius;

@@ -784,6 +784,8 @@ impl ConsoleState {
             d.goal = Some(Some(autonomy::Goal {
                 id: u64::MAX - i as u64,
                 image,
+                // A goal command is a new route.
+                route: u64::MAX - i as u64,
             }));
             d.goal_at = g.pose;
         }
