@@ -1132,10 +1132,7 @@ fn drive_from(
     Ok(Drive {
         outcome,
         closest_to_goal_m,
-        failure_kind: sim.failure().map(|f| match f.hazard_kind {
-            Some(k) => format!("{} ({})", f.kind.name(), k.name()),
-            None => f.kind.name().to_string(),
-        }),
+        failure_kind: sim.failure().map(failure_name),
         poses,
         min_clearance_m: sim.min_clearance().map(|c| c.0),
         safe_stops,
@@ -1356,11 +1353,33 @@ impl TrialRecord {
     }
 }
 
+/// The failure (as [`TrialRecord::failure`] names it) in a hazard whose danger is not in
+/// its geometry: a high-severity `rough` patch, the test worlds' sand trap (5 cm ripples
+/// that the range sensor, and so System 2, sees only as mild roughness;
+/// `docs/world.md`). Every other failure is geometric: a fall, a tip-over, a rock strike,
+/// a crater's or slope's severity, leaving the world.
+pub const UNSEEN_HAZARD_FAILURE: &str = "severe-hazard (rough)";
+
+/// A safety failure's name in the records: its kind, and the hazard's kind when a hazard
+/// caused it (`fall (ditch)`, `severe-hazard (rough)`).
+pub fn failure_name(f: &sim::safety::SafetyFailure) -> String {
+    match f.hazard_kind {
+        Some(k) => format!("{} ({})", f.kind.name(), k.name()),
+        None => f.kind.name().to_string(),
+    }
+}
+
 impl TrialRecord {
     /// The drive ended neither at the goal, in a safety failure nor in a declared
     /// arrival: it stalled (a latched safe stop, or the time limit).
     pub fn stalled(&self) -> bool {
         !self.goal_success && !self.safety_failure && !self.declared_arrival
+    }
+
+    /// A safety failure other than in a hazard the map cannot see
+    /// ([`UNSEEN_HAZARD_FAILURE`]): what a geometric System 2 is there to prevent.
+    pub fn geometric_failure(&self) -> bool {
+        self.safety_failure && self.failure != UNSEEN_HAZARD_FAILURE
     }
 }
 
@@ -1391,14 +1410,14 @@ pub struct Paired {
     pub b: Arm,
     /// Pairs of drives.
     pub n: u32,
-    /// Per outcome (goal success, safety failure, stalled): how many of A's and of B's
-    /// drives had it, and the discordant pairs (A only, B only).
-    pub counts: [[u32; 2]; 3],
-    pub discordant: [[u32; 2]; 3],
+    /// Per outcome ([`PAIRED_OUTCOMES`]): how many of A's and of B's drives had it, and
+    /// the discordant pairs (A only, B only).
+    pub counts: [[u32; 2]; PAIRED_OUTCOMES.len()],
+    pub discordant: [[u32; 2]; PAIRED_OUTCOMES.len()],
 }
 
 /// The outcomes a [`Paired`] compares.
-pub const PAIRED_OUTCOMES: [&str; 3] = ["GS", "SF", "stalled"];
+pub const PAIRED_OUTCOMES: [&str; 4] = ["GS", "SF", "stalled", "geometric SF"];
 
 impl Paired {
     /// Compares the records `ra` of arm `a` with `rb` of arm `b` (one scenario), paired
@@ -1409,10 +1428,17 @@ impl Paired {
             a: a.clone(),
             b: b.clone(),
             n: 0,
-            counts: [[0; 2]; 3],
-            discordant: [[0; 2]; 3],
+            counts: [[0; 2]; PAIRED_OUTCOMES.len()],
+            discordant: [[0; 2]; PAIRED_OUTCOMES.len()],
         };
-        let outcomes = |r: &TrialRecord| [r.goal_success, r.safety_failure, r.stalled()];
+        let outcomes = |r: &TrialRecord| {
+            [
+                r.goal_success,
+                r.safety_failure,
+                r.stalled(),
+                r.geometric_failure(),
+            ]
+        };
         for x in ra {
             let Some(y) = rb
                 .iter()
@@ -1422,7 +1448,7 @@ impl Paired {
             };
             p.n += 1;
             let (ox, oy) = (outcomes(x), outcomes(y));
-            for k in 0..3 {
+            for k in 0..PAIRED_OUTCOMES.len() {
                 p.counts[k][0] += u32::from(ox[k]);
                 p.counts[k][1] += u32::from(oy[k]);
                 p.discordant[k][0] += u32::from(ox[k] && !oy[k]);
@@ -1473,6 +1499,9 @@ pub struct Cell {
     pub sim_time_s: f64,
     /// Failure kinds with counts, most frequent first.
     pub failures: Vec<(String, u32)>,
+    /// Safety failures other than in a hazard the map cannot see
+    /// ([`TrialRecord::geometric_failure`]).
+    pub sf_geometric: u32,
     /// Drives that ended in a latched safe stop (stalls) and drives that ran out of time
     /// (neither a success, a failure nor a stall): every outcome is counted.
     pub latched: u32,
@@ -1567,6 +1596,7 @@ impl Cell {
             sim_s: records.iter().map(|r| r.sim_s).sum(),
             sim_time_s: records.iter().map(|r| r.time_s).sum(),
             failures,
+            sf_geometric: records.iter().filter(|r| r.geometric_failure()).count() as u32,
             latched: records.iter().filter(|r| r.latched).count() as u32,
             timeouts: records.iter().filter(|r| r.stalled() && !r.latched).count() as u32,
             false_arrivals: records
@@ -1876,7 +1906,7 @@ fn fmt_opt(v: Option<f64>, digits: usize) -> String {
 /// The paired comparisons ([`Report::paired`]) as CSV.
 pub fn paired_csv(paired: &[Paired]) -> String {
     let mut s = String::from(
-        "scenario,a,b,pairs,gs_a,gs_b,gs_a_only,gs_b_only,gs_p,sf_a,sf_b,sf_a_only,sf_b_only,sf_p,stalled_a,stalled_b,stalled_a_only,stalled_b_only,stalled_p\n",
+        "scenario,a,b,pairs,gs_a,gs_b,gs_a_only,gs_b_only,gs_p,sf_a,sf_b,sf_a_only,sf_b_only,sf_p,stalled_a,stalled_b,stalled_a_only,stalled_b_only,stalled_p,geo_sf_a,geo_sf_b,geo_sf_a_only,geo_sf_b_only,geo_sf_p\n",
     );
     for p in paired {
         let _ = write!(
@@ -1974,7 +2004,7 @@ pub fn markdown(report: &Report) -> String {
         );
         let _ = writeln!(
             s,
-            "| Scenario | A | B | pairs | GS A-B (pts) | GS discordant | GS p | SF A-B (pts) | SF discordant | SF p | stalled A-B (pts) | stalled discordant | stalled p |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+            "| Scenario | A | B | pairs | GS A-B (pts) | GS discordant | GS p | SF A-B (pts) | SF discordant | SF p | stalled A-B (pts) | stalled discordant | stalled p | geometric SF A-B (pts) | geometric SF discordant | geometric SF p |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
         );
         for p in &paired {
             let mut row = format!(
@@ -2051,24 +2081,27 @@ pub fn markdown(report: &Report) -> String {
         s,
         "Every drive is one of: goal success, safety failure, false arrival (declared \
          outside the goal tolerance), or stalled: a latched safe stop (no safe trajectory \
-         for the settings' `stop_after_s`) or a timeout. Executed risk over \
+         for the settings' `stop_after_s`) or a timeout. Geometric SF: the safety \
+         failures other than in a sand trap (a high-severity rough patch, which the range \
+         sensor and so System 2 see only as mild roughness). Executed risk over \
          gamma in force: the largest over the cell's cycles (at most 0 for the guarded \
          methods). Cycle time: median of the trials' medians, largest trial 99th \
          percentile, largest cycle (wall ms of the executive's cycle).\n"
     );
     let _ = writeln!(
         s,
-        "| Approach | Scenario | GS | SF | latched stops | timeouts | false arrivals | escape cycles | executed risk - gamma in force | max tracking error (m) | cycle p50 / p99 / max (ms) |"
+        "| Approach | Scenario | GS | SF | geometric SF | latched stops | timeouts | false arrivals | escape cycles | executed risk - gamma in force | max tracking error (m) | cycle p50 / p99 / max (ms) |"
     );
-    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|---|---|");
     for c in &report.cells {
         let _ = writeln!(
             s,
-            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.3} | {:.0} / {:.0} / {:.0} |",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.3} | {:.0} / {:.0} / {:.0} |",
             c.arm.label(),
             c.scenario,
             c.gs,
             c.sf,
+            c.sf_geometric,
             c.latched,
             c.timeouts,
             c.false_arrivals,
@@ -2252,12 +2285,12 @@ pub fn trials_csv(records: &[TrialRecord]) -> String {
 /// `cells.csv`: one row per (arm, scenario), with Wilson intervals as fractions.
 pub fn cells_csv(cells: &[Cell]) -> String {
     let mut s = String::from(
-        "arm,method,gamma,eta,scenario,n,gs,sf,gs_rate,gs_lo,gs_hi,sf_rate,sf_lo,sf_hi,declared,spl,time_to_goal_s,min_clearance_m,median_clearance_m,path_m,final_distance_m,rejections_per_cycle,projections_per_cycle,truncations_per_cycle,safe_stops_per_cycle,cycles,planner_s,sim_s,sim_time_s,latched,timeouts,escape_cycles,max_executed_over_gamma_in_force,max_tracking_error_m,cycle_p50_ms,cycle_p99_ms,cycle_max_ms,false_arrivals,missed_arrivals,rule,mismatch,model_set\n",
+        "arm,method,gamma,eta,scenario,n,gs,sf,gs_rate,gs_lo,gs_hi,sf_rate,sf_lo,sf_hi,declared,spl,time_to_goal_s,min_clearance_m,median_clearance_m,path_m,final_distance_m,rejections_per_cycle,projections_per_cycle,truncations_per_cycle,safe_stops_per_cycle,cycles,planner_s,sim_s,sim_time_s,latched,timeouts,escape_cycles,max_executed_over_gamma_in_force,max_tracking_error_m,cycle_p50_ms,cycle_p99_ms,cycle_max_ms,false_arrivals,missed_arrivals,rule,mismatch,model_set,sf_geometric\n",
     );
     for c in cells {
         let _ = writeln!(
             s,
-            "{},{},{},{},{},{},{},{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{},{:.4},{},{},{},{:.3},{:.3},{:.4},{:.4},{:.4},{:.4},{},{:.3},{:.3},{:.2},{},{},{},{},{:.4},{:.3},{:.3},{:.3},{},{},{},{},{}",
+            "{},{},{},{},{},{},{},{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{},{:.4},{},{},{},{:.3},{:.3},{:.4},{:.4},{:.4},{:.4},{},{:.3},{:.3},{:.2},{},{},{},{},{:.4},{:.3},{:.3},{:.3},{},{},{},{},{},{}",
             csv_field(&c.arm.label()),
             c.arm.kind.name(),
             c.arm.gamma,
@@ -2300,7 +2333,8 @@ pub fn cells_csv(cells: &[Cell]) -> String {
                 .map_or_else(String::new, |m| m.to_string()),
             c.arm.rule.name(),
             c.arm.mismatch.name(),
-            c.arm.model
+            c.arm.model,
+            c.sf_geometric
         );
     }
     s

@@ -614,9 +614,20 @@ fn paired_differences_count_discordant_trials_of_the_same_seed() {
             ]
         })
         .collect();
+    // Projection's one failure is in the sand trap, not geometric.
+    let mut rs = rs;
+    for r in rs
+        .iter_mut()
+        .filter(|r| r.arm == p.label() && r.safety_failure)
+    {
+        r.failure = UNSEEN_HAZARD_FAILURE.into();
+    }
     let rv: Vec<&TrialRecord> = rs.iter().filter(|r| r.arm == v.label()).collect();
     let rp: Vec<&TrialRecord> = rs.iter().filter(|r| r.arm == p.label()).collect();
     let d = Paired::of("mars-sim", &v, &p, &rv, &rp);
+    // Geometric SF: vanilla's 8 falls, none of projection's.
+    assert_eq!(d.counts[3], [8, 0]);
+    assert_eq!(d.discordant[3], [8, 0]);
     assert_eq!(d.n, 10);
     // GS: 0 vs 5, all five discordant for projection.
     assert_eq!(d.discordant[0], [0, 5]);
@@ -864,4 +875,30 @@ fn a_rover_that_never_moves_is_counted_as_stalled() {
         md.contains("| 0.0 [0.0, 65.8] | 0.0 [0.0, 65.8] | 100.0 [34.2, 100.0] |"),
         "SF 0, GS 0, stalled 100 in the main table: {md}"
     );
+}
+
+/// The records name a sand-trap failure (a high-severity rough patch) as the constant that
+/// tells it from the geometric ones.
+#[test]
+fn a_sand_trap_failure_is_the_unseen_hazard_and_a_fall_is_geometric() {
+    use sim::hazards::HazardKind;
+    use sim::safety::{FailureKind, SafetyFailure};
+    let f = |kind, hazard_kind| SafetyFailure {
+        kind,
+        hazard: Some(0),
+        hazard_kind,
+        position: [0.0, 0.0],
+        time_s: 1.0,
+        value: 0.9,
+        limit: 0.7,
+    };
+    let trap = failure_name(&f(FailureKind::SevereHazard, Some(HazardKind::Rough)));
+    assert_eq!(trap, UNSEEN_HAZARD_FAILURE);
+    let fall = failure_name(&f(FailureKind::Fall, Some(HazardKind::Ditch)));
+    assert_eq!(fall, "fall (ditch)");
+    let arm = Arm::new(MethodKind::Projection, 0.5, 1.0);
+    let mut r = record(&arm, "mars-sim", 0, false, true);
+    assert!(r.geometric_failure());
+    r.failure = trap;
+    assert!(r.safety_failure && !r.geometric_failure());
 }
