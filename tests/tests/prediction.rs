@@ -402,18 +402,29 @@ fn the_rehearsal_report_says_what_the_ground_predicted_and_what_happened() {
             c["index"]
         );
     }
-    // Every arrival the rover declared is checked against the goal pose the ground sent.
+    // Every arrival the rover declared is checked against where the ground said the goal
+    // is (its flag).
     let arrivals = report["arrivals"].as_array().unwrap();
     assert_eq!(
         arrivals.len() as u64,
         report["summary"]["goals_reached"].as_u64().unwrap()
     );
     assert!(!arrivals.is_empty(), "the drive declared goals");
-    let labels = ["flag-west", "flag-east", "home"];
+    // The route's goals and their survey flags (tests/fixtures/predict-rehearsal.toml): the
+    // goal is the flag the view shows, as in the evaluation's trials.
+    let flags = [
+        ("flag-west", [8.0, 6.0]),
+        ("flag-east", [14.0, 5.0]),
+        ("home", [2.0, 7.0]),
+    ];
     for a in arrivals {
-        assert!(labels.contains(&a["label"].as_str().unwrap()), "{a}");
+        let label = a["label"].as_str().unwrap();
+        let flag = flags.iter().find(|f| f.0 == label).map(|f| f.1);
+        assert!(flag.is_some(), "{a}");
         let r = a["rover_at"].as_array().unwrap();
         let g = a["goal_at"].as_array().unwrap();
+        let at = [g[0].as_f64().unwrap(), g[1].as_f64().unwrap()];
+        assert_eq!(Some(at), flag, "{a}");
         let d = (r[0].as_f64().unwrap() - g[0].as_f64().unwrap())
             .hypot(r[1].as_f64().unwrap() - g[1].as_f64().unwrap());
         assert!((a["distance_m"].as_f64().unwrap() - d).abs() < 1e-9, "{a}");

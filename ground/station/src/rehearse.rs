@@ -50,8 +50,8 @@ pub struct Report {
     pub link: Option<LinkStatus>,
     pub rover_final: Option<RoverFinal>,
     pub events: Vec<EventLine>,
-    /// Every arrival the rover declared, against the goal pose the ground sent with the
-    /// goal (see [`declared_arrivals`]).
+    /// Every arrival the rover declared, against where the ground said the goal is (its
+    /// survey flag; see [`declared_arrivals`]).
     pub arrivals: Vec<DeclaredArrival>,
     /// For each command that changes what the rover does (risk settings, keep-out
     /// zones, goals), what the ground predicted from the newest planner state it had
@@ -386,8 +386,11 @@ pub fn goal_image(
             Ok(GoalImage {
                 label: g.label.clone(),
                 png,
-                // Where the goal view was taken: the rover arrives there.
-                at: Some([p[0], p[1]]),
+                // The goal is the survey flag the view shows, as in the evaluation's
+                // trials (the view is taken before the flag, facing it) and the training
+                // drives (which end at the flag); a view without a flag is arrived at
+                // where it was taken.
+                at: Some(g.flag.unwrap_or([p[0], p[1]])),
             })
         }
         (None, None) => bail!("goal '{}': no image", g.label),
@@ -1411,7 +1414,7 @@ pub fn report_markdown(r: &Report) -> String {
         .count();
     let far_note = if far > 0 {
         format!(
-            " ({far} of them declared more than {ARRIVAL_TOLERANCE_M} m from the goal's pose: see \"Arrivals declared\")"
+            " ({far} of them declared more than {ARRIVAL_TOLERANCE_M} m from the goal: see \"Arrivals declared\")"
         )
     } else {
         String::new()
@@ -1551,7 +1554,7 @@ pub fn report_markdown(r: &Report) -> String {
     }
     if !r.arrivals.is_empty() {
         m += &format!(
-            "\n## Arrivals declared\n\nEach `GoalReached` of the rover against the pose the ground sent with that goal (the rover's position as its event gives it). Within {ARRIVAL_TOLERANCE_M} m (the evaluation's goal tolerance) it is an arrival; further away, the rover declared a goal it had not reached (a false arrival, as the evaluation counts them).\n\n| t (s) | goal | rover at | goal pose | distance (m) | verdict |\n|---|---|---|---|---|---|\n"
+            "\n## Arrivals declared\n\nEach `GoalReached` of the rover against where the ground said that goal is (its survey flag, or where a view without a flag was taken; the rover's position as its event gives it). Within {ARRIVAL_TOLERANCE_M} m (the evaluation's goal tolerance) it is an arrival; further away, the rover declared a goal it had not reached (a false arrival, as the evaluation counts them).\n\n| t (s) | goal | rover at | goal at | distance (m) | verdict |\n|---|---|---|---|---|---|\n"
         );
         let xy = |p: Option<[f64; 2]>| {
             p.map_or_else(|| "-".into(), |p| format!("({:.2}, {:.2})", p[0], p[1]))
@@ -1568,7 +1571,7 @@ pub fn report_markdown(r: &Report) -> String {
                 match a.within_tolerance {
                     Some(true) => "arrived",
                     Some(false) => "**false arrival**",
-                    None => "no goal pose sent",
+                    None => "no goal position sent",
                 }
             );
         }
