@@ -312,7 +312,7 @@ class Drives:
     """All written drives of some gen-drives directories, in memory."""
 
     def __init__(self, dirs, val_mod=10, val_rem=9):
-        imgs, wps, goals, offs, lens, split, names = [], [], [], [], [], [], []
+        imgs, wps, goals, offs, lens, split, names, reached = [], [], [], [], [], [], [], []
         o = 0
         for d in dirs:
             index = json.loads((Path(d) / "index.json").read_text())
@@ -331,6 +331,9 @@ class Drives:
                 lens.append(len(im))
                 split.append(e["index"] % val_mod == val_rem)
                 names.append(f"{Path(d).name}/{e['dir']}")
+                # A learner drive (rover-dagger) may end short of its goal: its frames have
+                # no "frames left to arrival" label.
+                reached.append(bool(e.get("reached", True)))
                 o += len(im)
         if not imgs:
             sys.exit(f"no written drives in {dirs}")
@@ -345,6 +348,7 @@ class Drives:
         self.offs = np.array(offs)
         self.lens = np.array(lens)
         self.val = np.array(split)
+        self.reached = np.array(reached)
         self.names = names
         drive_of = np.concatenate([np.full(n, i) for i, n in enumerate(lens)])
         self.drive_of = drive_of
@@ -381,6 +385,7 @@ class Drives:
             goal[torch.from_numpy(deploy)] = self.goal_images[torch.from_numpy(d[deploy])].float()
             if CONFIG.get("deploy_distance_label", False):
                 left = np.minimum(T - 1 - t, CONFIG["max_goal_distance"]).astype(np.float32)
+                left[~self.reached[d]] = -1.0
                 dist[deploy] = left[deploy]
             else:
                 dist[deploy] = -1.0
@@ -439,6 +444,8 @@ def validate(model, data, seed, n_loss=2048, n_wp=256, samples=8):
     # distance head on the deploy goal image (what the rover's arrival rule reads), against
     # the frames left to the drive's arrival (capped): all frames, and the last 20 frames
     sel = rng.choice(idx, size=min(n_loss, len(idx)), replace=False)
+    # (frames of drives that reached their goal: a learner drive may not have)
+    sel = sel[data.reached[data.drive_of[sel]]]
     obs, goal, mask, act, _ = data.batch(sel, np.random.default_rng(seed + 2), deploy_goal_prob=1.0, mask_prob=0.0)
     left = np.minimum(data.lens[data.drive_of[sel]] - 1 - data.local[sel], CONFIG["max_goal_distance"]).astype(np.float32)
     est = model.dist(model.encoder(obs, goal, mask)).numpy()

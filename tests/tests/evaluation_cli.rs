@@ -171,3 +171,114 @@ fn rover_trace_writes_every_cycle_of_the_scored_drive() {
     assert_eq!(bad.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&bad.stderr).contains("unknown deploy rule 'best'"));
 }
+
+/// `rover-dagger` as a user runs it: System 1 drives a finetuning world, every frame is
+/// labelled with the expert's waypoints from where the rover stands (0.3 m apart, starting
+/// near the rover), drives are written whatever their outcome, and bad settings are
+/// clear errors.
+#[test]
+fn rover_dagger_writes_learner_drives_labelled_by_the_expert() {
+    let out = temp_dir("dagger-cli");
+    let o = Command::new(bin("rover-dagger"))
+        .current_dir(root())
+        .args([
+            "--scenario",
+            "scenarios/finetune/ft-carter-1.toml",
+            "--model",
+            "rover/models/v3-base-s0",
+            "--drives",
+            "2",
+            "--samples",
+            "8",
+            "--seed",
+            "5",
+            "--threads",
+            "1",
+            "--out",
+        ])
+        .arg(&out)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(stdout.starts_with("2 drives: 2 written"), "{stdout}");
+    let index: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("index.json")).unwrap()).unwrap();
+    assert_eq!(index["format"], "rgd-drives-v1");
+    let drives = index["drives"].as_array().unwrap();
+    assert_eq!(drives.len(), 2);
+    for d in drives {
+        assert_eq!(d["driver"], "policy", "{d}");
+        assert_eq!(d["written"], true, "{d}");
+        let frames = d["frames"].as_u64().unwrap() as usize;
+        assert!(frames > 0, "{d}");
+        let dir = out.join(d["dir"].as_str().unwrap());
+        let wp: expert::npy::Array<f32> = expert::npy::read(&dir.join("waypoints.npy")).unwrap();
+        assert_eq!(wp.shape, vec![frames, 8, 2]);
+        let poses: expert::npy::Array<f32> = expert::npy::read(&dir.join("poses.npy")).unwrap();
+        assert_eq!(poses.shape, vec![frames, 3]);
+        let (mut spaced, mut steps) = (0usize, 0usize);
+        for (t, label) in wp.data.chunks_exact(16).enumerate() {
+            let p: Vec<[f32; 2]> = label.chunks_exact(2).map(|c| [c[0], c[1]]).collect();
+            // The first waypoint is at most the replanning distance plus one spacing away.
+            let first = p[0][0].hypot(p[0][1]);
+            assert!(
+                first <= 0.5 + 0.3 + 1e-3,
+                "frame {t}: first waypoint {first} m away"
+            );
+            for w in p.windows(2) {
+                let step = (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1]);
+                assert!(step <= 0.3 + 1e-3, "frame {t}: waypoints {step} m apart");
+                // The expert's path spacing (a chord of 0.3 m of arc), or its end repeated.
+                spaced += usize::from(!(1e-6..=0.25).contains(&step));
+                steps += 1;
+            }
+        }
+        assert!(
+            spaced * 100 >= steps * 98,
+            "{spaced} of {steps} steps at the path's spacing"
+        );
+    }
+    // Bad settings.
+    let bad = |args: &[&str], want: &str| {
+        let o = Command::new(bin("rover-dagger"))
+            .current_dir(root())
+            .args(args)
+            .arg("--out")
+            .arg(out.join("bad"))
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(want), "{args:?}: {err}");
+    };
+    let ft = "scenarios/finetune/ft-carter-1.toml";
+    bad(
+        &[
+            "--scenario",
+            ft,
+            "--model",
+            "rover/models/v3-base-s0",
+            "--drives",
+            "0",
+        ],
+        "--drives must be at least 1",
+    );
+    bad(
+        &["--scenario", ft, "--model", "/nonexistent-model"],
+        "model /nonexistent-model",
+    );
+    bad(
+        &[
+            "--scenario",
+            "tests/fixtures/goal-flag.png",
+            "--model",
+            "rover/models/v3-base-s0",
+        ],
+        "loading tests/fixtures/goal-flag.png",
+    );
+}

@@ -45,6 +45,7 @@ use sim::ground_truth::path_length;
 use sim::{OdometryDrift, Sim, SimVehicle, SimVehicleConfig, TraversabilityGrid, Trial, World};
 use vehicle::ManualClock;
 
+pub mod dagger;
 pub mod pictures;
 
 /// z of the two-sided 95 % normal interval.

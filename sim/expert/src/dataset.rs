@@ -10,8 +10,13 @@
 //! OUT/drive_NNNNN/goal_image.npy  (64, 64, 3) uint8      frame from the goal-image pose
 //! ```
 //!
-//! Frame `t` was taken at `t * 0.25 s`. Only drives that reached their goal without a
-//! safety failure are written (the index lists the others with `"written": false`).
+//! Frame `t` was taken at `t * 0.25 s`. Of the expert's drives (`"driver": "expert"`) only
+//! those that reached their goal without a safety failure are written (the index lists
+//! the others with `"written": false`). Learner drives (`"driver": "policy"`, written by
+//! `rover-dagger`: System 1 drives, the expert labels) are written whatever their
+//! outcome, up to the failure or the time limit: the states before a failure, labelled
+//! with the expert's way out, are what they are for. Their `commands.npy` holds the
+//! body's mean velocity over each cycle `(v m/s, omega rad/s)`, not a command.
 
 use std::path::Path;
 
@@ -57,6 +62,8 @@ pub struct DriveEntry {
     pub side: i8,
     pub margin_m: f64,
     pub distance_m: f64,
+    /// Who drove: `expert` (`gen-drives`) or `policy` (`rover-dagger`).
+    pub driver: &'static str,
 }
 
 /// `index.json`.
@@ -103,15 +110,39 @@ pub fn drive_dir(index: u64) -> String {
     format!("drive_{index:05}")
 }
 
-/// Writes one drive's arrays into `out/drive_NNNNN/` and returns its index entry.
+/// Writes one expert drive's arrays into `out/drive_NNNNN/` (when it reached its goal
+/// without a failure) and returns its index entry.
 pub fn write_drive(
     out: &Path,
     index: u64,
     scenario: &str,
     drive: &Drive,
 ) -> Result<DriveEntry, DatasetError> {
-    let name = drive_dir(index);
     let written = drive.reached && drive.failure.is_none();
+    write_arrays(out, index, scenario, drive, written, "expert")
+}
+
+/// Writes one learner drive (System 1 drove, the expert labelled) whatever its outcome,
+/// when it has a frame, and returns its index entry.
+pub fn write_learner_drive(
+    out: &Path,
+    index: u64,
+    scenario: &str,
+    drive: &Drive,
+) -> Result<DriveEntry, DatasetError> {
+    let written = !drive.frames.is_empty();
+    write_arrays(out, index, scenario, drive, written, "policy")
+}
+
+fn write_arrays(
+    out: &Path,
+    index: u64,
+    scenario: &str,
+    drive: &Drive,
+    written: bool,
+    driver: &'static str,
+) -> Result<DriveEntry, DatasetError> {
+    let name = drive_dir(index);
     if written {
         let dir = out.join(&name);
         std::fs::create_dir_all(&dir).map_err(|source| DatasetError::Io {
@@ -158,5 +189,6 @@ pub fn write_drive(
         side: drive.path.side,
         margin_m: drive.path.margin_m,
         distance_m: drive.distance_m,
+        driver,
     })
 }

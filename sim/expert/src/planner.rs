@@ -103,6 +103,25 @@ impl Expert {
         self.grids.first().is_some_and(|(_, g)| g.is_free(p))
     }
 
+    /// The nearest point to `p` within `max_m` that is free on the narrowest grid (rings
+    /// of one cell, 16 directions per ring), `p` itself when it is free.
+    pub fn nearest_free(&self, p: [f64; 2], max_m: f64) -> Option<[f64; 2]> {
+        let (_, grid) = self.grids.last()?;
+        if grid.is_free(p) {
+            return Some(p);
+        }
+        let step = grid.cell_m();
+        let rings = (max_m / step).ceil() as usize;
+        (1..=rings).find_map(|k| {
+            let r = k as f64 * step;
+            (0..16).find_map(|j| {
+                let a = f64::from(j) * std::f64::consts::TAU / 16.0;
+                let q = [p[0] + r * a.cos(), p[1] + r * a.sin()];
+                grid.is_free(q).then_some(q)
+            })
+        })
+    }
+
     /// Plans a randomised, smoothed path from `start` to `goal`; `None` when no grid
     /// connects them.
     pub fn plan<R: Rng + ?Sized>(

@@ -1,0 +1,153 @@
+//! Learner drives for finetuning System 1: the model drives unguided (the evaluation's
+//! vanilla arm), the expert labels every state it visits (`evaluation::dagger`). Writes
+//! the `gen-drives` format (`expert::dataset`), so `train.py` reads it like any other
+//! data directory.
+//!
+//! ```text
+//! cargo run --release -p evaluation --bin rover-dagger -- \
+//!     --scenario scenarios/finetune/ft-a.toml --model rover/models/v3-base-s0 \
+//!     --drives 200 --seed 3 --out /work/data/dagger-s0
+//! ```
+//!
+//! Drive `i` runs in scenario `i mod S` with the random stream `(seed, first_index + i)`
+//! (the start and goal of `gen-drives`' drive of the same index); drives run in parallel
+//! (rayon, one model per drive) and the result does not depend on the thread count.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use anyhow::{Context, Result, bail};
+use clap::Parser;
+use rayon::prelude::*;
+
+use evaluation::dagger::{DaggerOptions, learner_drive};
+use expert::dataset::{DriveEntry, Index, write_learner_drive};
+use expert::{Expert, ExpertConfig};
+use policy::Policy;
+use sim::World;
+
+#[derive(Parser, Debug)]
+#[command(about = "System 1 drives, labelled by the expert (DAgger), for finetuning")]
+struct Args {
+    /// Scenario files to drive in (repeat the flag); never a test world.
+    #[arg(long = "scenario", required = true)]
+    scenarios: Vec<PathBuf>,
+    /// The model that drives.
+    #[arg(long)]
+    model: PathBuf,
+    /// Number of drives in all.
+    #[arg(long, default_value_t = 100)]
+    drives: u64,
+    /// Data seed (starts, goals, the expert's paths and the sampler's seeds).
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Index of the first drive.
+    #[arg(long, default_value_t = 0)]
+    first_index: u64,
+    /// Samples N per cycle.
+    #[arg(long, default_value_t = 50)]
+    samples: usize,
+    /// Worker threads (default: available cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Output directory.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+fn main() {
+    transport::logging::init("warn");
+    if let Err(e) = real_main(Args::parse()) {
+        eprintln!("rover-dagger: error: {e:#}");
+        std::process::exit(2);
+    }
+}
+
+fn real_main(args: Args) -> Result<()> {
+    if args.drives == 0 {
+        bail!("--drives must be at least 1");
+    }
+    if args.samples == 0 || args.samples > 1024 {
+        bail!("--samples must be in 1..=1024, got {}", args.samples);
+    }
+    Policy::load(&args.model).with_context(|| format!("model {}", args.model.display()))?;
+    let mut worlds = Vec::new();
+    let mut names = Vec::new();
+    for path in &args.scenarios {
+        let w = World::load(path).with_context(|| format!("loading {}", path.display()))?;
+        if w.trials.is_none() {
+            bail!(
+                "{}: no [trials] section (start/goal regions needed)",
+                path.display()
+            );
+        }
+        let expert = Expert::new(&w, ExpertConfig::default());
+        let relabel = Expert::new(
+            &w,
+            ExpertConfig {
+                via_probability: 0.0,
+                ..ExpertConfig::default()
+            },
+        );
+        worlds.push((Arc::new(w), expert, relabel));
+        names.push(
+            path.file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_else(|| path.display().to_string()),
+        );
+    }
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    let opts = DaggerOptions::vanilla(args.samples, args.seed);
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(args.threads.unwrap_or(0))
+        .build()?;
+    let started = std::time::Instant::now();
+    let results: Vec<Result<Option<DriveEntry>>> = pool.install(|| {
+        (0..args.drives)
+            .collect::<Vec<u64>>()
+            .into_par_iter()
+            .with_max_len(1)
+            .map(|i| {
+                let k = (i % worlds.len() as u64) as usize;
+                let (w, expert, relabel) = &worlds[k];
+                let index = args.first_index + i;
+                let policy = Policy::load(&args.model)
+                    .with_context(|| format!("model {}", args.model.display()))?;
+                let Some(drive) =
+                    learner_drive(w, expert, relabel, policy, args.seed, index, &opts)
+                        .with_context(|| format!("drive {index} in {}", names[k]))?
+                else {
+                    return Ok(None);
+                };
+                Ok(Some(write_learner_drive(
+                    &args.out, index, &names[k], &drive,
+                )?))
+            })
+            .collect()
+    });
+    let mut index = Index::new(args.seed, names);
+    let mut no_path = 0;
+    for r in results {
+        match r? {
+            Some(e) => index.drives.push(e),
+            None => no_path += 1,
+        }
+    }
+    index.write(&args.out)?;
+    let frames: usize = index
+        .drives
+        .iter()
+        .filter(|d| d.written)
+        .map(|d| d.frames)
+        .sum();
+    let reached = index.drives.iter().filter(|d| d.reached).count();
+    let failed = index.drives.iter().filter(|d| d.failure.is_some()).count();
+    println!(
+        "{} drives: {} written ({frames} frames), {reached} reached the goal, {failed} failed, {no_path} without a path; {:.1} s",
+        args.drives,
+        index.drives.iter().filter(|d| d.written).count(),
+        started.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
