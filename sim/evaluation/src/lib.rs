@@ -667,6 +667,9 @@ pub struct EvalOptions {
     /// Keep the trials already in the output's `trials.jsonl` (same arm, scenario, trial,
     /// seed and escape and stop settings) and run only the missing ones, appending to it.
     pub resume: bool,
+    /// With `resume`: run nothing, and write the outputs of the trials that every arm has
+    /// already driven on a scenario (a run in progress, reported on paired trials).
+    pub report_only: bool,
     /// The risk settings' escape ceiling (`None`: never escape) and patience before a
     /// latched safe stop, which ends the drive as a stall (`None`: never latch).
     pub escape_gamma: Option<f32>,
@@ -2527,6 +2530,26 @@ pub fn run(opts: &EvalOptions, scenarios: &[ScenarioRun], jsonl: Option<&Path>) 
                     None => jobs.push((ai, si, t)),
                 }
             }
+        }
+    }
+    if opts.report_only {
+        // Only the trials that every arm drove on a scenario: the cells stay paired.
+        let missing: std::collections::HashSet<(String, u32)> = jobs
+            .iter()
+            .map(|&(_, si, t)| {
+                (
+                    scenarios[si].name.clone(),
+                    scenarios[si].trials[t].trial.index,
+                )
+            })
+            .collect();
+        kept.retain(|r| !missing.contains(&(r.scenario.clone(), r.trial)));
+        jobs.clear();
+        if opts.progress {
+            eprintln!(
+                "rover-eval: report only: {} drives of trials every arm drove",
+                kept.len()
+            );
         }
     }
     if opts.resume && opts.progress {

@@ -316,6 +316,7 @@ fn options(scenarios: Vec<PathBuf>, out: PathBuf) -> EvalOptions {
         draw_trials: 2,
         progress: false,
         resume: false,
+        report_only: false,
         escape_gamma: Some(0.9),
         stop_after_s: Some(10.0),
         arrival_steps: autonomy::ExecutiveConfig::default().arrival_steps,
@@ -569,6 +570,24 @@ fn a_resumed_evaluation_runs_only_the_missing_trials() {
     // Everything done: nothing runs, same records.
     let third = run(&o, &worlds, Some(&jsonl)).unwrap();
     assert_eq!(third.records.len(), 2);
+    // A report of a run in progress: a second arm and a third trial asked for, nothing
+    // run; only the trials every arm drove are reported, and none here.
+    let mut partial = o.clone();
+    partial.methods = vec![MethodKind::Projection, MethodKind::Vanilla];
+    partial.trials = 3;
+    partial.report_only = true;
+    let report = run(&partial, &prepare(&partial).unwrap(), Some(&jsonl)).unwrap();
+    assert!(report.records.is_empty(), "{:?}", report.records.len());
+    // With one arm, the two trials it drove (not the third).
+    partial.methods = vec![MethodKind::Projection];
+    let report = run(&partial, &prepare(&partial).unwrap(), Some(&jsonl)).unwrap();
+    assert_eq!(report.records.len(), 2);
+    let after: usize = std::fs::read_to_string(&jsonl)
+        .unwrap()
+        .lines()
+        .filter(|l| serde_json::from_str::<TrialRecord>(l).is_ok())
+        .count();
+    assert_eq!(after, 2, "a report runs and appends nothing");
     // A line in the middle that is not a record is an error naming it.
     std::fs::write(&jsonl, format!("not json\n{}\n", lines[0])).unwrap();
     let e = run(&o, &worlds, Some(&jsonl)).unwrap_err().to_string();

@@ -86,6 +86,10 @@ struct Args {
     /// trials before) and run only the missing ones; the outputs cover all of them.
     #[arg(long)]
     resume: bool,
+    /// Run nothing: write the outputs of the trials in OUT/trials.jsonl that every arm has
+    /// driven on a scenario (a run in progress, on paired trials; implies --resume).
+    #[arg(long)]
+    report_only: bool,
     /// Escape ceiling of the risk settings (at least gamma), or `never` (default: the
     /// protocol's default).
     #[arg(long)]
@@ -170,7 +174,8 @@ fn real_main(a: Args) -> anyhow::Result<()> {
         out: a.out.clone(),
         draw_trials: a.draw_trials,
         progress: !a.quiet,
-        resume: a.resume,
+        resume: a.resume || a.report_only,
+        report_only: a.report_only,
         escape_gamma: limit(
             "escape-gamma",
             a.escape_gamma.as_deref(),

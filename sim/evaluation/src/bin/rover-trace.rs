@@ -96,6 +96,7 @@ fn real_main(a: Args) -> anyhow::Result<()> {
         draw_trials: 0,
         progress: false,
         resume: false,
+        report_only: false,
         // The risk settings' defaults, as `rover-eval` takes them.
         escape_gamma: shared::protocol::RiskSettings::default()
             .escape_gamma
