@@ -16,7 +16,7 @@ use policy::*;
 use vehicle::Image;
 
 /// Shipped models with fixtures.
-const MODELS: [&str; 11] = [
+const MODELS: [&str; 12] = [
     "base",
     "finetuned",
     "base-s1",
@@ -28,6 +28,7 @@ const MODELS: [&str; 11] = [
     "v3-finetuned-s0",
     "v3-finetuned-s1",
     "v3-finetuned-s2",
+    "v4-finetuned-dagger-s0",
 ];
 
 /// Largest accepted |Rust - Python| difference: absolute 1e-4 plus 1e-4 relative to the
