@@ -14,7 +14,6 @@
 //! (rayon, one model per drive) and the result does not depend on the thread count.
 
 use std::path::PathBuf;
-use std::sync::Arc;
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
@@ -24,7 +23,6 @@ use evaluation::dagger::{DaggerOptions, learner_drive};
 use expert::dataset::{DriveEntry, Index, write_learner_drive};
 use expert::{Expert, ExpertConfig};
 use policy::Policy;
-use sim::World;
 
 #[derive(Parser, Debug)]
 #[command(about = "System 1 drives, labelled by the expert (DAgger), for finetuning")]
@@ -73,15 +71,8 @@ fn real_main(args: Args) -> Result<()> {
     Policy::load(&args.model).with_context(|| format!("model {}", args.model.display()))?;
     let mut worlds = Vec::new();
     let mut names = Vec::new();
-    for path in &args.scenarios {
-        let w = World::load(path).with_context(|| format!("loading {}", path.display()))?;
-        if w.trials.is_none() {
-            bail!(
-                "{}: no [trials] section (start/goal regions needed)",
-                path.display()
-            );
-        }
-        let expert = Expert::new(&w, ExpertConfig::default());
+    for (w, expert, name) in expert::load_drive_worlds(&args.scenarios, &ExpertConfig::default())? {
+        // Re-planning from where the rover stands takes the shortest way (no via-point).
         let relabel = Expert::new(
             &w,
             ExpertConfig {
@@ -89,12 +80,8 @@ fn real_main(args: Args) -> Result<()> {
                 ..ExpertConfig::default()
             },
         );
-        worlds.push((Arc::new(w), expert, relabel));
-        names.push(
-            path.file_stem()
-                .map(|s| s.to_string_lossy().into_owned())
-                .unwrap_or_else(|| path.display().to_string()),
-        );
+        worlds.push((w, expert, relabel));
+        names.push(name);
     }
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;

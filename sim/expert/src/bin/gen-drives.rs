@@ -12,15 +12,13 @@
 //! `rover/training/README.md`.
 
 use std::path::PathBuf;
-use std::sync::Arc;
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
 use rayon::prelude::*;
 
 use expert::dataset::{Index, write_drive};
-use expert::{Expert, ExpertConfig, run_drive};
-use sim::World;
+use expert::{ExpertConfig, run_drive};
 
 #[derive(Parser, Debug)]
 #[command(about = "Expert drives (camera frames, poses, waypoint labels) for System 1 training")]
@@ -49,24 +47,11 @@ fn main() -> Result<()> {
     }
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
-    let mut worlds = Vec::new();
-    let mut names = Vec::new();
-    for path in &args.scenarios {
-        let w = World::load(path).with_context(|| format!("loading {}", path.display()))?;
-        if w.trials.is_none() {
-            bail!(
-                "{}: no [trials] section (start/goal regions needed)",
-                path.display()
-            );
-        }
-        let expert = Expert::new(&w, ExpertConfig::default());
-        worlds.push((Arc::new(w), expert));
-        names.push(
-            path.file_stem()
-                .map(|s| s.to_string_lossy().into_owned())
-                .unwrap_or_else(|| path.display().to_string()),
-        );
-    }
+    let (worlds, names): (Vec<_>, Vec<_>) =
+        expert::load_drive_worlds(&args.scenarios, &ExpertConfig::default())?
+            .into_iter()
+            .map(|(w, e, n)| ((w, e), n))
+            .unzip();
     let started = std::time::Instant::now();
     let results: Vec<Result<Option<expert::dataset::DriveEntry>>> = (0..args.drives)
         .into_par_iter()
