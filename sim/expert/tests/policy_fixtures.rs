@@ -16,7 +16,7 @@ use policy::*;
 use vehicle::Image;
 
 /// Shipped models with fixtures.
-const MODELS: [&str; 12] = [
+const MODELS: [&str; 14] = [
     "base",
     "finetuned",
     "base-s1",
@@ -29,6 +29,8 @@ const MODELS: [&str; 12] = [
     "v3-finetuned-s1",
     "v3-finetuned-s2",
     "v4-finetuned-dagger-s0",
+    "v4-finetuned-dagger-s1",
+    "v4-finetuned-dagger-s2",
 ];
 
 /// Largest accepted |Rust - Python| difference: absolute 1e-4 plus 1e-4 relative to the
