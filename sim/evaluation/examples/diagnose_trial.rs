@@ -21,7 +21,7 @@ fn main() -> anyhow::Result<()> {
     let trial = &sc.trials[0].trial;
     let world = sc.world.clone();
     let dir = if method == MethodKind::Finetuned {
-        "rover/models/v3-finetuned-s0"
+        "rover/models/v4-finetuned-dagger-s0"
     } else {
         "rover/models/v3-base-s0"
     };

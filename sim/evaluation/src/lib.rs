@@ -625,11 +625,11 @@ pub struct ModelSet {
 }
 
 impl ModelSet {
-    /// The shipped pair, `rover/models/v3-{base,finetuned}-s0` under `root`.
+    /// The shipped pair, `rover/models/v3-base-s0` and `v4-finetuned-dagger-s0` under `root`.
     pub fn shipped(root: &Path) -> Self {
         ModelSet {
             base: root.join("rover/models/v3-base-s0"),
-            finetuned: root.join("rover/models/v3-finetuned-s0"),
+            finetuned: root.join("rover/models/v4-finetuned-dagger-s0"),
         }
     }
 }

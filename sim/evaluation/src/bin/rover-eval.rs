@@ -61,7 +61,7 @@ struct Args {
     #[arg(long, default_values = ["rover/models/v3-base-s0"])]
     base_model: Vec<PathBuf>,
     /// Finetuned model directory (finetuned); one per --base-model.
-    #[arg(long, default_values = ["rover/models/v3-finetuned-s0"])]
+    #[arg(long, default_values = ["rover/models/v4-finetuned-dagger-s0"])]
     finetuned_model: Vec<PathBuf>,
     /// Comma-separated deploy rules, each run for every method: matched (the same
     /// selection, recovery, escape and arrival for every method), nomad (NoMaD's first

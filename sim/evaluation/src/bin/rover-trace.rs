@@ -47,7 +47,7 @@ struct Args {
     mismatch: String,
     #[arg(long, default_value = "rover/models/v3-base-s0")]
     base_model: PathBuf,
-    #[arg(long, default_value = "rover/models/v3-finetuned-s0")]
+    #[arg(long, default_value = "rover/models/v4-finetuned-dagger-s0")]
     finetuned_model: PathBuf,
     /// Mission-time limit, seconds (default: the scenario's).
     #[arg(long)]
