@@ -94,6 +94,24 @@ impl Index {
         }
     }
 
+    /// The index of the drives `entries` gives (`None`: a drive without a path, not
+    /// listed), and how many had no path.
+    pub fn of_drives(
+        seed: u64,
+        scenarios: Vec<String>,
+        entries: impl IntoIterator<Item = Option<DriveEntry>>,
+    ) -> (Self, usize) {
+        let mut index = Self::new(seed, scenarios);
+        let mut no_path = 0;
+        for e in entries {
+            match e {
+                Some(e) => index.drives.push(e),
+                None => no_path += 1,
+            }
+        }
+        (index, no_path)
+    }
+
     /// Writes `index.json` into `dir`.
     pub fn write(&self, dir: &Path) -> Result<(), DatasetError> {
         let path = dir.join("index.json");

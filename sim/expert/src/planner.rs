@@ -103,6 +103,14 @@ impl Expert {
         self.grids.first().is_some_and(|(_, g)| g.is_free(p))
     }
 
+    /// The same expert (the same grids, not rebuilt) planning without a via-point: the
+    /// shortest way.
+    pub fn without_via(&self) -> Expert {
+        let mut e = self.clone();
+        e.cfg.via_probability = 0.0;
+        e
+    }
+
     /// The nearest point to `p` within `max_m` that is free on the narrowest grid (rings
     /// of one cell, 16 directions per ring), `p` itself when it is free.
     pub fn nearest_free(&self, p: [f64; 2], max_m: f64) -> Option<[f64; 2]> {

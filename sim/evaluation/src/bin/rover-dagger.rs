@@ -21,7 +21,7 @@ use rayon::prelude::*;
 
 use evaluation::dagger::{DaggerOptions, learner_drive};
 use expert::dataset::{DriveEntry, Index, write_learner_drive};
-use expert::{Expert, ExpertConfig};
+use expert::ExpertConfig;
 use policy::Policy;
 
 #[derive(Parser, Debug)]
@@ -65,21 +65,19 @@ fn real_main(args: Args) -> Result<()> {
     if args.drives == 0 {
         bail!("--drives must be at least 1");
     }
-    if args.samples == 0 || args.samples > 1024 {
-        bail!("--samples must be in 1..=1024, got {}", args.samples);
+    if args.samples == 0 || args.samples > guidance::MAX_SAMPLES {
+        bail!(
+            "--samples must be in 1..={}, got {}",
+            guidance::MAX_SAMPLES,
+            args.samples
+        );
     }
     Policy::load(&args.model).with_context(|| format!("model {}", args.model.display()))?;
     let mut worlds = Vec::new();
     let mut names = Vec::new();
     for (w, expert, name) in expert::load_drive_worlds(&args.scenarios, &ExpertConfig::default())? {
         // Re-planning from where the rover stands takes the shortest way (no via-point).
-        let relabel = Expert::new(
-            &w,
-            ExpertConfig {
-                via_probability: 0.0,
-                ..ExpertConfig::default()
-            },
-        );
+        let relabel = expert.without_via();
         worlds.push((w, expert, relabel));
         names.push(name);
     }
@@ -113,14 +111,8 @@ fn real_main(args: Args) -> Result<()> {
             })
             .collect()
     });
-    let mut index = Index::new(args.seed, names);
-    let mut no_path = 0;
-    for r in results {
-        match r? {
-            Some(e) => index.drives.push(e),
-            None => no_path += 1,
-        }
-    }
+    let entries = results.into_iter().collect::<Result<Vec<_>>>()?;
+    let (index, no_path) = Index::of_drives(args.seed, names, entries);
     index.write(&args.out)?;
     let frames: usize = index
         .drives

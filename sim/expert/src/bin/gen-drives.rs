@@ -68,14 +68,8 @@ fn main() -> Result<()> {
             Ok(Some(e))
         })
         .collect();
-    let mut index = Index::new(args.seed, names);
-    let mut no_path = 0;
-    for r in results {
-        match r? {
-            Some(e) => index.drives.push(e),
-            None => no_path += 1,
-        }
-    }
+    let entries = results.into_iter().collect::<Result<Vec<_>>>()?;
+    let (index, no_path) = Index::of_drives(args.seed, names, entries);
     index.write(&args.out)?;
     let written: Vec<_> = index.drives.iter().filter(|d| d.written).collect();
     let frames: usize = written.iter().map(|d| d.frames).sum();
