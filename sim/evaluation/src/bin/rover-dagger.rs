@@ -20,8 +20,8 @@ use clap::Parser;
 use rayon::prelude::*;
 
 use evaluation::dagger::{DaggerOptions, learner_drive};
-use expert::dataset::{DriveEntry, Index, write_learner_drive};
 use expert::ExpertConfig;
+use expert::dataset::{DriveEntry, Index, write_learner_drive};
 use policy::Policy;
 
 #[derive(Parser, Debug)]
