@@ -14,7 +14,8 @@
 //! Labels are quoted (an arm's label has commas). Columns: `near_s` is the time within `BAND_M` of a dangerous footprint, `near_moving_m`
 //! the distance driven there (wall-following moves along it; a stop-and-back-off does
 //! not), `far_from_goal_m` the largest distance from the goal after the rover first came
-//! within `BAND_M` of a hazard (how far it went the wrong way round).
+//! within `BAND_M` of a hazard (how far it went the wrong way round; `start_distance_m` is
+//! where it began).
 use std::collections::HashMap;
 use std::path::Path;
 
@@ -43,7 +44,7 @@ fn main() -> anyhow::Result<()> {
     }
     let records = read_jsonl(Path::new(jsonl))?;
     println!(
-        "scenario,trial,model_set,arm,rule,mismatch,gs,sf,failure,stalled,latched,time_s,path_m,near_s,near_moving_m,far_from_goal_m,final_distance_m,rejections_per_cycle,projections_per_cycle,safe_stops"
+        "scenario,trial,model_set,arm,rule,mismatch,gs,sf,failure,stalled,latched,time_s,path_m,start_distance_m,near_s,near_moving_m,far_from_goal_m,final_distance_m,rejections_per_cycle,projections_per_cycle,safe_stops"
     );
     for r in &records {
         let Some(w) = worlds.get(&r.scenario) else {
@@ -73,8 +74,11 @@ fn main() -> anyhow::Result<()> {
             }
         }
         let stalled = !r.goal_success && !r.safety_failure;
+        let start_distance_m = r.poses.first().map_or(f64::NAN, |p| {
+            (f64::from(p[0]) - goal.x).hypot(f64::from(p[1]) - goal.y)
+        });
         println!(
-            "{},{},{},\"{}\",{},{},{},{},\"{}\",{},{},{:.2},{:.2},{:.2},{:.2},{:.2},{:.2},{:.1},{:.1},{}",
+            "{},{},{},\"{}\",{},{},{},{},\"{}\",{},{},{:.2},{:.2},{:.2},{:.2},{:.2},{:.2},{:.2},{:.1},{:.1},{}",
             r.scenario,
             r.trial,
             r.model_set,
@@ -88,6 +92,7 @@ fn main() -> anyhow::Result<()> {
             u8::from(r.latched),
             r.time_s,
             r.path_m,
+            start_distance_m,
             near_s,
             near_moving_m,
             if touched { far } else { f64::NAN },
