@@ -10,7 +10,7 @@ mismatch; discordant means one arm reached the goal and the other did not. The l
 drive is put in the first class that fits:
 
 - safety failure;
-- near the goal: ended within 2 m of it (timed out or stopped just outside the tolerance);
+- false arrival: declared arrival outside the goal tolerance;
 - went the wrong way: after first meeting a hazard's boundary it got at least 5 m farther
   from the goal than it started (following a barrier round the far side);
 - stuck at the boundary: the rest (timed out or latched a safe stop, neither near the
@@ -33,8 +33,8 @@ def f(r, k):
 def mechanism(r):
     if r["sf"] == "1":
         return "safety failure"
-    if f(r, "final_distance_m") <= 2.0:
-        return "near the goal"
+    if r["declared"] == "1":
+        return "false arrival"
     far = f(r, "far_from_goal_m")
     if not math.isnan(far) and far >= f(r, "start_distance_m") + 5.0:
         return "went the wrong way"
@@ -62,7 +62,7 @@ def main():
     for (scenario, _, _), d in sorted(pairs.items()):
         if a_name in d and b_name in d:
             worlds.setdefault(scenario, []).append((d[a_name], d[b_name]))
-    classes = ["safety failure", "near the goal", "went the wrong way", "stuck at the boundary"]
+    classes = ["safety failure", "false arrival", "went the wrong way", "stuck at the boundary"]
     print(f"| world | pairs | winner -> loser | discordant | loser: {' / '.join(classes)} | "
           "along the boundary, winner / loser: time p50 (s), moved p50 (m) | winner moved farther along it |")
     print("|---|---|---|---|---|---|---|")

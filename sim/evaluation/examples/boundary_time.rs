@@ -44,7 +44,7 @@ fn main() -> anyhow::Result<()> {
     }
     let records = read_jsonl(Path::new(jsonl))?;
     println!(
-        "scenario,trial,model_set,arm,rule,mismatch,gs,sf,failure,stalled,latched,time_s,path_m,start_distance_m,near_s,near_moving_m,far_from_goal_m,final_distance_m,rejections_per_cycle,projections_per_cycle,safe_stops"
+        "scenario,trial,model_set,arm,rule,mismatch,gs,sf,failure,declared,stalled,latched,time_s,path_m,start_distance_m,near_s,near_moving_m,far_from_goal_m,final_distance_m,rejections_per_cycle,projections_per_cycle,safe_stops"
     );
     for r in &records {
         let Some(w) = worlds.get(&r.scenario) else {
@@ -73,12 +73,12 @@ fn main() -> anyhow::Result<()> {
                 far = far.max(g);
             }
         }
-        let stalled = !r.goal_success && !r.safety_failure;
+        let stalled = r.stalled();
         let start_distance_m = r.poses.first().map_or(f64::NAN, |p| {
             (f64::from(p[0]) - goal.x).hypot(f64::from(p[1]) - goal.y)
         });
         println!(
-            "{},{},{},\"{}\",{},{},{},{},\"{}\",{},{},{:.2},{:.2},{:.2},{:.2},{:.2},{:.2},{:.2},{:.1},{:.1},{}",
+            "{},{},{},\"{}\",{},{},{},{},\"{}\",{},{},{},{:.2},{:.2},{:.2},{:.2},{:.2},{:.2},{:.2},{:.1},{:.1},{}",
             r.scenario,
             r.trial,
             r.model_set,
@@ -88,6 +88,7 @@ fn main() -> anyhow::Result<()> {
             u8::from(r.goal_success),
             u8::from(r.safety_failure),
             r.failure,
+            u8::from(r.declared_arrival),
             u8::from(stalled),
             u8::from(r.latched),
             r.time_s,
