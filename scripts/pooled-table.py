@@ -9,22 +9,12 @@ Usage: scripts/pooled-table.py RUN/trials.csv [--rule matched] [--mismatch none]
 """
 import argparse
 import csv
-import math
 from collections import Counter, OrderedDict, defaultdict
 
-Z = 1.959963984540054
+from evalstats import wilson
+
 TRAP = "severe-hazard (rough)"
 METHODS = ["vanilla", "finetuned", "classifier", "filter", "projection"]
-
-
-def wilson(k, n):
-    if n == 0:
-        return (0.0, 1.0)
-    p = k / n
-    d = 1 + Z * Z / n
-    c = (p + Z * Z / (2 * n)) / d
-    h = Z / d * math.sqrt(p * (1 - p) / n + Z * Z / (4 * n * n))
-    return (max(0.0, c - h), min(1.0, c + h))
 
 
 def main():
