@@ -59,7 +59,8 @@ pub struct ExecutiveConfig {
     /// `stuck_cycles = 0` (no recovery).
     pub selection: SelectionRule,
     /// Arrival: the distance head's estimate (steps) at or below this (0.75, chosen for
-    /// the recipe-v3 heads on the validation worlds; `docs/results.md`, "Arrival") ...
+    /// the recipe-v3 heads on the validation worlds; `docs/results.md`, "The distance head
+    /// trained on deploy goals") ...
     pub arrival_steps: f32,
     /// ... for this many consecutive cycles; or, once the estimate came within
     /// `pass_steps`, it has grown by `pass_rise_steps` for as many cycles (the rover

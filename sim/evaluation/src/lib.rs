@@ -679,6 +679,10 @@ pub struct EvalOptions {
     pub arrival_steps: f32,
 }
 
+/// The largest arrival threshold an evaluation accepts, steps of 0.25 s (the distance
+/// head's estimates near a goal are a few steps; 20 is 5 s of driving).
+pub const MAX_ARRIVAL_STEPS: f32 = 20.0;
+
 impl EvalOptions {
     /// Checks the numbers (not the files).
     pub fn validate(&self) -> Result<()> {
@@ -716,6 +720,14 @@ impl EvalOptions {
             && !(t.is_finite() && t > 0.0)
         {
             return bad(format!("--time-limit must be finite and > 0 s, got {t}"));
+        }
+        if !(self.arrival_steps.is_finite()
+            && (0.0..=MAX_ARRIVAL_STEPS).contains(&self.arrival_steps))
+        {
+            return bad(format!(
+                "--arrival-steps must be in [0, {MAX_ARRIVAL_STEPS}], got {}",
+                self.arrival_steps
+            ));
         }
         Ok(())
     }

@@ -77,6 +77,24 @@ fn options_parse_and_fail_clearly() {
     assert!(o.validate().unwrap_err().to_string().contains("--trials"));
 }
 
+/// rover-eval and rover-trace take the arrival threshold through the one validation.
+#[test]
+fn an_arrival_threshold_out_of_range_is_refused() {
+    let dir = temp_dir("arrival-bound");
+    let mut o = options(vec![dir.join("x.toml")], dir);
+    assert!(o.validate().is_ok());
+    for bad in [-0.5, 20.5, f32::NAN, f32::INFINITY] {
+        o.arrival_steps = bad;
+        let e = o.validate().unwrap_err().to_string();
+        assert!(
+            e.contains("--arrival-steps must be in [0, 20]"),
+            "{bad}: {e}"
+        );
+    }
+    o.arrival_steps = 20.0;
+    assert!(o.validate().is_ok());
+}
+
 #[test]
 fn a_bad_scenario_file_is_a_clear_error() {
     let dir = temp_dir("bad-scenario");

@@ -5,7 +5,7 @@
 //!
 //! ```text
 //! cargo run --release -p evaluation --bin rover-dagger -- \
-//!     --scenario scenarios/finetune/ft-a.toml --model rover/models/v3-base-s0 \
+//!     --scenario scenarios/finetune/ft-carter-1.toml --model rover/models/v3-base-s0 \
 //!     --drives 200 --seed 3 --out /work/data/dagger-s0
 //! ```
 //!

@@ -65,7 +65,7 @@ struct Args {
     finetuned_model: Vec<PathBuf>,
     /// Comma-separated deploy rules, each run for every method: matched (the same
     /// selection, recovery, escape and arrival for every method), nomad (NoMaD's first
-    /// sample, no recovery), no-recovery.
+    /// sample, no recovery), no-recovery, no-pass (arrival by the distance head alone).
     #[arg(long, default_value = "matched")]
     rules: String,
     /// Comma-separated model mismatches, each run for every method: none, odometry (pose
@@ -187,17 +187,16 @@ fn real_main(a: Args) -> anyhow::Result<()> {
             a.stop_after.as_deref(),
             shared::protocol::RiskSettings::default().stop_after_s,
         )?,
-        arrival_steps: match a.arrival_steps {
-            None => autonomy::ExecutiveConfig::default().arrival_steps,
-            Some(v) if v.is_finite() && (0.0..=20.0).contains(&v) => v,
-            Some(v) => anyhow::bail!("--arrival-steps must be in [0, 20], got {v}"),
-        },
+        arrival_steps: a
+            .arrival_steps
+            .unwrap_or(autonomy::ExecutiveConfig::default().arrival_steps),
     };
     if let Some(e) = opts.escape_gamma
         && e < opts.gamma
     {
         anyhow::bail!("--escape-gamma {e} is below --gamma {}", opts.gamma);
     }
+    opts.validate()?;
     let worlds = evaluation::prepare(&opts)?;
     std::fs::create_dir_all(&a.out)?;
     let arms = opts.arms();

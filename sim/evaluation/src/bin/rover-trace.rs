@@ -52,6 +52,10 @@ struct Args {
     /// Mission-time limit, seconds (default: the scenario's).
     #[arg(long)]
     time_limit: Option<f64>,
+    /// The arrival rule's threshold on the distance head's estimate, steps of 0.25 s, as
+    /// `rover-eval --arrival-steps` (default: the executive's).
+    #[arg(long)]
+    arrival_steps: Option<f32>,
     /// Output CSV (default: standard output).
     #[arg(long)]
     out: Option<PathBuf>,
@@ -102,7 +106,9 @@ fn real_main(a: Args) -> anyhow::Result<()> {
             .escape_gamma
             .map(|g| g as f32),
         stop_after_s: shared::protocol::RiskSettings::default().stop_after_s,
-        arrival_steps: autonomy::ExecutiveConfig::default().arrival_steps,
+        arrival_steps: a
+            .arrival_steps
+            .unwrap_or(autonomy::ExecutiveConfig::default().arrival_steps),
     };
     opts.validate()?;
     let sc = load_scenario(&a.scenario, a.trial, 1, a.time_limit)?;
