@@ -1,9 +1,10 @@
 #!/usr/bin/env python3
-"""What the losing arm did in every discordant pair of two arms (issue 14, item 7), from
-the CSV of `cargo run --release -p evaluation --example boundary_time` (one row per
-recorded drive, with the time and distance along the dangerous hazards' boundary).
+"""What the losing arm did in every discordant pair of two methods (issue 14, item 7), from
+an evaluation's `boundary.csv` (rover-eval writes it beside `trials.csv`, also with
+--report-only: one row per drive, with the time and distance along the dangerous
+hazards' boundary by the scorer's clearance).
 
-Usage: scripts/discordant.py BOUNDARY.csv [ARM_A ARM_B]   (default: filter projection)
+Usage: scripts/discordant.py RUN/boundary.csv [METHOD_A METHOD_B]   (default: filter projection)
 
 Pairs are the same scenario, trial and model set under the matched rule without
 mismatch; discordant means one arm reached the goal and the other did not. The loser's
@@ -27,7 +28,7 @@ from collections import Counter, OrderedDict, defaultdict
 
 
 def f(r, k):
-    return float(r[k])
+    return float(r[k]) if r[k] != "" else float("nan")
 
 
 def mechanism(r):
@@ -56,8 +57,12 @@ def main():
         for r in csv.DictReader(fh):
             if r["rule"] != "matched" or r["mismatch"] != "none":
                 continue
-            method = r["arm"].split("(")[0]
-            pairs[(r["scenario"], r["trial"], r["model_set"])][method] = r
+            method = r["method"]
+            cell = pairs[(r["scenario"], r["trial"], r["model_set"])]
+            if method in cell:
+                raise SystemExit(f"{path}: several {method} arms on {r['scenario']} trial "
+                                 f"{r['trial']}: give a run with one arm per method (no sweep)")
+            cell[method] = r
     worlds = OrderedDict()
     for (scenario, _, _), d in sorted(pairs.items()):
         if a_name in d and b_name in d:

@@ -2229,6 +2229,103 @@ fn csv_opt(v: Option<f64>) -> String {
     v.map_or_else(String::new, |x| format!("{x:.4}"))
 }
 
+/// The band along a dangerous hazard's footprint that counts as its boundary, metres
+/// (the scorer's clearance: the body's circumscribed circle to the footprint).
+pub const BOUNDARY_BAND_M: f64 = 0.5;
+
+/// What a drive did along the boundary of the dangerous hazards, from its recorded
+/// poses and the scorer's clearance (the sand trap is not dangerous to it): how a
+/// method that slides along the unsafe set differs from one that stops and backs off.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BoundaryFigures {
+    /// From the start to the goal, metres.
+    pub start_distance_m: f64,
+    /// Time within [`BOUNDARY_BAND_M`] of a dangerous footprint, seconds (cycles x 0.25 s).
+    pub near_s: f64,
+    /// Distance driven there, metres: wall-following moves along the boundary, a
+    /// stop-and-back-off does not.
+    pub near_moving_m: f64,
+    /// The largest distance from the goal after the rover first came within the band
+    /// (how far it went the wrong way round); `None` when it never came near a hazard.
+    pub far_from_goal_m: Option<f64>,
+}
+
+/// [`BoundaryFigures`] of `poses` (the start, then one per executed cycle) in `world`
+/// for a drive to `goal`.
+pub fn boundary_figures(world: &World, goal: [f64; 2], poses: &[[f32; 2]]) -> BoundaryFigures {
+    let at = |p: [f32; 2]| [f64::from(p[0]), f64::from(p[1])];
+    let to_goal = |p: [f64; 2]| (p[0] - goal[0]).hypot(p[1] - goal[1]);
+    let mut f = BoundaryFigures {
+        start_distance_m: poses.first().map_or(f64::NAN, |&p| to_goal(at(p))),
+        near_s: 0.0,
+        near_moving_m: 0.0,
+        far_from_goal_m: None,
+    };
+    for pair in poses.windows(2) {
+        let (a, b) = (at(pair[0]), at(pair[1]));
+        let near = world
+            .safety
+            .clearance(&world.hazards, b)
+            .is_some_and(|c| c.0 <= BOUNDARY_BAND_M);
+        if near {
+            f.near_s += CYCLE_S;
+            f.near_moving_m += (b[0] - a[0]).hypot(b[1] - a[1]);
+            f.far_from_goal_m.get_or_insert(0.0);
+        }
+        if let Some(far) = f.far_from_goal_m.as_mut() {
+            *far = far.max(to_goal(b));
+        }
+    }
+    f
+}
+
+/// `boundary.csv`: one row per drive, its outcome and its [`BoundaryFigures`]
+/// (`scripts/discordant.py` reads it). A record whose scenario is not among `worlds`
+/// is left out.
+pub fn boundary_csv(records: &[TrialRecord], worlds: &[ScenarioRun]) -> String {
+    let mut s = String::from(
+        "scenario,trial,model_set,arm,method,rule,mismatch,gs,sf,failure,declared,stalled,latched,time_s,path_m,final_distance_m,start_distance_m,near_s,near_moving_m,far_from_goal_m,rejections_per_cycle,projections_per_cycle,safe_stops\n",
+    );
+    for r in records {
+        let Some(w) = worlds.iter().find(|w| w.name == r.scenario) else {
+            continue;
+        };
+        let Ok(trial) = w.world.trial(r.trial) else {
+            continue;
+        };
+        let b = boundary_figures(&w.world, [trial.goal.x, trial.goal.y], &r.poses);
+        let _ = writeln!(
+            s,
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{:.2},{:.2},{:.3},{:.2},{:.2},{:.2},{},{:.1},{:.1},{}",
+            csv_field(&r.scenario),
+            r.trial,
+            r.model_set,
+            csv_field(&r.arm),
+            r.method,
+            r.rule,
+            r.mismatch,
+            u8::from(r.goal_success),
+            u8::from(r.safety_failure),
+            csv_field(&r.failure),
+            u8::from(r.declared_arrival),
+            u8::from(r.stalled()),
+            u8::from(r.latched),
+            r.time_s,
+            r.path_m,
+            r.final_distance_m,
+            b.start_distance_m,
+            b.near_s,
+            b.near_moving_m,
+            b.far_from_goal_m
+                .map_or(String::new(), |v| format!("{v:.2}")),
+            r.rejections_per_cycle,
+            r.projections_per_cycle,
+            r.safe_stops,
+        );
+    }
+    s
+}
+
 /// `trials.csv`: one row per trial.
 pub fn trials_csv(records: &[TrialRecord]) -> String {
     let mut s = String::from(
@@ -2699,7 +2796,7 @@ fn write_file(path: &Path, text: &str) -> Result<()> {
     })
 }
 
-/// Writes `results.md`, `trials.csv`, `cells.csv`, `sweep-*.csv` and the pictures into
+/// Writes `results.md`, `trials.csv`, `cells.csv`, `boundary.csv`, `sweep-*.csv` and the pictures into
 /// `out`; returns the files written. Tables and CSV are written before the pictures.
 pub fn write_outputs(report: &Report, worlds: &[ScenarioRun], out: &Path) -> Result<Vec<PathBuf>> {
     std::fs::create_dir_all(out).map_err(|e| EvalError::Output {
@@ -2720,6 +2817,7 @@ pub fn write_outputs(report: &Report, worlds: &[ScenarioRun], out: &Path) -> Res
     };
     put("trials.csv".into(), trials_csv(&report.records))?;
     put("cells.csv".into(), cells_csv(&report.cells))?;
+    put("boundary.csv".into(), boundary_csv(&report.records, worlds))?;
     put("paired.csv".into(), paired_csv(&report.paired()))?;
     for sw in &report.sweeps {
         put(

@@ -77,6 +77,41 @@ fn options_parse_and_fail_clearly() {
     assert!(o.validate().unwrap_err().to_string().contains("--trials"));
 }
 
+/// Time and distance along a dangerous footprint, and how far the drive went from the
+/// goal once it met one, from a path past the test world's rock and back.
+#[test]
+fn boundary_figures_count_only_the_cycles_along_a_hazard() {
+    let dir = temp_dir("boundary");
+    let path = dir.join("eval-small.toml");
+    std::fs::write(&path, SMALL_WORLD).unwrap();
+    let world = sim::World::load(&path).unwrap();
+    let clear = |p: [f64; 2]| world.safety.clearance(&world.hazards, p).unwrap().0;
+    let goal = [10.0, 4.0];
+    let poses: Vec<[f32; 2]> = vec![
+        [2.0, 4.0],
+        [4.0, 4.0],
+        [6.0, 4.0],
+        [7.0, 5.6],
+        [7.5, 5.6],
+        [3.0, 4.0],
+    ];
+    // The rock at (7, 6.5): the two middle poses are along it, the others well clear.
+    for (i, p) in poses.iter().enumerate() {
+        let c = clear([f64::from(p[0]), f64::from(p[1])]);
+        let along = i == 3 || i == 4;
+        assert_eq!(c <= BOUNDARY_BAND_M, along, "pose {i} clearance {c}");
+    }
+    let b = boundary_figures(&world, goal, &poses);
+    assert!((b.start_distance_m - 8.0).abs() < 1e-9, "{b:?}");
+    assert!((b.near_s - 0.5).abs() < 1e-9, "two cycles of 0.25 s: {b:?}");
+    let moved = 1.0f64.hypot(1.6) + 0.5;
+    assert!((b.near_moving_m - moved).abs() < 1e-6, "{b:?}");
+    // After meeting the rock it drove back to (3, 4), 7 m from the goal.
+    assert!((b.far_from_goal_m.unwrap() - 7.0).abs() < 1e-6, "{b:?}");
+    let open = boundary_figures(&world, goal, &poses[..3]);
+    assert_eq!((open.near_s, open.far_from_goal_m), (0.0, None));
+}
+
 /// rover-eval and rover-trace take the arrival threshold through the one validation.
 #[test]
 fn an_arrival_threshold_out_of_range_is_refused() {
@@ -538,6 +573,16 @@ fn a_tiny_evaluation_writes_its_files() {
     assert_eq!(jl.lines().count(), 4);
     let sw = std::fs::read_to_string(out.join("sweep-gamma.csv")).unwrap();
     assert_eq!(sw.lines().count(), 3, "{sw}");
+    // One boundary row per drive, read back as CSV (the quoted arm labels stay one field).
+    let bd = std::fs::read_to_string(out.join("boundary.csv")).unwrap();
+    let rows: Vec<&str> = bd.lines().collect();
+    assert_eq!(rows.len(), 5, "{bd}");
+    let width = rows[0].split(',').count();
+    for row in &rows[1..] {
+        assert!(row.starts_with("eval-small,"), "{row}");
+        let unquoted = row.split('"').step_by(2).collect::<String>();
+        assert_eq!(unquoted.split(',').count(), width, "{row}");
+    }
 }
 
 #[test]
