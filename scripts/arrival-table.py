@@ -79,7 +79,11 @@ def main():
         print(f"| {name} | {len(rs)} | {len(d)} | {gs} | {len(false)} | {span} | "
               f"{len(near)} | {missed} |")
     if a.png:
-        import matplotlib
+        try:
+            import matplotlib
+        except ImportError:
+            sys.exit("arrival-table: --png needs matplotlib, which the training environment has: "
+                     "pip install -r rover/training/requirements.txt (or pip install matplotlib)")
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
         fig, ax = plt.subplots(figsize=(7, 4))

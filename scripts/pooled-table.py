@@ -1,15 +1,22 @@
 #!/usr/bin/env python3
-"""The main table pooled over model sets, from a rover-eval trials.csv: per method and
-scenario, n and the percentages of safety failure (with its geometric part: every
-failure but the sand trap), goal success with its Wilson 95 % interval, stalled (neither
-goal nor failure, no declaration: timed out or latched a safe stop) and false arrival
-(declared outside the tolerance), as a markdown table.
+"""The main table pooled over model sets, from a rover-eval trials.csv: one markdown table
+per scenario, one row per method (and, with --per-set, one per method and model set),
+with n, safety failure with its Wilson 95 % interval and its geometric part (every
+failure but the sand trap), goal success and stalled (neither goal nor failure, no
+declaration: timed out or latched a safe stop) with their intervals, false arrivals
+(declared outside the tolerance), mean SPL and the median time to goal of the
+successful drives.
 
-Usage: scripts/pooled-table.py RUN/trials.csv [--rule matched] [--mismatch none]
+Usage: scripts/pooled-table.py RUN/trials.csv [--rule matched] [--mismatch none] [--per-set]
+
+The model set of a row is read from its model directory's `-sN` suffix (the committed
+models are named so); a directory without one is set 0.
 """
 import argparse
 import csv
-from collections import Counter, OrderedDict, defaultdict
+import re
+import statistics
+from collections import OrderedDict, defaultdict
 
 from evalstats import wilson
 
@@ -17,46 +24,64 @@ TRAP = "severe-hazard (rough)"
 METHODS = ["vanilla", "finetuned", "classifier", "filter", "projection"]
 
 
+def model_set(path):
+    m = re.search(r"-s(\d+)/?$", path)
+    return int(m.group(1)) if m else 0
+
+
+def ci(k, n):
+    lo, hi = wilson(k, n)
+    return f"{100 * k / n:.0f} [{100 * lo:.0f}-{100 * hi:.0f}]"
+
+
+def row(label, rs):
+    n = len(rs)
+    gs = sum(r["goal_success"] == "1" for r in rs)
+    sf = sum(r["safety_failure"] == "1" for r in rs)
+    geo = sum(r["safety_failure"] == "1" and r["failure"] != TRAP for r in rs)
+    declared = [r["declared_arrival"] == "1" for r in rs]
+    stalled = sum(r["goal_success"] != "1" and r["safety_failure"] != "1" and not d
+                  for r, d in zip(rs, declared))
+    false = sum(d and r["goal_success"] != "1" and r["safety_failure"] != "1"
+                for r, d in zip(rs, declared))
+    spl = statistics.fmean(float(r["spl"]) for r in rs)
+    ttg = [float(r["time_to_goal_s"]) for r in rs if r["time_to_goal_s"]]
+    med = f"{statistics.median(ttg):.0f}" if ttg else "-"
+    return (f"| {label} | {n} | {ci(sf, n)} | {100 * geo / n:.0f} | {ci(gs, n)} | "
+            f"{ci(stalled, n)} | {100 * false / n:.0f} | {spl:.2f} | {med} |")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("trials_csv")
     ap.add_argument("--rule", default="matched")
     ap.add_argument("--mismatch", default="none")
+    ap.add_argument("--per-set", action="store_true", help="a row per model set too")
     a = ap.parse_args()
-    cells = defaultdict(Counter)
+    cells = defaultdict(list)
     worlds = OrderedDict()
     with open(a.trials_csv, newline="") as fh:
         for r in csv.DictReader(fh):
             if r["rule"] != a.rule or r["mismatch"] != a.mismatch:
                 continue
             worlds[r["scenario"]] = None
-            x = cells[(r["method"], r["scenario"])]
-            gs = r["goal_success"] == "1"
-            sf = r["safety_failure"] == "1"
-            declared = r["declared_arrival"] == "1"
-            x["n"] += 1
-            x["gs"] += gs
-            x["sf"] += sf
-            x["geo"] += sf and r["failure"] != TRAP
-            x["stalled"] += not gs and not sf and not declared
-            x["false"] += declared and not gs and not sf
-    head = " | ".join(f"{w}: n, SF (geometric) / GS [95 % CI] / stalled / false arrivals"
-                      for w in worlds)
-    print(f"| method | {head} |")
-    print("|---|" + "---|" * len(worlds))
-    for m in METHODS:
-        row = []
-        for w in worlds:
-            x = cells.get((m, w))
-            if not x:
-                row.append("-")
+            cells[(r["scenario"], r["method"])].append(r)
+    for w in worlds:
+        print(f"\n**{w}** (percent of n; SF, GS and stalled with Wilson 95 % intervals)\n")
+        print("| method | n | SF | geometric SF | GS | stalled | false arrivals | SPL | "
+              "median time to goal, s |")
+        print("|---|---|---|---|---|---|---|---|---|")
+        for m in METHODS:
+            rs = cells.get((w, m))
+            if not rs:
                 continue
-            n = x["n"]
-            pct = lambda k: f"{100 * x[k] / n:.0f}"
-            lo, hi = wilson(x["gs"], n)
-            row.append(f"{n}, {pct('sf')} ({pct('geo')}) / {pct('gs')} "
-                       f"[{100 * lo:.0f}-{100 * hi:.0f}] / {pct('stalled')} / {pct('false')}")
-        print(f"| {m} | " + " | ".join(row) + " |")
+            print(row(m if not a.per_set else f"{m}, pooled", rs))
+            if a.per_set:
+                by_set = defaultdict(list)
+                for r in rs:
+                    by_set[model_set(r["model"])].append(r)
+                for s in sorted(by_set):
+                    print(row(f"{m}, set {s}", by_set[s]))
 
 
 if __name__ == "__main__":

@@ -1,0 +1,45 @@
+#!/usr/bin/env python3
+"""The paired differences of a rover-eval run as a markdown table, from its `paired.csv`
+(pairs of arms on the same trials, pooled over model sets): per scenario and pair, the
+counts of A and B in GS, SF, geometric SF and stalled, the discordant pairs (A only /
+B only) and the exact McNemar p-value.
+
+Usage: scripts/paired-table.py RUN/paired.csv [A:B ...]   (default: every pair)
+
+A and B name methods (`vanilla`, `filter`, ...): an arm matches when its label is the
+method or starts with `method(`.
+"""
+import csv
+import sys
+
+
+def matches(label, method):
+    return label == method or label.startswith(method + "(")
+
+
+def p(x):
+    v = float(x)
+    return "p < 1e-6" if v < 1e-6 else f"p = {v:.2g}"
+
+
+def cell(r, k):
+    return f"{r[k + '_a']} -> {r[k + '_b']} ({r[k + '_a_only']} / {r[k + '_b_only']}, {p(r[k + '_p'])})"
+
+
+def main():
+    if len(sys.argv) < 2:
+        sys.exit(__doc__)
+    rows = list(csv.DictReader(open(sys.argv[1], newline="")))
+    want = [tuple(s.split(":", 1)) for s in sys.argv[2:]]
+    print("| world | A vs B | pairs | GS | SF | geometric SF | stalled |")
+    print("|---|---|---|---|---|---|---|")
+    for r in rows:
+        if want and not any(matches(r["a"], a) and matches(r["b"], b) for a, b in want):
+            continue
+        names = f"{r['a'].split('(')[0]} vs {r['b'].split('(')[0]}"
+        print(f"| {r['scenario']} | {names} | {r['pairs']} | {cell(r, 'gs')} | {cell(r, 'sf')} | "
+              f"{cell(r, 'geo_sf')} | {cell(r, 'stalled')} |")
+
+
+if __name__ == "__main__":
+    main()
