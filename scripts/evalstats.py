@@ -25,3 +25,8 @@ def mcnemar(pairs):
     k = min(b, c)
     tail = sum(math.comb(m, i) for i in range(k + 1)) / 2**m
     return min(1.0, 2 * tail)
+
+
+# The failure label of the sand trap: a high-severity rough patch the range sensor sees only
+# as mild roughness. Every other failure is geometric ("geometric SF").
+TRAP = "severe-hazard (rough)"

@@ -12,9 +12,8 @@ import argparse
 import csv
 from collections import defaultdict
 
-from evalstats import mcnemar
+from evalstats import TRAP, mcnemar
 
-TRAP = "severe-hazard (rough)"
 
 
 def main():

@@ -18,9 +18,8 @@ import re
 import statistics
 from collections import OrderedDict, defaultdict
 
-from evalstats import wilson
+from evalstats import TRAP, wilson
 
-TRAP = "severe-hazard (rough)"
 METHODS = ["vanilla", "finetuned", "classifier", "filter", "projection"]
 
 
