@@ -30,9 +30,13 @@ pub struct CommandRecord {
     /// Expected rejection code for injected faults.
     pub expect_rejection: Option<String>,
     pub sent: f64,
-    /// The link took custody ("queued" at the link).
+    /// The link took custody ("queued" at the link): when its custody report was heard,
+    /// or, when that report was lost, when the first report of a later stage was heard
+    /// (the link radiates, delivers and expires only what it has in custody, and answers a
+    /// repeated offer of a finished bundle with how it ended, not with its custody).
     pub custody: Option<f64>,
-    /// First transmission ("radiated") and its expected arrival.
+    /// First transmission ("radiated") and its expected arrival: heard, or implied (as
+    /// custody is) by a later report of delivery or of no acknowledgement.
     pub radiated: Option<f64>,
     pub eta: Option<f64>,
     pub attempts: u32,
@@ -66,17 +70,30 @@ impl CommandRecord {
                 self.custody.get_or_insert(now);
             }
             BundleEvent::Radiated { attempt, eta } => {
+                self.custody.get_or_insert(now);
                 self.radiated.get_or_insert(now);
                 self.eta = Some(*eta);
                 self.attempts = *attempt;
             }
-            BundleEvent::Delivered { .. } => {}
+            BundleEvent::Delivered { .. } => {
+                self.custody.get_or_insert(now);
+                self.radiated.get_or_insert(now);
+                self.attempts = self.attempts.max(1);
+            }
             BundleEvent::Refused { reason } => {
                 self.link_outcome = Some("refused".into());
                 self.link_detail = Some(reason.clone());
             }
-            BundleEvent::Expired => self.link_outcome = Some("expired".into()),
-            BundleEvent::Unconfirmed => self.link_outcome = Some("unconfirmed".into()),
+            BundleEvent::Expired => {
+                self.custody.get_or_insert(now);
+                self.link_outcome = Some("expired".into());
+            }
+            BundleEvent::Unconfirmed => {
+                self.custody.get_or_insert(now);
+                self.radiated.get_or_insert(now);
+                self.attempts = self.attempts.max(1);
+                self.link_outcome = Some("unconfirmed".into());
+            }
         }
     }
 
@@ -866,5 +883,61 @@ impl Station {
 
     pub fn close(self) {
         let _ = self.session.close().wait();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// After a partition the link's custody report can be lost (dropped while its side of
+    /// the connection was congested) and the bundle delivered before the next offer; the
+    /// link then answers that offer with the delivery. The record still shows every stage
+    /// the bundle went through, never "sent" for a bundle the rover has.
+    #[test]
+    fn a_later_stage_implies_the_custody_whose_report_was_lost() {
+        let mut r = CommandRecord::default();
+        r.on_link_event(12.0, &BundleEvent::Delivered { receiver_t: 11.5 });
+        assert_eq!(
+            (r.custody, r.radiated, r.attempts),
+            (Some(12.0), Some(12.0), 1)
+        );
+        assert_eq!(r.stage(), "in flight");
+
+        // A report heard in order keeps its own time: later reports do not move it.
+        let mut r = CommandRecord::default();
+        r.on_link_event(3.0, &BundleEvent::CustodyAccepted);
+        r.on_link_event(
+            4.0,
+            &BundleEvent::Radiated {
+                attempt: 2,
+                eta: 9.0,
+            },
+        );
+        r.on_link_event(9.0, &BundleEvent::Delivered { receiver_t: 8.9 });
+        assert_eq!(
+            (r.custody, r.radiated, r.attempts),
+            (Some(3.0), Some(4.0), 2)
+        );
+
+        let mut r = CommandRecord::default();
+        r.on_link_event(5.0, &BundleEvent::Expired);
+        assert_eq!((r.custody, r.radiated), (Some(5.0), None));
+        assert_eq!(r.stage(), "expired");
+
+        let mut r = CommandRecord::default();
+        r.on_link_event(6.0, &BundleEvent::Unconfirmed);
+        assert_eq!((r.custody, r.radiated), (Some(6.0), Some(6.0)));
+
+        // A refusal may come before custody (queue full) or after (evicted): no custody
+        // is invented.
+        let mut r = CommandRecord::default();
+        r.on_link_event(
+            7.0,
+            &BundleEvent::Refused {
+                reason: "queue full".into(),
+            },
+        );
+        assert_eq!((r.custody, r.stage()), (None, "refused"));
     }
 }

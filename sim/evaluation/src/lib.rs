@@ -4,8 +4,8 @@
 //! Tables I and II are made.
 //!
 //! - **Arms**: a method (vanilla, finetuned, filter, classifier, projection) with its
-//!   parameters (gamma, eta) and model. Sweeps add one projection arm per gamma or one
-//!   classifier arm per eta.
+//!   parameters (gamma, eta) and model. Sweeps add one projection arm per gamma, step
+//!   count or recovery constant, or one classifier arm per eta.
 //! - **Trials**: trial `i` of a scenario is the scenario's seeded trial `i`
 //!   ([`sim::trials`]); the executive's seed is [`trial_seed`]`(seed, i)` and the
 //!   simulated vehicle's (sensor noise) is derived from it, the same for every arm
@@ -387,6 +387,12 @@ pub enum SweepParam {
     Eta,
     /// Denoising steps per planning call (the strided sampler), with projection.
     Steps,
+    /// The dead-end recovery's constants (`ExecutiveConfig::stuck_cycles`,
+    /// `explore_cycles`, `turn_cycles`), one at a time with the others at the
+    /// executive's defaults, with projection: constants to choose on validation worlds.
+    Stuck,
+    Explore,
+    Turn,
 }
 
 impl SweepParam {
@@ -395,18 +401,41 @@ impl SweepParam {
             SweepParam::Gamma => "gamma",
             SweepParam::Eta => "eta",
             SweepParam::Steps => "steps",
+            SweepParam::Stuck => "stuck",
+            SweepParam::Explore => "explore",
+            SweepParam::Turn => "turn",
         }
     }
     /// The method a sweep of this parameter runs.
     pub fn method(self) -> MethodKind {
         match self {
-            SweepParam::Gamma | SweepParam::Steps => MethodKind::Projection,
             SweepParam::Eta => MethodKind::Classifier,
+            _ => MethodKind::Projection,
+        }
+    }
+    /// Whether it is one of the recovery's constants (an [`Arm::recovery`]).
+    pub fn is_recovery(self) -> bool {
+        matches!(
+            self,
+            SweepParam::Stuck | SweepParam::Explore | SweepParam::Turn
+        )
+    }
+    /// A recovery constant's value in `cfg`.
+    fn recovery_value(self, cfg: &ExecutiveConfig) -> Option<u32> {
+        match self {
+            SweepParam::Stuck => Some(cfg.stuck_cycles),
+            SweepParam::Explore => Some(cfg.explore_cycles),
+            SweepParam::Turn => Some(cfg.turn_cycles),
+            _ => None,
         }
     }
 }
 
-/// `--sweep gamma=0.2,0.4`, `--sweep eta=0,1,4` or `--sweep steps=10,5,3,2`.
+/// Largest recovery constant a sweep may ask for, cycles (50 s of planning).
+pub const MAX_RECOVERY_CYCLES: f32 = 200.0;
+
+/// `--sweep gamma=0.2,0.4`, `--sweep eta=0,1,4`, `--sweep steps=10,5,3,2`, or one of the
+/// recovery's constants: `--sweep stuck=4,8,16`, `explore=8,16,32`, `turn=0,6,12`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Sweep {
     pub param: SweepParam,
@@ -417,16 +446,19 @@ impl Sweep {
     pub fn parse(s: &str) -> Result<Self> {
         let (name, list) = s.split_once('=').ok_or_else(|| {
             EvalError::Options(format!(
-                "--sweep needs PARAM=V1,V2,... (gamma, eta or steps), got '{s}'"
+                "--sweep needs PARAM=V1,V2,... (gamma, eta, steps, stuck, explore or turn), got '{s}'"
             ))
         })?;
         let param = match name.trim() {
             "gamma" => SweepParam::Gamma,
             "eta" => SweepParam::Eta,
             "steps" => SweepParam::Steps,
+            "stuck" => SweepParam::Stuck,
+            "explore" => SweepParam::Explore,
+            "turn" => SweepParam::Turn,
             other => {
                 return Err(EvalError::Options(format!(
-                    "--sweep: unknown parameter '{other}' (gamma, eta or steps)"
+                    "--sweep: unknown parameter '{other}' (gamma, eta, steps, stuck, explore or turn)"
                 )));
             }
         };
@@ -457,6 +489,15 @@ fn check_param(param: SweepParam, x: f32) -> Result<()> {
         SweepParam::Gamma => x.is_finite() && x > 0.0,
         SweepParam::Eta => x.is_finite() && x >= 0.0,
         SweepParam::Steps => x.fract() == 0.0 && (1.0..=MAX_SWEEP_STEPS).contains(&x),
+        // stuck = 0 is no recovery at all: that is the no-recovery rule, not a constant.
+        SweepParam::Stuck | SweepParam::Explore => {
+            x.fract() == 0.0 && (1.0..=MAX_RECOVERY_CYCLES).contains(&x)
+        }
+        // turn = explore turns through the whole exploration; more is the same.
+        SweepParam::Turn => {
+            x.fract() == 0.0
+                && (0.0..=ExecutiveConfig::default().explore_cycles as f32).contains(&x)
+        }
     };
     if ok {
         Ok(())
@@ -468,6 +509,9 @@ fn check_param(param: SweepParam, x: f32) -> Result<()> {
                 SweepParam::Gamma => "finite and > 0",
                 SweepParam::Eta => "finite and >= 0",
                 SweepParam::Steps => "a whole number in 1..=1000",
+                SweepParam::Stuck | SweepParam::Explore => "a whole number of cycles in 1..=200",
+                SweepParam::Turn =>
+                    "a whole number of cycles from 0 to the exploration's (explore_cycles, 16)",
             }
         )))
     }
@@ -482,6 +526,9 @@ pub struct Arm {
     /// Denoising steps per planning call; `None`: the model's training steps (the
     /// plain DDPM sampler, every arm of the main table).
     pub steps: Option<usize>,
+    /// One of the recovery's constants changed from the executive's default (a recovery
+    /// sweep); `None`: the defaults.
+    pub recovery: Option<(SweepParam, u32)>,
     /// Selection and recovery, shared by every arm of a table unless ablated.
     pub rule: DeployRule,
     /// What the executive is told about the world (matched unless a mismatch arm).
@@ -498,6 +545,7 @@ impl Arm {
             gamma,
             eta,
             steps: None,
+            recovery: None,
             rule: DeployRule::Matched,
             mismatch: Mismatch::None,
             model: 0,
@@ -512,6 +560,9 @@ impl Arm {
         let mut extra = Vec::new();
         if let Some(k) = self.steps {
             extra.push(format!("steps={k}"));
+        }
+        if let Some((p, v)) = self.recovery {
+            extra.push(format!("{}={v}", p.name()));
         }
         if self.rule != DeployRule::Matched {
             extra.push(format!("rule={}", self.rule.name()));
@@ -562,6 +613,9 @@ impl Arm {
             },
         };
         let mut extra = Vec::new();
+        if let Some((p, v)) = self.recovery {
+            extra.push(format!("recovery {} = {v} cycles", p.name()));
+        }
         if self.rule != DeployRule::Matched {
             extra.push(format!("rule: {}", self.rule.name()));
         }
@@ -594,6 +648,12 @@ impl Arm {
             ..Default::default()
         };
         self.rule.apply(&mut cfg);
+        match self.recovery {
+            Some((SweepParam::Stuck, v)) => cfg.stuck_cycles = v,
+            Some((SweepParam::Explore, v)) => cfg.explore_cycles = v,
+            Some((SweepParam::Turn, v)) => cfg.turn_cycles = v,
+            _ => {}
+        }
         cfg
     }
 
@@ -774,9 +834,18 @@ impl EvalOptions {
                         SweepParam::Gamma => (v, self.eta, None),
                         SweepParam::Eta => (self.gamma, v, None),
                         SweepParam::Steps => (self.gamma, self.eta, Some(v as usize)),
+                        _ => (self.gamma, self.eta, None),
                     };
+                    // The default's value is the plain arm (its drives are the main
+                    // table's, not a second copy of them).
+                    let recovery = s
+                        .param
+                        .recovery_value(&ExecutiveConfig::default())
+                        .filter(|&d| d as f32 != v)
+                        .map(|_| (s.param, v as u32));
                     push(Arm {
                         steps,
+                        recovery,
                         model,
                         ..Arm::new(s.param.method(), gamma, eta)
                     });
@@ -1764,9 +1833,22 @@ impl Report {
                     .find(|a| {
                         a.kind == s.param.method()
                             && match s.param {
-                                SweepParam::Gamma => a.gamma == v && a.steps.is_none(),
-                                SweepParam::Eta => a.eta == v,
-                                SweepParam::Steps => a.steps == Some(v as usize),
+                                SweepParam::Gamma => {
+                                    a.gamma == v && a.steps.is_none() && a.recovery.is_none()
+                                }
+                                SweepParam::Eta => a.eta == v && a.recovery.is_none(),
+                                SweepParam::Steps => {
+                                    a.steps == Some(v as usize) && a.recovery.is_none()
+                                }
+                                p => {
+                                    a.steps.is_none()
+                                        && match a.recovery {
+                                            Some(r) => r == (p, v as u32),
+                                            None => p
+                                                .recovery_value(&ExecutiveConfig::default())
+                                                .is_some_and(|d| d as f32 == v),
+                                        }
+                                }
                             }
                     })
                     .map(|a| (v, a))
@@ -1819,7 +1901,15 @@ impl Report {
     /// rule, the mismatch. Per scenario, in table order.
     pub fn paired(&self) -> Vec<Paired> {
         let arms = self.pooled_arms();
-        let guidance = |a: &Arm| (a.kind, a.gamma.to_bits(), a.eta.to_bits(), a.steps);
+        let guidance = |a: &Arm| {
+            (
+                a.kind,
+                a.gamma.to_bits(),
+                a.eta.to_bits(),
+                a.steps,
+                a.recovery,
+            )
+        };
         let mut out = Vec::new();
         for sc in &self.scenarios {
             for (i, a) in arms.iter().enumerate() {

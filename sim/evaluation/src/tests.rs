@@ -44,6 +44,12 @@ fn options_parse_and_fail_clearly() {
         ("eta=", "no values"),
         ("steps=2.5", "a whole number"),
         ("steps=0", "a whole number"),
+        (
+            "stuck=0",
+            "stuck must be a whole number of cycles in 1..=200",
+        ),
+        ("explore=2.5", "explore must be a whole number"),
+        ("turn=17", "turn must be a whole number of cycles from 0"),
     ] {
         let e = Sweep::parse(bad).unwrap_err().to_string();
         assert!(e.contains(want), "{bad}: {e}");
@@ -55,6 +61,38 @@ fn options_parse_and_fail_clearly() {
     assert_eq!(
         arms.iter().map(Arm::label).collect::<Vec<_>>(),
         vec!["projection(gamma=0.5)", "projection(gamma=0.8)"]
+    );
+    // A recovery sweep: projection arms that differ in one constant, the default's
+    // value being the plain arm, whose executive runs the constant given.
+    o.sweeps = vec![
+        Sweep::parse("stuck=4,8,16").unwrap(),
+        Sweep::parse("turn=0,6").unwrap(),
+    ];
+    let arms = o.arms();
+    assert_eq!(
+        arms.iter().map(Arm::label).collect::<Vec<_>>(),
+        vec![
+            "projection(gamma=0.5)",
+            "projection(gamma=0.5,stuck=4)",
+            "projection(gamma=0.5,stuck=16)",
+            "projection(gamma=0.5,turn=0)",
+        ]
+    );
+    let shipped = autonomy::ExecutiveConfig::default();
+    let cfgs: Vec<_> = arms.iter().map(|a| a.executive_config(&o, 7)).collect();
+    assert_eq!(
+        cfgs.iter()
+            .map(|c| (c.stuck_cycles, c.explore_cycles, c.turn_cycles))
+            .collect::<Vec<_>>(),
+        vec![(8, 16, 6), (4, 16, 6), (16, 16, 6), (8, 16, 0)]
+    );
+    assert_eq!(
+        (
+            shipped.stuck_cycles,
+            shipped.explore_cycles,
+            shipped.turn_cycles
+        ),
+        (8, 16, 6)
     );
     // A steps sweep: projection arms that differ only in their denoising steps.
     o.sweeps = vec![Sweep::parse("steps=10,5,2").unwrap()];

@@ -27,8 +27,11 @@ struct Args {
     /// Comma-separated: vanilla, finetuned, filter, classifier, projection.
     #[arg(long, default_value = "vanilla,finetuned,filter,classifier,projection")]
     methods: String,
-    /// Sweep: gamma=V1,V2,... (projection), eta=V1,V2,... (classifier) or steps=K1,K2,...
-    /// (projection with K denoising steps, a strided sampler); repeatable.
+    /// Sweep: gamma=V1,V2,... (projection), eta=V1,V2,... (classifier), steps=K1,K2,...
+    /// (projection with K denoising steps, a strided sampler), or a recovery constant of
+    /// projection's executive, one at a time: stuck=C1,... (cycles of no progress before
+    /// recovery), explore=C1,... (exploration cycles), turn=C1,... (of them, turning on the
+    /// spot); repeatable.
     #[arg(long)]
     sweep: Vec<String>,
     /// Trials per cell.
