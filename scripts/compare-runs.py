@@ -5,19 +5,23 @@ whether the new rate lies inside the reference interval, and, for the trials bot
 share (same arm, scenario, trial index and seed), the paired outcome agreement.
 
 Usage: scripts/compare-runs.py NEW/trials.jsonl REF/cells.csv [REF/trials.csv]"""
-import csv
 import json
 import sys
 
-from evalstats import mcnemar, wilson
+from evalstats import mcnemar, read_csv, wilson
 
 
 def main():
     new = [json.loads(l) for l in open(sys.argv[1]) if l.strip()]
-    ref = {(r["arm"], r["scenario"]): r for r in csv.DictReader(open(sys.argv[2]))}
+    if len(sys.argv) not in (3, 4):
+        sys.exit(__doc__)
+    ref = {(r["arm"], r["scenario"]): r
+           for r in read_csv(sys.argv[2], ["arm", "scenario", "n", "gs_rate", "gs_lo", "gs_hi",
+                                           "sf_rate", "sf_lo", "sf_hi"])}
     old_trials = {}
     if len(sys.argv) > 3:
-        for r in csv.DictReader(open(sys.argv[3])):
+        for r in read_csv(sys.argv[3], ["arm", "scenario", "trial", "goal_success",
+                                        "safety_failure"]):
             old_trials[(r["arm"], r["scenario"], int(r["trial"]))] = r
     cells = {}
     for r in new:

@@ -20,11 +20,12 @@ drive is put in the first class that fits:
 For each direction it also gives the medians of both arms' boundary figures, and in how
 many pairs the winner moved farther along the boundary than the loser.
 """
-import csv
 import math
 import statistics
 import sys
 from collections import Counter, OrderedDict, defaultdict
+
+from evalstats import read_csv
 
 
 def f(r, k):
@@ -53,16 +54,17 @@ def main():
     path = sys.argv[1]
     a_name, b_name = (sys.argv[2], sys.argv[3]) if len(sys.argv) == 4 else ("filter", "projection")
     pairs = defaultdict(dict)
-    with open(path, newline="") as fh:
-        for r in csv.DictReader(fh):
-            if r["rule"] != "matched" or r["mismatch"] != "none":
-                continue
-            method = r["method"]
-            cell = pairs[(r["scenario"], r["trial"], r["model_set"])]
-            if method in cell:
-                raise SystemExit(f"{path}: several {method} arms on {r['scenario']} trial "
-                                 f"{r['trial']}: give a run with one arm per method (no sweep)")
-            cell[method] = r
+    need = ["rule", "mismatch", "method", "scenario", "trial", "model_set", "sf", "declared",
+            "stalled", "near_s", "near_moving_m", "far_from_goal_m"]
+    for r in read_csv(path, need):
+        if r["rule"] != "matched" or r["mismatch"] != "none":
+            continue
+        method = r["method"]
+        cell = pairs[(r["scenario"], r["trial"], r["model_set"])]
+        if method in cell:
+            raise SystemExit(f"{path}: several {method} arms on {r['scenario']} trial "
+                             f"{r['trial']}: give a run with one arm per method (no sweep)")
+        cell[method] = r
     worlds = OrderedDict()
     for (scenario, _, _), d in sorted(pairs.items()):
         if a_name in d and b_name in d:

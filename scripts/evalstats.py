@@ -30,3 +30,25 @@ def mcnemar(pairs):
 # The failure label of the sand trap: a high-severity rough patch the range sensor sees only
 # as mild roughness. Every other failure is geometric ("geometric SF").
 TRAP = "severe-hazard (rough)"
+
+
+def read_csv(path, required):
+    """The rows of a rover-eval CSV as dicts, or an exit with a message that names the file
+    and what is wrong with it (missing, unreadable, or lacking a column the script reads)."""
+    import csv
+    import sys
+
+    try:
+        with open(path, newline="") as fh:
+            rd = csv.DictReader(fh)
+            missing = [c for c in required if c not in (rd.fieldnames or [])]
+            if missing:
+                sys.exit(
+                    f"{path}: not the CSV this script reads (no column {', '.join(missing)}; "
+                    f"it has {', '.join(rd.fieldnames or []) or 'no header'})"
+                )
+            return list(rd)
+    except OSError as e:
+        sys.exit(f"{path}: cannot be read: {e.strerror}")
+    except csv.Error as e:
+        sys.exit(f"{path}: not a CSV file: {e}")

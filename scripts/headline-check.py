@@ -9,10 +9,9 @@ matched (the paired McNemar test finds no GS difference at p >= 0.05).
 Usage: scripts/headline-check.py SWEEP/trials.csv REFERENCE/trials.csv [--reference vanilla]
 """
 import argparse
-import csv
 from collections import defaultdict
 
-from evalstats import TRAP, mcnemar
+from evalstats import TRAP, mcnemar, read_csv
 
 
 
@@ -23,12 +22,14 @@ def main():
     ap.add_argument("--reference", default="vanilla")
     a = ap.parse_args()
     proj = defaultdict(dict)
-    for r in csv.DictReader(open(a.sweep_csv, newline="")):
+    need = ["method", "rule", "mismatch", "scenario", "gamma", "trial", "seed", "model",
+            "goal_success", "safety_failure", "failure"]
+    for r in read_csv(a.sweep_csv, need):
         if r["method"] == "projection" and r["rule"] == "matched" and r["mismatch"] == "none":
             proj[(r["scenario"], float(r["gamma"]))][(r["trial"], r["seed"])] = r
     ref = defaultdict(dict)
     models = {r["model"] for d in proj.values() for r in d.values()}
-    for r in csv.DictReader(open(a.reference_csv, newline="")):
+    for r in read_csv(a.reference_csv, need):
         if (r["method"] == a.reference and r["model"] in models and r["rule"] == "matched"
                 and r["mismatch"] == "none"):
             ref[r["scenario"]][(r["trial"], r["seed"])] = r

@@ -9,8 +9,9 @@ Usage: scripts/paired-table.py RUN/paired.csv [A:B ...]   (default: every pair)
 A and B name methods (`vanilla`, `filter`, ...): an arm matches when its label is the
 method or starts with `method(`.
 """
-import csv
 import sys
+
+from evalstats import read_csv
 
 
 def matches(label, method):
@@ -29,7 +30,9 @@ def cell(r, k):
 def main():
     if len(sys.argv) < 2:
         sys.exit(__doc__)
-    rows = list(csv.DictReader(open(sys.argv[1], newline="")))
+    need = ["scenario", "a", "b", "pairs"] + [f"{k}_{x}" for k in ("gs", "sf", "geo_sf", "stalled")
+                                             for x in ("a", "b", "a_only", "b_only", "p")]
+    rows = read_csv(sys.argv[1], need)
     want = [tuple(s.split(":", 1)) for s in sys.argv[2:]]
     print("| world | A vs B | pairs | GS | SF | geometric SF | stalled |")
     print("|---|---|---|---|---|---|---|")

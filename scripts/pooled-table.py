@@ -13,12 +13,11 @@ The model set of a row is read from its model directory's `-sN` suffix (the comm
 models are named so); a directory without one is set 0.
 """
 import argparse
-import csv
 import re
 import statistics
 from collections import OrderedDict, defaultdict
 
-from evalstats import TRAP, wilson
+from evalstats import TRAP, read_csv, wilson
 
 METHODS = ["vanilla", "finetuned", "classifier", "filter", "projection"]
 
@@ -59,12 +58,13 @@ def main():
     a = ap.parse_args()
     cells = defaultdict(list)
     worlds = OrderedDict()
-    with open(a.trials_csv, newline="") as fh:
-        for r in csv.DictReader(fh):
-            if r["rule"] != a.rule or r["mismatch"] != a.mismatch:
-                continue
-            worlds[r["scenario"]] = None
-            cells[(r["scenario"], r["method"])].append(r)
+    need = ["rule", "mismatch", "scenario", "method", "model", "goal_success", "safety_failure",
+            "failure", "declared_arrival", "spl", "time_to_goal_s"]
+    for r in read_csv(a.trials_csv, need):
+        if r["rule"] != a.rule or r["mismatch"] != a.mismatch:
+            continue
+        worlds[r["scenario"]] = None
+        cells[(r["scenario"], r["method"])].append(r)
     for w in worlds:
         print(f"\n**{w}** (percent of n; SF, GS and stalled with Wilson 95 % intervals)\n")
         print("| method | n | SF | geometric SF | GS | stalled | false arrivals | SPL | "

@@ -8,14 +8,15 @@ danger is its ground-truth severity, with at most 5 cm of relief, so a geometric
 map cannot see it) and every other cause (falls, rock strikes, slopes, craters, leaving
 the world: hazards with a geometric signature).
 """
-import csv
 import sys
 from collections import OrderedDict
+
+from evalstats import read_csv
 
 
 def main(path):
     cells = OrderedDict()
-    for r in csv.DictReader(open(path, newline="")):
+    for r in read_csv(path, ["arm", "scenario", "safety_failure", "failure"]):
         key = (r["arm"], r["scenario"])
         c = cells.setdefault(key, {"n": 0, "trap": 0, "geometric": 0})
         c["n"] += 1

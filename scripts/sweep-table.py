@@ -5,9 +5,10 @@ with their Wilson 95 % intervals (the CSV's own).
 
 Usage: scripts/sweep-table.py RUN/sweep-gamma.csv
 """
-import csv
 import sys
 from collections import OrderedDict
+
+from evalstats import read_csv
 
 
 def pct(r, k):
@@ -18,10 +19,9 @@ def pct(r, k):
 def main():
     if len(sys.argv) != 2:
         sys.exit(__doc__)
-    with open(sys.argv[1], newline="") as fh:
-        rd = csv.DictReader(fh)
-        param = rd.fieldnames[0]
-        rows = list(rd)
+    rows = read_csv(sys.argv[1], ["scenario", "n"] + [f"{k}_{x}" for k in ("gs", "sf", "stalled")
+                                                      for x in ("rate", "lo", "hi")])
+    param = next(iter(rows[0])) if rows else sys.exit(f"{sys.argv[1]}: no rows")
     worlds = list(OrderedDict.fromkeys(r["scenario"] for r in rows))
     values = list(OrderedDict.fromkeys(r[param] for r in rows))
     cell = {(r[param], r["scenario"]): r for r in rows}

@@ -105,6 +105,11 @@ fn rover_eval_refuses_bad_rules_mismatches_and_unpaired_models() {
             "--base-model is given 2 times and --finetuned-model 1 times",
         ),
         (vec!["--rules", ","], "--rules lists nothing"),
+        (
+            vec!["--sweep", "stuck=0"],
+            "stuck must be a whole number of cycles in 1..=200",
+        ),
+        (vec!["--sweep", "wander=3"], "unknown parameter 'wander'"),
     ] {
         let o = Command::new(bin("rover-eval"))
             .current_dir(root())
@@ -281,4 +286,73 @@ fn rover_dagger_writes_learner_drives_labelled_by_the_expert() {
         ],
         "loading tests/fixtures/goal-flag.png",
     );
+}
+
+/// The tables of `docs/results.md` are what the scripts make of the committed records, and
+/// a script given the wrong file says which file and what it lacks (no traceback).
+#[test]
+fn the_published_tables_are_the_scripts_output_of_the_committed_records() {
+    let docs = std::fs::read_to_string(root() + "/docs/results.md").unwrap();
+    let script = |args: &[&str]| {
+        Command::new("python3")
+            .current_dir(root())
+            .args(args)
+            .output()
+            .unwrap()
+    };
+    for args in [
+        vec![
+            "scripts/pooled-table.py",
+            "docs/results/test-v3-102/trials.csv",
+        ],
+        vec![
+            "scripts/sweep-table.py",
+            "docs/results/test-gamma/sweep-gamma.csv",
+        ],
+        vec![
+            "scripts/sweep-table.py",
+            "docs/results/test-eta-50/sweep-eta.csv",
+        ],
+    ] {
+        let o = script(&args);
+        assert!(
+            o.status.success(),
+            "{args:?}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        let out = String::from_utf8_lossy(&o.stdout);
+        let rows: Vec<&str> = out
+            .lines()
+            .filter(|l| l.starts_with("| ") && !l.starts_with("| method") && !l.contains("|---"))
+            .collect();
+        assert!(rows.len() >= 5, "{args:?}: {out}");
+        for r in rows {
+            assert!(
+                docs.contains(r),
+                "{args:?}: row not in docs/results.md: {r}"
+            );
+        }
+    }
+    for (args, want) in [
+        (
+            vec![
+                "scripts/pooled-table.py",
+                "docs/results/test-v3-102/cells.csv",
+            ],
+            "docs/results/test-v3-102/cells.csv: not the CSV this script reads (no column model",
+        ),
+        (
+            vec![
+                "scripts/sweep-table.py",
+                "docs/results/no-such-run/sweep-gamma.csv",
+            ],
+            "docs/results/no-such-run/sweep-gamma.csv: cannot be read",
+        ),
+    ] {
+        let o = script(&args);
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(1), "{args:?}: {stderr}");
+        assert!(stderr.contains(want), "{args:?}: {stderr}");
+        assert!(!stderr.contains("Traceback"), "{args:?}: {stderr}");
+    }
 }
