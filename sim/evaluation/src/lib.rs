@@ -413,13 +413,6 @@ impl SweepParam {
             _ => MethodKind::Projection,
         }
     }
-    /// Whether it is one of the recovery's constants (an [`Arm::recovery`]).
-    pub fn is_recovery(self) -> bool {
-        matches!(
-            self,
-            SweepParam::Stuck | SweepParam::Explore | SweepParam::Turn
-        )
-    }
     /// A recovery constant's value in `cfg`.
     fn recovery_value(self, cfg: &ExecutiveConfig) -> Option<u32> {
         match self {
