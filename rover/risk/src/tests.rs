@@ -12,7 +12,7 @@ use crate::constraint::RiskConstraint;
 use crate::elevation_map::{CellBelief, ElevationMap, ElevationMapConfig};
 use vehicle::Pose2;
 
-use crate::testing::{map_from, straight};
+use crate::testing::{map_from, plain_c_risk, straight};
 
 fn risk(m: &ElevationMap) -> RiskMap {
     RiskMap::from_elevation(m, RiskParams::default()).unwrap()
@@ -371,7 +371,7 @@ mod properties {
     }
 
     proptest! {
-        #![proptest_config(ProptestConfig::with_cases(200))]
+        #![proptest_config(ProptestConfig::with_cases(400))]
 
         /// Arbitrary input never panics, non-finite input is `+inf`, the smooth version
         /// returns a finite value or `+inf`, and `first_unsafe` agrees with the trait's
@@ -401,6 +401,57 @@ mod properties {
             });
             prop_assert_eq!(t.first_unsafe(&u), by_prefix);
             decides_like_c_risk(&t, &u, c)?;
+            let plain = plain_c_risk(&r, t.pose(), gamma, &u);
+            prop_assert_eq!(c.to_bits(), plain.to_bits(), "c_risk {} but the definition {}", c, plain);
+        }
+
+        /// The planner's `c_risk` (grid coordinates, far samples first in the deciding
+        /// form) is the definition sampled literally (`testing::plain_c_risk`), bit for
+        /// bit, and `c_risk_or_unsafe` and `first_unsafe` decide as it does: trajectories
+        /// shaped like the policy's (up to 12 steps of up to 0.5 m, turning), from poses
+        /// inside and outside the map, at thresholds that make both outcomes common.
+        #[test]
+        fn c_risk_is_the_definitions_value(
+            steps in proptest::collection::vec((0.0f32..0.5, -0.6f32..0.6), 1..12),
+            x in -6.0f64..6.0,
+            y in -6.0f64..6.0,
+            yaw in -4.0f64..4.0,
+            gamma in 0.0f32..1.5,
+            scrambled in any::<bool>(),
+        ) {
+            let m = rough_map(5);
+            let mut r = risk(&m);
+            if scrambled {
+                // A value of its own in every cell: a sample missed or looked up in the
+                // wrong cell changes the maximum.
+                let mut h = 0x9e37_79b9_7f4a_7c15u64;
+                for v in r.dilated_mut() {
+                    h ^= h << 13;
+                    h ^= h >> 7;
+                    h ^= h << 17;
+                    // Mostly low (so that many trajectories are safe and visited
+                    // whole), 1 cell in 16 high.
+                    let u = (h >> 40) as f32 / (1u64 << 24) as f32;
+                    *v = if h & 15 == 0 { 1.0 + 0.5 * u } else { 0.4 * u };
+                }
+            }
+            let pose = Pose2::new(x, y, yaw);
+            let t = TrajectoryRisk::new(&r, pose, gamma);
+            let (mut p, mut h) = ([0.0f32, 0.0], 0.0f32);
+            let u: Vec<[f32; 2]> = steps
+                .iter()
+                .map(|&(len, turn)| {
+                    h += turn;
+                    p = [p[0] + len * h.cos(), p[1] + len * h.sin()];
+                    p
+                })
+                .collect();
+            let c = t.c_risk(&u);
+            let plain = plain_c_risk(&r, pose, gamma, &u);
+            prop_assert_eq!(c.to_bits(), plain.to_bits(), "c_risk {} but the definition {}", c, plain);
+            decides_like_c_risk(&t, &u, c)?;
+            let by_prefix = (0..u.len()).find(|&i| plain_c_risk(&r, pose, gamma, &u[..=i]) > 0.0);
+            prop_assert_eq!(t.first_unsafe(&u), by_prefix);
         }
 
         /// The early-stopping form used by the projection's loops decides exactly as

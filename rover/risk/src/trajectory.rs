@@ -101,10 +101,19 @@ impl<'a> TrajectoryRisk<'a> {
         ]
     }
 
+    /// Length of the segment `a -> b` (rover frame), metres.
+    fn length(a: [f64; 2], b: [f64; 2]) -> f64 {
+        (b[0] - a[0]).hypot(b[1] - a[1])
+    }
+
     /// Sample steps of a segment, `max(1, ceil(L / h))`, capped at `max_steps` (a segment
     /// longer than `1.5 n res` cannot have both ends in the map).
     fn steps(&self, a: [f64; 2], b: [f64; 2]) -> usize {
-        let len = (b[0] - a[0]).hypot(b[1] - a[1]);
+        self.steps_of_length(Self::length(a, b))
+    }
+
+    /// [`Self::steps`] of a segment of length `len`.
+    fn steps_of_length(&self, len: f64) -> usize {
         let h = self.map.sample_spacing();
         let q = len / h;
         if !q.is_finite() {
@@ -124,11 +133,47 @@ impl<'a> TrajectoryRisk<'a> {
         (crate::num::ceil(span / self.map.sample_spacing()) as usize).max(1)
     }
 
-    /// Whether a segment is too long to lie in the map (then it has an end outside).
-    fn too_long(&self, a: [f64; 2], b: [f64; 2]) -> bool {
-        let len = (b[0] - a[0]).hypot(b[1] - a[1]);
+    /// Whether a segment of length `len` is too long to lie in the map (then it has an
+    /// end outside).
+    fn too_long(&self, len: f64) -> bool {
         let span = 1.5 * self.map.cells() as f64 * self.map.resolution();
         len.is_nan() || len > span
+    }
+
+    /// A rover-frame point in grid coordinates: cells from the map's corner, so that the
+    /// point lies in cell `(floor(g0), floor(g1))` (as [`RiskMap::cell_of`] finds it).
+    #[inline]
+    fn grid_point(&self, p: [f64; 2]) -> [f64; 2] {
+        let w = self.world_point(p);
+        let c = self.map.corner();
+        let res = self.map.resolution();
+        [(w[0] - c[0]) / res, (w[1] - c[1]) / res]
+    }
+
+    /// The dilated CVaR at grid point `g` (`+inf` outside the map or non-finite).
+    #[inline]
+    fn value_at_grid(&self, g: [f64; 2]) -> f32 {
+        if !(g[0].is_finite() && g[1].is_finite()) {
+            return f32::INFINITY;
+        }
+        let (fx, fy) = (crate::num::floor(g[0]), crate::num::floor(g[1]));
+        let n = self.map.cells();
+        if fx >= 0.0 && fy >= 0.0 && fx < n as f64 && fy < n as f64 {
+            self.map.dilated()[fx as usize + n * fy as usize]
+        } else {
+            f32::INFINITY
+        }
+    }
+
+    /// The dilated CVaR at the point `t` of a segment from grid point `g0` to `g1`
+    /// (`t = j / m` for sample `j` of `m`): the one formula every order of visiting the
+    /// samples uses, so that each sample has the same value whichever way it is reached.
+    /// The ends are mapped to the grid once per segment and the samples interpolated
+    /// there (no division per sample); the points are those of the module's definition
+    /// up to rounding.
+    #[inline]
+    fn sample_at(&self, g0: [f64; 2], g1: [f64; 2], t: f64) -> f32 {
+        self.value_at_grid([g0[0] + t * (g1[0] - g0[0]), g0[1] + t * (g1[1] - g0[1])])
     }
 
     /// Largest dilated CVaR over segment `a -> b` (rover frame), including `a` if
@@ -140,17 +185,16 @@ impl<'a> TrajectoryRisk<'a> {
     /// [`Self::segment_max`], stopping at the first sample above `limit` (then it
     /// returns that sample's value, which is above `limit`).
     fn segment_max_until(&self, a: [f64; 2], b: [f64; 2], with_start: bool, limit: f32) -> f32 {
-        if self.too_long(a, b) {
+        let len = Self::length(a, b);
+        if self.too_long(len) {
             return f32::INFINITY;
         }
-        let m = self.steps(a, b);
+        let m = self.steps_of_length(len);
+        let (g0, g1) = (self.grid_point(a), self.grid_point(b));
         let mut best = f32::NEG_INFINITY;
         let j0 = if with_start { 0 } else { 1 };
         for j in j0..=m {
-            let t = j as f64 / m as f64;
-            let q = [a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1])];
-            let w = self.world_point(q);
-            let d = self.map.dilated_at(w[0], w[1]);
+            let d = self.sample_at(g0, g1, j as f64 / m as f64);
             if d.is_nan() {
                 return f32::INFINITY;
             }
@@ -185,7 +229,69 @@ impl<'a> TrajectoryRisk<'a> {
         }
         Some(m)
     }
+
+    /// Safety decision with the far samples first: the same samples as
+    /// [`Self::max_until`] (the same formula, [`Self::sample_at`]), visited in another
+    /// order, stopping at the first above `limit`. First the end of every segment, the
+    /// last waypoint first (an unsafe proposal usually runs into its hazard ahead), and
+    /// the origin; then the inside of each segment, the last segment first. When the
+    /// trajectory is within `limit` every sample is visited, so the maximum is
+    /// [`Self::max_until`]'s exactly; otherwise the value returned is above `limit`, as
+    /// there. `None` for a non-finite waypoint. Trajectories of more than
+    /// [`FAR_FIRST_MAX`] waypoints go in order.
+    ///
+    /// The ends need no segment length: sample `m` of `m` is at `t = 1` and sample 0 at
+    /// `t = 0` whatever `m` is. A segment's length (and its step count) is computed only
+    /// when its inside is visited, that is once every end is inside the map and within
+    /// `limit`; two points inside the map are at most `sqrt(2) n res` apart, so no such
+    /// segment is "too long" (checked all the same).
+    fn max_until_far_first(&self, waypoints: &[[f32; 2]], limit: f32) -> Option<f32> {
+        let k = waypoints.len();
+        if k == 0 || k > FAR_FIRST_MAX {
+            return self.max_until(waypoints, limit);
+        }
+        let mut points = [[0.0f64; 2]; FAR_FIRST_MAX + 1];
+        let mut grid = [self.grid_point([0.0, 0.0]); FAR_FIRST_MAX + 1];
+        for ((q, g), p) in points[1..].iter_mut().zip(&mut grid[1..]).zip(waypoints) {
+            if !(p[0].is_finite() && p[1].is_finite()) {
+                return None;
+            }
+            *q = [p[0] as f64, p[1] as f64];
+            *g = self.grid_point(*q);
+        }
+        let (points, grid) = (&points[..=k], &grid[..=k]);
+        let mut best = f32::NEG_INFINITY;
+        let mut see = |d: f32| {
+            best = best.max(if d.is_nan() { f32::INFINITY } else { d });
+            best > limit
+        };
+        for g in grid.windows(2).rev() {
+            if see(self.sample_at(g[0], g[1], 1.0)) {
+                return Some(best);
+            }
+        }
+        if see(self.sample_at(grid[0], grid[1], 0.0)) {
+            return Some(best);
+        }
+        for (s, g) in points.windows(2).zip(grid.windows(2)).rev() {
+            let len = Self::length(s[0], s[1]);
+            if self.too_long(len) {
+                return Some(f32::INFINITY);
+            }
+            let m = self.steps_of_length(len);
+            for j in 1..m {
+                if see(self.sample_at(g[0], g[1], j as f64 / m as f64)) {
+                    return Some(best);
+                }
+            }
+        }
+        Some(best)
+    }
 }
+
+/// Most waypoints [`TrajectoryRisk::max_until_far_first`] reorders (the policy's horizon
+/// is 8).
+const FAR_FIRST_MAX: usize = 32;
 
 impl RiskConstraint for TrajectoryRisk<'_> {
     fn c_risk(&self, waypoints: &[[f32; 2]]) -> f32 {
@@ -203,9 +309,10 @@ impl RiskConstraint for TrajectoryRisk<'_> {
         if !self.gamma.is_finite() {
             return f32::INFINITY;
         }
-        // Stop at the first sample above gamma: the trajectory is unsafe whatever
-        // follows. Below it every sample was seen, so the value is `c_risk`'s.
-        let Some(m) = self.max_until(waypoints, self.gamma) else {
+        // Stop at the first sample above gamma, looking far first: the trajectory is
+        // unsafe whatever follows. Below it every sample was seen, so the value is
+        // `c_risk`'s.
+        let Some(m) = self.max_until_far_first(waypoints, self.gamma) else {
             return f32::INFINITY;
         };
         let c = m - self.gamma;
