@@ -4,13 +4,18 @@ Every channel has the expected encoding and schema, and every message decodes: C
 envelopes on /wire/* (with the envelope keys of docs/protocol.md), JSON with the
 Foxglove well-known schema fields elsewhere. Prints a JSON summary.
 
-usage: check_mcap.py FILE
+With --cut-short, FILE is a recording whose writer was killed (no summary, maybe a
+last chunk left open): it is read linearly with the library's NonSeekingReader (the
+seeking reader needs the footer) up to where it stops, and the summary says how it
+stopped ("stopped": the exception's name, or null at a clean end).
+
+usage: check_mcap.py FILE [--cut-short]
 """
 import json
 import sys
 
 import cbor2
-from mcap.reader import make_reader
+from mcap.reader import NonSeekingReader, make_reader
 
 ENVELOPE_KEYS = {"v", "id", "seq", "sender", "t", "prio", "life", "kind", "body", "tag"}
 REQUIRED = {
@@ -23,7 +28,27 @@ REQUIRED = {
 }
 
 
+def cut_short(path):
+    counts = {}
+    operations = []
+    stopped = None
+    with open(path, "rb") as f:
+        reader = NonSeekingReader(f)
+        try:
+            for schema, channel, message in reader.iter_messages(log_time_order=False):
+                counts[channel.topic] = counts.get(channel.topic, 0) + 1
+                if schema is not None and schema.name == "rgd.Operation":
+                    msg = json.loads(message.data)
+                    operations.append([msg["op"], msg["operator"], msg["request"], msg["site"]])
+        except Exception as e:  # noqa: BLE001 - the point is to report how it stopped
+            stopped = type(e).__name__
+    print(json.dumps({"counts": counts, "operations": operations, "stopped": stopped}))
+
+
 def main():
+    if len(sys.argv) > 2 and sys.argv[2] == "--cut-short":
+        cut_short(sys.argv[1])
+        return
     counts = {}
     kinds = {}
     commands = {}

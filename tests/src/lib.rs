@@ -220,6 +220,26 @@ pub fn check_mcap(path: &Path) -> serde_json::Value {
     serde_json::from_slice(&o.stdout).unwrap()
 }
 
+/// Reads the MCAP recording of a ground process that was killed (no summary) with the
+/// standard `mcap` reader, linearly, up to where it stops (`check_mcap.py --cut-short`):
+/// counts per topic, the `/ground/operations` records, and how reading stopped.
+pub fn check_mcap_cut_short(path: &Path) -> serde_json::Value {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let o = Command::new(root.join(".venv/bin/python"))
+        .arg(root.join("tests/python/check_mcap.py"))
+        .arg(path)
+        .arg("--cut-short")
+        .output()
+        .unwrap();
+    assert!(
+        o.status.success(),
+        "MCAP read of {} failed: {}",
+        path.display(),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    serde_json::from_slice(&o.stdout).unwrap()
+}
+
 /// Whether a command record (as in a report's JSON) may be waiting for the relay's next
 /// pass: radiated and not answered. On the 2 %-loss relay a lost transmission, of the
 /// command or of the rover's answer, is sent again about a round trip (960 s) later, late

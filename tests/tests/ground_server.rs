@@ -268,6 +268,20 @@ fn consoles_and_operations_share_one_queue_and_a_restarted_server_continues() {
     srv.child.wait().unwrap();
     a.close();
     b.close();
+    // The killed server's recording reads with the standard reader up to the kill: every
+    // command it sent (all more than a second before the kill) is in it.
+    let cut = system_tests::check_mcap_cut_short(&m.dir.join("server").join("recording-1.mcap"));
+    let sent = cut["operations"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|o| o[0] == "sent")
+        .count();
+    assert_eq!(sent, 7, "the seven commands sent are recorded: {cut}");
+    assert!(
+        cut["counts"]["/wire/uplink"].as_u64().unwrap_or(0) >= 7,
+        "the uplink is recorded: {cut}"
+    );
     std::thread::sleep(Duration::from_millis(1500));
     srv = start_server(&m, port);
     let c = client(&m, &srv);

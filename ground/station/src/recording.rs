@@ -17,11 +17,18 @@
 //!
 //! The `foxglove.*` schemas are Foxglove's well-known message schemas (JSON Schema
 //! encoding, bytes as base64), so Foxglove shows the pose, images, grid and log directly.
+//!
+//! A recording survives a crash: the open chunk is closed and written out at most
+//! [`FLUSH_EVERY`] after its first message (on the next message or the station's next
+//! poll), so a ground process killed without a clean stop leaves a file that a linear
+//! (non-seeking) MCAP reader reads up to the last second or so before the kill (it has
+//! no summary, which [`Recorder::finish`] writes, so a seeking reader refuses it).
 
 use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::BufWriter;
 use std::path::Path;
+use std::time::{Duration, Instant};
 
 use base64::Engine;
 use mcap::records::MessageHeader;
@@ -68,7 +75,14 @@ pub struct Recorder {
     ch: Channels,
     seq: u32,
     pub messages: u64,
+    /// Messages written since the open chunk was last closed and flushed.
+    pending: bool,
+    last_flush: Instant,
 }
+
+/// Longest time a written message stays in an open chunk (not yet readable after a
+/// crash).
+pub const FLUSH_EVERY: Duration = Duration::from_secs(1);
 
 const POSE_SCHEMA: &str = r#"{"title":"foxglove.PoseInFrame","type":"object","properties":{"timestamp":{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},"frame_id":{"type":"string"},"pose":{"type":"object","properties":{"position":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"}}},"orientation":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"},"w":{"type":"number"}}}}}}}"#;
 const IMAGE_SCHEMA: &str = r#"{"title":"foxglove.CompressedImage","type":"object","properties":{"timestamp":{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},"frame_id":{"type":"string"},"data":{"type":"string","contentEncoding":"base64"},"format":{"type":"string"}}}"#;
@@ -122,6 +136,8 @@ impl Recorder {
             ch,
             seq: 0,
             messages: 0,
+            pending: false,
+            last_flush: Instant::now(),
         })
     }
 
@@ -134,9 +150,29 @@ impl Recorder {
             publish_time: unix_ns,
         };
         match self.writer.write_to_known_channel(&h, data) {
-            Ok(()) => self.messages += 1,
+            Ok(()) => {
+                self.messages += 1;
+                self.pending = true;
+            }
             Err(e) => tracing::warn!("recording {}: {e}", self.path),
         }
+        self.flush_if_due();
+    }
+
+    /// Closes the open chunk and writes it out if its first message is [`FLUSH_EVERY`]
+    /// old (called on every message and by the station's poll).
+    pub fn flush_if_due(&mut self) {
+        if !self.pending || self.last_flush.elapsed() < FLUSH_EVERY {
+            if !self.pending {
+                self.last_flush = Instant::now();
+            }
+            return;
+        }
+        if let Err(e) = self.writer.flush() {
+            tracing::warn!("recording {}: {e}", self.path);
+        }
+        self.pending = false;
+        self.last_flush = Instant::now();
     }
 
     fn json(&mut self, channel: u16, unix_ns: u64, v: serde_json::Value) {

@@ -679,6 +679,9 @@ impl Station {
 
     /// Handles everything received so far; re-offers what the link has not taken.
     pub fn poll(&mut self) {
+        if let Some(r) = &mut self.recorder {
+            r.flush_if_due();
+        }
         for (_, bytes) in self.offers.due() {
             let _ = self.uplink.put(bytes).wait();
         }
