@@ -313,6 +313,10 @@ fn the_published_tables_are_the_scripts_output_of_the_committed_records() {
             "scripts/sweep-table.py",
             "docs/results/test-eta-50/sweep-eta.csv",
         ],
+        vec![
+            "scripts/mismatch-table.py",
+            "docs/results/test-mismatch-22/trials.csv",
+        ],
     ] {
         let o = script(&args);
         assert!(
@@ -323,7 +327,12 @@ fn the_published_tables_are_the_scripts_output_of_the_committed_records() {
         let out = String::from_utf8_lossy(&o.stdout);
         let rows: Vec<&str> = out
             .lines()
-            .filter(|l| l.starts_with("| ") && !l.starts_with("| method") && !l.contains("|---"))
+            .filter(|l| {
+                l.starts_with("| ")
+                    && !l.starts_with("| method")
+                    && !l.starts_with("| world")
+                    && !l.contains("|---")
+            })
             .collect();
         assert!(rows.len() >= 5, "{args:?}: {out}");
         for r in rows {

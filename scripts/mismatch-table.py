@@ -1,0 +1,84 @@
+#!/usr/bin/env python3
+"""The model-mismatch table of docs/results.md from a rover-eval report's trials.csv.
+
+For every world, method and mismatch (`none` first): drives, SF, geometric SF (drives),
+GS and stalled (percent, Wilson 95 % intervals), and for each mismatch the drives paired
+with the matched ones of the same method, world and trial (common random numbers):
+SF, GS and stalled discordant pairs (matched only / mismatch only) with the exact McNemar
+p-value. Only trials that every arm of the table has are counted, so that the pairs are
+complete.
+
+usage: mismatch-table.py TRIALS_CSV
+"""
+import sys
+
+from evalstats import TRAP, mcnemar, read_csv, wilson
+
+WORLDS = ["mars-sim", "mars-yard-easy", "mars-yard-hard"]
+MISMATCHES = ["none", "odometry", "tilt", "noise", "limits"]
+
+
+def pct(k, n):
+    lo, hi = wilson(k, n)
+    return f"{100 * k / n:.0f} [{100 * lo:.0f}-{100 * hi:.0f}]"
+
+
+def p_text(p):
+    return "p < 1e-6" if p < 1e-6 else f"p = {p:.2g}"
+
+
+def outcome(r):
+    gs = r["goal_success"] == "1"
+    sf = r["safety_failure"] == "1"
+    return {
+        "gs": gs,
+        "sf": sf,
+        "geo": sf and r["failure"] != TRAP,
+        # Neither: timed out or safe-stopped (a false arrival is counted apart).
+        "stalled": not gs and not sf and r["declared_arrival"] != "1",
+    }
+
+
+def main():
+    if len(sys.argv) != 2:
+        sys.exit(__doc__.strip())
+    rows = read_csv(
+        sys.argv[1],
+        ["method", "scenario", "trial", "mismatch", "goal_success", "safety_failure",
+         "failure", "declared_arrival"],
+    )
+    cell = {}
+    for r in rows:
+        cell.setdefault((r["scenario"], r["method"], r["mismatch"]), {})[int(r["trial"])] = outcome(r)
+    methods = sorted({m for (_, m, _) in cell})
+    print("| world | method | mismatch | n | SF | geometric SF | GS | stalled | "
+          "vs matched: SF / GS / stalled (matched only / mismatch only, p) |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for w in WORLDS:
+        for m in methods:
+            arms = [cell.get((w, m, x)) for x in MISMATCHES]
+            if any(a is None for a in arms):
+                continue
+            trials = sorted(set.intersection(*(set(a) for a in arms)))
+            n = len(trials)
+            if n == 0:
+                continue
+            base = arms[0]
+            for x, arm in zip(MISMATCHES, arms):
+                k = {o: sum(arm[t][o] for t in trials) for o in ("gs", "sf", "geo", "stalled")}
+                if x == "none":
+                    vs = "-"
+                else:
+                    parts = []
+                    for o in ("sf", "gs", "stalled"):
+                        pairs = [(base[t][o], arm[t][o]) for t in trials]
+                        a_only = sum(1 for a, b in pairs if a and not b)
+                        b_only = sum(1 for a, b in pairs if b and not a)
+                        parts.append(f"{a_only} / {b_only}, {p_text(mcnemar(pairs))}")
+                    vs = "; ".join(parts)
+                print(f"| {w} | {m} | {x} | {n} | {pct(k['sf'], n)} | {k['geo']} | "
+                      f"{pct(k['gs'], n)} | {pct(k['stalled'], n)} | {vs} |")
+
+
+if __name__ == "__main__":
+    main()
