@@ -205,35 +205,27 @@ impl Drop for Fleet {
 /// (`tests/python/check_mcap.py`: every channel's encoding and schema, every message
 /// decoded) and returns its JSON summary; panics with the checker's error.
 pub fn check_mcap(path: &Path) -> serde_json::Value {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
-    let o = Command::new(root.join(".venv/bin/python"))
-        .arg(root.join("tests/python/check_mcap.py"))
-        .arg(path)
-        .output()
-        .unwrap();
-    assert!(
-        o.status.success(),
-        "MCAP check of {} failed: {}",
-        path.display(),
-        String::from_utf8_lossy(&o.stderr)
-    );
-    serde_json::from_slice(&o.stdout).unwrap()
+    run_check_mcap(path, &[])
 }
 
 /// Reads the MCAP recording of a ground process that was killed (no summary) with the
 /// standard `mcap` reader, linearly, up to where it stops (`check_mcap.py --cut-short`):
 /// counts per topic, the `/ground/operations` records, and how reading stopped.
 pub fn check_mcap_cut_short(path: &Path) -> serde_json::Value {
+    run_check_mcap(path, &["--cut-short"])
+}
+
+fn run_check_mcap(path: &Path, args: &[&str]) -> serde_json::Value {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let o = Command::new(root.join(".venv/bin/python"))
         .arg(root.join("tests/python/check_mcap.py"))
         .arg(path)
-        .arg("--cut-short")
+        .args(args)
         .output()
         .unwrap();
     assert!(
         o.status.success(),
-        "MCAP read of {} failed: {}",
+        "MCAP check {args:?} of {} failed: {}",
         path.display(),
         String::from_utf8_lossy(&o.stderr)
     );
