@@ -315,7 +315,7 @@ fn the_published_tables_are_the_scripts_output_of_the_committed_records() {
         ],
         vec![
             "scripts/mismatch-table.py",
-            "docs/results/test-mismatch-22/trials.csv",
+            "docs/results/test-mismatch/trials.csv",
         ],
     ] {
         let o = script(&args);
