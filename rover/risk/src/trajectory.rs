@@ -8,6 +8,9 @@
 //! version, and the smooth version caps `m` at `ceil(1.5 n res / h)`),
 //! giving points `q = (1 - t) p_{k-1} + t p_k`, `t = j / m`, `j = 1..=m` (and `j = 0` for
 //! the first segment, i.e. the origin itself), mapped to the world with the planning pose.
+//! (The code maps each segment's ends to grid coordinates and interpolates there: the same
+//! points up to rounding. [`crate::testing::plain_c_risk`] samples this definition
+//! literally, and the tests hold `c_risk` to its values bit for bit.)
 //!
 //! - exact: `c_risk(u) = max_q D(cell(q)) - gamma`, `D` the footprint-dilated CVaR map
 //!   (nearest cell). By the dilation bound (see [`super::risk_map`]) this is at least the
