@@ -27,9 +27,44 @@ def mcnemar(pairs):
     return min(1.0, 2 * tail)
 
 
+def discordant(pairs):
+    """(old only, new only, exact McNemar p) of paired booleans (old, new)."""
+    old_only = sum(1 for o, n in pairs if o and not n)
+    new_only = sum(1 for o, n in pairs if n and not o)
+    return old_only, new_only, mcnemar(pairs)
+
+
+def p_text(p):
+    """A p-value as the tables print it."""
+    p = float(p)
+    return "p < 1e-6" if p < 1e-6 else f"p = {p:.2g}"
+
+
+def pct_ci(k, n):
+    """`k` of `n` as a percentage with its Wilson 95 % interval: "12 [5-27]"."""
+    lo, hi = wilson(k, n)
+    return f"{100 * k / n:.0f} [{100 * lo:.0f}-{100 * hi:.0f}]"
+
+
 # The failure label of the sand trap: a high-severity rough patch the range sensor sees only
 # as mild roughness. Every other failure is geometric ("geometric SF").
 TRAP = "severe-hazard (rough)"
+
+
+def outcome(row):
+    """The outcome of one rover-eval trials.csv row: goal success, safety failure,
+    geometric safety failure (any but the sand trap), false arrival (declared, neither GS
+    nor SF) and stalled (neither GS nor SF, nothing declared: timed out or safe-stopped)."""
+    gs = row["goal_success"] == "1"
+    sf = row["safety_failure"] == "1"
+    declared = row["declared_arrival"] == "1"
+    return {
+        "gs": gs,
+        "sf": sf,
+        "geo": sf and row["failure"] != TRAP,
+        "false_arrival": declared and not gs and not sf,
+        "stalled": not gs and not sf and not declared,
+    }
 
 
 def read_csv(path, required):

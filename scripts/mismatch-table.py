@@ -12,31 +12,10 @@ usage: mismatch-table.py TRIALS_CSV
 """
 import sys
 
-from evalstats import TRAP, mcnemar, read_csv, wilson
+from evalstats import discordant, outcome, p_text, pct_ci, read_csv
 
 WORLDS = ["mars-sim", "mars-yard-easy", "mars-yard-hard"]
 MISMATCHES = ["none", "odometry", "tilt", "noise", "limits"]
-
-
-def pct(k, n):
-    lo, hi = wilson(k, n)
-    return f"{100 * k / n:.0f} [{100 * lo:.0f}-{100 * hi:.0f}]"
-
-
-def p_text(p):
-    return "p < 1e-6" if p < 1e-6 else f"p = {p:.2g}"
-
-
-def outcome(r):
-    gs = r["goal_success"] == "1"
-    sf = r["safety_failure"] == "1"
-    return {
-        "gs": gs,
-        "sf": sf,
-        "geo": sf and r["failure"] != TRAP,
-        # Neither: timed out or safe-stopped (a false arrival is counted apart).
-        "stalled": not gs and not sf and r["declared_arrival"] != "1",
-    }
 
 
 def main():
@@ -71,13 +50,11 @@ def main():
                 else:
                     parts = []
                     for o in ("sf", "gs", "stalled"):
-                        pairs = [(base[t][o], arm[t][o]) for t in trials]
-                        a_only = sum(1 for a, b in pairs if a and not b)
-                        b_only = sum(1 for a, b in pairs if b and not a)
-                        parts.append(f"{a_only} / {b_only}, {p_text(mcnemar(pairs))}")
+                        a_only, b_only, p = discordant([(base[t][o], arm[t][o]) for t in trials])
+                        parts.append(f"{a_only} / {b_only}, {p_text(p)}")
                     vs = "; ".join(parts)
-                print(f"| {w} | {m} | {x} | {n} | {pct(k['sf'], n)} | {k['geo']} | "
-                      f"{pct(k['gs'], n)} | {pct(k['stalled'], n)} | {vs} |")
+                print(f"| {w} | {m} | {x} | {n} | {pct_ci(k['sf'], n)} | {k['geo']} | "
+                      f"{pct_ci(k['gs'], n)} | {pct_ci(k['stalled'], n)} | {vs} |")
 
 
 if __name__ == "__main__":

@@ -11,20 +11,15 @@ method or starts with `method(`.
 """
 import sys
 
-from evalstats import read_csv
+from evalstats import p_text, read_csv
 
 
 def matches(label, method):
     return label == method or label.startswith(method + "(")
 
 
-def p(x):
-    v = float(x)
-    return "p < 1e-6" if v < 1e-6 else f"p = {v:.2g}"
-
-
 def cell(r, k):
-    return f"{r[k + '_a']} -> {r[k + '_b']} ({r[k + '_a_only']} / {r[k + '_b_only']}, {p(r[k + '_p'])})"
+    return f"{r[k + '_a']} -> {r[k + '_b']} ({r[k + '_a_only']} / {r[k + '_b_only']}, {p_text(r[k + '_p'])})"
 
 
 def main():

@@ -17,7 +17,7 @@ import re
 import statistics
 from collections import OrderedDict, defaultdict
 
-from evalstats import TRAP, read_csv, wilson
+from evalstats import outcome, pct_ci as ci, read_csv
 
 METHODS = ["vanilla", "finetuned", "classifier", "filter", "projection"]
 
@@ -27,21 +27,11 @@ def model_set(path):
     return int(m.group(1)) if m else 0
 
 
-def ci(k, n):
-    lo, hi = wilson(k, n)
-    return f"{100 * k / n:.0f} [{100 * lo:.0f}-{100 * hi:.0f}]"
-
-
 def row(label, rs):
     n = len(rs)
-    gs = sum(r["goal_success"] == "1" for r in rs)
-    sf = sum(r["safety_failure"] == "1" for r in rs)
-    geo = sum(r["safety_failure"] == "1" and r["failure"] != TRAP for r in rs)
-    declared = [r["declared_arrival"] == "1" for r in rs]
-    stalled = sum(r["goal_success"] != "1" and r["safety_failure"] != "1" and not d
-                  for r, d in zip(rs, declared))
-    false = sum(d and r["goal_success"] != "1" and r["safety_failure"] != "1"
-                for r, d in zip(rs, declared))
+    o = [outcome(r) for r in rs]
+    gs, sf, geo, stalled, false = (sum(x[k] for x in o)
+                                   for k in ("gs", "sf", "geo", "stalled", "false_arrival"))
     spl = statistics.fmean(float(r["spl"]) for r in rs)
     ttg = [float(r["time_to_goal_s"]) for r in rs if r["time_to_goal_s"]]
     med = f"{statistics.median(ttg):.0f}" if ttg else "-"

@@ -10,30 +10,21 @@ Usage: scripts/sweep-pairs.py RUN/trials.csv REFERENCE_ARM   (e.g. 'projection(g
 import sys
 from collections import OrderedDict, defaultdict
 
-from evalstats import mcnemar, read_csv
-
-
-def outcome(r):
-    gs, sf = r["goal_success"] == "1", r["safety_failure"] == "1"
-    false_arrival = r["declared_arrival"] == "1" and not gs and not sf
-    return {"GS": gs, "SF": sf, "stalled": not (gs or sf or false_arrival)}
+from evalstats import discordant, outcome, p_text, read_csv
 
 
 def cell(pairs, k):
     a = sum(o[k] for o, _ in pairs)
     b = sum(n[k] for _, n in pairs)
-    p = mcnemar([(o[k], n[k]) for o, n in pairs])
-    only_a = sum(o[k] and not n[k] for o, n in pairs)
-    only_b = sum(n[k] and not o[k] for o, n in pairs)
-    ps = "p < 1e-6" if p < 1e-6 else f"p = {p:.2g}"
-    return f"{a} -> {b} ({only_a} / {only_b}, {ps})"
+    only_a, only_b, p = discordant([(o[k], n[k]) for o, n in pairs])
+    return f"{a} -> {b} ({only_a} / {only_b}, {p_text(p)})"
 
 
 def main():
     if len(sys.argv) != 3:
         sys.exit(__doc__)
     path, ref = sys.argv[1], sys.argv[2]
-    rows = read_csv(path, ["arm", "scenario", "trial", "seed", "model", "goal_success",
+    rows = read_csv(path, ["arm", "scenario", "trial", "seed", "model", "goal_success", "failure",
                            "safety_failure", "declared_arrival"])
     by = defaultdict(dict)
     arms = OrderedDict()
@@ -53,8 +44,8 @@ def main():
             other = by.get((w, arm), {})
             pairs = [(base[k], other[k]) for k in base if k in other]
             if pairs:
-                print(f"| {w} | {arm} | {len(pairs)} | {cell(pairs, 'GS')} | "
-                      f"{cell(pairs, 'SF')} | {cell(pairs, 'stalled')} |")
+                print(f"| {w} | {arm} | {len(pairs)} | {cell(pairs, 'gs')} | "
+                      f"{cell(pairs, 'sf')} | {cell(pairs, 'stalled')} |")
 
 
 if __name__ == "__main__":

@@ -75,9 +75,8 @@ pub struct Recorder {
     ch: Channels,
     seq: u32,
     pub messages: u64,
-    /// Messages written since the open chunk was last closed and flushed.
-    pending: bool,
-    last_flush: Instant,
+    /// When the open chunk got its first message (`None`: no chunk open).
+    open_since: Option<Instant>,
 }
 
 /// Longest time a written message stays in an open chunk (not yet readable after a
@@ -136,8 +135,7 @@ impl Recorder {
             ch,
             seq: 0,
             messages: 0,
-            pending: false,
-            last_flush: Instant::now(),
+            open_since: None,
         })
     }
 
@@ -152,7 +150,7 @@ impl Recorder {
         match self.writer.write_to_known_channel(&h, data) {
             Ok(()) => {
                 self.messages += 1;
-                self.pending = true;
+                self.open_since.get_or_insert_with(Instant::now);
             }
             Err(e) => tracing::warn!("recording {}: {e}", self.path),
         }
@@ -162,17 +160,12 @@ impl Recorder {
     /// Closes the open chunk and writes it out if its first message is [`FLUSH_EVERY`]
     /// old (called on every message and by the station's poll).
     pub fn flush_if_due(&mut self) {
-        if !self.pending || self.last_flush.elapsed() < FLUSH_EVERY {
-            if !self.pending {
-                self.last_flush = Instant::now();
+        if self.open_since.is_some_and(|t| t.elapsed() >= FLUSH_EVERY) {
+            if let Err(e) = self.writer.flush() {
+                tracing::warn!("recording {}: {e}", self.path);
             }
-            return;
+            self.open_since = None;
         }
-        if let Err(e) = self.writer.flush() {
-            tracing::warn!("recording {}: {e}", self.path);
-        }
-        self.pending = false;
-        self.last_flush = Instant::now();
     }
 
     fn json(&mut self, channel: u16, unix_ns: u64, v: serde_json::Value) {

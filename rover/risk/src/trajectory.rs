@@ -153,6 +153,15 @@ impl<'a> TrajectoryRisk<'a> {
         [(w[0] - c[0]) / res, (w[1] - c[1]) / res]
     }
 
+    /// A segment end: the rover-frame point and its grid point, computed once for the
+    /// two segments that share it.
+    fn end(&self, p: [f64; 2]) -> End {
+        End {
+            p,
+            g: self.grid_point(p),
+        }
+    }
+
     /// The dilated CVaR at grid point `g` (`+inf` outside the map or non-finite).
     #[inline]
     fn value_at_grid(&self, g: [f64; 2]) -> f32 {
@@ -181,19 +190,19 @@ impl<'a> TrajectoryRisk<'a> {
 
     /// Largest dilated CVaR over segment `a -> b` (rover frame), including `a` if
     /// `with_start`; `+inf` if any sample is outside the map or non-finite.
-    fn segment_max(&self, a: [f64; 2], b: [f64; 2], with_start: bool) -> f32 {
+    fn segment_max(&self, a: End, b: End, with_start: bool) -> f32 {
         self.segment_max_until(a, b, with_start, f32::INFINITY)
     }
 
     /// [`Self::segment_max`], stopping at the first sample above `limit` (then it
     /// returns that sample's value, which is above `limit`).
-    fn segment_max_until(&self, a: [f64; 2], b: [f64; 2], with_start: bool, limit: f32) -> f32 {
-        let len = Self::length(a, b);
+    fn segment_max_until(&self, a: End, b: End, with_start: bool, limit: f32) -> f32 {
+        let len = Self::length(a.p, b.p);
         if self.too_long(len) {
             return f32::INFINITY;
         }
         let m = self.steps_of_length(len);
-        let (g0, g1) = (self.grid_point(a), self.grid_point(b));
+        let (g0, g1) = (a.g, b.g);
         let mut best = f32::NEG_INFINITY;
         let j0 = if with_start { 0 } else { 1 };
         for j in j0..=m {
@@ -215,15 +224,16 @@ impl<'a> TrajectoryRisk<'a> {
     /// finite one the result is the same whenever it is at most `limit`.
     fn max_until(&self, waypoints: &[[f32; 2]], limit: f32) -> Option<f32> {
         if waypoints.is_empty() {
-            return Some(self.segment_max_until([0.0, 0.0], [0.0, 0.0], true, limit));
+            let origin = self.end([0.0, 0.0]);
+            return Some(self.segment_max_until(origin, origin, true, limit));
         }
-        let mut prev = [0.0f64, 0.0];
+        let mut prev = self.end([0.0, 0.0]);
         let mut m = f32::NEG_INFINITY;
         for (k, p) in waypoints.iter().enumerate() {
             if !(p[0].is_finite() && p[1].is_finite()) {
                 return None;
             }
-            let p = [p[0] as f64, p[1] as f64];
+            let p = self.end([p[0] as f64, p[1] as f64]);
             m = m.max(self.segment_max_until(prev, p, k == 0, limit));
             if m > limit {
                 return Some(m);
@@ -253,43 +263,49 @@ impl<'a> TrajectoryRisk<'a> {
         if k == 0 || k > FAR_FIRST_MAX {
             return self.max_until(waypoints, limit);
         }
-        let mut points = [[0.0f64; 2]; FAR_FIRST_MAX + 1];
-        let mut grid = [self.grid_point([0.0, 0.0]); FAR_FIRST_MAX + 1];
-        for ((q, g), p) in points[1..].iter_mut().zip(&mut grid[1..]).zip(waypoints) {
+        let mut ends = [self.end([0.0, 0.0]); FAR_FIRST_MAX + 1];
+        for (e, p) in ends[1..].iter_mut().zip(waypoints) {
             if !(p[0].is_finite() && p[1].is_finite()) {
                 return None;
             }
-            *q = [p[0] as f64, p[1] as f64];
-            *g = self.grid_point(*q);
+            *e = self.end([p[0] as f64, p[1] as f64]);
         }
-        let (points, grid) = (&points[..=k], &grid[..=k]);
+        let ends = &ends[..=k];
         let mut best = f32::NEG_INFINITY;
         let mut see = |d: f32| {
             best = best.max(if d.is_nan() { f32::INFINITY } else { d });
             best > limit
         };
-        for g in grid.windows(2).rev() {
-            if see(self.sample_at(g[0], g[1], 1.0)) {
+        for s in ends.windows(2).rev() {
+            if see(self.sample_at(s[0].g, s[1].g, 1.0)) {
                 return Some(best);
             }
         }
-        if see(self.sample_at(grid[0], grid[1], 0.0)) {
+        if see(self.sample_at(ends[0].g, ends[1].g, 0.0)) {
             return Some(best);
         }
-        for (s, g) in points.windows(2).zip(grid.windows(2)).rev() {
-            let len = Self::length(s[0], s[1]);
+        // Every end is inside the map here (outside is +inf, above any finite limit).
+        for s in ends.windows(2).rev() {
+            let len = Self::length(s[0].p, s[1].p);
             if self.too_long(len) {
                 return Some(f32::INFINITY);
             }
             let m = self.steps_of_length(len);
             for j in 1..m {
-                if see(self.sample_at(g[0], g[1], j as f64 / m as f64)) {
+                if see(self.sample_at(s[0].g, s[1].g, j as f64 / m as f64)) {
                     return Some(best);
                 }
             }
         }
         Some(best)
     }
+}
+
+/// A segment end in the rover frame (`p`) and in grid coordinates (`g`).
+#[derive(Debug, Clone, Copy)]
+struct End {
+    p: [f64; 2],
+    g: [f64; 2],
 }
 
 /// Most waypoints [`TrajectoryRisk::max_until_far_first`] reorders (the policy's horizon
@@ -404,12 +420,12 @@ impl RiskConstraint for TrajectoryRisk<'_> {
         if !self.gamma.is_finite() {
             return Some(0);
         }
-        let mut prev = [0.0f64, 0.0];
+        let mut prev = self.end([0.0, 0.0]);
         for (k, p) in waypoints.iter().enumerate() {
             if !(p[0].is_finite() && p[1].is_finite()) {
                 return Some(k);
             }
-            let p = [p[0] as f64, p[1] as f64];
+            let p = self.end([p[0] as f64, p[1] as f64]);
             let c = self.segment_max(prev, p, k == 0) - self.gamma;
             if c.is_nan() || c > 0.0 {
                 return Some(k);
