@@ -263,13 +263,16 @@ fn consoles_and_operations_share_one_queue_and_a_restarted_server_continues() {
     assert!(archived_before > 0, "the server archives the downlink");
 
     // Kill the server (no chance to clean up), wait past the old one-second restart
-    // hazard, start it again: the sequence continues, the history is kept.
+    // hazard, start it again: the sequence continues, the history is kept. First let
+    // more than the recorder's flush interval pass since the last command was sent: its
+    // promise is the recording up to about a second before the kill.
+    std::thread::sleep(ground::recording::FLUSH_EVERY + Duration::from_millis(500));
     srv.child.kill().unwrap();
     srv.child.wait().unwrap();
     a.close();
     b.close();
     // The killed server's recording reads with the standard reader up to the kill: every
-    // command it sent (all more than a second before the kill) is in it.
+    // command it sent (all more than the flush interval before the kill) is in it.
     let cut = system_tests::check_mcap_cut_short(&m.dir.join("server").join("recording-1.mcap"));
     let sent = cut["operations"]
         .as_array()
