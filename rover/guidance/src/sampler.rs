@@ -137,14 +137,20 @@ impl<'a> RiskProbe<'a> {
         if c.is_nan() { f32::INFINITY } else { c }
     }
 
-    /// For deciding safety only (`c_risk` when safe, some positive value otherwise; see
-    /// [`RiskConstraint::c_risk_or_unsafe`]) of a normalised sample.
-    fn c_decide(&mut self, u: &[f32]) -> f32 {
+    /// For deciding safety of a normalised sample. With `exact`, `c_risk` when safe and
+    /// some positive value otherwise ([`RiskConstraint::c_risk_or_unsafe`]); without, the
+    /// same decision with possibly an upper bound of `c_risk` as the value when safe
+    /// ([`RiskConstraint::c_risk_bound`]).
+    fn c_decide(&mut self, u: &[f32], exact: bool) -> f32 {
         let mut wp = std::mem::take(&mut self.waypoints);
         self.space.waypoints_into(u, &mut wp);
         let c = if wp.iter().all(|p| p[0].is_finite() && p[1].is_finite()) {
             let t0 = Instant::now();
-            let c = self.constraint.c_risk_or_unsafe(&wp);
+            let c = if exact {
+                self.constraint.c_risk_or_unsafe(&wp)
+            } else {
+                self.constraint.c_risk_bound(&wp)
+            };
             self.time += t0.elapsed();
             self.evaluations += 1;
             if c.is_nan() { f32::INFINITY } else { c }
@@ -368,6 +374,7 @@ where
         })?;
 
         let coeffs = schedule.step_coefficients_to(k, timesteps.get(step + 1).copied());
+        let last_step = step + 1 == steps;
         for i in 0..n {
             let ui = &u[i * d..(i + 1) * d];
             let ei = &mut eps[i * d..(i + 1) * d];
@@ -403,6 +410,7 @@ where
                         u_prev: ui,
                         mean: &mean,
                         finite,
+                        exact: last_step,
                     };
                     let outcome = project(&p, &step, out, &mut risk, rng, &mut stats, stationary_c);
                     last_c[i] = outcome.c;
@@ -493,6 +501,9 @@ struct StepInput<'a> {
     mean: &'a [f32],
     /// Whether `eps` and `mean` are finite.
     finite: bool,
+    /// Whether the value of the accepted sample is needed (the last step: it becomes the
+    /// sample's `c_risk`); before it only the decision counts.
+    exact: bool,
 }
 
 struct Outcome {
@@ -542,7 +553,7 @@ fn project<R: Rng + ?Sized>(
         return stationary(out);
     }
     draw(out, rng);
-    let c = risk.c_decide(out);
+    let c = risk.c_decide(out, s.exact);
     if is_safe(c) {
         return Outcome {
             c,
@@ -579,7 +590,7 @@ fn project<R: Rng + ?Sized>(
                         }
                         draw(out, rng);
                         stats.rejections += 1;
-                        let c = risk.c_decide(out);
+                        let c = risk.c_decide(out, s.exact);
                         if is_safe(c) {
                             return done(c);
                         }
@@ -598,7 +609,7 @@ fn project<R: Rng + ?Sized>(
                         *o = (1.0 - p.a) * *o + p.a * up;
                     }
                     stats.previous_projections += 1;
-                    let c = risk.c_decide(out);
+                    let c = risk.c_decide(out, s.exact);
                     if is_safe(c) {
                         return done(c);
                     }
@@ -616,7 +627,7 @@ fn project<R: Rng + ?Sized>(
                         *o *= 1.0 - p.a;
                     }
                     stats.small_action_projections += 1;
-                    let c = risk.c_decide(out);
+                    let c = risk.c_decide(out, s.exact);
                     if is_safe(c) {
                         return done(c);
                     }

@@ -635,12 +635,52 @@ const GOLDEN: [u64; 4] = [
     0xb507_b85c_618c_e15b,
 ];
 
+/// An elevation map of `cfg` with 1-7 random rocks and pits (and, in 30 % of maps, 2 % of
+/// the cells unknown).
+fn rocks_and_pits(
+    rng: &mut ChaCha8Rng,
+    cfg: risk::elevation_map::ElevationMapConfig,
+) -> risk::ElevationMap {
+    use risk::elevation_map::{CellBelief, ElevationMap};
+    let mut m = ElevationMap::new(cfg, 0.0, 0.0).unwrap();
+    let rocks: Vec<([f64; 2], f64, f64)> = (0..rng.random_range(1..8))
+        .map(|_| {
+            let c = [rng.random_range(-2.8..2.8), rng.random_range(-2.8..2.8)];
+            (c, rng.random_range(0.1..0.6), rng.random_range(-0.4..0.5))
+        })
+        .collect();
+    let unknown = rng.random_bool(0.3);
+    for iy in 0..m.cells() {
+        for ix in 0..m.cells() {
+            let p = m.cell_center(ix, iy);
+            if unknown && rng.random_bool(0.02) {
+                m.set_cell(ix, iy, None);
+                continue;
+            }
+            let z = rocks
+                .iter()
+                .filter(|(c, r, _)| (p[0] - c[0]).hypot(p[1] - c[1]) <= *r)
+                .map(|(_, _, h)| *h)
+                .fold(0.0, |a: f64, h| if h.abs() > a.abs() { h } else { a });
+            m.set_cell(
+                ix,
+                iy,
+                Some(CellBelief {
+                    mean: z as f32,
+                    variance: 2.5e-5,
+                }),
+            );
+        }
+    }
+    m
+}
+
 /// The guarantee with the real System 2 ([`risk::TrajectoryRisk`] on elevation
 /// maps with random rocks and pits): every trajectory returned by projection and the
 /// filter is safe whenever the start is.
 #[test]
 fn guarantee_holds_with_the_real_system_2() {
-    use risk::elevation_map::{CellBelief, ElevationMap, ElevationMapConfig};
+    use risk::elevation_map::ElevationMapConfig;
     use risk::{RiskMap, RiskParams, TrajectoryRisk};
     use vehicle::frame::Pose2;
     let mut rng = ChaCha8Rng::seed_from_u64(0x52);
@@ -651,36 +691,7 @@ fn guarantee_holds_with_the_real_system_2() {
     let (mut cases, mut skipped, mut projected) = (0usize, 0usize, 0usize);
     let mut risk = RiskMap::new(RiskParams::default()).unwrap();
     while cases < 150 {
-        let mut m = ElevationMap::new(cfg, 0.0, 0.0).unwrap();
-        let rocks: Vec<([f64; 2], f64, f64)> = (0..rng.random_range(1..8))
-            .map(|_| {
-                let c = [rng.random_range(-2.8..2.8), rng.random_range(-2.8..2.8)];
-                (c, rng.random_range(0.1..0.6), rng.random_range(-0.4..0.5))
-            })
-            .collect();
-        let unknown = rng.random_bool(0.3);
-        for iy in 0..m.cells() {
-            for ix in 0..m.cells() {
-                let p = m.cell_center(ix, iy);
-                if unknown && rng.random_bool(0.02) {
-                    m.set_cell(ix, iy, None);
-                    continue;
-                }
-                let z = rocks
-                    .iter()
-                    .filter(|(c, r, _)| (p[0] - c[0]).hypot(p[1] - c[1]) <= *r)
-                    .map(|(_, _, h)| *h)
-                    .fold(0.0, |a: f64, h| if h.abs() > a.abs() { h } else { a });
-                m.set_cell(
-                    ix,
-                    iy,
-                    Some(CellBelief {
-                        mean: z as f32,
-                        variance: 2.5e-5,
-                    }),
-                );
-            }
-        }
+        let m = rocks_and_pits(&mut rng, cfg);
         risk.update(&m);
         let gamma = rng.random_range(0.2..0.9f32);
         let yaw = rng.random_range(-3.0..3.0);
@@ -722,6 +733,102 @@ fn guarantee_holds_with_the_real_system_2() {
         }
     }
     assert!(projected > 30, "projected {projected}, skipped {skipped}");
+}
+
+/// `TrajectoryRisk` without its block decision: every method but `c_risk_bound`, which
+/// falls back to the trait's default (the exact early-stopping decision).
+struct WithoutBlocks<'a>(&'a risk::TrajectoryRisk<'a>);
+
+impl RiskConstraint for WithoutBlocks<'_> {
+    fn c_risk(&self, w: &[[f32; 2]]) -> f32 {
+        self.0.c_risk(w)
+    }
+    fn c_risk_or_unsafe(&self, w: &[[f32; 2]]) -> f32 {
+        self.0.c_risk_or_unsafe(w)
+    }
+    fn c_risk_smooth(&self, w: &[[f32; 2]], grad: &mut [[f32; 2]]) -> f32 {
+        self.0.c_risk_smooth(w, grad)
+    }
+    fn first_unsafe(&self, w: &[[f32; 2]]) -> Option<usize> {
+        self.0.first_unsafe(w)
+    }
+}
+
+/// Projection with the block decision of its intermediate steps (`c_risk_bound`) plans
+/// exactly what it plans with the exact decision everywhere: the same samples bit for
+/// bit, the same values, the same interventions and the same work, on maps with random
+/// rocks and pits at the planner's own size (100 x 100 cells) and at random settings.
+#[test]
+fn the_block_decision_plans_the_same_samples() {
+    use risk::elevation_map::ElevationMapConfig;
+    use risk::{RiskMap, RiskParams, TrajectoryRisk};
+    use vehicle::frame::Pose2;
+    let mut rng = ChaCha8Rng::seed_from_u64(0xb10c);
+    let mut risk = RiskMap::new(RiskParams::default()).unwrap();
+    let (mut cases, mut intervened) = (0usize, 0usize);
+    while cases < 120 {
+        let m = rocks_and_pits(&mut rng, ElevationMapConfig::default());
+        risk.update(&m);
+        let gamma = rng.random_range(0.2..0.9f32);
+        let pose = Pose2::new(
+            rng.random_range(-1.0..1.0),
+            0.0,
+            rng.random_range(-3.0..3.0),
+        );
+        let c = TrajectoryRisk::new(&risk, pose, gamma);
+        if !c.start_is_safe() {
+            continue;
+        }
+        cases += 1;
+        let mut predictor = random_predictor(&mut rng);
+        let seed = rng.random::<u64>();
+        let n = rng.random_range(1..=12);
+        let method = random_projection(&mut rng);
+        let fast = plan(
+            &mut predictor,
+            &c,
+            &method,
+            n,
+            &mut ChaCha8Rng::seed_from_u64(seed),
+        );
+        let exact = WithoutBlocks(&c);
+        let plain = plan(
+            &mut predictor,
+            &exact,
+            &method,
+            n,
+            &mut ChaCha8Rng::seed_from_u64(seed),
+        );
+        let (fast, plain) = (fast.unwrap(), plain.unwrap());
+        assert_eq!(fast.samples.len(), plain.samples.len());
+        for (a, b) in fast.samples.iter().zip(&plain.samples) {
+            let bits = |s: &Sample| {
+                s.waypoints
+                    .iter()
+                    .flat_map(|p| [p[0].to_bits(), p[1].to_bits()])
+                    .collect::<Vec<_>>()
+            };
+            assert_eq!(bits(a), bits(b), "{method:?}");
+            assert_eq!(a.c_risk.to_bits(), b.c_risk.to_bits());
+            assert_eq!(
+                (a.safe, a.interventions, a.stationary),
+                (b.safe, b.interventions, b.stationary)
+            );
+        }
+        let work = |s: &PlanStats| {
+            (
+                s.unsafe_proposals,
+                s.rejections,
+                s.previous_projections,
+                s.small_action_projections,
+                s.risk_evaluations,
+                s.budget_exhausted,
+            )
+        };
+        assert_eq!(work(&fast.stats), work(&plain.stats));
+        intervened += usize::from(fast.stats.unsafe_proposals > 0);
+    }
+    assert!(intervened > 30, "intervened {intervened}");
 }
 /// The same three facts at the planner's own `T = 10` with its default thresholds
 /// (`t2 = 6`, `t1 = 3`).

@@ -22,6 +22,15 @@ pub trait RiskConstraint {
         self.c_risk(waypoints)
     }
 
+    /// For deciding safety only, where the value itself is not used: `<= 0` exactly when
+    /// [`RiskConstraint::c_risk`] is (the same decision), but when safe it may be any upper
+    /// bound of `c_risk` that is `<= 0`, and when unsafe some value `> 0`. An
+    /// implementation may decide a trajectory from bounds over regions of the map without
+    /// visiting its samples. The default is [`RiskConstraint::c_risk_or_unsafe`].
+    fn c_risk_bound(&self, waypoints: &[[f32; 2]]) -> f32 {
+        self.c_risk_or_unsafe(waypoints)
+    }
+
     /// Differentiable surrogate of `c_risk` (smooth interpolation, soft maximum) for
     /// classifier guidance. Writes d(c_smooth)/d(waypoint_i) into `grad` (same length as
     /// `waypoints`) and returns the smooth value.

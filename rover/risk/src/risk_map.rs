@@ -23,6 +23,8 @@
 //!   running-max pass over the rows (3 comparisons per cell whatever the width), and the
 //!   rows are then combined with a max over `dy`.
 
+use std::sync::OnceLock;
+
 use parry2d::math::Point;
 use parry2d::query::PointQuery;
 use parry2d::shape::Ball;
@@ -130,6 +132,9 @@ impl DiscSpans {
     }
 }
 
+/// Side of the blocks of [`RiskMap::block_max`], cells (0.4 m at 0.1 m cells).
+pub const BLOCK: usize = 4;
+
 /// Per-cell CVaR map, safe set and footprint-dilated CVaR. See the module documentation.
 #[derive(Debug, Clone)]
 pub struct RiskMap {
@@ -150,6 +155,8 @@ pub struct RiskMap {
     hmax: Vec<Vec<f32>>,
     row_g: Vec<f32>,
     row_h: Vec<f32>,
+    /// [`RiskMap::block_max`], computed on first use after the dilated map last changed.
+    blocks: OnceLock<Vec<f32>>,
 }
 
 impl RiskMap {
@@ -177,6 +184,7 @@ impl RiskMap {
             hmax: Vec::new(),
             row_g: Vec::new(),
             row_h: Vec::new(),
+            blocks: OnceLock::new(),
         })
     }
 
@@ -233,6 +241,7 @@ impl RiskMap {
     }
 
     fn dilate(&mut self) {
+        self.blocks = OnceLock::new();
         let n = self.n;
         let Some(disc) = &self.disc else {
             return;
@@ -379,8 +388,40 @@ impl RiskMap {
         &self.dilated
     }
 
+    /// The dilated map for writing (keep-out zones); the block maxima are recomputed on
+    /// their next use.
     pub(crate) fn dilated_mut(&mut self) -> &mut [f32] {
+        self.blocks = OnceLock::new();
         &mut self.dilated
+    }
+
+    /// Blocks per side of [`Self::block_max`]: `ceil(n / BLOCK)`.
+    pub fn blocks_per_side(&self) -> usize {
+        self.n.div_ceil(BLOCK)
+    }
+
+    /// The largest dilated value in each [`BLOCK`] x [`BLOCK`] block of cells (row-major,
+    /// [`Self::blocks_per_side`] per side; the last row and column of blocks may be
+    /// narrower), a NaN counting as `+inf`: an upper bound on every cell of the block, so
+    /// that a trajectory whose samples all lie in blocks within gamma is within gamma
+    /// without looking at its samples. Computed on first use after the dilated map last
+    /// changed ([`Self::update`], keep-out zones).
+    pub fn block_max(&self) -> &[f32] {
+        self.blocks.get_or_init(|| {
+            let n = self.n;
+            let nb = self.blocks_per_side();
+            let mut out = vec![f32::NEG_INFINITY; nb * nb];
+            for y in 0..n {
+                let row = &self.dilated[n * y..n * (y + 1)];
+                let out_row = &mut out[nb * (y / BLOCK)..nb * (y / BLOCK + 1)];
+                for (o, chunk) in out_row.iter_mut().zip(row.chunks(BLOCK)) {
+                    for &v in chunk {
+                        *o = o.max(if v.is_nan() { f32::INFINITY } else { v });
+                    }
+                }
+            }
+            out
+        })
     }
 
     /// CVaR at a world point; `+inf` outside the map.

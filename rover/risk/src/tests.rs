@@ -10,6 +10,7 @@ use rand_chacha::ChaCha8Rng;
 use super::*;
 use crate::constraint::RiskConstraint;
 use crate::elevation_map::{CellBelief, ElevationMap, ElevationMapConfig};
+use crate::risk_map::BLOCK;
 use vehicle::Pose2;
 
 use crate::testing::{map_from, plain_c_risk, straight};
@@ -477,11 +478,58 @@ mod properties {
         c: f32,
     ) -> Result<(), proptest::test_runner::TestCaseError> {
         let d = t.c_risk_or_unsafe(u);
+        let b = t.c_risk_bound(u);
         if c <= 0.0 {
             prop_assert_eq!(d, c);
+            prop_assert!(b <= 0.0 && b >= c, "c_risk {} but c_risk_bound {}", c, b);
         } else {
             prop_assert!(d > 0.0, "c_risk {} but c_risk_or_unsafe {}", c, d);
+            prop_assert!(b > 0.0, "c_risk {} but c_risk_bound {}", c, b);
         }
         Ok(())
+    }
+
+    /// The block maxima bound every cell of their block, and follow the dilated map when
+    /// keep-out zones write into it after they were first used.
+    #[test]
+    fn block_maxima_bound_their_cells_and_follow_keep_out_zones() {
+        let m = rough_map(7);
+        let mut r = risk(&m);
+        let n = r.cells();
+        let nb = r.blocks_per_side();
+        let check = |r: &RiskMap| {
+            let blocks = r.block_max();
+            for iy in 0..n {
+                for ix in 0..n {
+                    let v = r.dilated()[ix + n * iy];
+                    let b = blocks[ix / BLOCK + nb * (iy / BLOCK)];
+                    assert!(
+                        b >= v || v.is_nan() && b == f32::INFINITY,
+                        "cell ({ix}, {iy})"
+                    );
+                }
+            }
+            for (i, &b) in blocks.iter().enumerate() {
+                let (bx, by) = (i % nb, i / nb);
+                let max = (by * BLOCK..((by + 1) * BLOCK).min(n))
+                    .flat_map(|iy| (bx * BLOCK..((bx + 1) * BLOCK).min(n)).map(move |ix| (ix, iy)))
+                    .map(|(ix, iy)| r.dilated()[ix + n * iy])
+                    .fold(f32::NEG_INFINITY, f32::max);
+                assert_eq!(b, max, "block ({bx}, {by})");
+            }
+        };
+        check(&r);
+        // A trajectory straight ahead is safe at a generous gamma, decided from the blocks.
+        let u = straight(2.0);
+        let t = TrajectoryRisk::new(&r, Pose2::default(), 1.5);
+        assert!(t.c_risk(&u) <= 0.0);
+        assert!(t.c_risk_bound(&u) <= 0.0);
+        // A keep-out zone across it: the blocks are recomputed, the decision follows.
+        let zone = [[0.9, -0.3], [1.1, -0.3], [1.1, 0.3], [0.9, 0.3]];
+        assert!(r.apply_keep_out([&zone[..]]) > 0);
+        check(&r);
+        let t = TrajectoryRisk::new(&r, Pose2::default(), 1.5);
+        assert!(t.c_risk(&u) > 0.0);
+        assert!(t.c_risk_bound(&u) > 0.0);
     }
 }

@@ -34,7 +34,7 @@
 use crate::constraint::RiskConstraint;
 use vehicle::Pose2;
 
-use super::risk_map::RiskMap;
+use super::risk_map::{BLOCK, RiskMap};
 
 /// Fewest samples per segment in the smooth surrogate: the sample count is
 /// `max(SMOOTH_MIN_STEPS, ceil(L / h))`, constant (so the surrogate is continuous in the
@@ -243,6 +243,33 @@ impl<'a> TrajectoryRisk<'a> {
         Some(m)
     }
 
+    /// The largest [`RiskMap::block_max`] over the blocks that the box of grid points `g0`
+    /// and `g1` touches (widened by [`BOX_MARGIN`]): at least the value of every sample of
+    /// the segment between them. `None` when the box leaves the map (then the samples
+    /// decide).
+    #[inline]
+    fn block_bound(&self, g0: [f64; 2], g1: [f64; 2]) -> Option<f32> {
+        let n = self.map.cells() as f64;
+        let lo = [g0[0].min(g1[0]) - BOX_MARGIN, g0[1].min(g1[1]) - BOX_MARGIN];
+        let hi = [g0[0].max(g1[0]) + BOX_MARGIN, g0[1].max(g1[1]) + BOX_MARGIN];
+        // Also false for NaN.
+        if !(lo[0] >= 0.0 && lo[1] >= 0.0 && hi[0] < n && hi[1] < n) {
+            return None;
+        }
+        let block = |v: f64| crate::num::floor(v) as usize / BLOCK;
+        let (bx0, bx1) = (block(lo[0]), block(hi[0]));
+        let (by0, by1) = (block(lo[1]), block(hi[1]));
+        let nb = self.map.blocks_per_side();
+        let blocks = self.map.block_max();
+        let mut b = f32::NEG_INFINITY;
+        for by in by0..=by1 {
+            for &v in &blocks[nb * by + bx0..=nb * by + bx1] {
+                b = b.max(v);
+            }
+        }
+        Some(b)
+    }
+
     /// Safety decision with the far samples first: the same samples as
     /// [`Self::max_until`] (the same formula, [`Self::sample_at`]), visited in another
     /// order, stopping at the first above `limit`. First the end of every segment, the
@@ -258,7 +285,13 @@ impl<'a> TrajectoryRisk<'a> {
     /// when its inside is visited, that is once every end is inside the map and within
     /// `limit`; two points inside the map are at most `sqrt(2) n res` apart, so no such
     /// segment is "too long" (checked all the same).
-    fn max_until_far_first(&self, waypoints: &[[f32; 2]], limit: f32) -> Option<f32> {
+    ///
+    /// With `exact` false (a decision only), a segment whose samples all lie in blocks of
+    /// [`RiskMap::block_max`] within `limit` is not visited: it contributes the blocks'
+    /// bound instead of its samples' maximum. The decision is the same (every sample is
+    /// at most its block's maximum); a value within `limit` is then an upper bound of the
+    /// exact one.
+    fn max_until_far_first(&self, waypoints: &[[f32; 2]], limit: f32, exact: bool) -> Option<f32> {
         let k = waypoints.len();
         if k == 0 || k > FAR_FIRST_MAX {
             return self.max_until(waypoints, limit);
@@ -286,6 +319,15 @@ impl<'a> TrajectoryRisk<'a> {
         }
         // Every end is inside the map here (outside is +inf, above any finite limit).
         for s in ends.windows(2).rev() {
+            if !exact
+                && let Some(b) = self.block_bound(s[0].g, s[1].g)
+                && b <= limit
+            {
+                // Every sample of the segment is within `b`, so within `limit` (`see` is
+                // false: `best` stays within it).
+                see(b);
+                continue;
+            }
             let len = Self::length(s[0].p, s[1].p);
             if self.too_long(len) {
                 return Some(f32::INFINITY);
@@ -300,6 +342,11 @@ impl<'a> TrajectoryRisk<'a> {
         Some(best)
     }
 }
+
+/// Margin, in cells, by which [`TrajectoryRisk::block_bound`] widens a segment's box: a
+/// sample `g0 + t (g1 - g0)` may lie a few ulps outside the box of its ends, and a cell
+/// more is harmless (the bound only grows).
+const BOX_MARGIN: f64 = 1e-6;
 
 /// A segment end in the rover frame (`p`) and in grid coordinates (`g`).
 #[derive(Debug, Clone, Copy)]
@@ -331,7 +378,19 @@ impl RiskConstraint for TrajectoryRisk<'_> {
         // Stop at the first sample above gamma, looking far first: the trajectory is
         // unsafe whatever follows. Below it every sample was seen, so the value is
         // `c_risk`'s.
-        let Some(m) = self.max_until_far_first(waypoints, self.gamma) else {
+        let Some(m) = self.max_until_far_first(waypoints, self.gamma, true) else {
+            return f32::INFINITY;
+        };
+        let c = m - self.gamma;
+        if c.is_finite() { c } else { f32::INFINITY }
+    }
+
+    fn c_risk_bound(&self, waypoints: &[[f32; 2]]) -> f32 {
+        if !self.gamma.is_finite() {
+            return f32::INFINITY;
+        }
+        // As `c_risk_or_unsafe`, but a segment inside blocks within gamma is not visited.
+        let Some(m) = self.max_until_far_first(waypoints, self.gamma, false) else {
             return f32::INFINITY;
         };
         let c = m - self.gamma;
