@@ -17,6 +17,10 @@
 //!   CVaR of every cell whose centre lies in the footprint swept along the trajectory,
 //!   minus gamma. Any point outside the map, any non-finite waypoint or map value gives
 //!   `+inf`.
+//! - decisions: `c_risk_or_unsafe` stops at the first sample above gamma (far samples
+//!   first) and has `c_risk`'s value when safe; `c_risk_bound` decides the same way but
+//!   passes a segment without visiting its samples when the blocks of
+//!   [`RiskMap::block_max`] under it are within gamma (its value is then an upper bound).
 //! - smooth: `c_smooth(u) = tau ln sum_q exp(B(q) / tau) - gamma`, `B` the bilinear
 //!   interpolation of `D` between cell centres ([`RiskMap::dilated_bilinear`], values
 //!   capped at [`super::risk_map::SMOOTH_CAP`], with a penalty of
