@@ -345,6 +345,18 @@ impl<'a> TrajectoryRisk<'a> {
         }
         Some(best)
     }
+
+    /// `c_risk_or_unsafe` (`exact`) or `c_risk_bound`: the far-first decision at gamma.
+    fn decide(&self, waypoints: &[[f32; 2]], exact: bool) -> f32 {
+        if !self.gamma.is_finite() {
+            return f32::INFINITY;
+        }
+        let Some(m) = self.max_until_far_first(waypoints, self.gamma, exact) else {
+            return f32::INFINITY;
+        };
+        let c = m - self.gamma;
+        if c.is_finite() { c } else { f32::INFINITY }
+    }
 }
 
 /// Margin, in cells, by which [`TrajectoryRisk::block_bound`] widens a segment's box: a
@@ -376,29 +388,15 @@ impl RiskConstraint for TrajectoryRisk<'_> {
     }
 
     fn c_risk_or_unsafe(&self, waypoints: &[[f32; 2]]) -> f32 {
-        if !self.gamma.is_finite() {
-            return f32::INFINITY;
-        }
         // Stop at the first sample above gamma, looking far first: the trajectory is
         // unsafe whatever follows. Below it every sample was seen, so the value is
         // `c_risk`'s.
-        let Some(m) = self.max_until_far_first(waypoints, self.gamma, true) else {
-            return f32::INFINITY;
-        };
-        let c = m - self.gamma;
-        if c.is_finite() { c } else { f32::INFINITY }
+        self.decide(waypoints, true)
     }
 
     fn c_risk_bound(&self, waypoints: &[[f32; 2]]) -> f32 {
-        if !self.gamma.is_finite() {
-            return f32::INFINITY;
-        }
         // As `c_risk_or_unsafe`, but a segment inside blocks within gamma is not visited.
-        let Some(m) = self.max_until_far_first(waypoints, self.gamma, false) else {
-            return f32::INFINITY;
-        };
-        let c = m - self.gamma;
-        if c.is_finite() { c } else { f32::INFINITY }
+        self.decide(waypoints, false)
     }
 
     fn c_risk_smooth(&self, waypoints: &[[f32; 2]], grad: &mut [[f32; 2]]) -> f32 {
