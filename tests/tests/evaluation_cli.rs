@@ -317,6 +317,11 @@ fn the_published_tables_are_the_scripts_output_of_the_committed_records() {
             "scripts/mismatch-table.py",
             "docs/results/test-mismatch/trials.csv",
         ],
+        vec![
+            "scripts/machine-table.py",
+            "docs/results/test-v3-102/trials.csv",
+            "docs/results/repro-avx2/trials.csv",
+        ],
     ] {
         let o = script(&args);
         assert!(
