@@ -14,12 +14,8 @@ pub const DEFAULT_MAX_REJECTIONS: u32 = 20;
 /// Default bound on projection iterations per sample, step and kind: 30
 /// (`0.7^30 = 2.3e-5`: the projected sample is then within 2.3e-5 of its target).
 pub const DEFAULT_MAX_PROJECTION_ITERS: u32 = 30;
-/// Largest accepted `t1`, `t2` (a sanity bound; `t >= T` simply never happens).
-pub const MAX_THRESHOLD: usize = 10_000;
-/// Largest accepted iteration bound (keeps a plan's worst case bounded in time).
-pub const MAX_ITERATION_BOUND: u32 = 10_000;
-/// Largest accepted classifier weight `eta`.
-pub const MAX_ETA: f32 = 1.0e6;
+/// Largest accepted classifier weight `eta` ([`shared::protocol::MAX_ETA`]).
+pub const MAX_ETA: f32 = shared::protocol::MAX_ETA as f32;
 
 /// How the sampler combines System 1 (diffusion policy) with System 2 (risk).
 ///
@@ -77,29 +73,12 @@ fn default_max_projection_iters() -> u32 {
     DEFAULT_MAX_PROJECTION_ITERS
 }
 
-/// A guidance setting that cannot be used.
+/// A guidance setting that cannot be used: the message of the one check of guidance
+/// settings ([`shared::protocol::check_projection`], [`shared::protocol::check_eta`]), which
+/// the rover's command gate applies too.
 #[derive(Debug, Clone, PartialEq, Error)]
-pub enum GuidanceConfigError {
-    /// `eta` not finite, negative or above [`MAX_ETA`].
-    #[error("classifier eta must be finite and in [0, {MAX_ETA}], got {0}")]
-    Eta(f32),
-    /// `a` not finite or outside `(0, 1]`.
-    #[error("projection step a must be finite and in (0, 1], got {0}")]
-    ProjectionStep(f32),
-    /// `t1 > t2`.
-    #[error("projection thresholds need t1 <= t2, got t1={t1}, t2={t2}")]
-    ThresholdOrder { t1: usize, t2: usize },
-    /// A threshold above [`MAX_THRESHOLD`].
-    #[error("projection threshold {name}={value} above {MAX_THRESHOLD}")]
-    Threshold { name: &'static str, value: usize },
-    /// An iteration bound above [`MAX_ITERATION_BOUND`] (or zero projection iterations).
-    #[error("{name} must be in {min}..={MAX_ITERATION_BOUND}, got {value}")]
-    Bound {
-        name: &'static str,
-        min: u32,
-        value: u32,
-    },
-}
+#[error("{0}")]
+pub struct GuidanceConfigError(pub String);
 
 impl Default for GuidanceMethod {
     /// The paper's method: [`GuidanceMethod::projection_default`].
@@ -139,58 +118,39 @@ impl GuidanceMethod {
         }
     }
 
-    /// Checks the setting. Non-finite numbers are always refused.
-    pub fn validate(&self) -> Result<(), GuidanceConfigError> {
+    /// Checks the setting for a diffusion schedule of `steps` training steps (the
+    /// thresholds count in them), with the bounds of the command gate
+    /// ([`shared::protocol::check_projection`]). Non-finite numbers are always refused.
+    pub fn validate(&self, steps: usize) -> Result<(), GuidanceConfigError> {
+        use shared::protocol::{Thresholds, check_eta, check_projection};
         match *self {
             Self::None | Self::Filter => Ok(()),
-            Self::Classifier { eta } => {
-                if eta.is_finite() && (0.0..=MAX_ETA).contains(&eta) {
-                    Ok(())
-                } else {
-                    Err(GuidanceConfigError::Eta(eta))
-                }
-            }
+            Self::Classifier { eta } => check_eta(f64::from(eta)),
             Self::Projection {
                 t1,
                 t2,
                 a,
                 max_rejections,
                 max_projection_iters,
-            } => {
-                if !(a.is_finite() && a > 0.0 && a <= 1.0) {
-                    return Err(GuidanceConfigError::ProjectionStep(a));
-                }
-                for (name, value) in [("t1", t1), ("t2", t2)] {
-                    if value > MAX_THRESHOLD {
-                        return Err(GuidanceConfigError::Threshold { name, value });
-                    }
-                }
-                if t1 > t2 {
-                    return Err(GuidanceConfigError::ThresholdOrder { t1, t2 });
-                }
-                if max_rejections > MAX_ITERATION_BOUND {
-                    return Err(GuidanceConfigError::Bound {
-                        name: "max_rejections",
-                        min: 0,
-                        value: max_rejections,
-                    });
-                }
-                if max_projection_iters == 0 || max_projection_iters > MAX_ITERATION_BOUND {
-                    return Err(GuidanceConfigError::Bound {
-                        name: "max_projection_iters",
-                        min: 1,
-                        value: max_projection_iters,
-                    });
-                }
-                Ok(())
-            }
+            } => check_projection(
+                Thresholds {
+                    t1: t1 as u64,
+                    t2: t2 as u64,
+                    steps: steps as u64,
+                },
+                f64::from(a),
+                max_rejections,
+                max_projection_iters,
+            ),
         }
+        .map_err(GuidanceConfigError)
     }
 }
 
 /// The planner's form of the guidance settings commanded over the wire
 /// ([`shared::protocol::GuidanceSettings`], checked by the command gate); converted and
-/// checked again against the planner's own bounds.
+/// checked again for the shipped model's [`shared::protocol::DIFFUSION_STEPS`] (the
+/// sampler checks it once more against its schedule).
 impl TryFrom<&shared::protocol::GuidanceSettings> for GuidanceMethod {
     type Error = GuidanceConfigError;
 
@@ -214,7 +174,7 @@ impl TryFrom<&shared::protocol::GuidanceSettings> for GuidanceMethod {
                 max_projection_iters,
             },
         };
-        m.validate()?;
+        m.validate(shared::protocol::DIFFUSION_STEPS as usize)?;
         Ok(m)
     }
 }
@@ -293,10 +253,10 @@ mod tests {
 
     #[test]
     fn validate_refuses_bad_values() {
-        assert!(GuidanceMethod::projection_default().validate().is_ok());
-        assert!(GuidanceMethod::Classifier { eta: 0.0 }.validate().is_ok());
+        assert!(GuidanceMethod::projection_default().validate(10).is_ok());
+        assert!(GuidanceMethod::Classifier { eta: 0.0 }.validate(10).is_ok());
         for eta in [f32::NAN, f32::INFINITY, -1.0, 2.0e6] {
-            let e = GuidanceMethod::Classifier { eta }.validate().unwrap_err();
+            let e = GuidanceMethod::Classifier { eta }.validate(10).unwrap_err();
             assert!(e.to_string().contains("eta"), "{e}");
         }
         let p = |t1, t2, a, r, i| GuidanceMethod::Projection {
@@ -306,34 +266,54 @@ mod tests {
             max_rejections: r,
             max_projection_iters: i,
         };
-        assert!(matches!(
-            p(3, 6, f32::NAN, 20, 30).validate(),
-            Err(GuidanceConfigError::ProjectionStep(_))
-        ));
-        assert!(matches!(
-            p(3, 6, 0.0, 20, 30).validate(),
-            Err(GuidanceConfigError::ProjectionStep(_))
-        ));
-        assert!(matches!(
-            p(3, 6, 1.5, 20, 30).validate(),
-            Err(GuidanceConfigError::ProjectionStep(_))
-        ));
-        assert!(matches!(
-            p(7, 6, 0.3, 20, 30).validate(),
-            Err(GuidanceConfigError::ThresholdOrder { .. })
-        ));
-        assert!(matches!(
-            p(3, 20_000, 0.3, 20, 30).validate(),
-            Err(GuidanceConfigError::Threshold { .. })
-        ));
-        assert!(matches!(
-            p(3, 6, 0.3, 20, 0).validate(),
-            Err(GuidanceConfigError::Bound { .. })
-        ));
-        assert!(matches!(
-            p(3, 6, 0.3, 20_000, 30).validate(),
-            Err(GuidanceConfigError::Bound { .. })
-        ));
-        assert!(p(0, 0, 1.0, 0, 1).validate().is_ok());
+        for (m, field) in [
+            (p(3, 6, f32::NAN, 20, 30), "step a"),
+            (p(3, 6, 0.0, 20, 30), "step a"),
+            (p(3, 6, 1.5, 20, 30), "step a"),
+            (p(7, 6, 0.3, 20, 30), "t1 <= t2"),
+            (p(3, 11, 0.3, 20, 30), "t2 <= 10"),
+            (p(3, 6, 0.3, 20, 0), "max_projection_iters"),
+            (p(3, 6, 0.3, 20_000, 30), "max_rejections"),
+        ] {
+            let e = m.validate(10).unwrap_err().to_string();
+            assert!(e.contains(field), "{m:?}: {e}");
+        }
+        assert!(p(0, 0, 1.0, 0, 1).validate(10).is_ok());
+        // The thresholds count in the schedule's steps: t2 = 30 is fine for T = 50.
+        assert!(p(10, 30, 0.3, 20, 30).validate(50).is_ok());
+    }
+
+    #[test]
+    fn the_planner_and_the_command_gate_accept_the_same_settings() {
+        use shared::protocol::{DIFFUSION_STEPS, GuidanceSettings};
+        let t = DIFFUSION_STEPS;
+        for t1 in [0, 3, t, t + 1] {
+            for t2 in [0, 6, t, t + 1] {
+                for a in [f64::NAN, -0.1, 0.0, 0.3, 1.0, 1.5] {
+                    for r in [0, 20, 1000, 1001] {
+                        for i in [0, 1, 30, 1000, 1001] {
+                            let wire = GuidanceSettings::Projection {
+                                t1,
+                                t2,
+                                a,
+                                max_rejections: r,
+                                max_projection_iters: i,
+                            };
+                            let gate = wire.validate().is_ok();
+                            let planner = GuidanceMethod::try_from(&wire).is_ok();
+                            assert_eq!(gate, planner, "{wire:?}");
+                        }
+                    }
+                }
+            }
+        }
+        for eta in [f64::NAN, -1.0, 0.0, 2.0, 1.0e6, 1.1e6] {
+            let wire = GuidanceSettings::Classifier { eta };
+            assert_eq!(
+                wire.validate().is_ok(),
+                GuidanceMethod::try_from(&wire).is_ok(),
+                "{wire:?}"
+            );
+        }
     }
 }

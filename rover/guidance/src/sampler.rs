@@ -305,11 +305,11 @@ where
     R: Rng + ?Sized,
 {
     let start = Instant::now();
-    method.validate()?;
+    let schedule = predictor.schedule().clone();
+    method.validate(schedule.steps())?;
     if n == 0 || n > MAX_SAMPLES {
         return Err(PlanError::Samples(n));
     }
-    let schedule = predictor.schedule().clone();
     let space = *predictor.action_space();
     let timesteps = schedule.timesteps(denoising.unwrap_or(schedule.steps()))?;
     let steps = timesteps.len();

@@ -388,7 +388,7 @@ fn random_projection(rng: &mut ChaCha8Rng) -> GuidanceMethod {
     if rng.random_bool(0.5) {
         return GuidanceMethod::projection_default();
     }
-    let t2 = rng.random_range(0..=11);
+    let t2 = rng.random_range(0..=10);
     GuidanceMethod::Projection {
         t1: rng.random_range(0..=t2),
         t2,
@@ -866,21 +866,22 @@ mod settings {
         /// work is within the documented bound and whose samples are safe.
         #[test]
         fn projection_settings_are_refused_or_bounded(
-            t1 in 0usize..12_000,
-            t2 in 0usize..12_000,
+            t1 in 0usize..14,
+            t2 in 0usize..14,
             a_bits in any::<u32>(),
             a_plain in 0.0f32..1.5,
             use_bits in any::<bool>(),
-            r in 0u32..3_000,
-            i in 0u32..3_000,
+            r in 0u32..1_100,
+            i in 0u32..1_100,
             seed in any::<u64>(),
         ) {
             let a = if use_bits { f32::from_bits(a_bits) } else { a_plain };
             let m = GuidanceMethod::Projection { t1, t2, a, max_rejections: r, max_projection_iters: i };
-            let valid = m.validate().is_ok();
+            let valid = m.validate(10).is_ok();
             prop_assert_eq!(
                 valid,
-                a.is_finite() && a > 0.0 && a <= 1.0 && t1 <= t2 && t2 <= 10_000 && i >= 1
+                a.is_finite() && a > 0.0 && a <= 1.0 && t1 <= t2 && t2 <= 10
+                    && r <= 1000 && (1..=1000).contains(&i)
             );
             let c = obstacle_ahead();
             let mut p = three_modes();
@@ -899,7 +900,7 @@ mod settings {
         #[test]
         fn classifier_eta_is_refused_unless_finite(bits in any::<u32>()) {
             let eta = f32::from_bits(bits);
-            let ok = GuidanceMethod::Classifier { eta }.validate().is_ok();
+            let ok = GuidanceMethod::Classifier { eta }.validate(10).is_ok();
             prop_assert_eq!(ok, eta.is_finite() && (0.0..=1.0e6).contains(&eta));
         }
     }

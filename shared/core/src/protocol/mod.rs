@@ -22,7 +22,10 @@ pub use envelope::{
     SEED_LINK, SEED_ROVER, Sender, mix_seed,
 };
 pub use payload::*;
-pub use validate::{MAX_KEEP_OUT_ZONES, validate_zones};
+pub use validate::{
+    DIFFUSION_STEPS, MAX_ETA, MAX_KEEP_OUT_ZONES, MAX_PROJECTION_ITERS, MAX_REJECTIONS, Thresholds,
+    check_eta, check_projection, validate_zones,
+};
 
 /// Schema version of the envelope and payloads. A receiver refuses other versions.
 pub const SCHEMA_VERSION: u16 = 1;

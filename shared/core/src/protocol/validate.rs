@@ -274,46 +274,93 @@ impl RiskSettings {
 }
 
 impl GuidanceSettings {
+    /// Checks the setting against [`check_eta`] and [`check_projection`] with the shipped
+    /// model's [`DIFFUSION_STEPS`]: the bounds the planner applies too.
     pub fn validate(&self) -> Result<(), ProtocolError> {
         match *self {
             GuidanceSettings::None | GuidanceSettings::Filter => Ok(()),
-            GuidanceSettings::Classifier { eta } => {
-                if eta.is_finite() && (0.0..=1.0e6).contains(&eta) {
-                    Ok(())
-                } else {
-                    Err(out_of_range(format!(
-                        "classifier eta must be finite and in [0, 1e6], got {eta}"
-                    )))
-                }
-            }
+            GuidanceSettings::Classifier { eta } => check_eta(eta).map_err(out_of_range),
             GuidanceSettings::Projection {
                 t1,
                 t2,
                 a,
                 max_rejections,
                 max_projection_iters,
-            } => {
-                if t1 > t2 || t2 > DIFFUSION_STEPS {
-                    return Err(out_of_range(format!(
-                        "projection needs 0 <= t1 <= t2 <= {DIFFUSION_STEPS}, got t1={t1} t2={t2}"
-                    )));
-                }
-                if !(a.is_finite() && a > 0.0 && a < 1.0) {
-                    return Err(out_of_range(format!(
-                        "projection step a must be in (0, 1), got {a}"
-                    )));
-                }
-                if !(1..=1000).contains(&max_rejections)
-                    || !(1..=1000).contains(&max_projection_iters)
-                {
-                    return Err(out_of_range(format!(
-                        "projection iteration bounds must be in 1..=1000, got max_rejections={max_rejections} max_projection_iters={max_projection_iters}"
-                    )));
-                }
-                Ok(())
-            }
+            } => check_projection(
+                Thresholds {
+                    t1: u64::from(t1),
+                    t2: u64::from(t2),
+                    steps: u64::from(DIFFUSION_STEPS),
+                },
+                a,
+                max_rejections,
+                max_projection_iters,
+            )
+            .map_err(out_of_range),
         }
     }
+}
+
+/// Largest classifier guidance weight `eta`.
+pub const MAX_ETA: f64 = 1.0e6;
+/// Most redraws of `w` per sample and step (projection's rejection sampling).
+pub const MAX_REJECTIONS: u32 = 1000;
+/// Most iterations per projection kind, sample and step.
+pub const MAX_PROJECTION_ITERS: u32 = 1000;
+
+/// Projection's thresholds and the length of the diffusion schedule they refer to.
+#[derive(Debug, Clone, Copy)]
+pub struct Thresholds {
+    pub t1: u64,
+    pub t2: u64,
+    /// The schedule's number of training steps `T`: `t1 <= t2 <= T`.
+    pub steps: u64,
+}
+
+/// The one check of the classifier's weight, used by the command gate and the planner:
+/// finite and in `[0, MAX_ETA]`.
+pub fn check_eta(eta: f64) -> Result<(), String> {
+    if eta.is_finite() && (0.0..=MAX_ETA).contains(&eta) {
+        Ok(())
+    } else {
+        Err(format!(
+            "classifier eta must be finite and in [0, {MAX_ETA}], got {eta}"
+        ))
+    }
+}
+
+/// The one check of projection's setting, used by the command gate (with the shipped
+/// model's [`DIFFUSION_STEPS`]) and by the planner (with its schedule's length):
+/// `0 <= t1 <= t2 <= T`, the step `a` finite and in `(0, 1]`, at most [`MAX_REJECTIONS`]
+/// redraws (0: fall back at once) and 1 to [`MAX_PROJECTION_ITERS`] iterations.
+pub fn check_projection(
+    t: Thresholds,
+    a: f64,
+    max_rejections: u32,
+    max_projection_iters: u32,
+) -> Result<(), String> {
+    let Thresholds { t1, t2, steps } = t;
+    if t1 > t2 || t2 > steps {
+        return Err(format!(
+            "projection needs 0 <= t1 <= t2 <= {steps} (the diffusion steps), got t1={t1} t2={t2}"
+        ));
+    }
+    if !(a.is_finite() && a > 0.0 && a <= 1.0) {
+        return Err(format!(
+            "projection step a must be finite and in (0, 1], got {a}"
+        ));
+    }
+    if max_rejections > MAX_REJECTIONS {
+        return Err(format!(
+            "projection max_rejections must be in 0..={MAX_REJECTIONS}, got {max_rejections}"
+        ));
+    }
+    if !(1..=MAX_PROJECTION_ITERS).contains(&max_projection_iters) {
+        return Err(format!(
+            "projection max_projection_iters must be in 1..={MAX_PROJECTION_ITERS}, got {max_projection_iters}"
+        ));
+    }
+    Ok(())
 }
 
 #[cfg(test)]
@@ -418,14 +465,29 @@ mod tests {
             max_projection_iters: 10,
         };
         assert!(s.validate().unwrap_err().to_string().contains("t1 <= t2"));
-        s.guidance = GuidanceSettings::Projection {
-            t1: 1,
-            t2: 3,
-            a: 1.0,
-            max_rejections: 10,
-            max_projection_iters: 10,
+        let proj = |t1, t2, a, max_rejections, max_projection_iters| GuidanceSettings::Projection {
+            t1,
+            t2,
+            a,
+            max_rejections,
+            max_projection_iters,
         };
-        assert!(s.validate().is_err());
+        for (g, field) in [
+            (proj(1, 11, 0.3, 10, 10), "t1 <= t2 <= 10"),
+            (proj(1, 3, 1.5, 10, 10), "step a"),
+            (proj(1, 3, 0.0, 10, 10), "step a"),
+            (proj(1, 3, f64::NAN, 10, 10), "step a"),
+            (proj(1, 3, 0.3, 1001, 10), "max_rejections"),
+            (proj(1, 3, 0.3, 10, 0), "max_projection_iters"),
+            (proj(1, 3, 0.3, 10, 1001), "max_projection_iters"),
+        ] {
+            s.guidance = g;
+            let e = s.validate().unwrap_err().to_string();
+            assert!(e.contains(field), "{e}");
+        }
+        // The edges are accepted: a full step, no redraws, the last diffusion step.
+        s.guidance = proj(0, 10, 1.0, 0, 1000);
+        s.validate().unwrap();
         s.guidance = GuidanceSettings::Classifier { eta: f64::INFINITY };
         assert!(s.validate().is_err());
     }
