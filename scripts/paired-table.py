@@ -7,7 +7,8 @@ B only) and the exact McNemar p-value.
 Usage: scripts/paired-table.py RUN/paired.csv [A:B ...]   (default: every pair)
 
 A and B name methods (`vanilla`, `filter`, ...): an arm matches when its label is the
-method or starts with `method(`.
+method or starts with `method(`. A pair of one method under two rules is named with the
+rules: `projection (matched) vs projection (no-pass)`.
 """
 import sys
 
@@ -16,6 +17,17 @@ from evalstats import p_text, read_csv
 
 def matches(label, method):
     return label == method or label.startswith(method + "(")
+
+
+def name(label, other):
+    """The method of an arm label, with its rule and mismatch where it has either or where
+    both arms are one method (`projection (matched) vs projection (no-pass)`)."""
+    method = label.split("(")[0]
+    opts = dict(kv.split("=", 1) for kv in label[len(method) + 1:-1].split(",") if "=" in kv)
+    parts = [opts.get("rule", "matched")] + [opts[k] for k in ("mismatch",) if k in opts]
+    if method != other.split("(")[0] and parts == ["matched"]:
+        return method
+    return f"{method} ({', '.join(parts)})"
 
 
 def cell(r, k):
@@ -34,7 +46,7 @@ def main():
     for r in rows:
         if want and not any(matches(r["a"], a) and matches(r["b"], b) for a, b in want):
             continue
-        names = f"{r['a'].split('(')[0]} vs {r['b'].split('(')[0]}"
+        names = f"{name(r['a'], r['b'])} vs {name(r['b'], r['a'])}"
         print(f"| {r['scenario']} | {names} | {r['pairs']} | {cell(r, 'gs')} | {cell(r, 'sf')} | "
               f"{cell(r, 'geo_sf')} | {cell(r, 'stalled')} |")
 

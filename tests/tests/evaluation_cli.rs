@@ -322,6 +322,32 @@ fn the_published_tables_are_the_scripts_output_of_the_committed_records() {
             "docs/results/test-v3-102/trials.csv",
             "docs/results/repro-avx2/trials.csv",
         ],
+        vec![
+            "scripts/pooled-table.py",
+            "docs/results/test-ablations-pooled/nomad/trials.csv",
+            "--rule",
+            "nomad",
+        ],
+        vec![
+            "scripts/paired-table.py",
+            "docs/results/test-ablations-pooled/nomad/paired.csv",
+            "vanilla:vanilla",
+            "finetuned:finetuned",
+            "classifier:classifier",
+            "filter:filter",
+            "projection:projection",
+        ],
+        vec![
+            "scripts/pooled-table.py",
+            "docs/results/test-ablations-pooled/projection-rules/trials.csv",
+            "--rule",
+            "no-pass",
+            "--per-set",
+        ],
+        vec![
+            "scripts/paired-table.py",
+            "docs/results/test-ablations-pooled/projection-rules/paired.csv",
+        ],
     ] {
         let o = script(&args);
         assert!(
