@@ -73,7 +73,10 @@ class Risk:
         x, y, yaw = problem["pose"]
         self.origin = np.array([x, y])
         self.rot = np.array([[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]])
-        self.gamma = problem["gamma"]
+        # Rust's gamma is an f32 (TrajectoryRisk::new); the JSON holds its shortest decimal,
+        # which as a double differs from it. During an escape gamma is the start's own risk,
+        # so the stationary sample is exactly at the threshold and the rounding decides.
+        self.gamma = float(np.float32(problem["gamma"]))
         self.span = 1.5 * n * self.res
         self.max_steps = max(1, math.ceil(self.span / self.h))
         self.scale = np.array(meta["scale"], dtype=np.float32)
