@@ -1,6 +1,7 @@
 """Statistics shared by the evaluation scripts: Wilson 95 % intervals and the exact
 two-sided McNemar test on paired booleans."""
 import math
+import re
 
 Z = 1.959963984540054
 
@@ -87,3 +88,10 @@ def read_csv(path, required):
         sys.exit(f"{path}: cannot be read: {e.strerror}")
     except csv.Error as e:
         sys.exit(f"{path}: not a CSV file: {e}")
+
+
+def model_set(path):
+    """The model set of a row, from its model directory's `-sN` suffix (the committed models
+    are named so); a directory without one is set 0."""
+    m = re.search(r"-s(\d+)/?$", path)
+    return int(m.group(1)) if m else 0

@@ -5,14 +5,14 @@ For every world, method and mismatch (`none` first): drives, SF, geometric SF (d
 GS and stalled (percent, Wilson 95 % intervals), and for each mismatch the drives paired
 with the matched ones of the same method, world and trial (common random numbers):
 SF, GS and stalled discordant pairs (matched only / mismatch only) with the exact McNemar
-p-value. Only trials that every arm of the table has are counted, so that the pairs are
-complete.
+p-value. A drive is its model set and trial, so several sets are pooled; only drives that
+every arm of the table has are counted, so that the pairs are complete.
 
 usage: mismatch-table.py TRIALS_CSV
 """
 import sys
 
-from evalstats import discordant, outcome, p_text, pct_ci, read_csv
+from evalstats import discordant, model_set, outcome, p_text, pct_ci, read_csv
 
 WORLDS = ["mars-sim", "mars-yard-easy", "mars-yard-hard"]
 MISMATCHES = ["none", "odometry", "tilt", "noise", "limits"]
@@ -23,12 +23,13 @@ def main():
         sys.exit(__doc__.strip())
     rows = read_csv(
         sys.argv[1],
-        ["method", "scenario", "trial", "mismatch", "goal_success", "safety_failure",
+        ["method", "model", "scenario", "trial", "mismatch", "goal_success", "safety_failure",
          "failure", "declared_arrival"],
     )
     cell = {}
     for r in rows:
-        cell.setdefault((r["scenario"], r["method"], r["mismatch"]), {})[int(r["trial"])] = outcome(r)
+        key = (model_set(r["model"]), int(r["trial"]))
+        cell.setdefault((r["scenario"], r["method"], r["mismatch"]), {})[key] = outcome(r)
     methods = sorted({m for (_, m, _) in cell})
     print("| world | method | mismatch | n | SF | geometric SF | GS | stalled | "
           "vs matched: SF / GS / stalled (matched only / mismatch only, p) |")

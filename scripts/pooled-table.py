@@ -13,18 +13,12 @@ The model set of a row is read from its model directory's `-sN` suffix (the comm
 models are named so); a directory without one is set 0.
 """
 import argparse
-import re
 import statistics
 from collections import OrderedDict, defaultdict
 
-from evalstats import outcome, pct_ci as ci, read_csv
+from evalstats import model_set, outcome, pct_ci as ci, read_csv
 
 METHODS = ["vanilla", "finetuned", "classifier", "filter", "projection"]
-
-
-def model_set(path):
-    m = re.search(r"-s(\d+)/?$", path)
-    return int(m.group(1)) if m else 0
 
 
 def row(label, rs):
