@@ -318,6 +318,10 @@ fn the_published_tables_are_the_scripts_output_of_the_committed_records() {
             "docs/results/test-mismatch/trials.csv",
         ],
         vec![
+            "scripts/mismatch-table.py",
+            "docs/results/test-mismatch-pooled/trials.csv",
+        ],
+        vec![
             "scripts/machine-table.py",
             "docs/results/test-v3-102/trials.csv",
             "docs/results/repro-avx2/trials.csv",
