@@ -14,8 +14,6 @@ pub const DEFAULT_MAX_REJECTIONS: u32 = 20;
 /// Default bound on projection iterations per sample, step and kind: 30
 /// (`0.7^30 = 2.3e-5`: the projected sample is then within 2.3e-5 of its target).
 pub const DEFAULT_MAX_PROJECTION_ITERS: u32 = 30;
-/// Largest accepted classifier weight `eta` ([`shared::protocol::MAX_ETA`]).
-pub const MAX_ETA: f32 = shared::protocol::MAX_ETA as f32;
 
 /// How the sampler combines System 1 (diffusion policy) with System 2 (risk).
 ///
