@@ -89,16 +89,33 @@ fn the_two_rover_rehearsal_drives_both_rovers_over_one_link() {
             answered,
             "{name}: {s}"
         );
-        // It drove: the track in its telemetry is metres long (unless its route or start
-        // command waits for the relay's next pass).
+        // It drove: the track in its telemetry is at least a metre long (unless its route
+        // or start command waits for the relay's next pass). How far a wall-clock
+        // rehearsal gets depends on the machine (each control cycle moves the rover one
+        // cycle's worth, and a slower machine runs fewer cycles in the hour; on an
+        // unseen world the drive may also safe-stop early), so the distance is not held
+        // to more; a rover that stopped says why, in an event the ground received.
         let held_back = own["commands"].as_array().unwrap().iter().any(|c| {
             let d = c["description"].as_str().unwrap_or("");
             (d == "mode start" || d.starts_with("route")) && system_tests::awaits_next_pass(c)
         });
         assert!(
-            held_back || s["driven_m"].as_f64().unwrap() >= 2.0,
-            "{name} did not drive: {s}"
+            held_back || s["driven_m"].as_f64().unwrap() >= 1.0,
+            "{name} did not drive: {s}\nat the end: {}\nevents: {}",
+            own["rover_final"],
+            own["events"]
         );
+        if own["rover_final"]["mode"] == "safe_stopped" {
+            let why = own["events"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .any(|e| e["kind"] == "SafetyStop" || e["kind"] == "SimSafetyFailure");
+            assert!(
+                why,
+                "{name} safe-stopped without a reason on the ground: {own}"
+            );
+        }
         // Its share of the link: half the relay's rate in every window (mars-relay:
         // 8000 bit/s up, 64000 down), and it carried this rover's traffic.
         let link = &r["link"];
