@@ -76,6 +76,10 @@ pub struct Index {
     pub spacing_m: f64,
     pub cycle_s: f64,
     pub scenarios: Vec<String>,
+    /// The radius at which each drive ended (`gen-drives --end-within`); absent: the
+    /// world's goal tolerance.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub end_within_m: Option<f64>,
     pub drives: Vec<DriveEntry>,
 }
 
@@ -90,6 +94,7 @@ impl Index {
             spacing_m: SPACING_M,
             cycle_s: CYCLE_S,
             scenarios,
+            end_within_m: None,
             drives: Vec::new(),
         }
     }

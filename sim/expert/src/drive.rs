@@ -17,7 +17,9 @@
 //! cycle records, *before* the step: the model frame of the camera image
 //! ([`policy::image::model_frame`]), the pose, the 8 waypoints (the action label)
 //! and, after the step, the last command `(v, omega)`. The drive ends when the goal is
-//! within the tolerance, at a safety failure, or at the time limit.
+//! within the tolerance (or, with [`run_drive_to`], within a closer radius: drives that
+//! go on to the flag, for a distance head that counts to the goal itself), at a safety
+//! failure, or at the time limit.
 
 use std::sync::Arc;
 
@@ -52,6 +54,9 @@ pub enum DriveError {
     /// No free start/goal pair was found.
     #[error("no free start/goal pair at least {0} m apart in {MAX_DRAWS} draws")]
     NoPair(f64),
+    /// The end radius is not a positive number of metres.
+    #[error("the end radius must be a positive number of metres, got {0}")]
+    EndWithin(f64),
     /// The world refused the start.
     #[error("world: {0}")]
     World(#[from] sim::WorldError),
@@ -146,8 +151,28 @@ pub fn run_drive(
     seed: u64,
     index: u64,
 ) -> Result<Option<Drive>, DriveError> {
+    run_drive_to(world, expert, seed, index, None)
+}
+
+/// As [`run_drive`], but the drive ends only when the goal is within `end_within_m`
+/// (at most the world's tolerance; `None`: the tolerance). The start, goal and path are
+/// those of [`run_drive`] (the same random stream); only the end differs, so the frames
+/// are those of [`run_drive`] followed by the ones inside the tolerance.
+pub fn run_drive_to(
+    world: &Arc<World>,
+    expert: &Expert,
+    seed: u64,
+    index: u64,
+    end_within_m: Option<f64>,
+) -> Result<Option<Drive>, DriveError> {
     let mut rng = drive_rng(seed, index);
-    let spec = sample_spec(world, expert, &mut rng)?;
+    let mut spec = sample_spec(world, expert, &mut rng)?;
+    if let Some(r) = end_within_m {
+        if !(r.is_finite() && r > 0.0) {
+            return Err(DriveError::EndWithin(r));
+        }
+        spec.goal_tolerance_m = spec.goal_tolerance_m.min(r);
+    }
     let start = [spec.start.x, spec.start.y];
     let Some(path) = expert.plan(start, spec.goal, &mut rng) else {
         return Ok(None);

@@ -16,7 +16,9 @@ pub mod drive;
 pub mod npy;
 pub mod planner;
 
-pub use drive::{CYCLE_S, Drive, DriveError, DriveSpec, HORIZON, SPACING_M, run_drive};
+pub use drive::{
+    CYCLE_S, Drive, DriveError, DriveSpec, HORIZON, SPACING_M, run_drive, run_drive_to,
+};
 pub use planner::{Expert, ExpertConfig, ExpertPath};
 
 /// The worlds drives are made in: each scenario file loaded (it must have a `[trials]`

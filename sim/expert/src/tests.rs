@@ -81,3 +81,32 @@ fn a_drive_reaches_its_goal_and_records_consistent_arrays() {
     assert!(dir.join("index.json").exists());
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn a_drive_that_goes_on_to_the_flag_extends_the_ordinary_drive() {
+    let w = world("train-rough");
+    let expert = Expert::new(&w, ExpertConfig::default());
+    let short = run_drive(&w, &expert, 3, 1).unwrap().unwrap();
+    let long = drive::run_drive_to(&w, &expert, 3, 1, Some(0.3))
+        .unwrap()
+        .unwrap();
+    assert!(long.reached && long.failure.is_none(), "{:?}", long.failure);
+    // The same drive up to the tolerance, then frames inside it, ending within 0.3 m.
+    let t = short.poses.len();
+    assert!(
+        long.poses.len() > t,
+        "{} frames, {t} before",
+        long.poses.len()
+    );
+    assert_eq!(long.poses[..t], short.poses[..]);
+    let g = long.spec.goal;
+    let inside = |p: &[f32; 3]| (p[0] as f64 - g[0]).hypot(p[1] as f64 - g[1]);
+    let tol = short.spec.goal_tolerance_m;
+    assert!(long.poses[t..].iter().all(|p| inside(p) <= tol + 0.2));
+    assert_eq!(long.spec.goal_tolerance_m, 0.3);
+    // A radius that is not a positive number of metres is refused by name.
+    for bad in [0.0, -1.0, f64::NAN] {
+        let e = drive::run_drive_to(&w, &expert, 3, 1, Some(bad)).unwrap_err();
+        assert!(e.to_string().contains("end radius"), "{e}");
+    }
+}

@@ -18,7 +18,7 @@ use clap::Parser;
 use rayon::prelude::*;
 
 use expert::dataset::{Index, write_drive};
-use expert::{ExpertConfig, run_drive};
+use expert::{ExpertConfig, run_drive_to};
 
 #[derive(Parser, Debug)]
 #[command(about = "Expert drives (camera frames, poses, waypoint labels) for System 1 training")]
@@ -35,6 +35,11 @@ struct Args {
     /// Index of the first drive (to extend a data set with new drives).
     #[arg(long, default_value_t = 0)]
     first_index: u64,
+    /// End each drive only when the goal is within this many metres (at most the
+    /// world's goal tolerance; default: the tolerance). Drives that go on to the flag
+    /// label a distance head that counts to the goal itself (`train.py dist-head`).
+    #[arg(long)]
+    end_within: Option<f64>,
     /// Output directory.
     #[arg(long)]
     out: PathBuf,
@@ -59,7 +64,7 @@ fn main() -> Result<()> {
             let k = (i % worlds.len() as u64) as usize;
             let (w, expert) = &worlds[k];
             let index = args.first_index + i;
-            let Some(drive) = run_drive(w, expert, args.seed, index)
+            let Some(drive) = run_drive_to(w, expert, args.seed, index, args.end_within)
                 .with_context(|| format!("drive {index} in {}", names[k]))?
             else {
                 return Ok(None);
@@ -69,7 +74,8 @@ fn main() -> Result<()> {
         })
         .collect();
     let entries = results.into_iter().collect::<Result<Vec<_>>>()?;
-    let (index, no_path) = Index::of_drives(args.seed, names, entries);
+    let (mut index, no_path) = Index::of_drives(args.seed, names, entries);
+    index.end_within_m = args.end_within;
     index.write(&args.out)?;
     let written: Vec<_> = index.drives.iter().filter(|d| d.written).collect();
     let frames: usize = written.iter().map(|d| d.frames).sum();
