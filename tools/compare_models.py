@@ -3,9 +3,12 @@ world, trial and seed; only the model differs), cell by cell, with exact McNemar
 
     python3 tools/compare_models.py NEW/trials.jsonl OLD/trials.csv [OLD2/trials.csv ...]
 
-OLD rows of model set 0 are matched to NEW rows by (scenario, method, rule, trial).
+OLD rows are matched to NEW rows by (model set, scenario, method, rule, trial); the model
+set is the `-sN` suffix of a row's model directory (`scripts/evalstats.py`), else its
+`model_set`, so several model sets, run separately or together, pair set by set. With
+--sets K[,K...] only those sets are compared.
 """
-import csv, json, sys
+import csv, json, re, sys
 from math import comb
 
 def mcnemar(b, c):
@@ -16,19 +19,46 @@ def mcnemar(b, c):
     p = 2 * sum(comb(n, i) for i in range(k + 1)) / 2 ** n
     return min(1.0, p)
 
+import os
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "scripts"))
+from evalstats import model_set  # noqa: E402
+
+args = sys.argv[1:]
+sets = None
+if "--sets" in args:
+    i = args.index("--sets")
+    sets = {int(k) for k in args[i + 1].split(",")}
+    del args[i : i + 2]
+if len(args) < 2:
+    sys.exit(__doc__)
+
+
+def row_set(r):
+    # A record's `model_set` is its position on its own run's command line; the model
+    # directory's suffix names the set across runs.
+    if re.search(r"-s\d+/?$", r.get("model") or ""):
+        return model_set(r["model"])
+    if r.get("model_set") not in (None, ""):
+        return int(r["model_set"])
+    return 0
+
+
 def key(r):
-    return (r["scenario"], r["method"], r.get("rule", "matched"), int(r["trial"]))
+    return (row_set(r), r["scenario"], r["method"], r.get("rule") or "matched", int(r["trial"]))
+
+
+def rows(path):
+    if path.endswith(".csv"):
+        return list(csv.DictReader(open(path)))
+    return [json.loads(l) for l in open(path) if l.strip()]
+
 
 old = {}
-for path in sys.argv[2:]:
-    for r in csv.DictReader(open(path)):
-        if r.get("model_set", "0") not in ("0", ""):
-            continue
-        r["rule"] = r.get("rule") or "matched"
+for path in args[1:]:
+    for r in rows(path):
         old[key(r)] = r
 new = {}
-for l in open(sys.argv[1]):
-    r = json.loads(l)
+for r in rows(args[0]):
     new[key(r)] = r
 
 def b(v):
@@ -45,9 +75,9 @@ def outcome(r):
 
 cells = {}
 for k, r in new.items():
-    if k not in old:
+    if k not in old or (sets is not None and k[0] not in sets):
         continue
-    cells.setdefault(k[:3], []).append((outcome(old[k]), outcome(r)))
+    cells.setdefault(k[1:4], []).append((outcome(old[k]), outcome(r)))
 print("| world | method | rule | n | GS old -> new | SF old -> new | stalled old -> new | false arrival old -> new | McNemar p GS | p SF |")
 print("|---|---|---|---|---|---|---|---|---|---|")
 for (w, m, rule), v in sorted(cells.items()):

@@ -98,7 +98,7 @@ def figures(head, z, y, near, inside):
     return {
         "mae_steps": float(err[ok].mean()),
         "mae_steps_last20": float(err[ok & near].mean()),
-        "mae_steps_inside_tolerance": float(err[ok & inside].mean()) if (ok & inside).any() else float("nan"),
+        "mae_steps_inside_tolerance": float(err[ok & inside].mean()) if (ok & inside).any() else None,
         "frames": int(ok.sum()),
     }
 
@@ -179,6 +179,8 @@ def main():
     head.eval()
     after = figures(head, c["val_deploy_z"], c["val_deploy_y"], near, inside)
     future = figures(head, c["val_future_z"], c["val_future_y"], near, np.zeros_like(near))
+    future.pop("mae_steps_inside_tolerance")
+    future.pop("mae_steps_last20")
     print("held out, deploy goals: shipped head", json.dumps(before), flush=True)
     print("held out, deploy goals: new head", json.dumps(after), flush=True)
 

@@ -288,6 +288,78 @@ fn rover_dagger_writes_learner_drives_labelled_by_the_expert() {
     );
 }
 
+/// A model whose distance head carries its own arrival threshold (`model.json`'s
+/// `arrival_steps`: the v5 heads, which count to the goal itself) is driven with it when
+/// the command line names none, as the drive's record says; model sets that carry
+/// different thresholds make the run name one.
+#[test]
+fn rover_eval_drives_a_model_with_its_own_arrival_threshold() {
+    let out = temp_dir("eval-model-arrival");
+    let run = |models: &[&str], extra: &[&str]| {
+        let mut c = Command::new(bin("rover-eval"));
+        c.current_dir(root()).args([
+            "scenarios/validation/val-spot-easy.toml",
+            "--methods",
+            "projection",
+            "--trials",
+            "1",
+            "--samples",
+            "8",
+            "--time-limit",
+            "3",
+            "--threads",
+            "1",
+            "--quiet",
+            "--draw-trials",
+            "0",
+        ]);
+        for m in models {
+            c.args([
+                "--base-model",
+                m,
+                "--finetuned-model",
+                "rover/models/v4-finetuned-dagger-s0",
+            ]);
+        }
+        c.args(extra)
+            .arg("--out")
+            .arg(out.join(models.len().to_string()));
+        c.output().unwrap()
+    };
+    let v5 = "rover/models/v5-base-s0";
+    let want: f64 = serde_json::from_str::<serde_json::Value>(
+        &std::fs::read_to_string(root() + "/" + v5 + "/model.json").unwrap(),
+    )
+    .unwrap()["arrival_steps"]
+        .as_f64()
+        .expect("the v5 head carries its threshold");
+    let o = run(&[v5], &[]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let rec: serde_json::Value = serde_json::from_str(
+        std::fs::read_to_string(out.join("1").join("trials.jsonl"))
+            .unwrap()
+            .lines()
+            .next()
+            .unwrap(),
+    )
+    .unwrap();
+    assert_eq!(rec["arrival_steps"].as_f64(), Some(want), "{rec}");
+    assert_ne!(want, 0.75);
+    // v3 (the executive's default) beside v5: the run must say which threshold.
+    let o = run(&["rover/models/v3-base-s0", v5], &[]);
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("different arrival thresholds") && err.contains("give --arrival-steps"),
+        "{err}"
+    );
+    let o = run(
+        &["rover/models/v3-base-s0", v5],
+        &["--arrival-steps", "1.5"],
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}
+
 /// The tables of `docs/results.md` are what the scripts make of the committed records, and
 /// a script given the wrong file says which file and what it lacks (no traceback).
 #[test]

@@ -13,7 +13,10 @@ pub mod image;
 pub mod model;
 pub mod runtime;
 
-pub use model::{GraphMacs, ModelConfig, ModelMeta, OnnxModel, OnnxNoisePredictor, Policy};
+pub use model::{
+    GraphMacs, MAX_ARRIVAL_STEPS, ModelConfig, ModelMeta, OnnxModel, OnnxNoisePredictor, Policy,
+    check_arrival_steps,
+};
 
 use thiserror::Error;
 

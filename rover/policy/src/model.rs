@@ -72,6 +72,27 @@ pub struct ModelMeta {
     /// `encoder.onnx`).
     #[serde(default)]
     pub encoder_split: Option<EncoderSplit>,
+    /// The arrival threshold (steps) chosen for this model's distance head on the
+    /// validation worlds, for heads whose label differs from recipe v3's (absent: the
+    /// executive's default, chosen for the v3 heads). The rover and `rover-eval` use it
+    /// unless told otherwise.
+    #[serde(default)]
+    pub arrival_steps: Option<f32>,
+}
+
+/// Largest arrival threshold accepted, steps: the distance head's labels are capped at
+/// 20 (`max_goal_distance`), so a larger threshold would declare arrival everywhere.
+pub const MAX_ARRIVAL_STEPS: f32 = 20.0;
+
+/// Checks an arrival threshold against [`MAX_ARRIVAL_STEPS`]; `what` names it in the error.
+pub fn check_arrival_steps(what: &str, v: f32) -> Result<(), String> {
+    if v.is_finite() && (0.0..=MAX_ARRIVAL_STEPS).contains(&v) {
+        Ok(())
+    } else {
+        Err(format!(
+            "{what} must be a number of steps in [0, {MAX_ARRIVAL_STEPS}], got {v}"
+        ))
+    }
 }
 
 /// `model.json`'s `encoder_split`.
@@ -153,6 +174,9 @@ impl ModelMeta {
         }
         if c.image_size == 0 || c.context == 0 || c.latent_dim == 0 {
             return Err(bad("image_size, context and latent_dim must be > 0".into()));
+        }
+        if let Some(v) = meta.arrival_steps {
+            check_arrival_steps("arrival_steps", v).map_err(bad)?;
         }
         Ok(meta)
     }

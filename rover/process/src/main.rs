@@ -304,6 +304,11 @@ fn onboard(
         );
     }
     let policy = autonomy::mission::load_policy(&model)?;
+    // A distance head with its own label carries its own arrival threshold.
+    let mut config = config;
+    if let Some(v) = policy.meta().arrival_steps {
+        config.arrival_steps = v;
+    }
     let exec = Executive::new(policy, capability, pose.pose, config.clone())?;
     let mut au = Autonomy::new(
         AutonomyConfig {

@@ -734,7 +734,43 @@ pub struct EvalOptions {
 
 /// The largest arrival threshold an evaluation accepts, steps of 0.25 s (the distance
 /// head's estimates near a goal are a few steps; 20 is 5 s of driving).
-pub const MAX_ARRIVAL_STEPS: f32 = 20.0;
+pub const MAX_ARRIVAL_STEPS: f32 = policy::MAX_ARRIVAL_STEPS;
+
+/// The arrival threshold of a run whose command line names none: the one the models
+/// carry in their `model.json` (`arrival_steps`, for a distance head whose label differs
+/// from recipe v3's), else the executive's default. `models` are the model directories
+/// the run drives with; if they carry different thresholds (or some carry one and some
+/// not), that is an error: the run must name its threshold.
+pub fn models_arrival_steps<'a>(
+    models: impl IntoIterator<Item = &'a Path>,
+) -> Result<f32, EvalError> {
+    let mut seen: Vec<(String, Option<f32>)> = Vec::new();
+    for dir in models {
+        let meta = policy::ModelMeta::load(dir).map_err(|e| EvalError::Model {
+            path: dir.display().to_string(),
+            reason: e.to_string(),
+        })?;
+        let name = dir.display().to_string();
+        if !seen.iter().any(|(n, _)| *n == name) {
+            seen.push((name, meta.arrival_steps));
+        }
+    }
+    let first = seen.first().and_then(|(_, v)| *v);
+    if seen.iter().any(|(_, v)| *v != first) {
+        let list: Vec<String> = seen
+            .iter()
+            .map(|(n, v)| match v {
+                Some(v) => format!("{n}: {v}"),
+                None => format!("{n}: the executive's default"),
+            })
+            .collect();
+        return Err(EvalError::Options(format!(
+            "the models carry different arrival thresholds ({}); give --arrival-steps",
+            list.join(", ")
+        )));
+    }
+    Ok(first.unwrap_or(autonomy::ExecutiveConfig::default().arrival_steps))
+}
 
 impl EvalOptions {
     /// Checks the numbers (not the files).
@@ -774,13 +810,8 @@ impl EvalOptions {
         {
             return bad(format!("--time-limit must be finite and > 0 s, got {t}"));
         }
-        if !(self.arrival_steps.is_finite()
-            && (0.0..=MAX_ARRIVAL_STEPS).contains(&self.arrival_steps))
-        {
-            return bad(format!(
-                "--arrival-steps must be in [0, {MAX_ARRIVAL_STEPS}], got {}",
-                self.arrival_steps
-            ));
+        if let Err(e) = policy::check_arrival_steps("--arrival-steps", self.arrival_steps) {
+            return bad(e);
         }
         Ok(())
     }

@@ -160,7 +160,7 @@ fn an_arrival_threshold_out_of_range_is_refused() {
         o.arrival_steps = bad;
         let e = o.validate().unwrap_err().to_string();
         assert!(
-            e.contains("--arrival-steps must be in [0, 20]"),
+            e.contains("--arrival-steps must be a number of steps in [0, 20]"),
             "{bad}: {e}"
         );
     }
@@ -1021,4 +1021,56 @@ fn a_sand_trap_failure_is_the_unseen_hazard_and_a_fall_is_geometric() {
     assert!(r.geometric_failure());
     r.failure = trap;
     assert!(r.safety_failure && !r.geometric_failure());
+}
+
+/// A model whose distance head carries its own arrival threshold drives with it when the
+/// command line names none; models that disagree make the run name one.
+#[test]
+fn the_models_arrival_threshold_is_the_runs_default_and_must_agree() {
+    let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../rover/models/v3-base-s0");
+    let text = std::fs::read_to_string(shipped.join("model.json")).unwrap();
+    let mut meta: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let dir = temp_dir("model-arrival");
+    let own = |name: &str, v: Option<f32>, meta: &mut serde_json::Value| {
+        let d = dir.join(name);
+        std::fs::create_dir_all(&d).unwrap();
+        match v {
+            Some(v) => meta["arrival_steps"] = serde_json::json!(v),
+            None => {
+                meta.as_object_mut().unwrap().remove("arrival_steps");
+            }
+        }
+        std::fs::write(d.join("model.json"), meta.to_string()).unwrap();
+        d
+    };
+    let a = own("a", Some(3.5), &mut meta);
+    let b = own("b", Some(3.5), &mut meta);
+    let c = own("c", None, &mut meta);
+    let d = own("d", Some(2.5), &mut meta);
+    assert_eq!(
+        models_arrival_steps([a.as_path(), b.as_path()]).unwrap(),
+        3.5
+    );
+    assert_eq!(
+        models_arrival_steps([c.as_path()]).unwrap(),
+        autonomy::ExecutiveConfig::default().arrival_steps
+    );
+    for other in [&c, &d] {
+        let e = models_arrival_steps([a.as_path(), other.as_path()])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("different arrival thresholds") && e.contains("give --arrival-steps"),
+            "{e}"
+        );
+    }
+    // A threshold out of range in model.json is refused by name when the model loads.
+    let bad = own("bad", Some(25.0), &mut meta);
+    let e = models_arrival_steps([bad.as_path()])
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("arrival_steps must be a number of steps in [0, 20], got 25"),
+        "{e}"
+    );
 }

@@ -16,7 +16,7 @@ use policy::*;
 use vehicle::Image;
 
 /// Shipped models with fixtures.
-const MODELS: [&str; 14] = [
+const MODELS: [&str; 17] = [
     "base",
     "finetuned",
     "base-s1",
@@ -31,6 +31,9 @@ const MODELS: [&str; 14] = [
     "v4-finetuned-dagger-s0",
     "v4-finetuned-dagger-s1",
     "v4-finetuned-dagger-s2",
+    "v5-base-s0",
+    "v5-base-s1",
+    "v5-base-s2",
 ];
 
 /// Largest accepted |Rust - Python| difference: absolute 1e-4 plus 1e-4 relative to the

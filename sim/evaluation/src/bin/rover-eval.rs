@@ -102,7 +102,7 @@ struct Args {
     #[arg(long)]
     stop_after: Option<String>,
     /// The arrival rule's threshold on the distance head's estimate, steps of 0.25 s
-    /// (default: the executive's).
+    /// (default: the one the models carry in their model.json, else the executive's).
     #[arg(long)]
     arrival_steps: Option<f32>,
 }
@@ -154,6 +154,25 @@ fn real_main(a: Args) -> anyhow::Result<()> {
             finetuned: f.clone(),
         })
         .collect();
+    // The models drive with their own arrival threshold unless one is given.
+    let arrival_steps = match a.arrival_steps {
+        Some(v) => v,
+        None => {
+            let finetuned = methods.contains(&MethodKind::Finetuned);
+            let dirs: Vec<&std::path::Path> = a
+                .base_model
+                .iter()
+                .map(PathBuf::as_path)
+                .chain(
+                    a.finetuned_model
+                        .iter()
+                        .filter(|_| finetuned)
+                        .map(PathBuf::as_path),
+                )
+                .collect();
+            evaluation::models_arrival_steps(dirs)?
+        }
+    };
     let threads = a.threads.unwrap_or_else(|| {
         std::thread::available_parallelism()
             .map(|n| n.get())
@@ -190,9 +209,7 @@ fn real_main(a: Args) -> anyhow::Result<()> {
             a.stop_after.as_deref(),
             shared::protocol::RiskSettings::default().stop_after_s,
         )?,
-        arrival_steps: a
-            .arrival_steps
-            .unwrap_or(autonomy::ExecutiveConfig::default().arrival_steps),
+        arrival_steps,
     };
     if let Some(e) = opts.escape_gamma
         && e < opts.gamma

@@ -53,7 +53,8 @@ struct Args {
     #[arg(long)]
     time_limit: Option<f64>,
     /// The arrival rule's threshold on the distance head's estimate, steps of 0.25 s, as
-    /// `rover-eval --arrival-steps` (default: the executive's).
+    /// `rover-eval --arrival-steps` (default: the one the base and finetuned models carry
+    /// in their model.json, else the executive's).
     #[arg(long)]
     arrival_steps: Option<f32>,
     /// Output CSV (default: standard output).
@@ -106,9 +107,13 @@ fn real_main(a: Args) -> anyhow::Result<()> {
             .escape_gamma
             .map(|g| g as f32),
         stop_after_s: shared::protocol::RiskSettings::default().stop_after_s,
-        arrival_steps: a
-            .arrival_steps
-            .unwrap_or(autonomy::ExecutiveConfig::default().arrival_steps),
+        arrival_steps: match a.arrival_steps {
+            Some(v) => v,
+            None => evaluation::models_arrival_steps([
+                a.base_model.as_path(),
+                a.finetuned_model.as_path(),
+            ])?,
+        },
     };
     opts.validate()?;
     let sc = load_scenario(&a.scenario, a.trial, 1, a.time_limit)?;
