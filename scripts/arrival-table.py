@@ -5,7 +5,7 @@ scenarios, a markdown table (drives, declarations, goal successes, false arrival
 distance at declaration, missed arrivals) and, with --png, a histogram of the distance
 at which each declaration was made, with the goal tolerance marked.
 
-Usage: scripts/arrival-table.py [--png OUT.png] [--tolerance 1.0] RUN/trials.jsonl...
+Usage: scripts/arrival-table.py [--png OUT.png] [--tolerance 1.0] RUN/trials.jsonl[.gz]...
 
 A false arrival is a declaration farther than the tolerance from the goal (the drive
 ends there, neither goal success nor safety failure). A missed arrival is a drive whose
@@ -14,6 +14,7 @@ Records of the same arm, model, rule, scenario, trial and seed in several files 
 once.
 """
 import argparse
+import gzip
 import json
 import sys
 from collections import OrderedDict
@@ -22,8 +23,13 @@ from collections import OrderedDict
 def load(paths):
     seen, out = set(), []
     for p in paths:
-        with open(p) as f:
-            for n, line in enumerate(f, 1):
+        try:
+            f = gzip.open(p, "rt") if p.endswith(".gz") else open(p)
+            lines = list(f)
+        except (OSError, UnicodeDecodeError) as e:
+            sys.exit(f"{p}: cannot be read as a trials.jsonl (or .jsonl.gz): {e}")
+        with f:
+            for n, line in enumerate(lines, 1):
                 if not line.strip():
                     continue
                 try:

@@ -1,14 +1,18 @@
 """Paired comparison of two models on the same trials (common random numbers: the same
 world, trial and seed; only the model differs), cell by cell, with exact McNemar p-values.
 
-    python3 tools/compare_models.py NEW/trials.jsonl OLD/trials.csv [OLD2/trials.csv ...]
+    python3 tools/compare_models.py [--sets K,...] NEW OLD [OLD2 ...]
+
+NEW and OLD: trials.jsonl (or .jsonl.gz) files of rover-eval, or its trials.csv; several
+OLD files are read together (several model sets, or several runs), and NEW may be several
+files joined by commas.
 
 OLD rows are matched to NEW rows by (model set, scenario, method, rule, trial); the model
 set is the `-sN` suffix of a row's model directory (`scripts/evalstats.py`), else its
 `model_set`, so several model sets, run separately or together, pair set by set. With
 --sets K[,K...] only those sets are compared.
 """
-import csv, json, re, sys
+import csv, gzip, json, re, sys
 from math import comb
 
 def mcnemar(b, c):
@@ -31,6 +35,7 @@ if "--sets" in args:
     del args[i : i + 2]
 if len(args) < 2:
     sys.exit(__doc__)
+new_paths = args[0].split(",")
 
 
 def row_set(r):
@@ -50,7 +55,8 @@ def key(r):
 def rows(path):
     if path.endswith(".csv"):
         return list(csv.DictReader(open(path)))
-    return [json.loads(l) for l in open(path) if l.strip()]
+    f = gzip.open(path, "rt") if path.endswith(".gz") else open(path)
+    return [json.loads(l) for l in f if l.strip()]
 
 
 old = {}
@@ -58,8 +64,9 @@ for path in args[1:]:
     for r in rows(path):
         old[key(r)] = r
 new = {}
-for r in rows(args[0]):
-    new[key(r)] = r
+for path in new_paths:
+    for r in rows(path):
+        new[key(r)] = r
 
 def b(v):
     return v in (True, "true", "True", "1")

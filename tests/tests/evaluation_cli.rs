@@ -424,6 +424,14 @@ fn the_published_tables_are_the_scripts_output_of_the_committed_records() {
             "scripts/paired-table.py",
             "docs/results/test-ablations-pooled/projection-rules/paired.csv",
         ],
+        // The v5 heads at their threshold against the v3 heads, on the validation worlds.
+        vec![
+            "tools/compare_models.py",
+            "docs/results/val-v5/v5-s0-arr-3.5.jsonl.gz,docs/results/val-v5/v5-s1-arr-3.5.jsonl.gz,docs/results/val-v5/v5-s2-arr-3.5.jsonl.gz",
+            "docs/results/val-v5/v3-s0-arr-0.75.jsonl.gz",
+            "docs/results/val-v5/v3-s1-arr-0.75.jsonl.gz",
+            "docs/results/val-v5/v3-s2-arr-0.75.jsonl.gz",
+        ],
     ] {
         let o = script(&args);
         assert!(
@@ -441,7 +449,12 @@ fn the_published_tables_are_the_scripts_output_of_the_committed_records() {
                     && !l.contains("|---")
             })
             .collect();
-        assert!(rows.len() >= 5, "{args:?}: {out}");
+        let least = if args[0] == "tools/compare_models.py" {
+            4
+        } else {
+            5
+        };
+        assert!(rows.len() >= least, "{args:?}: {out}");
         for r in rows {
             assert!(
                 docs.contains(r),
