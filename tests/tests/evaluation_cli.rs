@@ -432,6 +432,14 @@ fn the_published_tables_are_the_scripts_output_of_the_committed_records() {
             "docs/results/val-v5/v3-s1-arr-0.75.jsonl.gz",
             "docs/results/val-v5/v3-s2-arr-0.75.jsonl.gz",
         ],
+        // ... and on the test worlds, against the published v3 drives.
+        vec![
+            "tools/compare_models.py",
+            "docs/results/test-v5/trials.jsonl.gz",
+            "docs/results/test-final/trials.jsonl.gz",
+            "docs/results/test-ablations/trials.jsonl.gz",
+            "docs/results/test-ablations-pooled/trials.jsonl.gz",
+        ],
     ] {
         let o = script(&args);
         assert!(
