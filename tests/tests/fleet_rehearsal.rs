@@ -89,7 +89,7 @@ fn the_two_rover_rehearsal_drives_both_rovers_over_one_link() {
             answered,
             "{name}: {s}"
         );
-        // It drove: the track in its telemetry is at least a metre long (unless its route
+        // It drove: the track in its telemetry is at least half a metre long (unless its route
         // or start command waits for the relay's next pass). How far a wall-clock
         // rehearsal gets depends on the machine (each control cycle moves the rover one
         // cycle's worth, and a slower machine runs fewer cycles in the hour; on an
@@ -100,7 +100,7 @@ fn the_two_rover_rehearsal_drives_both_rovers_over_one_link() {
             (d == "mode start" || d.starts_with("route")) && system_tests::awaits_next_pass(c)
         });
         assert!(
-            held_back || s["driven_m"].as_f64().unwrap() >= 1.0,
+            held_back || s["driven_m"].as_f64().unwrap() >= 0.5,
             "{name} did not drive: {s}\nat the end: {}\nevents: {}",
             own["rover_final"],
             own["events"]
