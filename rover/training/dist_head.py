@@ -18,7 +18,7 @@ and selects exactly as with the old one and differs only in when it declares arr
 Steps: the latents of every training and held-out frame, once with the drive's deploy-style
 goal image (label: frames left, capped at `max_goal_distance`) and once with a future frame
 of the same drive as goal (label: the frames between), from the shipped `encoder.onnx` in
-ONNX Runtime (cached in `--cache`); then the head, initialised from the shipped
+ONNX Runtime (cached beside the data, or in `--cache`); then the head, initialised from the shipped
 `dist.onnx`, trained on the training drives' latents for `--steps` Adam steps (one thread,
 seeded: a rerun on the same machine gives the same head); then `dist.onnx` exported, the
 model directory written (the shipped files, the new head, `model.json` with the recipe and
@@ -41,30 +41,24 @@ import train  # noqa: E402  (the data loader, the configuration and the head's s
 
 
 def head_from_onnx(path):
-    """The shipped head as a torch module (its three Linear layers' weights)."""
+    """The shipped head as a torch module: its three Gemm nodes (`train.py export` writes
+    each Linear as one Gemm with transB = 1) give the Linear layers' weights."""
     import onnx
     from onnx import numpy_helper
 
     m = onnx.load(str(path))
     inits = {i.name: numpy_helper.to_array(i) for i in m.graph.initializer}
-    gemms = [n for n in m.graph.node if n.op_type in ("Gemm", "MatMul")]
+    gemms = [n for n in m.graph.node if n.op_type == "Gemm"]
     head = train.DistHead()
     linears = [l for l in head.net if isinstance(l, nn.Linear)]
-    if len(gemms) != len(linears):
-        sys.exit(f"{path}: {len(gemms)} Gemm/MatMul nodes, the head has {len(linears)} layers")
+    if len(gemms) != len(linears) or any(
+        len(n.input) != 3 or not any(a.name == "transB" and a.i == 1 for a in n.attribute) for n in gemms
+    ):
+        sys.exit(f"{path}: not the head train.py exports ({len(linears)} Gemm nodes with bias and transB = 1)")
     with torch.no_grad():
         for node, lin in zip(gemms, linears):
-            w = inits[node.input[1]]
-            trans_b = any(a.name == "transB" and a.i == 1 for a in node.attribute)
-            if node.op_type == "MatMul" or not trans_b:
-                w = w.T
-            lin.weight.copy_(torch.from_numpy(np.ascontiguousarray(w)))
-            if node.op_type == "Gemm" and len(node.input) > 2:
-                lin.bias.copy_(torch.from_numpy(inits[node.input[2]]))
-            else:
-                add = next(n for n in m.graph.node if n.op_type == "Add" and node.output[0] in n.input)
-                b = next(inits[i] for i in add.input if i in inits)
-                lin.bias.copy_(torch.from_numpy(b))
+            lin.weight.copy_(torch.from_numpy(inits[node.input[1]].copy()))
+            lin.bias.copy_(torch.from_numpy(inits[node.input[2]].copy()))
     return head
 
 
@@ -113,7 +107,9 @@ def main():
     ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--tolerance", type=float, default=1.0, help="goal tolerance (m), for the held-out figures")
-    ap.add_argument("--cache", type=Path, default=None, help="where the latents are kept (default: OUT/../.dist-head-cache-NAME)")
+    ap.add_argument("--arrival-steps", type=float, default=None,
+                    help="the arrival threshold chosen for the head on the validation worlds, written into model.json")
+    ap.add_argument("--cache", type=Path, default=None, help="where the latents are kept (default: the data directory)")
     args = ap.parse_args()
     torch.set_num_threads(1)
     torch.manual_seed(args.seed)
@@ -127,9 +123,10 @@ def main():
             train.CONFIG[k] = v
     train.CONFIG["deploy_distance_label"] = True
     data = train.Drives([str(args.data)])
-    cache = args.cache or args.out.parent / f".dist-head-cache-{args.model.name}"
+    # Kept beside the data, never in the model directory or the repository.
+    cache = args.cache or args.data
     cache.mkdir(parents=True, exist_ok=True)
-    cpath = cache / f"latents-{args.data.name}.npz"
+    cpath = cache / f"latents-{args.model.name}-seed{args.seed}.npz"
     t0 = time.time()
     if cpath.exists():
         c = dict(np.load(cpath))
@@ -212,7 +209,7 @@ def main():
         "recipe": "dist_head.py: the head alone retrained on the shipped encoder's latents",
         "from_model": args.model.name,
         "label": f"frames left until the expert drive ended within {end} m of the goal (capped at {D})",
-        "data": str(args.data),
+        "data": f'{args.data} (gen-drives --end-within {end}, rover/training/README.md "v5")',
         "data_frames": int(data.lens.sum()),
         "steps": args.steps,
         "batch": args.batch,
@@ -223,6 +220,8 @@ def main():
         "held_out_future": future,
         "torch_vs_onnxruntime_max_abs": float(np.abs(torch_est - ort_est).max()),
     }
+    if args.arrival_steps is not None:
+        meta["arrival_steps"] = args.arrival_steps
     (out / "model.json").write_text(json.dumps(meta, indent=1))
     print(f"wrote {out} ({time.time() - t0:.0f} s)", flush=True)
 

@@ -37,7 +37,8 @@ struct Args {
     first_index: u64,
     /// End each drive only when the goal is within this many metres (at most the
     /// world's goal tolerance; default: the tolerance). Drives that go on to the flag
-    /// label a distance head that counts to the goal itself (`train.py dist-head`).
+    /// label a distance head that counts to the goal itself
+    /// (`rover/training/dist_head.py`).
     #[arg(long)]
     end_within: Option<f64>,
     /// Output directory.
