@@ -53,8 +53,8 @@ struct Args {
     #[arg(long)]
     time_limit: Option<f64>,
     /// The arrival rule's threshold on the distance head's estimate, steps of 0.25 s, as
-    /// `rover-eval --arrival-steps` (default: the one the base and finetuned models carry
-    /// in their model.json, else the executive's).
+    /// `rover-eval --arrival-steps` (default: the one the traced arm's model carries in
+    /// its model.json, else the executive's).
     #[arg(long)]
     arrival_steps: Option<f32>,
     /// Output CSV (default: standard output).
@@ -79,7 +79,7 @@ fn real_main(a: Args) -> anyhow::Result<()> {
         mismatch: Mismatch::parse(&a.mismatch)?,
         ..Arm::new(kind, a.gamma, a.eta)
     };
-    let opts = EvalOptions {
+    let mut opts = EvalOptions {
         scenarios: vec![a.scenario.clone()],
         methods: vec![kind],
         sweeps: Vec::new(),
@@ -107,19 +107,19 @@ fn real_main(a: Args) -> anyhow::Result<()> {
             .escape_gamma
             .map(|g| g as f32),
         stop_after_s: shared::protocol::RiskSettings::default().stop_after_s,
-        arrival_steps: match a.arrival_steps {
-            Some(v) => v,
-            None => evaluation::models_arrival_steps([
-                a.base_model.as_path(),
-                a.finetuned_model.as_path(),
-            ])?,
-        },
+        arrival_steps: autonomy::ExecutiveConfig::default().arrival_steps,
+    };
+    // The traced arm's model alone decides the default threshold (the other model of the
+    // pair is not driven).
+    let dir = opts.model_dir(&arm)?.to_path_buf();
+    opts.arrival_steps = match a.arrival_steps {
+        Some(v) => v,
+        None => evaluation::models_arrival_steps([dir.as_path()])?,
     };
     opts.validate()?;
     let sc = load_scenario(&a.scenario, a.trial, 1, a.time_limit)?;
     let trial = sc.trials[0].trial;
-    let dir = opts.model_dir(&arm)?;
-    let policy = Policy::load(dir).with_context(|| format!("loading {}", dir.display()))?;
+    let policy = Policy::load(&dir).with_context(|| format!("loading {}", dir.display()))?;
     let cfg = arm.executive_config(&opts, trial_seed(a.seed, trial.index));
     // Rows are written as the drive goes (nothing held in memory); the output is opened
     // first, so an unwritable path fails before the drive.
