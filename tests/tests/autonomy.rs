@@ -329,3 +329,59 @@ fn cycles_that_miss_their_deadline_stand_and_are_counted_in_health() {
         st.heard.events
     );
 }
+
+/// A rover given a model whose distance head carries its own arrival threshold (the v5
+/// heads, which count to the goal itself) hands that threshold to its executive, and says
+/// which threshold it drives with when its autonomy is ready; the shipped default keeps
+/// the executive's.
+#[test]
+fn the_rover_takes_its_arrival_threshold_from_the_model() {
+    let models = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../rover/models");
+    let v5 = models.join("v5-base-s0");
+    let meta: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(v5.join("model.json")).unwrap()).unwrap();
+    let own = meta["arrival_steps"]
+        .as_f64()
+        .expect("v5 carries its threshold");
+    for (name, model, want) in [
+        (
+            "autonomy_model_threshold",
+            Some(v5.clone()),
+            format!("(arrival at {own} steps, the model's own)"),
+        ),
+        (
+            "autonomy_default_threshold",
+            None,
+            format!(
+                "(arrival at {} steps, the executive's default)",
+                autonomy::ExecutiveConfig::default().arrival_steps
+            ),
+        ),
+    ] {
+        let mut args = rover_args("drive-open.toml");
+        if let Some(m) = &model {
+            args.extend(["--model".into(), m.display().to_string()]);
+        }
+        let m = Mission::start_with(
+            name,
+            &simple_profile((0.0, 1e9), (0.0, 1e9), 0.2, 0.0, 0.0),
+            2.0,
+            args,
+        );
+        let log = m.dir.join("rover.log");
+        let t0 = std::time::Instant::now();
+        let mut text = String::new();
+        while t0.elapsed() < Duration::from_secs(60) {
+            text = std::fs::read_to_string(&log).unwrap_or_default();
+            if text.contains("autonomy ready") {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        let ready = text
+            .lines()
+            .find(|l| l.contains("autonomy ready"))
+            .unwrap_or_else(|| panic!("{name}: no 'autonomy ready' in {}:\n{text}", log.display()));
+        assert!(ready.contains(&want), "{name}: {ready}");
+    }
+}

@@ -305,10 +305,12 @@ fn onboard(
     }
     let policy = autonomy::mission::load_policy(&model)?;
     // A distance head with its own label carries its own arrival threshold.
+    let own_threshold = policy.meta().arrival_steps;
     let mut config = config;
-    if let Some(v) = policy.meta().arrival_steps {
+    if let Some(v) = own_threshold {
         config.arrival_steps = v;
     }
+    let arrival_steps = config.arrival_steps;
     let exec = Executive::new(policy, capability, pose.pose, config.clone())?;
     let mut au = Autonomy::new(
         AutonomyConfig {
@@ -334,10 +336,16 @@ fn onboard(
     }
     let p = pose.pose;
     tracing::info!(
-        "autonomy ready in {:.1} s: world {}, model {}, start ({:.2}, {:.2}, {:.2})",
+        "autonomy ready in {:.1} s: world {}, model {} (arrival at {} steps, {}), start ({:.2}, {:.2}, {:.2})",
         t0.elapsed().as_secs_f64(),
         scenario.display(),
         model.display(),
+        arrival_steps,
+        if own_threshold.is_some() {
+            "the model's own"
+        } else {
+            "the executive's default"
+        },
         p.x,
         p.y,
         p.yaw
