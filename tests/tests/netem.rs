@@ -317,11 +317,25 @@ fn commands_and_the_archive_survive_delay_loss_and_a_partition() {
         }
     }
     // The partition was real: what was submitted during it reached the link only after.
+    // When every link report on a bundle was missed, the rover's answer is the first word
+    // of it, and the rover received it no earlier than the link took custody.
     for r in &state["requests"].as_array().unwrap()[3..] {
-        let custody = r["record"]["custody"].as_f64().unwrap();
+        let rec = &r["record"];
+        let (what, t) = match rec["custody"].as_f64() {
+            Some(t) => ("in the link's custody", t),
+            None => (
+                "received by the rover (no link report heard)",
+                rec["received"].as_f64().unwrap_or_else(|| {
+                    panic!(
+                        "request {} has neither custody nor a receive time: {r}",
+                        r["id"]
+                    )
+                }),
+            ),
+        };
         assert!(
-            custody >= healed_t - 1.0,
-            "request {} was in the link's custody at t = {custody}, before the partition ended at {healed_t}",
+            t >= healed_t - 1.0,
+            "request {} was {what} at t = {t}, before the partition ended at {healed_t}",
             r["id"]
         );
     }
