@@ -278,6 +278,31 @@ pub(crate) fn compute_cost(
     scratch: &mut CostScratch,
     out: &mut CostLayers,
 ) {
+    compute_cost_with::<true>(model, heights, kappa, scratch, out);
+}
+
+/// [`compute_cost`], with (`BOUND_SLOPE`) or without the shortcut that leaves out the
+/// slope's `hypot` and `atan` (a third of the map's update) in every cell where a bound
+/// of the slope term's CVaR shows it cannot be the worst factor.
+///
+/// The shortcut is exact, bit for bit: `worst_term` returns the slope term only if its
+/// key beats the step's and is not beaten by the roughness's or the negative obstacle's
+/// (it comes second, ties keep the earlier term), and in every other case it returns
+/// what it returns for the other three terms alone. The bound replaces `theta =
+/// atan(g)` by `g_ub >= g >= atan(g)` and `1 / (1 + g^2)` by its value at `g_lb <= g`,
+/// with `g_ub`, `g_lb` from `sqrt(b^2 + c^2)` widened by 1e-12 relative (libm's `hypot`
+/// is within an ulp of it) and 1e-140 absolute (underflow); every later operation is
+/// monotone (weights, `kappa`, `1 / max_slope` are non-negative), so the bound's key is
+/// at least the slope's own. Cells where the slope may win, or any quantity is not
+/// finite, or `kappa` is infinite, take the plain path.
+/// `the_slope_bound_shortcut_is_bit_for_bit_the_plain_cost` holds the two to each other.
+pub(crate) fn compute_cost_with<const BOUND_SLOPE: bool>(
+    model: &CostModel,
+    heights: HeightLayers<'_>,
+    kappa: f64,
+    scratch: &mut CostScratch,
+    out: &mut CostLayers,
+) {
     let HeightLayers { res, n, mean, var } = heights;
     let cost_mean = &mut out.mean;
     let cost_std = &mut out.std;
@@ -379,15 +404,9 @@ pub(crate) fn compute_cost(
             let pb = (syy * sxz - sxy * syz) / det;
             let pc = (sxx * syz - sxy * sxz) / det;
             let vbar = (s[10] / w).max(0.0);
-            // Slope.
-            let g = pb.hypot(pc) / res;
             let var_b = vbar * syy / det;
             let var_c = vbar * sxx / det;
             let var_g = (var_b + var_c) / (res * res);
-            let theta = g.atan();
-            let dtheta = 1.0 / (1.0 + g * g);
-            let t_slope = theta * inv_slope;
-            let s_slope = (var_g.sqrt() * dtheta) * inv_slope;
             // Roughness.
             let rss = (szz - pb * sxz - pc * syz).max(0.0);
             let rho2 = rss / w;
@@ -426,14 +445,37 @@ pub(crate) fn compute_cost(
             }
             let t_step = h * inv_step;
             let s_step = vh.sqrt() * inv_step;
+            let step = (wts.step * t_step, wts.step * s_step);
+            let rough = (wts.roughness * t_rough, wts.roughness * s_rough);
+            let neg = (wts.negative * t_neg, wts.negative * s_neg);
+            // Slope: exact unless a bound shows it cannot be the worst factor.
+            let slope_term = |g: f64| {
+                let theta = g.atan();
+                let dtheta = 1.0 / (1.0 + g * g);
+                let t_slope = theta * inv_slope;
+                let s_slope = (var_g.sqrt() * dtheta) * inv_slope;
+                (wts.slope * t_slope, wts.slope * s_slope)
+            };
+            let bounded_out = BOUND_SLOPE && kappa.is_finite() && kappa >= 0.0 && {
+                let h = (pb * pb + pc * pc).sqrt();
+                h.is_finite() && h < 1e100 && {
+                    let g_ub = (h * (1.0 + 1e-12) + 1e-140) / res;
+                    let g_lb = (h * (1.0 - 1e-12) - 1e-140).max(0.0) / res;
+                    let theta_ub = (g_ub * (1.0 + 1e-12)).min(1.570_796_326_794_897_6);
+                    let dtheta_ub = 1.0 / (1.0 + g_lb * g_lb);
+                    let t_ub = theta_ub * inv_slope;
+                    let s_ub = (var_g.sqrt() * dtheta_ub) * inv_slope;
+                    let key = |t: (f64, f64)| t.0 + kappa * t.1;
+                    let k_ub = key((wts.slope * t_ub, wts.slope * s_ub));
+                    k_ub <= key(step) || key(rough) > k_ub || key(neg) > k_ub
+                }
+            };
             // The worst factor: largest weighted CVaR (mu + kappa s).
-            let terms = [
-                (wts.step * t_step, wts.step * s_step),
-                (wts.slope * t_slope, wts.slope * s_slope),
-                (wts.roughness * t_rough, wts.roughness * s_rough),
-                (wts.negative * t_neg, wts.negative * s_neg),
-            ];
-            let (mu, sd) = worst_term(&terms, kappa);
+            let (mu, sd) = if bounded_out {
+                worst_term(&[step, rough, neg], kappa)
+            } else {
+                worst_term(&[step, slope_term(pb.hypot(pc) / res), rough, neg], kappa)
+            };
             cost_mean[i] = mu as f32;
             cost_std[i] = sd as f32;
         }

@@ -153,8 +153,7 @@ pub struct RiskMap {
     scratch: CostScratch,
     fill: Vec<(usize, f32, f32)>,
     hmax: Vec<Vec<f32>>,
-    row_g: Vec<f32>,
-    row_h: Vec<f32>,
+    levels: Vec<Vec<f32>>,
     /// [`RiskMap::block_max`], computed on first use after the dilated map last changed.
     blocks: OnceLock<Vec<f32>>,
 }
@@ -182,8 +181,7 @@ impl RiskMap {
             scratch: CostScratch::default(),
             fill: Vec::new(),
             hmax: Vec::new(),
-            row_g: Vec::new(),
-            row_h: Vec::new(),
+            levels: Vec::new(),
             blocks: OnceLock::new(),
         })
     }
@@ -249,20 +247,14 @@ impl RiskMap {
         let pad = self.unknown_cvar;
         // One horizontal running max per distinct span width.
         self.hmax.resize(disc.widths.len(), Vec::new());
-        for (buf, &w) in self.hmax.iter_mut().zip(&disc.widths) {
-            buf.resize(n * n, 0.0);
-            for y in 0..n {
-                let src = &self.cvar[n * y..n * (y + 1)];
-                running_max(
-                    src,
-                    w,
-                    pad,
-                    &mut buf[n * y..n * (y + 1)],
-                    &mut self.row_g,
-                    &mut self.row_h,
-                );
-            }
-        }
+        row_window_maxima(
+            &self.cvar,
+            n,
+            &disc.widths,
+            pad,
+            &mut self.hmax,
+            &mut self.levels,
+        );
         self.dilated.clear();
         self.dilated.resize(n * n, f32::NEG_INFINITY);
         let k = disc.k as i64;
@@ -582,50 +574,65 @@ fn cvar_of(mu: f64, s: f64, kappa: f64) -> f32 {
     if c.is_nan() { f32::INFINITY } else { c as f32 }
 }
 
-/// Centred running maximum of width `2 w + 1` over `src` (outside values = `pad`),
-/// van Herk / Gil-Werman: block-wise prefix and suffix maxima, `out[x] = max(h[x], g[x + 2w])`.
-fn running_max(
+/// Centred running maxima of every row of the `n x n` map `src` (row-major; outside the
+/// map the value is `pad`): `out[j][x + n y]` is the largest value of row `y` from
+/// `x - widths[j]` to `x + widths[j]`.
+///
+/// By doubling (a sparse table per row): level `i` holds the maxima of `2^i` consecutive
+/// values of the padded rows, each level one elementwise max of the one below with
+/// itself shifted, and a window of `2 w + 1` values is the max of two level-`i` entries
+/// (`2^i` the largest power of two in it) that cover it. Every pass is a plain loop over
+/// contiguous values that the compiler vectorises; the van Herk / Gil-Werman scheme this
+/// replaced ran a dependent chain per row (a third of the map's update). The values are
+/// CVaRs (never NaN: `cvar_of`), for which a maximum does not depend on the order it is
+/// taken in, so both give the same map bit for bit
+/// (`row_window_maxima_match_brute_force`).
+fn row_window_maxima(
     src: &[f32],
-    w: usize,
+    n: usize,
+    widths: &[usize],
     pad: f32,
-    out: &mut [f32],
-    g: &mut Vec<f32>,
-    h: &mut Vec<f32>,
+    out: &mut [Vec<f32>],
+    levels: &mut Vec<Vec<f32>>,
 ) {
-    let n = src.len();
-    if w == 0 {
-        out.copy_from_slice(src);
-        return;
+    let k = widths.iter().copied().max().unwrap_or(0);
+    let stride = n + 2 * k;
+    let len = stride * n;
+    // The largest window is 2k + 1 values: levels up to its largest power of two.
+    let top = (usize::BITS - 1 - (2 * k + 1).leading_zeros()) as usize;
+    levels.resize(top + 1, Vec::new());
+    let base = &mut levels[0];
+    base.clear();
+    base.resize(len, pad);
+    for y in 0..n {
+        base[stride * y + k..stride * y + k + n].copy_from_slice(&src[n * y..n * (y + 1)]);
     }
-    let l = 2 * w + 1;
-    let m = n + 2 * w;
-    let p = |t: usize| {
-        if t < w || t >= w + n { pad } else { src[t - w] }
-    };
-    g.clear();
-    g.resize(m, 0.0);
-    h.clear();
-    h.resize(m, 0.0);
-    // Block starts every `l` elements, counted rather than computed as `t % l` (an
-    // integer division per element).
-    let mut phase = 0;
-    for t in 0..m {
-        let v = p(t);
-        g[t] = if phase == 0 { v } else { g[t - 1].max(v) };
-        phase = if phase == l - 1 { 0 } else { phase + 1 };
+    for i in 1..=top {
+        let (lower, upper) = levels.split_at_mut(i);
+        let below = &lower[i - 1];
+        let level = &mut upper[0];
+        let half = 1 << (i - 1);
+        level.clear();
+        level.extend_from_slice(below);
+        for (l, &b) in level[..len - half].iter_mut().zip(&below[half..]) {
+            *l = l.max(b);
+        }
     }
-    let mut phase = (m - 1) % l;
-    for t in (0..m).rev() {
-        let v = p(t);
-        h[t] = if phase == l - 1 || t == m - 1 {
-            v
-        } else {
-            h[t + 1].max(v)
-        };
-        phase = if phase == 0 { l - 1 } else { phase - 1 };
-    }
-    for (x, o) in out.iter_mut().enumerate() {
-        *o = h[x].max(g[x + l - 1]);
+    for (o, &w) in out.iter_mut().zip(widths) {
+        let i = (usize::BITS - 1 - (2 * w + 1).leading_zeros()) as usize;
+        let p = 1usize << i;
+        let level = &levels[i];
+        o.clear();
+        o.resize(n * n, 0.0);
+        for y in 0..n {
+            // Row y's window for x starts at padded index k + x - w.
+            let start = stride * y + k - w;
+            let left = &level[start..start + n];
+            let right = &level[start + 2 * w + 1 - p..start + 2 * w + 1 - p + n];
+            for ((o, &a), &b) in o[n * y..n * (y + 1)].iter_mut().zip(left).zip(right) {
+                *o = a.max(b);
+            }
+        }
     }
 }
 
@@ -635,24 +642,40 @@ mod tests {
     use super::*;
 
     #[test]
-    fn running_max_matches_brute_force() {
-        let src: Vec<f32> = (0..37).map(|i| ((i * 17) % 23) as f32).collect();
-        let mut g = Vec::new();
-        let mut h = Vec::new();
-        for w in 0..6 {
-            let mut out = vec![0.0; src.len()];
-            running_max(&src, w, -1.0, &mut out, &mut g, &mut h);
-            for (x, &got) in out.iter().enumerate() {
-                let mut want = f32::NEG_INFINITY;
-                for t in x as i64 - w as i64..=x as i64 + w as i64 {
-                    let v = if t < 0 || t >= src.len() as i64 {
-                        -1.0
-                    } else {
-                        src[t as usize]
-                    };
-                    want = want.max(v);
+    fn row_window_maxima_match_brute_force() {
+        let mut levels = Vec::new();
+        for (n, seed) in [(1usize, 1u64), (7, 2), (37, 3), (100, 4)] {
+            // Values with ties, infinities and zeros, as CVaR maps have.
+            let src: Vec<f32> = (0..n * n)
+                .map(|i| {
+                    let h = (i as u64 + 1).wrapping_mul(0x9e37_79b9_7f4a_7c15 ^ seed);
+                    match h % 11 {
+                        0 => f32::INFINITY,
+                        1 => 0.0,
+                        2 => 1.5,
+                        _ => (h % 1000) as f32 / 997.0,
+                    }
+                })
+                .collect();
+            let widths = [0usize, 1, 2, 3, 4, 5, 6, 9];
+            let mut out = vec![Vec::new(); widths.len()];
+            row_window_maxima(&src, n, &widths, 1.877, &mut out, &mut levels);
+            for (o, &w) in out.iter().zip(&widths) {
+                for y in 0..n {
+                    for x in 0..n {
+                        let mut want = f32::NEG_INFINITY;
+                        for t in x as i64 - w as i64..=x as i64 + w as i64 {
+                            let v = if t < 0 || t >= n as i64 {
+                                1.877
+                            } else {
+                                src[t as usize + n * y]
+                            };
+                            want = want.max(v);
+                        }
+                        let got = o[x + n * y];
+                        assert_eq!(got.to_bits(), want.to_bits(), "n {n} w {w} x {x} y {y}");
+                    }
                 }
-                assert_eq!(got, want, "w {w} x {x}");
             }
         }
     }

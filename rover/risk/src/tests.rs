@@ -533,3 +533,96 @@ mod properties {
         assert!(t.c_risk_bound(&u) > 0.0);
     }
 }
+
+/// Terrain with every factor in play: gentle and steep planes (slopes up to 60 degrees),
+/// steps, holes, noise from millimetres to decimetres, unknown patches and variances
+/// from 1e-6 to 1.
+fn mixed_terrain(seed: u64) -> (Vec<f32>, Vec<f32>) {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let n = 100;
+    let tilt = rng.random_range(0.0f64..1.7);
+    let dir = rng.random_range(0.0f64..std::f64::consts::TAU);
+    let noise = 10f64.powf(rng.random_range(-3.0..-1.0));
+    let unknown = rng.random_range(0.0..0.3);
+    let (mut mean, mut var) = (vec![0f32; n * n], vec![0f32; n * n]);
+    for iy in 0..n {
+        for ix in 0..n {
+            let (x, y) = (ix as f64 * 0.1, iy as f64 * 0.1);
+            // Slope changes across the map, so each map has flat, gentle and steep parts.
+            let s = tilt * (x / 10.0);
+            let mut z = s * (x * dir.cos() + y * dir.sin()) + noise * rng.random_range(-1.0..1.0);
+            if (ix / 13 + iy / 17) % 5 == 0 {
+                z += 0.15; // step edges
+            }
+            if (ix % 23 == 7) && (iy % 19 == 5) {
+                z -= 0.4; // a hole
+            }
+            let i = ix + n * iy;
+            mean[i] = z as f32;
+            var[i] = if rng.random_range(0.0..1.0) < unknown {
+                f32::INFINITY
+            } else {
+                10f32.powf(rng.random_range(-6.0..0.0))
+            };
+        }
+    }
+    (mean, var)
+}
+
+#[test]
+fn the_slope_bound_shortcut_is_bit_for_bit_the_plain_cost() {
+    use crate::cost::{CostLayers, CostScratch, HeightLayers, compute_cost_with};
+    let mut cells = 0usize;
+    let mut slope_worst = 0usize;
+    for seed in 0..40u64 {
+        let (mean, var) = mixed_terrain(seed);
+        let heights = HeightLayers {
+            res: 0.1,
+            n: 100,
+            mean: &mean,
+            var: &var,
+        };
+        let mut model = CostModel::default();
+        if seed % 4 == 1 {
+            model.capability = RoverCapability::legged();
+        }
+        if seed % 5 == 2 {
+            model.weights.slope = 2.5;
+            model.weights.step = 0.0;
+        }
+        for alpha in [0.01, 0.5, 0.9, 0.99, 1.0] {
+            let kappa = gaussian_cvar_factor(alpha).unwrap();
+            let (mut fast, mut plain) = (CostLayers::default(), CostLayers::default());
+            let mut scratch = CostScratch::default();
+            compute_cost_with::<true>(&model, heights, kappa, &mut scratch, &mut fast);
+            compute_cost_with::<false>(&model, heights, kappa, &mut scratch, &mut plain);
+            for i in 0..mean.len() {
+                assert_eq!(
+                    (fast.mean[i].to_bits(), fast.std[i].to_bits()),
+                    (plain.mean[i].to_bits(), plain.std[i].to_bits()),
+                    "seed {seed} alpha {alpha} cell {i}: {} {} vs {} {}",
+                    fast.mean[i],
+                    fast.std[i],
+                    plain.mean[i],
+                    plain.std[i]
+                );
+            }
+            // How often the slope is the worst factor, to show both paths are exercised:
+            // the plain cost with the slope weighted zero differs exactly there.
+            let mut no_slope = model;
+            no_slope.weights.slope = 0.0;
+            let mut other = CostLayers::default();
+            compute_cost_with::<false>(&no_slope, heights, kappa, &mut scratch, &mut other);
+            cells += mean.len();
+            slope_worst += (0..mean.len())
+                .filter(|&i| other.mean[i] != plain.mean[i] || other.std[i] != plain.std[i])
+                .count();
+        }
+    }
+    // Both paths in substantial numbers: the slope decides in some cells, not in most.
+    let share = slope_worst as f64 / cells as f64;
+    assert!(
+        (0.02..0.8).contains(&share),
+        "slope worst in {share:.3} of cells"
+    );
+}
