@@ -493,3 +493,75 @@ fn the_published_tables_are_the_scripts_output_of_the_committed_records() {
         assert!(!stderr.contains("Traceback"), "{args:?}: {stderr}");
     }
 }
+
+/// A record without its wall-clock fields (the times of the planner, the simulator and the
+/// cycles), as `scripts/same-records.py` compares them.
+fn decisions(line: &str) -> (String, serde_json::Value) {
+    let mut v: serde_json::Value = serde_json::from_str(line).unwrap();
+    let m = v.as_object_mut().unwrap();
+    m.retain(|k, _| !matches!(k.as_str(), "planner_s" | "sim_s" | "wall_s") && !k.ends_with("_ms"));
+    let key = format!("{} {} {}", m["arm"], m["scenario"], m["trial"]);
+    (key, v)
+}
+
+/// An evaluation worker keeps its loaded model from one drive to the next (issue 15:
+/// loading one cost about two seconds of mission time per drive). A drive with a kept
+/// model must be the drive a freshly loaded model makes.
+#[test]
+fn a_model_kept_between_drives_drives_as_a_freshly_loaded_one() {
+    let eval = |first: u32, trials: u32, out: &std::path::Path| {
+        let o = Command::new(bin("rover-eval"))
+            .current_dir(root())
+            .args([
+                "scenarios/validation/val-spot-easy.toml",
+                "--methods",
+                "vanilla,projection",
+            ])
+            .args([
+                "--first-trial",
+                &first.to_string(),
+                "--trials",
+                &trials.to_string(),
+            ])
+            .args([
+                "--time-limit",
+                "4",
+                "--samples",
+                "8",
+                "--threads",
+                "1",
+                "--quiet",
+                "--out",
+            ])
+            .arg(out)
+            .output()
+            .expect("running rover-eval");
+        assert!(
+            o.status.success(),
+            "rover-eval failed:\n{}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        let jsonl = std::fs::read_to_string(out.join("trials.jsonl")).unwrap();
+        jsonl.lines().map(decisions).collect::<Vec<_>>()
+    };
+    // One worker drives trials 0-2 with each arm's model, kept after its first drive.
+    let kept = eval(0, 3, &temp_dir("eval-kept"));
+    assert_eq!(kept.len(), 6);
+    // Each trial alone: every drive with a model loaded for it.
+    let mut fresh = std::collections::BTreeMap::new();
+    for t in 0..3 {
+        fresh.extend(eval(t, 1, &temp_dir(&format!("eval-fresh-{t}"))));
+    }
+    assert_eq!(fresh.len(), 6);
+    for (key, rec) in &kept {
+        assert_eq!(
+            Some(rec),
+            fresh.get(key),
+            "{key}: kept model drove differently"
+        );
+    }
+    // The drives are not all alike (the check compares something).
+    let poses: std::collections::BTreeSet<String> =
+        kept.iter().map(|(_, r)| r["poses"].to_string()).collect();
+    assert!(poses.len() >= 3, "{poses:?}");
+}

@@ -1091,6 +1091,7 @@ pub fn drive_observed_with(
     drive_from(world, trial, exec, vehicle, goal, |c, st, e, v| {
         on_cycle(c, st, e, v)
     })
+    .map(|(d, _)| d)
 }
 
 /// The planner state of every cycle of one trial's drive (see [`drive_observed`]), for
@@ -1142,7 +1143,7 @@ fn drive_from(
     mut vehicle: SimVehicle,
     goal: Goal,
     mut on_cycle: impl FnMut(u32, &autonomy::Step, &mut Executive, &SimVehicle),
-) -> Result<Drive, DriveError> {
+) -> Result<(Drive, Executive), DriveError> {
     let max_cycles = (trial.time_limit_s / CYCLE_S).ceil() as u32;
     let mut declared = false;
     let mut cycles = 0;
@@ -1238,7 +1239,7 @@ fn drive_from(
         cycles,
         final_distance_to_goal_m: (p.x - g[0]).hypot(p.y - g[1]),
     };
-    Ok(Drive {
+    let drive = Drive {
         outcome,
         closest_to_goal_m,
         failure_kind: sim.failure().map(failure_name),
@@ -1269,7 +1270,25 @@ fn drive_from(
         escape_gamma: exec.cfg.escape_gamma,
         stop_after_s: exec.cfg.stop_after_s,
         arrival_steps: exec.cfg.arrival_steps,
-    })
+    };
+    Ok((drive, exec))
+}
+
+/// [`drive_with`] that hands the model back for the next drive (an evaluation worker
+/// keeps its loaded models: loading one costs about as much as two seconds of mission
+/// time). A model carries nothing from one drive into the next that changes a decision:
+/// its only memory is the split encoder's frame cache, keyed by the frame itself, whose
+/// kept tokens are the ones that would be computed again.
+pub fn drive_keeping_policy(
+    world: Arc<World>,
+    trial: &Trial,
+    policy: Policy,
+    cfg: ExecutiveConfig,
+    mismatch: Mismatch,
+) -> Result<(Drive, Policy), DriveError> {
+    let (exec, vehicle, goal) = trial_setup(&world, trial, policy, cfg, mismatch)?;
+    drive_from(world, trial, exec, vehicle, goal, |_, _, _, _| {})
+        .map(|(d, e)| (d, e.into_policy()))
 }
 
 /// Drives one trial (see [`drive_observed`]).
@@ -2705,6 +2724,38 @@ pub fn prepare(opts: &EvalOptions) -> Result<Vec<ScenarioRun>> {
     Ok(scenarios)
 }
 
+/// Models an evaluation worker thread keeps loaded between drives, at most
+/// [`KEPT_POLICIES`] (a run names a few model directories; each kept model is about
+/// 25 MiB). The workers are the threads of one run's pool, so nothing is kept from one
+/// [`run`] to the next.
+const KEPT_POLICIES: usize = 8;
+
+thread_local! {
+    static KEPT: std::cell::RefCell<Vec<(PathBuf, Policy)>> =
+        const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// This thread's loaded model of `dir`, if it kept one (taken out while it drives).
+fn take_kept_policy(dir: &Path) -> Option<Policy> {
+    KEPT.with(|k| {
+        let mut k = k.borrow_mut();
+        let i = k.iter().position(|(d, _)| d == dir)?;
+        Some(k.remove(i).1)
+    })
+}
+
+/// Keeps `policy` for this thread's next drive with `dir` (the oldest goes beyond
+/// [`KEPT_POLICIES`]).
+fn keep_policy(dir: &Path, policy: Policy) {
+    KEPT.with(|k| {
+        let mut k = k.borrow_mut();
+        if k.len() >= KEPT_POLICIES {
+            k.remove(0);
+        }
+        k.push((dir.to_path_buf(), policy));
+    });
+}
+
 /// Runs the evaluation over `scenarios` (from [`prepare`]; no files written, see
 /// [`write_outputs`]). `jsonl`, when given, receives each trial's record as a JSON line
 /// as soon as it finishes.
@@ -2823,12 +2874,17 @@ pub fn run(opts: &EvalOptions, scenarios: &[ScenarioRun], jsonl: Option<&Path>) 
                 };
                 let start = Instant::now();
                 let dir = opts.model_dir(arm)?;
-                let policy = Policy::load(dir).map_err(|e| {
-                    fail(DriveError::Executive(autonomy::ExecutiveError::Policy(e)))
-                })?;
+                let policy = match take_kept_policy(dir) {
+                    Some(p) => p,
+                    None => Policy::load(dir).map_err(|e| {
+                        fail(DriveError::Executive(autonomy::ExecutiveError::Policy(e)))
+                    })?,
+                };
                 let cfg = arm.executive_config(opts, seed);
-                let d = drive_with(sc.world.clone(), &plan.trial, policy, cfg, arm.mismatch)
-                    .map_err(fail)?;
+                let (d, policy) =
+                    drive_keeping_policy(sc.world.clone(), &plan.trial, policy, cfg, arm.mismatch)
+                        .map_err(fail)?;
+                keep_policy(dir, policy);
                 let mut rec =
                     TrialRecord::new(arm, &sc.name, plan, seed, d, start.elapsed().as_secs_f64());
                 rec.model = dir.display().to_string();
