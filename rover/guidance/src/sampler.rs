@@ -99,7 +99,6 @@ struct RiskProbe<'a> {
     gradients: usize,
     /// Evaluations at which projection's loops stop (see [`RISK_EVALUATION_BUDGET`]).
     budget: usize,
-    time: Duration,
 }
 
 impl<'a> RiskProbe<'a> {
@@ -118,7 +117,6 @@ impl<'a> RiskProbe<'a> {
             evaluations: 0,
             gradients: 0,
             budget: usize::MAX,
-            time: Duration::ZERO,
         }
     }
 
@@ -130,9 +128,7 @@ impl<'a> RiskProbe<'a> {
         {
             return f32::INFINITY;
         }
-        let t0 = Instant::now();
         let c = self.constraint.c_risk(waypoints);
-        self.time += t0.elapsed();
         self.evaluations += 1;
         if c.is_nan() { f32::INFINITY } else { c }
     }
@@ -145,13 +141,11 @@ impl<'a> RiskProbe<'a> {
         let mut wp = std::mem::take(&mut self.waypoints);
         self.space.waypoints_into(u, &mut wp);
         let c = if wp.iter().all(|p| p[0].is_finite() && p[1].is_finite()) {
-            let t0 = Instant::now();
             let c = if exact {
                 self.constraint.c_risk_or_unsafe(&wp)
             } else {
                 self.constraint.c_risk_bound(&wp)
             };
-            self.time += t0.elapsed();
             self.evaluations += 1;
             if c.is_nan() { f32::INFINITY } else { c }
         } else {
@@ -183,11 +177,9 @@ impl<'a> RiskProbe<'a> {
             return false;
         }
         self.grad.fill([0.0; 2]);
-        let t0 = Instant::now();
         let v = self
             .constraint
             .c_risk_smooth(&self.waypoints, &mut self.grad);
-        self.time += t0.elapsed();
         self.gradients += 1;
         self.space.pullback(&self.grad, grad_u);
         if v.is_nan() || !grad_u.iter().all(|g| g.is_finite()) {
@@ -198,9 +190,7 @@ impl<'a> RiskProbe<'a> {
     }
 
     fn first_unsafe(&mut self, waypoints: &[[f32; 2]]) -> Option<usize> {
-        let t0 = Instant::now();
         let r = self.constraint.first_unsafe(waypoints);
-        self.time += t0.elapsed();
         self.evaluations += 1;
         r
     }
@@ -484,9 +474,8 @@ where
     stats.gradient_evaluations = risk.gradients;
     let total = start.elapsed();
     stats.time.model = model_time;
-    stats.time.risk = risk.time;
     stats.time.total = total;
-    stats.time.guidance = total.saturating_sub(model_time + risk.time);
+    stats.time.guidance = total.saturating_sub(model_time);
     Ok(PlanOutput { samples, stats })
 }
 

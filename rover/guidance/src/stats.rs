@@ -31,13 +31,18 @@ impl Fallbacks {
 
 /// Wall-clock time per stage (measured with `std::time::Instant` around the stages
 /// only; the plan's result does not depend on it).
+///
+/// The risk evaluations are not timed one by one: a pair of clock reads costs about
+/// 60 ns on the project's machine (`Instant::now` twice), and near hazards projection
+/// makes thousands of evaluations per call, most of them cheap block-maximum bounds
+/// (0.4 ms of clock reads at 6,000). Their time is in `guidance`, their count in
+/// [`PlanStats::risk_evaluations`].
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
 pub struct StageTimes {
     /// Inside [`crate::diffusion::NoisePredictor::predict_noise`].
     pub model: Duration,
-    /// Inside `c_risk`, `c_risk_smooth` and `first_unsafe`.
-    pub risk: Duration,
-    /// Everything else: steps, noise, projections, truncation, bookkeeping.
+    /// Everything else: risk evaluations, steps, noise, projections, truncation,
+    /// bookkeeping.
     pub guidance: Duration,
     /// The whole call.
     pub total: Duration,

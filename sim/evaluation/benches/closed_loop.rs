@@ -15,9 +15,11 @@
 //! Then, on the **same states**: the planner states of every cycle of the projection
 //! drives (N = 50) are replayed with each method (`Executive::plan_from`, the method and
 //! N set in the state), the methods interleaved state by state, and the sample stage's
-//! p50 / p99 / max is printed with each method's ratio to the unguided one.
+//! p50 / p99 / max is printed with each method's ratio to the unguided one: for the first
+//! pass, and for each state's fastest of three passes (the tail over states without the
+//! machine's passing stalls, which at N = 50 move a p99 by more than guidance does).
 //!
-//! Run: `cargo bench -p evaluation --bench closed_loop` (about three minutes).
+//! Run: `cargo bench -p evaluation --bench closed_loop` (about four minutes).
 //! `RGD_BENCH_MODEL=DIR` drives with the model in DIR instead of `rover/models/base` (to
 //! compare two versions of a model on the same machine, one run after the other).
 
@@ -33,6 +35,8 @@ use sim::World;
 
 const WORLDS: [&str; 3] = ["mars-sim", "mars-yard-easy", "mars-yard-hard"];
 const LIMIT_S: f64 = 30.0;
+/// Passes over the recorded states in the same-states comparison.
+const REPEATS: usize = 3;
 
 fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
@@ -115,31 +119,51 @@ fn same_states(worlds: &[Arc<World>]) {
                 (name, m, e)
             })
             .collect();
-        let mut times: Vec<Vec<f32>> = vec![Vec::new(); execs.len()];
+        // Each state REPEATS times, the methods in turn each time: the first pass's times
+        // (as a drive meets them) and each state's fastest of the passes (what the state
+        // costs, without the machine's passing stalls).
+        let mut first: Vec<Vec<f32>> = vec![Vec::new(); execs.len()];
+        let mut fastest: Vec<Vec<f32>> = vec![Vec::new(); execs.len()];
         for ps in &states {
-            for (k, (_, m, e)) in execs.iter_mut().enumerate() {
-                let mut p = ps.clone();
-                p.state.method = *m;
-                p.state.samples = n;
-                match e.plan_from(&p) {
-                    Ok(r) => times[k].push(r.sample_ms),
-                    Err(err) => panic!("closed-loop bench: {err}"),
+            let mut best = vec![f32::INFINITY; execs.len()];
+            for pass in 0..REPEATS {
+                for (k, (_, m, e)) in execs.iter_mut().enumerate() {
+                    let mut p = ps.clone();
+                    p.state.method = *m;
+                    p.state.samples = n;
+                    match e.plan_from(&p) {
+                        Ok(r) => {
+                            if pass == 0 {
+                                first[k].push(r.sample_ms);
+                            }
+                            best[k] = best[k].min(r.sample_ms);
+                        }
+                        Err(err) => panic!("closed-loop bench: {err}"),
+                    }
                 }
             }
+            for (f, b) in fastest.iter_mut().zip(best) {
+                f.push(b);
+            }
         }
-        let base = pct(times[0].clone());
         println!(
-            "same states, N = {n}: the planner states of {} cycles of the projection drives, each method in turn on each state; sample stage, ms",
+            "same states, N = {n}: the planner states of {} cycles of the projection drives, each method in turn on each state, {REPEATS} passes; sample stage, ms: first pass | each state's fastest pass",
             states.len()
         );
-        println!("| method | sample p50 / p99 / max | p50 / unguided | p99 / unguided |");
-        println!("|---|---|---|---|");
-        for ((name, _, _), v) in execs.iter().zip(times) {
+        println!(
+            "| method | first: p50 / p99 / max | p50 / unguided | p99 / unguided | fastest: p50 / p99 / max | p50 / unguided | p99 / unguided |"
+        );
+        println!("|---|---|---|---|---|---|---|");
+        let (b1, b2) = (pct(first[0].clone()), pct(fastest[0].clone()));
+        for (((name, _, _), v), w) in execs.iter().zip(first).zip(fastest) {
             let [a, b, c] = pct(v);
+            let [d, e, f] = pct(w);
             println!(
-                "| {name} | {a:.2} / {b:.2} / {c:.2} | {:.2} | {:.2} |",
-                a / base[0],
-                b / base[1]
+                "| {name} | {a:.2} / {b:.2} / {c:.2} | {:.2} | {:.2} | {d:.2} / {e:.2} / {f:.2} | {:.2} | {:.2} |",
+                a / b1[0],
+                b / b1[1],
+                d / b2[0],
+                e / b2[1]
             );
         }
     }

@@ -220,14 +220,14 @@ fn median_us_with(
         acc[4] += s.fallbacks.rejection_to_previous as f64;
         acc[5] += s.fallbacks.previous_to_small_action as f64;
         acc[6] += s.fallbacks.small_action_to_stationary as f64;
-        acc[7] += s.time.risk.as_secs_f64() * 1e6;
+        acc[7] += s.time.guidance.as_secs_f64() * 1e6;
     }
     if matches!(m, GuidanceMethod::Projection { .. }) {
         let r = reps as f64;
         println!(
             "    per call: unsafe proposals {:.1}, rejections {:.1}, previous projections {:.1}, \
              small-action projections {:.1}; fallbacks rejection->previous {:.1}, \
-             previous->small {:.1}, small->stationary {:.1}; risk time {:.0} us",
+             previous->small {:.1}, small->stationary {:.1}; guidance time (risk evaluations included) {:.0} us",
             acc[0] / r,
             acc[1] / r,
             acc[2] / r,
