@@ -11,7 +11,9 @@
 //!   straight 1 m trajectory for 0.25 s.
 //!
 //! Before divan's table it prints one measured 20 s drive split into planner and
-//! simulator time, and the process's peak RSS (`VmHWM`) after the benchmarks.
+//! simulator time (the model loaded before the clock starts, as an evaluation worker
+//! keeps its models between drives; the load's time beside it), and the process's peak
+//! RSS (`VmHWM`) after the benchmarks.
 //!
 //! Run: `cargo bench -p rover --bench evaluation`.
 
@@ -67,18 +69,25 @@ fn cfg() -> ExecutiveConfig {
 fn main() {
     let w = world();
     let t = trial(&w, 20.0);
+    // The model is loaded before the clock starts, as `rover-eval`'s workers keep theirs
+    // from one drive to the next; the load is printed on its own.
+    let load = std::time::Instant::now();
+    let p = policy();
+    let load_s = load.elapsed().as_secs_f64();
     let start = std::time::Instant::now();
-    match drive(w.clone(), &t, policy(), cfg()) {
+    match drive(w.clone(), &t, p, cfg()) {
         Ok(d) => {
             let wall = start.elapsed().as_secs_f64();
             println!(
-                "mars-sim trial 0, projection N={N}, {:.1} s mission in {:.2} s wall (one core): \
-                 {:.2} simulated s per wall s; planner {:.3} s ({:.1} ms/cycle: sense {:.1}, \
-                 risk {:.1}, encode {:.1}, sample {:.1}), simulator {:.3} s ({:.1} ms/cycle), \
-                 {} cycles",
+                "mars-sim trial 0, projection N={N}, {:.1} s mission in {:.2} s wall (one core, \
+                 the model loaded before, in {load_s:.3} s): \
+                 {:.2} simulated s per wall s ({:.2} with the load); planner {:.3} s ({:.1} \
+                 ms/cycle: sense {:.1}, risk {:.1}, encode {:.1}, sample {:.1}), simulator \
+                 {:.3} s ({:.1} ms/cycle), {} cycles",
                 d.outcome.time_s,
                 wall,
                 d.outcome.time_s / wall,
+                d.outcome.time_s / (wall + load_s),
                 d.planner_s,
                 1e3 * d.planner_s / f64::from(d.outcome.cycles),
                 d.stage_ms[0],
