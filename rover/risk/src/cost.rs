@@ -289,11 +289,12 @@ pub(crate) fn compute_cost(
 /// key beats the step's and is not beaten by the roughness's or the negative obstacle's
 /// (it comes second, ties keep the earlier term), and in every other case it returns
 /// what it returns for the other three terms alone. The bound replaces `theta =
-/// atan(g)` by `g_ub >= g >= atan(g)` and `1 / (1 + g^2)` by its value at `g_lb <= g`,
-/// with `g_ub`, `g_lb` from `sqrt(b^2 + c^2)` widened by 1e-12 relative (libm's `hypot`
-/// is within an ulp of it) and 1e-140 absolute (underflow); every later operation is
-/// monotone (weights, `kappa`, `1 / max_slope` are non-negative), so the bound's key is
-/// at least the slope's own. Cells where the slope may win, or any quantity is not
+/// atan(g)` by `g_ub >= g >= atan(g)`, `1 / (1 + g^2)` by 1 and `var_g` by an upper
+/// bound from one division, with `g_ub` from `sqrt(b^2 + c^2)` widened by 1e-12 relative
+/// (libm's `hypot` is within an ulp of it; the roundings of the plain path are a few
+/// ulps) and 1e-140 absolute (underflow), `var_g`'s by 1e-12 and 1e-300; every later
+/// operation is monotone (weights, `kappa`, `1 / max_slope` are non-negative), so the
+/// bound's key is at least the slope's own. Cells where the slope may win, or any quantity is not
 /// finite, or `kappa` is infinite, take the plain path.
 /// `the_slope_bound_shortcut_is_bit_for_bit_the_plain_cost` holds the two to each other.
 pub(crate) fn compute_cost_with<const BOUND_SLOPE: bool>(
@@ -368,6 +369,9 @@ pub(crate) fn compute_cost_with<const BOUND_SLOPE: bool>(
     let inv_step = 1.0 / cap.step_height;
     let inv_slope = 1.0 / cap.max_slope;
     let inv_rough = 1.0 / cap.max_roughness;
+    // `1 / res` and `1 / res^2` rounded up (for the slope bound only).
+    let inv_res_up = (1.0 / res) * (1.0 + 1e-12);
+    let inv_res2_up = (1.0 / (res * res)) * (1.0 + 1e-12);
     for iy in 0..n {
         let y0 = iy.saturating_sub(kp);
         let y1 = (iy + kp).min(n - 1);
@@ -404,9 +408,6 @@ pub(crate) fn compute_cost_with<const BOUND_SLOPE: bool>(
             let pb = (syy * sxz - sxy * syz) / det;
             let pc = (sxx * syz - sxy * sxz) / det;
             let vbar = (s[10] / w).max(0.0);
-            let var_b = vbar * syy / det;
-            let var_c = vbar * sxx / det;
-            let var_g = (var_b + var_c) / (res * res);
             // Roughness.
             let rss = (szz - pb * sxz - pc * syz).max(0.0);
             let rho2 = rss / w;
@@ -450,6 +451,9 @@ pub(crate) fn compute_cost_with<const BOUND_SLOPE: bool>(
             let neg = (wts.negative * t_neg, wts.negative * s_neg);
             // Slope: exact unless a bound shows it cannot be the worst factor.
             let slope_term = |g: f64| {
+                let var_b = vbar * syy / det;
+                let var_c = vbar * sxx / det;
+                let var_g = (var_b + var_c) / (res * res);
                 let theta = g.atan();
                 let dtheta = 1.0 / (1.0 + g * g);
                 let t_slope = theta * inv_slope;
@@ -459,12 +463,14 @@ pub(crate) fn compute_cost_with<const BOUND_SLOPE: bool>(
             let bounded_out = BOUND_SLOPE && kappa.is_finite() && kappa >= 0.0 && {
                 let h = (pb * pb + pc * pc).sqrt();
                 h.is_finite() && h < 1e100 && {
-                    let g_ub = (h * (1.0 + 1e-12) + 1e-140) / res;
-                    let g_lb = (h * (1.0 - 1e-12) - 1e-140).max(0.0) / res;
+                    // Bounds by multiplications (the divider is what the cell loop waits
+                    // on): `1 / (1 + g^2) <= 1`, and `var_g`'s three divisions become one.
+                    let g_ub = (h * (1.0 + 1e-12) + 1e-140) * inv_res_up;
                     let theta_ub = (g_ub * (1.0 + 1e-12)).min(1.570_796_326_794_897_6);
-                    let dtheta_ub = 1.0 / (1.0 + g_lb * g_lb);
+                    let var_g_ub =
+                        (vbar * (syy + sxx)) * (1.0 / det) * (1.0 + 1e-12) * inv_res2_up + 1e-300;
                     let t_ub = theta_ub * inv_slope;
-                    let s_ub = (var_g.sqrt() * dtheta_ub) * inv_slope;
+                    let s_ub = var_g_ub.sqrt() * inv_slope;
                     let key = |t: (f64, f64)| t.0 + kappa * t.1;
                     let k_ub = key((wts.slope * t_ub, wts.slope * s_ub));
                     k_ub <= key(step) || key(rough) > k_ub || key(neg) > k_ub
