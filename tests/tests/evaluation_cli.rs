@@ -510,29 +510,14 @@ fn decisions(line: &str) -> (String, serde_json::Value) {
 #[test]
 fn a_model_kept_between_drives_drives_as_a_freshly_loaded_one() {
     let eval = |first: u32, trials: u32, out: &std::path::Path| {
+        let args = format!(
+            "scenarios/validation/val-spot-easy.toml --methods vanilla,projection \
+             --first-trial {first} --trials {trials} --time-limit 4 --samples 8 --threads 1 \
+             --quiet --out"
+        );
         let o = Command::new(bin("rover-eval"))
             .current_dir(root())
-            .args([
-                "scenarios/validation/val-spot-easy.toml",
-                "--methods",
-                "vanilla,projection",
-            ])
-            .args([
-                "--first-trial",
-                &first.to_string(),
-                "--trials",
-                &trials.to_string(),
-            ])
-            .args([
-                "--time-limit",
-                "4",
-                "--samples",
-                "8",
-                "--threads",
-                "1",
-                "--quiet",
-                "--out",
-            ])
+            .args(args.split_whitespace())
             .arg(out)
             .output()
             .expect("running rover-eval");
