@@ -294,8 +294,8 @@ pub(crate) fn compute_cost(
 /// (libm's `hypot` is within an ulp of it; the roundings of the plain path are a few
 /// ulps) and 1e-140 absolute (underflow), `var_g`'s by 1e-12 and 1e-300; every later
 /// operation is monotone (weights, `kappa`, `1 / max_slope` are non-negative), so the
-/// bound's key is at least the slope's own. Cells where the slope may win, or any quantity is not
-/// finite, or `kappa` is infinite, take the plain path.
+/// bound's key is at least the slope's own. Cells where the slope may win, or any
+/// quantity is not finite, or `kappa` is infinite, take the plain path.
 /// `the_slope_bound_shortcut_is_bit_for_bit_the_plain_cost` holds the two to each other.
 pub(crate) fn compute_cost_with<const BOUND_SLOPE: bool>(
     model: &CostModel,
@@ -461,11 +461,11 @@ pub(crate) fn compute_cost_with<const BOUND_SLOPE: bool>(
                 (wts.slope * t_slope, wts.slope * s_slope)
             };
             let bounded_out = BOUND_SLOPE && kappa.is_finite() && kappa >= 0.0 && {
-                let h = (pb * pb + pc * pc).sqrt();
-                h.is_finite() && h < 1e100 && {
+                let hyp = (pb * pb + pc * pc).sqrt();
+                hyp.is_finite() && hyp < 1e100 && {
                     // Bounds by multiplications (the divider is what the cell loop waits
                     // on): `1 / (1 + g^2) <= 1`, and `var_g`'s three divisions become one.
-                    let g_ub = (h * (1.0 + 1e-12) + 1e-140) * inv_res_up;
+                    let g_ub = (hyp * (1.0 + 1e-12) + 1e-140) * inv_res_up;
                     let theta_ub = (g_ub * (1.0 + 1e-12)).min(1.570_796_326_794_897_6);
                     let var_g_ub =
                         (vbar * (syy + sxx)) * (1.0 / det) * (1.0 + 1e-12) * inv_res2_up + 1e-300;
