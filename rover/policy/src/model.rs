@@ -693,6 +693,68 @@ impl Policy {
         self.encode_raw(&obs, &g, &mask)
     }
 
+    /// Runs every model the planning cycle runs once, on zeros, at the shapes a cycle of
+    /// `samples` samples gives them (the split encoder or the whole one, whichever
+    /// [`Policy::encode`] uses; the temporal distance of one latent; the noise predictor
+    /// at batch `samples`), so that ONNX Runtime's first-run work (its memory plan and
+    /// buffers for those shapes) is done before the first cycle instead of in it.
+    ///
+    /// Nothing the cycle depends on changes: the runs bypass the split encoder's kept
+    /// frames and the noise predictor's latent, and ONNX Runtime's results do not depend
+    /// on earlier runs (`a_warmed_up_policy_makes_the_decisions_of_a_cold_one`).
+    pub fn warm_up(&mut self, samples: usize) -> Result<(), PolicyError> {
+        let c = &self.meta.config;
+        let (ctx, d, s) = (c.context, c.latent_dim, c.image_size as usize);
+        let h = self.noise.space.horizon();
+        let mut latent = vec![0.0; d];
+        let image = vec![0.0; 3 * s * s];
+        match self.split.as_mut() {
+            Some(split) if self.use_split => {
+                split
+                    .frame
+                    .run(&[("frames", &[1, 3, s, s], &image)], "tokens", &mut latent)?;
+                split.head.run(
+                    &[
+                        ("tokens", &[1, ctx, d], &vec![0.0; ctx * d]),
+                        ("last", &[1, 3, s, s], &image),
+                        ("goal", &[1, 3, s, s], &image),
+                        ("goal_mask", &[1], &[0.0]),
+                    ],
+                    "latent",
+                    &mut latent,
+                )?;
+            }
+            _ => {
+                self.encoder.run(
+                    &[
+                        ("obs", &[1, ctx, 3, s, s], &vec![0.0; ctx * 3 * s * s]),
+                        ("goal", &[1, 3, s, s], &image),
+                        ("goal_mask", &[1], &[0.0]),
+                    ],
+                    "latent",
+                    &mut latent,
+                )?;
+            }
+        }
+        self.dist
+            .run(&[("latent", &[1, d], &latent)], "distance", &mut [0.0])?;
+        if samples > 0 {
+            let n = samples;
+            let cond = if self.noise.shared_condition { 1 } else { n };
+            let mut out = vec![0.0; n * h * 2];
+            self.noise.model.run(
+                &[
+                    ("sample", &[n, h, 2], &vec![0.0; n * h * 2]),
+                    ("timestep", &[cond], &vec![0.0; cond]),
+                    ("latent", &[cond, d], &vec![0.0; cond * d]),
+                ],
+                "eps",
+                &mut out,
+            )?;
+        }
+        Ok(())
+    }
+
     /// Temporal distance (steps of 0.25 s) of a batch of latents (`B x D`).
     pub fn distance(&mut self, latents: &[f32]) -> Result<Vec<f32>, PolicyError> {
         let d = self.meta.config.latent_dim;

@@ -311,7 +311,9 @@ fn onboard(
         config.arrival_steps = v;
     }
     let arrival_steps = config.arrival_steps;
-    let exec = Executive::new(policy, capability, pose.pose, config.clone())?;
+    let mut exec = Executive::new(policy, capability, pose.pose, config.clone())?;
+    // ONNX Runtime's first-run work at start-up, not in the first planning cycle.
+    exec.warm_up()?;
     let mut au = Autonomy::new(
         AutonomyConfig {
             downlinked_samples: a.downlinked_samples,

@@ -1124,7 +1124,9 @@ fn trial_setup(
     let image = world.goal_image(trial).map_err(|e| setup(e.to_string()))?;
     let vehicle = trial_vehicle_with(world.clone(), trial, cfg.seed, mismatch)?;
     let capability = mismatch.capability(vehicle.capability());
-    let exec = Executive::new(policy, capability, trial.start, cfg)?;
+    let mut exec = Executive::new(policy, capability, trial.start, cfg)?;
+    // As the rover process does at start-up: the first cycle is timed as the later ones.
+    exec.warm_up()?;
     Ok((
         exec,
         vehicle,

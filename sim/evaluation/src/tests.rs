@@ -457,6 +457,58 @@ fn the_split_encoder_makes_the_same_decisions() {
     assert!(worst < 1e-5, "latents differ by {worst}");
 }
 
+/// The warm-up a driving process does at start-up ([`Executive::warm_up`]) changes no
+/// decision: over the recorded states of a projection drive, a cold executive (its first
+/// state planned by ONNX Runtime's first runs) and a warmed-up one give the same
+/// candidates, the same choice and the same executed trajectory, bit for bit.
+#[test]
+fn a_warmed_up_executive_drives_as_a_cold_one() {
+    let dir = temp_dir("warm-up");
+    let path = dir.join("eval-small.toml");
+    std::fs::write(&path, SMALL_WORLD).unwrap();
+    let sc = load_scenario(&path, 0, 1, Some(4.0)).unwrap();
+    let trial = sc.trials[0].trial;
+    let cfg = ExecutiveConfig {
+        method: GuidanceMethod::projection_default(),
+        samples: 16,
+        seed: trial_seed(1, 0),
+        ..Default::default()
+    };
+    let states = drive_plan_states(
+        sc.world.clone(),
+        &trial,
+        Policy::load(&model_dir()).unwrap(),
+        cfg.clone(),
+    )
+    .unwrap();
+    assert!(states.len() >= 5, "{} states", states.len());
+    let capability = trial_vehicle(sc.world.clone(), &trial, cfg.seed)
+        .unwrap()
+        .capability();
+    let exec = |warm: bool| {
+        let policy = Policy::load(&model_dir()).unwrap();
+        let mut e = Executive::new(policy, capability, trial.start, cfg.clone()).unwrap();
+        if warm {
+            e.warm_up().unwrap();
+        }
+        e
+    };
+    let (mut cold, mut warm) = (exec(false), exec(true));
+    for (k, ps) in states.iter().enumerate() {
+        let a = cold.plan_from(ps).unwrap();
+        let b = warm.plan_from(ps).unwrap();
+        assert_eq!(a.chosen, b.chosen, "state {k}: another candidate chosen");
+        assert_eq!(
+            a.executed, b.executed,
+            "state {k}: another trajectory executed"
+        );
+        assert!(
+            a.samples().eq(b.samples()),
+            "state {k}: other candidates sampled"
+        );
+    }
+}
+
 /// Re-plans the recorded planner states of a short projection drive with the shipped
 /// policy (every fast path on) and with `plain`: the same candidate chosen and the same
 /// trajectory executed (within 1 mm) in every state. Returns the states.
