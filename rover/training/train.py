@@ -5,8 +5,9 @@ Subcommands (see rover/training/README.md for the full recipe):
 
   train   train (or continue training) a model on drive directories written by gen-drives
   export  ONNX export of a checkpoint (encoder, noise predictor, distance head) + fixtures,
-          then optimize_onnx.py's rewrite of noise_pred.onnx (unless --no-optimize) and
-          split_encoder.py's split of encoder.onnx
+          then optimize_onnx.py's rewrite of noise_pred.onnx (unless --no-optimize),
+          split_encoder.py's split of encoder.onnx and split_condition.py's of the
+          rewritten noise_pred.onnx
   curve   training-curve picture of one or more runs
 
 Everything is seeded; CPU only; torch.set_num_threads(2).
@@ -690,6 +691,14 @@ def export(args):
 
     if not split_dir(out, 1e-5):
         sys.exit("export: the split encoder differs from encoder.onnx")
+    if not args.no_optimize:
+        # The rover computes a cycle's FiLM parameters in one call: split_condition.py cuts
+        # the rewritten noise_pred.onnx into its condition path and the rest, checks that
+        # the pair gives its eps bit for bit and notes the split in model.json.
+        from split_condition import split_dir as split_condition_dir
+
+        if not split_condition_dir(out):
+            sys.exit("export: the split noise predictor differs from noise_pred.onnx")
 
 
 def curve(args):

@@ -72,6 +72,10 @@ pub struct ModelMeta {
     /// `encoder.onnx`).
     #[serde(default)]
     pub encoder_split: Option<EncoderSplit>,
+    /// `noise_pred.onnx` split into `noise_cond.onnx` and `noise_body.onnx` (absent: only
+    /// `noise_pred.onnx`).
+    #[serde(default)]
+    pub noise_split: Option<NoiseSplitMeta>,
     /// The arrival threshold (steps) chosen for this model's distance head on the
     /// validation worlds, for heads whose label differs from recipe v3's (absent: the
     /// executive's default, chosen for the v3 heads). The rover and `rover-eval` use it
@@ -103,6 +107,17 @@ pub struct EncoderSplit {
     /// Largest difference of the split's latent from `encoder.onnx`'s on the fixtures and
     /// random inputs, as checked when it was written.
     pub max_abs_err_vs_encoder: f64,
+}
+
+/// `model.json`'s `noise_split` (`rover/training/split_condition.py`).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct NoiseSplitMeta {
+    /// `rover/training/split_condition.py vN`.
+    pub split_by: String,
+    /// Numbers of FiLM parameters per condition row (`noise_cond.onnx`'s output width).
+    pub film_width: usize,
+    /// Calls on which the split's eps was checked identical to `noise_pred.onnx`'s.
+    pub identical_calls_checked: usize,
 }
 
 /// `model.json`'s `noise_pred_graph`.
@@ -284,6 +299,27 @@ pub struct OnnxNoisePredictor {
     /// The graph broadcasts one condition row over the samples (`model.json`'s
     /// `noise_pred_graph.rewritten_by` is optimize_onnx.py v2 or later).
     shared_condition: bool,
+    /// The condition graph and the body, where the directory has them.
+    split: Option<NoiseSplit>,
+    /// Whether [`NoisePredictor::predict_noise`] uses the split (where there is one).
+    use_split: bool,
+}
+
+/// `noise_pred.onnx` as its condition path (`noise_cond.onnx`: step and latent -> FiLM
+/// parameters) and the rest (`noise_body.onnx`: samples and FiLM parameters -> eps), with
+/// the FiLM parameters of every step of the current latent, computed in one call the first
+/// time a step is asked for after [`OnnxNoisePredictor::set_latent`]. A row of that call is
+/// the row a call of its own computes (checked bit for bit by `split_condition.py` when it
+/// wrote the pair, and by `the_split_noise_predictor_makes_the_same_decisions`), so the
+/// planner's samples do not depend on the split.
+#[derive(Debug)]
+struct NoiseSplit {
+    cond: OnnxModel,
+    body: OnnxModel,
+    width: usize,
+    /// `steps x width` FiLM parameters of the current latent, step-major; empty until a
+    /// step is asked for.
+    table: Vec<f32>,
 }
 
 impl OnnxNoisePredictor {
@@ -298,6 +334,9 @@ impl OnnxNoisePredictor {
         }
         self.latent.clear();
         self.latent.extend_from_slice(latent);
+        if let Some(split) = self.split.as_mut() {
+            split.table.clear();
+        }
         Ok(())
     }
 
@@ -404,6 +443,40 @@ impl NoisePredictor for OnnxNoisePredictor {
         // the graph over the samples (optimize_onnx.py v2, item 6), so the condition
         // path runs once per step, not once per sample.
         let d = self.latent_dim;
+        if self.use_split
+            && let Some(split) = self.split.as_mut()
+        {
+            // With the split, once per latent for all the steps.
+            let steps = self.schedule.steps();
+            let w = split.width;
+            if split.table.len() != steps * w {
+                let ts: Vec<f32> = (0..steps).map(|k| k as f32).collect();
+                let mut lat = std::mem::take(&mut self.batch_latent);
+                lat.clear();
+                for _ in 0..steps {
+                    lat.extend_from_slice(&self.latent);
+                }
+                split.table.resize(steps * w, 0.0);
+                let r = split.cond.run(
+                    &[("timestep", &[steps], &ts), ("latent", &[steps, d], &lat)],
+                    "film",
+                    &mut split.table,
+                );
+                self.batch_latent = lat;
+                if let Err(e) = r {
+                    split.table.clear();
+                    return Err(e);
+                }
+            }
+            return split.body.run(
+                &[
+                    ("sample", &[n, h, 2], x),
+                    ("film", &[1, w], &split.table[k * w..(k + 1) * w]),
+                ],
+                "eps",
+                out,
+            );
+        }
         self.model.run(
             &[
                 ("sample", &[n, h, 2], x),
@@ -574,6 +647,33 @@ impl Policy {
             }),
             None => None,
         };
+        let noise_split = match &meta.noise_split {
+            Some(m) if meta.shared_condition() => Some(NoiseSplit {
+                cond: OnnxModel::load(
+                    &dir.join("noise_cond.onnx"),
+                    threads,
+                    &["timestep", "latent"],
+                    &["film"],
+                )?,
+                body: OnnxModel::load(
+                    &dir.join("noise_body.onnx"),
+                    threads,
+                    &["sample", "film"],
+                    &["eps"],
+                )?,
+                width: m.film_width,
+                table: Vec::new(),
+            }),
+            Some(_) => {
+                return Err(PolicyError::Meta {
+                    path: dir.join("model.json").display().to_string(),
+                    reason: "noise_split needs a noise_pred.onnx rewritten by optimize_onnx.py \
+                             v2 or later (one shared condition row)"
+                        .into(),
+                });
+            }
+            None => None,
+        };
         let latent_dim = c.latent_dim;
         let shared_condition = meta.shared_condition();
         Ok(Self {
@@ -591,6 +691,8 @@ impl Policy {
                 batch_latent: Vec::new(),
                 timesteps: Vec::new(),
                 shared_condition,
+                use_split: noise_split.is_some(),
+                split: noise_split,
             },
         })
     }
@@ -622,6 +724,18 @@ impl Policy {
     /// Whether [`Policy::encode`] runs the split encoder.
     pub fn split_encoder(&self) -> bool {
         self.use_split
+    }
+
+    /// Whether the noise predictor runs the split graphs, the FiLM parameters of a
+    /// cycle's steps computed once (the default where the model directory has them), or
+    /// `noise_pred.onnx` every step (the plain path, to check the faster one against).
+    pub fn set_split_noise(&mut self, split: bool) {
+        self.noise.use_split = split && self.noise.split.is_some();
+    }
+
+    /// Whether the noise predictor runs the split graphs.
+    pub fn split_noise(&self) -> bool {
+        self.noise.use_split
     }
 
     /// Converts camera images to the model's `(3, S, S)` planes, pixels 0..255, appended
@@ -738,7 +852,31 @@ impl Policy {
         }
         self.dist
             .run(&[("latent", &[1, d], &latent)], "distance", &mut [0.0])?;
-        if samples > 0 {
+        let noise = &mut self.noise;
+        if samples > 0
+            && noise.use_split
+            && noise.shared_condition
+            && let Some(split) = noise.split.as_mut()
+        {
+            let (n, t, w) = (samples, noise.schedule.steps(), split.width);
+            let mut film = vec![0.0; t * w];
+            split.cond.run(
+                &[
+                    ("timestep", &[t], &vec![0.0; t]),
+                    ("latent", &[t, d], &vec![0.0; t * d]),
+                ],
+                "film",
+                &mut film,
+            )?;
+            split.body.run(
+                &[
+                    ("sample", &[n, h, 2], &vec![0.0; n * h * 2]),
+                    ("film", &[1, w], &film[..w]),
+                ],
+                "eps",
+                &mut vec![0.0; n * h * 2],
+            )?;
+        } else if samples > 0 {
             let n = samples;
             let cond = if self.noise.shared_condition { 1 } else { n };
             let mut out = vec![0.0; n * h * 2];

@@ -6,10 +6,15 @@
 //!   frame per call as in a drive: `split` (the split encoder: one new frame's token, the
 //!   head) and `plain` (`encoder.onnx` on the whole context);
 //! - `noise_step`: one denoising step (one batched noise-predictor call, one condition row
-//!   shared by the samples, as the planner calls it) for N = 1, 8, 50 and 200 samples. Its
-//!   throughput is in executed multiply-accumulates per second (`model.json`'s
-//!   `noise_pred_graph.macs_per_call`, counted by `optimize_onnx.py --count-macs`);
-//! - `denoise_10_steps`: the 10 noise-predictor calls of a whole vanilla sampling run;
+//!   shared by the samples, as the planner calls it) for N = 1, 8, 50 and 200 samples: with
+//!   the split noise predictor (`noise_body.onnx`; the condition rows of the latent's steps
+//!   come from one earlier `noise_cond.onnx` call, outside the clock). Its throughput is in
+//!   executed multiply-accumulates per second (`model.json`'s
+//!   `noise_pred_graph.macs_per_call`, counted by `optimize_onnx.py --count-macs`: the
+//!   per-sample MACs, and the condition path's where the call runs it);
+//! - `denoise_10_steps`: a cycle's noise prediction: the latent set, then the 10
+//!   noise-predictor calls of a whole vanilla sampling run (`split`: the condition of the
+//!   10 steps in one call, then the bodies; `plain`: `noise_pred.onnx` per step);
 //! - `fma_peak`: one core's fp32 multiply-accumulate peak, measured: 16 independent chains
 //!   of fused multiply-adds in the widest vectors the processor has (AVX-512, else
 //!   AVX2 + FMA, else scalar), so that `noise_step`'s throughput over `fma_peak`'s is the
@@ -122,7 +127,10 @@ fn executed_macs(p: &Policy) -> Option<policy::GraphMacs> {
 #[divan::bench(args = [1, 8, 50, 200])]
 fn noise_step(bencher: divan::Bencher, n: usize) {
     let mut p = policy();
+    let split = p.split_noise();
     let bencher = match executed_macs(&p) {
+        // The split's body does not run the condition path.
+        Some(g) if split => bencher.counter(divan::counter::ItemsCount::new(g.call(n) - g.shared)),
         Some(g) => bencher.counter(divan::counter::ItemsCount::new(g.call(n))),
         None => bencher,
     };
@@ -136,6 +144,10 @@ fn noise_step(bencher: divan::Bencher, n: usize) {
         .map(|i| ((i * 7919) % 200) as f32 / 100.0 - 1.0)
         .collect();
     let mut out = vec![0.0; n * dim];
+    // The condition rows, before the clock.
+    if let Err(e) = np.predict_noise(&x, n, 5, &mut out) {
+        panic!("{e}");
+    }
     bencher.bench_local(|| {
         if let Err(e) = np.predict_noise(black_box(&x), n, 5, &mut out) {
             panic!("{e}");
@@ -143,14 +155,14 @@ fn noise_step(bencher: divan::Bencher, n: usize) {
     });
 }
 
-#[divan::bench(args = [8, 50])]
-fn denoise_10_steps(bencher: divan::Bencher, n: usize) {
+#[divan::bench(args = ["8 split", "8 plain", "50 split", "50 plain"])]
+fn denoise_10_steps(bencher: divan::Bencher, arg: &str) {
+    let (n, path) = arg.split_once(' ').unwrap_or((arg, "split"));
+    let n: usize = n.parse().unwrap_or(8);
     let mut p = policy();
+    p.set_split_noise(path == "split");
     let z = latent(&mut p);
     let np = p.noise_predictor();
-    if let Err(e) = np.set_latent(&z) {
-        panic!("{e}");
-    }
     let dim = np.action_space().dim();
     let steps = np.schedule().steps();
     let x: Vec<f32> = (0..n * dim)
@@ -158,6 +170,9 @@ fn denoise_10_steps(bencher: divan::Bencher, n: usize) {
         .collect();
     let mut out = vec![0.0; n * dim];
     bencher.bench_local(|| {
+        if let Err(e) = np.set_latent(black_box(&z)) {
+            panic!("{e}");
+        }
         for k in (0..steps).rev() {
             if let Err(e) = np.predict_noise(black_box(&x), n, k, &mut out) {
                 panic!("{e}");

@@ -457,56 +457,101 @@ fn the_split_encoder_makes_the_same_decisions() {
     assert!(worst < 1e-5, "latents differ by {worst}");
 }
 
-/// The warm-up a driving process does at start-up ([`Executive::warm_up`]) changes no
-/// decision: over the recorded states of a projection drive, a cold executive (its first
-/// state planned by ONNX Runtime's first runs) and a warmed-up one give the same
-/// candidates, the same choice and the same executed trajectory, bit for bit.
-#[test]
-fn a_warmed_up_executive_drives_as_a_cold_one() {
-    let dir = temp_dir("warm-up");
-    let path = dir.join("eval-small.toml");
-    std::fs::write(&path, SMALL_WORLD).unwrap();
-    let sc = load_scenario(&path, 0, 1, Some(4.0)).unwrap();
-    let trial = sc.trials[0].trial;
-    let cfg = ExecutiveConfig {
-        method: GuidanceMethod::projection_default(),
-        samples: 16,
-        seed: trial_seed(1, 0),
-        ..Default::default()
-    };
-    let states = drive_plan_states(
-        sc.world.clone(),
-        &trial,
-        Policy::load(&model_dir()).unwrap(),
-        cfg.clone(),
-    )
-    .unwrap();
-    assert!(states.len() >= 5, "{} states", states.len());
-    let capability = trial_vehicle(sc.world.clone(), &trial, cfg.seed)
-        .unwrap()
-        .capability();
-    let exec = |warm: bool| {
-        let policy = Policy::load(&model_dir()).unwrap();
-        let mut e = Executive::new(policy, capability, trial.start, cfg.clone()).unwrap();
+/// The planner states of a short projection drive of the small world (N = 16), and an
+/// executive for them from `policy` (warmed up or not).
+struct RecordedDrive {
+    states: Vec<autonomy::executive::PlanState>,
+    capability: risk::RoverCapability,
+    trial: sim::Trial,
+    cfg: ExecutiveConfig,
+}
+
+impl RecordedDrive {
+    fn new(tag: &str) -> Self {
+        let dir = temp_dir(tag);
+        let path = dir.join("eval-small.toml");
+        std::fs::write(&path, SMALL_WORLD).unwrap();
+        let sc = load_scenario(&path, 0, 1, Some(4.0)).unwrap();
+        let trial = sc.trials[0].trial;
+        let cfg = ExecutiveConfig {
+            method: GuidanceMethod::projection_default(),
+            samples: 16,
+            seed: trial_seed(1, 0),
+            ..Default::default()
+        };
+        let states = drive_plan_states(
+            sc.world.clone(),
+            &trial,
+            Policy::load(&model_dir()).unwrap(),
+            cfg.clone(),
+        )
+        .unwrap();
+        assert!(states.len() >= 5, "{} states", states.len());
+        let capability = trial_vehicle(sc.world.clone(), &trial, cfg.seed)
+            .unwrap()
+            .capability();
+        Self {
+            states,
+            capability,
+            trial,
+            cfg,
+        }
+    }
+
+    fn executive(&self, policy: Policy, warm: bool) -> Executive {
+        let mut e =
+            Executive::new(policy, self.capability, self.trial.start, self.cfg.clone()).unwrap();
         if warm {
             e.warm_up().unwrap();
         }
         e
-    };
-    let (mut cold, mut warm) = (exec(false), exec(true));
-    for (k, ps) in states.iter().enumerate() {
-        let a = cold.plan_from(ps).unwrap();
-        let b = warm.plan_from(ps).unwrap();
-        assert_eq!(a.chosen, b.chosen, "state {k}: another candidate chosen");
-        assert_eq!(
-            a.executed, b.executed,
-            "state {k}: another trajectory executed"
-        );
-        assert!(
-            a.samples().eq(b.samples()),
-            "state {k}: other candidates sampled"
-        );
     }
+
+    /// `a` and `b` plan every recorded state to the same candidates, the same choice and
+    /// the same executed trajectory, bit for bit.
+    fn assert_same_plans(&self, a: &mut Executive, b: &mut Executive) {
+        for (k, ps) in self.states.iter().enumerate() {
+            let (ra, rb) = (a.plan_from(ps).unwrap(), b.plan_from(ps).unwrap());
+            assert_eq!(ra.chosen, rb.chosen, "state {k}: another candidate chosen");
+            assert_eq!(
+                ra.executed, rb.executed,
+                "state {k}: another trajectory executed"
+            );
+            assert!(
+                ra.samples().eq(rb.samples()),
+                "state {k}: other candidates sampled"
+            );
+        }
+    }
+}
+
+/// The warm-up a driving process does at start-up ([`Executive::warm_up`]) changes no
+/// decision: over the recorded states of a projection drive, a cold executive (its first
+/// state planned by ONNX Runtime's first runs) and a warmed-up one plan alike, bit for bit.
+#[test]
+fn a_warmed_up_executive_drives_as_a_cold_one() {
+    let d = RecordedDrive::new("warm-up");
+    let mut cold = d.executive(Policy::load(&model_dir()).unwrap(), false);
+    let mut warm = d.executive(Policy::load(&model_dir()).unwrap(), true);
+    d.assert_same_plans(&mut cold, &mut warm);
+}
+
+/// The split noise predictor (the FiLM parameters of a cycle's steps computed in one call
+/// of `noise_cond.onnx`, then `noise_body.onnx` per step) against `noise_pred.onnx` every
+/// step: over the recorded states, the same plans bit for bit.
+#[test]
+fn the_split_noise_predictor_makes_the_same_decisions() {
+    let d = RecordedDrive::new("split-noise");
+    let split = Policy::load(&model_dir()).unwrap();
+    assert!(
+        split.split_noise(),
+        "the shipped model has a split noise predictor"
+    );
+    let mut plain = Policy::load(&model_dir()).unwrap();
+    plain.set_split_noise(false);
+    assert!(!plain.split_noise());
+    let (mut a, mut b) = (d.executive(split, true), d.executive(plain, true));
+    d.assert_same_plans(&mut a, &mut b);
 }
 
 /// Re-plans the recorded planner states of a short projection drive with the shipped

@@ -183,6 +183,53 @@ fn a_shared_condition_gives_the_per_sample_noise() {
     }
 }
 
+/// Where a model has the split noise predictor (`noise_cond.onnx` + `noise_body.onnx`),
+/// it gives exactly `noise_pred.onnx`'s noise, bit for bit: every step of two latents in
+/// the sampler's order (the FiLM parameters of all the steps come from one call), at the
+/// batch sizes the planner and the benches use.
+#[test]
+fn the_split_noise_predictor_gives_noise_pred_onnx_noise() {
+    let split: Vec<_> = models()
+        .into_iter()
+        .filter(|m| model_dir(m).join("noise_body.onnx").is_file())
+        .collect();
+    assert!(split.contains(&"base"), "the base model has the split");
+    for m in split {
+        let mut fast = Policy::load(&model_dir(m)).unwrap();
+        assert!(
+            fast.split_noise(),
+            "{m}: model.json does not name the split"
+        );
+        let mut plain = Policy::load(&model_dir(m)).unwrap();
+        plain.set_split_noise(false);
+        let latent = f32s(m, "latent");
+        let d = latent.shape[1];
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        for z in latent.data.chunks_exact(d).take(2) {
+            let (a, b) = (fast.noise_predictor(), plain.noise_predictor());
+            a.set_latent(z).unwrap();
+            b.set_latent(z).unwrap();
+            let h2 = a.action_space().dim();
+            for k in (0..a.schedule().steps()).rev() {
+                for n in [1usize, 8, 50, 200] {
+                    let x: Vec<f32> = (0..n * h2)
+                        .map(|_| {
+                            rand_distr::Distribution::<f32>::sample(
+                                &rand_distr::StandardNormal,
+                                &mut rng,
+                            )
+                        })
+                        .collect();
+                    let (mut ea, mut eb) = (vec![0.0; n * h2], vec![0.0; n * h2]);
+                    a.predict_noise(&x, n, k, &mut ea).unwrap();
+                    b.predict_noise(&x, n, k, &mut eb).unwrap();
+                    assert!(ea == eb, "{m} N={n} k={k}: the split's noise differs");
+                }
+            }
+        }
+    }
+}
+
 #[test]
 fn dynamic_batch_gives_the_same_per_sample_noise() {
     let m = "base";
@@ -350,6 +397,15 @@ fn missing_or_corrupt_model_files_are_clear_errors() {
     let e = Policy::load(&dir).unwrap_err();
     assert!(
         matches!(&e, PolicyError::Load { path, reason } if path.ends_with("frame_enc.onnx") && reason.contains("no such file")),
+        "{e}"
+    );
+    // model.json names a split noise predictor that is not there.
+    for f in ["frame_enc.onnx", "encoder_head.onnx"] {
+        std::fs::copy(model_dir("base").join(f), dir.join(f)).unwrap();
+    }
+    let e = Policy::load(&dir).unwrap_err();
+    assert!(
+        matches!(&e, PolicyError::Load { path, reason } if path.ends_with("noise_cond.onnx") && reason.contains("no such file")),
         "{e}"
     );
     // A model.json that disagrees with the sampler's schedule.
