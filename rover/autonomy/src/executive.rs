@@ -437,9 +437,10 @@ impl Executive {
     }
 
     /// Runs the model once at the configured N ([`Policy::warm_up`]), so that ONNX
-    /// Runtime's first-run work (about 1 ms at N = 8: `Policy::warm_up` takes 1.8-2.4 ms
-    /// on a freshly loaded policy, 1.0-1.3 ms from its third run on, docs/performance.md)
-    /// is done before the first cycle: a process that drives calls it at start-up. It
+    /// Runtime's first-run work (about 1 ms at N = 8: `Policy::warm_up` takes a median
+    /// 1.72 ms on a freshly loaded policy and 0.64 ms on one that ran before,
+    /// `cargo bench -p evaluation --bench policy -- warm_up`) is done before the first
+    /// cycle: a process that drives calls it at start-up. It
     /// changes no decision (`a_warmed_up_executive_drives_as_a_cold_one`); a caller that
     /// plans once gains nothing by it.
     pub fn warm_up(&mut self) -> Result<(), ExecutiveError> {

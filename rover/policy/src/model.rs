@@ -810,12 +810,14 @@ impl Policy {
     /// Runs every model the planning cycle runs once, on zeros, at the shapes a cycle of
     /// `samples` samples gives them (the split encoder or the whole one, whichever
     /// [`Policy::encode`] uses; the temporal distance of one latent; the noise predictor
-    /// at batch `samples`), so that ONNX Runtime's first-run work (its memory plan and
-    /// buffers for those shapes) is done before the first cycle instead of in it.
+    /// at batch `samples`, split or not as it runs), so that ONNX Runtime's first-run work
+    /// (its memory plan and buffers for those shapes) is done before the first cycle
+    /// instead of in it.
     ///
     /// Nothing the cycle depends on changes: the runs bypass the split encoder's kept
-    /// frames and the noise predictor's latent, and ONNX Runtime's results do not depend
-    /// on earlier runs (`a_warmed_up_policy_makes_the_decisions_of_a_cold_one`).
+    /// frames and the noise predictor's latent and condition rows, and ONNX Runtime's
+    /// results do not depend on earlier runs (the evaluation's
+    /// `a_warmed_up_executive_drives_as_a_cold_one`).
     pub fn warm_up(&mut self, samples: usize) -> Result<(), PolicyError> {
         let c = &self.meta.config;
         let (ctx, d, s) = (c.context, c.latent_dim, c.image_size as usize);

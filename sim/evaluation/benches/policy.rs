@@ -15,6 +15,8 @@
 //! - `denoise_10_steps`: a cycle's noise prediction: the latent set, then the 10
 //!   noise-predictor calls of a whole vanilla sampling run (`split`: the condition of the
 //!   10 steps in one call, then the bodies; `plain`: `noise_pred.onnx` per step);
+//! - `warm_up`: `Policy::warm_up` at N = 8 on a freshly loaded policy and on one that ran
+//!   before (the first-run work the rover's start-up warm-up takes out of the first cycle);
 //! - `fma_peak`: one core's fp32 multiply-accumulate peak, measured: 16 independent chains
 //!   of fused multiply-adds in the widest vectors the processor has (AVX-512, else
 //!   AVX2 + FMA, else scalar), so that `noise_step`'s throughput over `fma_peak`'s is the
@@ -122,6 +124,33 @@ fn executed_macs(p: &Policy) -> Option<policy::GraphMacs> {
         .noise_pred_graph
         .as_ref()
         .and_then(|g| g.macs_per_call)
+}
+
+/// `Policy::warm_up` at N = 8 (every model of a cycle once, on zeros): on a freshly loaded
+/// policy (`fresh`: ONNX Runtime's first runs, the load outside the clock) and on one that
+/// has run before (`again`); the difference is the first-run work a warm-up takes out of
+/// the first planning cycle.
+#[divan::bench(args = ["fresh", "again"], sample_count = 20)]
+fn warm_up(bencher: divan::Bencher, state: &str) {
+    let warmed = |fresh: bool| {
+        let mut p = policy();
+        if !fresh {
+            for _ in 0..3 {
+                if let Err(e) = p.warm_up(8) {
+                    panic!("{e}");
+                }
+            }
+        }
+        p
+    };
+    bencher
+        .with_inputs(|| warmed(state == "fresh"))
+        .bench_local_values(|mut p| {
+            if let Err(e) = p.warm_up(8) {
+                panic!("{e}");
+            }
+            p
+        });
 }
 
 #[divan::bench(args = [1, 8, 50, 200])]
