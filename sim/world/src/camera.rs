@@ -260,17 +260,41 @@ impl Camera {
             })
             .collect();
         let rgb = &mut img.rgb;
+        // The march's depths are the same for every column.
+        let mut zs = Vec::new();
+        let mut z = NEAR_M;
+        while z < max_z {
+            zs.push(z);
+            z += MIN_STEP_M.max(REL_STEP * z);
+        }
+        // Per chunk of steps: first every step's surface sample and its top row (loads
+        // that do not wait on one another), then the occlusion walk over them (the
+        // branches on the samples no longer stall the loads). The same steps in the same
+        // order as a one-pass march: the walk stops where the column is full, and a
+        // sample has no effect but its value.
+        const CHUNK: usize = 64;
+        let mut tops = [(f32::INFINITY, [0u8; 3]); CHUNK];
         for col in 0..w {
             // Ray direction per unit forward depth: forward + right * u, u = offset / f.
             let u = (col as f32 + 0.5 - 0.5 * w as f32) / f;
             let (dx, dy) = (c + s * u, s - c * u);
             let mut ybuf = h as i32;
-            let mut z = NEAR_M;
-            while z < max_z && ybuf > 0 {
-                if let Some((hz, color)) = surface.sample(cx + dx * z, cy + dy * z) {
-                    let row = horizon + (cz - hz) * f / z;
-                    // `risk::num::ceil`: the same value without a libm call per step.
-                    let top = (risk::num::ceil(f64::from(row)) as f32).max(0.0);
+            'column: for chunk in zs.chunks(CHUNK) {
+                for (t, &z) in tops.iter_mut().zip(chunk) {
+                    *t = match surface.sample(cx + dx * z, cy + dy * z) {
+                        Some((hz, color)) => {
+                            let row = horizon + (cz - hz) * f / z;
+                            // `risk::num::ceil`: the same value without a libm call.
+                            ((risk::num::ceil(f64::from(row)) as f32).max(0.0), color)
+                        }
+                        // No surface: never drawn.
+                        None => (f32::INFINITY, [0; 3]),
+                    };
+                }
+                for (&(top, color), &z) in tops.iter().zip(chunk) {
+                    if ybuf <= 0 {
+                        break 'column;
+                    }
                     if top < ybuf as f32 {
                         let top = top as i32;
                         let vis = (-z * inv_fog).exp();
@@ -286,7 +310,6 @@ impl Camera {
                         ybuf = top;
                     }
                 }
-                z += MIN_STEP_M.max(REL_STEP * z);
             }
             for (r, sky_px) in sky.iter().enumerate().take(ybuf.max(0) as usize) {
                 let i = r * w + col;
@@ -381,6 +404,112 @@ mod tests {
             z: 0.5,
             yaw: 0.0,
             pitch: 0.0,
+        }
+    }
+
+    /// Hills, a wall and a hole: heights from -1 to 3 m, no surface where `x` is in
+    /// (14, 15), so that columns fill up early (the wall), late or never.
+    struct Hills;
+
+    impl ColorSurface for Hills {
+        fn sample(&self, x: f32, y: f32) -> Option<(f32, [u8; 3])> {
+            if (14.0..15.0).contains(&x) {
+                return None;
+            }
+            let wall = if (6.0..6.5).contains(&x) && y > 0.0 {
+                3.0
+            } else {
+                0.0
+            };
+            let h = 0.6 * (0.7 * x).sin() * (0.45 * y).cos() + 0.3 * (2.1 * y + x).sin() + wall;
+            let c = ((x * 13.0 + y * 7.0).rem_euclid(97.0)) as u8;
+            Some((h, [100 + c, 80 + c / 2, 60]))
+        }
+    }
+
+    /// The one-pass column march the chunked one replaced: sample, project, draw if above
+    /// what is drawn, step; stop when the column is full.
+    fn render_one_pass<S: ColorSurface>(
+        cam: &Camera,
+        surface: &S,
+        pose: &CameraPose,
+    ) -> (Image, Vec<f32>) {
+        let cfg = &cam.cfg;
+        let (w, h) = (cfg.width as usize, cfg.height as usize);
+        let mut img = Image::new(cfg.width, cfg.height);
+        let mut depth = vec![f32::INFINITY; w * h];
+        let f = cfg.focal_px() as f32;
+        let horizon = 0.5 * h as f32 + f * (pose.pitch as f32).tan();
+        let (s, c) = (pose.yaw as f32).sin_cos();
+        let (cx, cy, cz) = (pose.x as f32, pose.y as f32, pose.z as f32);
+        let (max_z, inv_fog) = (cfg.max_range_m as f32, 1.0 / cfg.fog_m as f32);
+        let fog = SKY_HORIZON.map(f32::from);
+        for col in 0..w {
+            let u = (col as f32 + 0.5 - 0.5 * w as f32) / f;
+            let (dx, dy) = (c + s * u, s - c * u);
+            let mut ybuf = h as i32;
+            let mut z = NEAR_M;
+            while z < max_z && ybuf > 0 {
+                if let Some((hz, color)) = surface.sample(cx + dx * z, cy + dy * z) {
+                    let row = horizon + (cz - hz) * f / z;
+                    let top = (f64::from(row).ceil() as f32).max(0.0);
+                    if top < ybuf as f32 {
+                        let top = top as i32;
+                        let vis = (-z * inv_fog).exp();
+                        let mut px = [0u8; 3];
+                        for k in 0..3 {
+                            px[k] = (f32::from(color[k]) * vis + fog[k] * (1.0 - vis)) as u8;
+                        }
+                        for r in top..ybuf {
+                            let i = r as usize * w + col;
+                            img.rgb[3 * i..3 * i + 3].copy_from_slice(&px);
+                            depth[i] = z;
+                        }
+                        ybuf = top;
+                    }
+                }
+                z += MIN_STEP_M.max(REL_STEP * z);
+            }
+        }
+        (img, depth)
+    }
+
+    #[test]
+    fn the_chunked_march_draws_what_a_one_pass_march_draws() {
+        for (wd, ht) in [(96, 96), (64, 64), (160, 120)] {
+            let cam = Camera::new(CameraConfig {
+                width: wd,
+                height: ht,
+                ..CameraConfig::default()
+            });
+            for k in 0..24 {
+                let a = f64::from(k);
+                let pose = CameraPose {
+                    x: 0.5 * a - 2.0,
+                    y: (0.7 * a).sin() * 3.0,
+                    z: 0.3 + 0.25 * (a % 5.0),
+                    yaw: 0.55 * a,
+                    pitch: 0.12 * (a % 7.0) - 0.35,
+                };
+                let (want, want_depth) = render_one_pass(&cam, &Hills, &pose);
+                let mut got = Image::new(1, 1);
+                let mut depth = Vec::new();
+                cam.render_into(&Hills, &[], &pose, &mut got, &mut depth);
+                // Sky rows are painted after the march in both; compare the ground.
+                for (i, (&d, &e)) in depth.iter().zip(&want_depth).enumerate() {
+                    assert!(
+                        d == e || (d.is_infinite() && e.is_infinite()),
+                        "{wd}x{ht} pose {k} pixel {i}: depth {d} != {e}"
+                    );
+                    if e.is_finite() {
+                        assert_eq!(
+                            got.rgb[3 * i..3 * i + 3],
+                            want.rgb[3 * i..3 * i + 3],
+                            "{wd}x{ht} pose {k} pixel {i}"
+                        );
+                    }
+                }
+            }
         }
     }
 
