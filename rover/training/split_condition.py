@@ -38,6 +38,10 @@ import numpy as np
 import onnx
 from onnx import helper
 
+# One ONNX Runtime session on one thread, as split_encoder.py checks its split.
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from split_encoder import session  # noqa: E402
+
 TAG = "split_condition.py v1"
 NEEDS = "optimize_onnx.py v2"
 
@@ -93,15 +97,6 @@ def _renamed(node, old, new):
         if i == old:
             n.input[k] = new
     return n
-
-
-def session(m):
-    import onnxruntime as ort
-
-    so = ort.SessionOptions()
-    so.intra_op_num_threads = 1
-    so.inter_op_num_threads = 1
-    return ort.InferenceSession(m.SerializeToString(), so, providers=["CPUExecutionProvider"])
 
 
 def check(model, cond, body, fixtures, cfg, seed=0):

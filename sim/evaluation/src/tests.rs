@@ -457,8 +457,8 @@ fn the_split_encoder_makes_the_same_decisions() {
     assert!(worst < 1e-5, "latents differ by {worst}");
 }
 
-/// The planner states of a short projection drive of the small world (N = 16), and an
-/// executive for them from `policy` (warmed up or not).
+/// The planner states of a short projection drive of the small world (N = 16, `limit_s`
+/// of mission time), and executives to re-plan them.
 struct RecordedDrive {
     states: Vec<autonomy::executive::PlanState>,
     capability: risk::RoverCapability,
@@ -467,11 +467,11 @@ struct RecordedDrive {
 }
 
 impl RecordedDrive {
-    fn new(tag: &str) -> Self {
+    fn new(tag: &str, limit_s: f64) -> Self {
         let dir = temp_dir(tag);
         let path = dir.join("eval-small.toml");
         std::fs::write(&path, SMALL_WORLD).unwrap();
-        let sc = load_scenario(&path, 0, 1, Some(4.0)).unwrap();
+        let sc = load_scenario(&path, 0, 1, Some(limit_s)).unwrap();
         let trial = sc.trials[0].trial;
         let cfg = ExecutiveConfig {
             method: GuidanceMethod::projection_default(),
@@ -530,7 +530,7 @@ impl RecordedDrive {
 /// state planned by ONNX Runtime's first runs) and a warmed-up one plan alike, bit for bit.
 #[test]
 fn a_warmed_up_executive_drives_as_a_cold_one() {
-    let d = RecordedDrive::new("warm-up");
+    let d = RecordedDrive::new("warm-up", 4.0);
     let mut cold = d.executive(Policy::load(&model_dir()).unwrap(), false);
     let mut warm = d.executive(Policy::load(&model_dir()).unwrap(), true);
     d.assert_same_plans(&mut cold, &mut warm);
@@ -541,7 +541,7 @@ fn a_warmed_up_executive_drives_as_a_cold_one() {
 /// step: over the recorded states, the same plans bit for bit.
 #[test]
 fn the_split_noise_predictor_makes_the_same_decisions() {
-    let d = RecordedDrive::new("split-noise");
+    let d = RecordedDrive::new("split-noise", 4.0);
     let split = Policy::load(&model_dir()).unwrap();
     assert!(
         split.split_noise(),
@@ -561,38 +561,12 @@ fn fast_path_makes_the_same_decisions(
     name: &str,
     plain_policy: Policy,
 ) -> Vec<autonomy::executive::PlanState> {
-    let dir = temp_dir(name);
-    let path = dir.join("eval-small.toml");
-    std::fs::write(&path, SMALL_WORLD).unwrap();
-    let sc = load_scenario(&path, 0, 1, Some(8.0)).unwrap();
-    let trial = sc.trials[0].trial;
-    let cfg = ExecutiveConfig {
-        method: GuidanceMethod::projection_default(),
-        samples: 16,
-        seed: trial_seed(1, 0),
-        ..Default::default()
-    };
-    let states = drive_plan_states(
-        sc.world.clone(),
-        &trial,
-        Policy::load(&model_dir()).unwrap(),
-        cfg.clone(),
-    )
-    .unwrap();
-    let capability = trial_vehicle(sc.world.clone(), &trial, cfg.seed)
-        .unwrap()
-        .capability();
-    assert!(states.len() >= 10, "{} states", states.len());
-    let mut fast = Executive::new(
-        Policy::load(&model_dir()).unwrap(),
-        capability,
-        trial.start,
-        cfg.clone(),
-    )
-    .unwrap();
-    let mut plain = Executive::new(plain_policy, capability, trial.start, cfg).unwrap();
+    let d = RecordedDrive::new(name, 8.0);
+    assert!(d.states.len() >= 10, "{} states", d.states.len());
+    let mut fast = d.executive(Policy::load(&model_dir()).unwrap(), false);
+    let mut plain = d.executive(plain_policy, false);
     let mut moved = 0;
-    for (k, ps) in states.iter().enumerate() {
+    for (k, ps) in d.states.iter().enumerate() {
         let a = fast.plan_from(ps).unwrap();
         let b = plain.plan_from(ps).unwrap();
         moved += usize::from(a.chosen.is_some());
@@ -610,11 +584,11 @@ fn fast_path_makes_the_same_decisions(
         );
     }
     assert!(
-        moved * 2 >= states.len(),
+        moved * 2 >= d.states.len(),
         "only {moved} of {} states chose a trajectory",
-        states.len()
+        d.states.len()
     );
-    states
+    d.states
 }
 
 #[test]
