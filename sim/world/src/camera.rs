@@ -179,6 +179,32 @@ impl Flag {
     }
 }
 
+/// The pixels of one column a march step draws: rows `rows` (top first) at depth `z`.
+struct Span {
+    col: usize,
+    rows: std::ops::Range<i32>,
+    z: f32,
+}
+
+/// A surface colour seen through `z` metres of fog (`inv_fog` per metre, fog colour `fog`).
+fn fog_mix(color: [u8; 3], z: f32, inv_fog: f32, fog: [f32; 3]) -> [u8; 3] {
+    let vis = (-z * inv_fog).exp();
+    let mut px = [0u8; 3];
+    for k in 0..3 {
+        px[k] = (f32::from(color[k]) * vis + fog[k] * (1.0 - vis)) as u8;
+    }
+    px
+}
+
+/// Paints `span` of a `w`-pixel-wide image with `px`, and its depths.
+fn paint(rgb: &mut [u8], depth: &mut [f32], w: usize, span: Span, px: [u8; 3]) {
+    for r in span.rows {
+        let i = r as usize * w + span.col;
+        rgb[3 * i..3 * i + 3].copy_from_slice(&px);
+        depth[i] = span.z;
+    }
+}
+
 /// The camera.
 #[derive(Debug, Clone)]
 pub struct Camera {
@@ -296,18 +322,13 @@ impl Camera {
                         break 'column;
                     }
                     if top < ybuf as f32 {
-                        let top = top as i32;
-                        let vis = (-z * inv_fog).exp();
-                        let mut px = [0u8; 3];
-                        for k in 0..3 {
-                            px[k] = (f32::from(color[k]) * vis + fog[k] * (1.0 - vis)) as u8;
-                        }
-                        for r in top..ybuf {
-                            let i = r as usize * w + col;
-                            rgb[3 * i..3 * i + 3].copy_from_slice(&px);
-                            depth[i] = z;
-                        }
-                        ybuf = top;
+                        let span = Span {
+                            col,
+                            rows: top as i32..ybuf,
+                            z,
+                        };
+                        paint(rgb, depth, w, span, fog_mix(color, z, inv_fog, fog));
+                        ybuf = top as i32;
                     }
                 }
             }
@@ -454,18 +475,19 @@ mod tests {
                     let row = horizon + (cz - hz) * f / z;
                     let top = (f64::from(row).ceil() as f32).max(0.0);
                     if top < ybuf as f32 {
-                        let top = top as i32;
-                        let vis = (-z * inv_fog).exp();
-                        let mut px = [0u8; 3];
-                        for k in 0..3 {
-                            px[k] = (f32::from(color[k]) * vis + fog[k] * (1.0 - vis)) as u8;
-                        }
-                        for r in top..ybuf {
-                            let i = r as usize * w + col;
-                            img.rgb[3 * i..3 * i + 3].copy_from_slice(&px);
-                            depth[i] = z;
-                        }
-                        ybuf = top;
+                        let span = Span {
+                            col,
+                            rows: top as i32..ybuf,
+                            z,
+                        };
+                        paint(
+                            &mut img.rgb,
+                            &mut depth,
+                            w,
+                            span,
+                            fog_mix(color, z, inv_fog, fog),
+                        );
+                        ybuf = top as i32;
                     }
                 }
                 z += MIN_STEP_M.max(REL_STEP * z);
