@@ -19,6 +19,10 @@
 //! pass, and for each state's fastest of three passes (the tail over states without the
 //! machine's passing stalls, which at N = 50 move a p99 by more than guidance does).
 //!
+//! Before the first table and after the last, a **machine probe** (the median of 200
+//! noise-predictor calls at N = 8) says what state the machine was in: on a VM whose
+//! model calls change by up to 2x between quarter hours, compare runs with similar probes.
+//!
 //! Run: `cargo bench -p evaluation --bench closed_loop` (about four minutes).
 //! `RGD_BENCH_MODEL=DIR` drives with the model in DIR instead of `rover/models/base` (to
 //! compare two versions of a model on the same machine, one run after the other).
@@ -169,7 +173,39 @@ fn same_states(worlds: &[Arc<World>]) {
     }
 }
 
+/// The machine's state: the median of 200 noise-predictor calls at N = 8 (one condition
+/// row, the model's own inputs fixed), ms. Printed at the start and the end of a run, so
+/// that a table from a machine in a slower state can be told apart (this VM's model calls
+/// change by up to 2x from one quarter hour to the next).
+fn machine_probe() -> f64 {
+    use guidance::diffusion::NoisePredictor;
+    let mut p = load_policy();
+    let d = p.meta().config.latent_dim;
+    let np = p.noise_predictor();
+    let n = 8;
+    let dim = np.action_space().dim();
+    let x: Vec<f32> = (0..n * dim).map(|i| (i % 7) as f32 * 0.25 - 0.75).collect();
+    let mut out = vec![0.0; n * dim];
+    if let Err(e) = np.set_latent(&vec![0.1; d]) {
+        panic!("closed-loop bench: {e}");
+    }
+    let mut t: Vec<f64> = (0..220)
+        .map(|_| {
+            let t0 = std::time::Instant::now();
+            if let Err(e) = np.predict_noise(&x, n, 5, &mut out) {
+                panic!("closed-loop bench: {e}");
+            }
+            t0.elapsed().as_secs_f64() * 1e3
+        })
+        .skip(20)
+        .collect();
+    t.sort_by(f64::total_cmp);
+    t[t.len() / 2]
+}
+
 fn main() {
+    let probe = machine_probe();
+    println!("machine probe at the start: one noise-predictor call at N = 8, median {probe:.3} ms");
     let worlds: Vec<Arc<World>> = WORLDS
         .iter()
         .map(
@@ -242,4 +278,6 @@ fn main() {
         }
     }
     same_states(&worlds);
+    let probe = machine_probe();
+    println!("machine probe at the end: one noise-predictor call at N = 8, median {probe:.3} ms");
 }
