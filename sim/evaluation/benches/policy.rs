@@ -12,9 +12,9 @@
 //!   executed multiply-accumulates per second (`model.json`'s
 //!   `noise_pred_graph.macs_per_call`, counted by `optimize_onnx.py --count-macs`: the
 //!   per-sample MACs, and the condition path's where the call runs it);
-//! - `denoise_10_steps`: a cycle's noise prediction: the latent set, then the 10
-//!   noise-predictor calls of a whole vanilla sampling run (`split`: the condition of the
-//!   10 steps in one call, then the bodies; `plain`: `noise_pred.onnx` per step);
+//! - `denoise_10_steps`: a cycle's noise prediction as the planner runs it: the latent
+//!   set, then the 10 noise-predictor calls of a whole vanilla sampling run (the split
+//!   against `noise_pred.onnx`, paired: `cargo bench -p evaluation --bench noise_split`);
 //! - `warm_up`: `Policy::warm_up` at N = 8 on a freshly loaded policy and on one that ran
 //!   before (the first-run work the rover's start-up warm-up takes out of the first cycle);
 //! - `fma_peak`: one core's fp32 multiply-accumulate peak, measured: 16 independent chains
@@ -184,12 +184,9 @@ fn noise_step(bencher: divan::Bencher, n: usize) {
     });
 }
 
-#[divan::bench(args = ["8 split", "8 plain", "50 split", "50 plain"])]
-fn denoise_10_steps(bencher: divan::Bencher, arg: &str) {
-    let (n, path) = arg.split_once(' ').unwrap_or((arg, "split"));
-    let n: usize = n.parse().unwrap_or(8);
+#[divan::bench(args = [8, 50])]
+fn denoise_10_steps(bencher: divan::Bencher, n: usize) {
     let mut p = policy();
-    p.set_split_noise(path == "split");
     let z = latent(&mut p);
     let np = p.noise_predictor();
     let dim = np.action_space().dim();

@@ -209,11 +209,20 @@ fn paint(rgb: &mut [u8], depth: &mut [f32], w: usize, span: Span, px: [u8; 3]) {
 #[derive(Debug, Clone)]
 pub struct Camera {
     cfg: CameraConfig,
+    /// The column march's depths, nearest first: the same for every column and frame.
+    zs: Vec<f32>,
 }
 
 impl Camera {
     pub fn new(cfg: CameraConfig) -> Self {
-        Self { cfg }
+        let max_z = cfg.max_range_m as f32;
+        let mut zs = Vec::new();
+        let mut z = NEAR_M;
+        while z < max_z {
+            zs.push(z);
+            z += MIN_STEP_M.max(REL_STEP * z);
+        }
+        Self { cfg, zs }
     }
 
     pub fn config(&self) -> &CameraConfig {
@@ -271,7 +280,6 @@ impl Camera {
         let horizon = 0.5 * h as f32 + f * (pose.pitch as f32).tan();
         let (s, c) = (pose.yaw as f32).sin_cos();
         let (cx, cy, cz) = (pose.x as f32, pose.y as f32, pose.z as f32);
-        let max_z = self.cfg.max_range_m as f32;
         let inv_fog = 1.0 / self.cfg.fog_m as f32;
         let fog = SKY_HORIZON.map(f32::from);
         let sky: Vec<[u8; 3]> = (0..h)
@@ -286,13 +294,6 @@ impl Camera {
             })
             .collect();
         let rgb = &mut img.rgb;
-        // The march's depths are the same for every column.
-        let mut zs = Vec::new();
-        let mut z = NEAR_M;
-        while z < max_z {
-            zs.push(z);
-            z += MIN_STEP_M.max(REL_STEP * z);
-        }
         // Per chunk of steps: first every step's surface sample and its top row (loads
         // that do not wait on one another), then the occlusion walk over them (the
         // branches on the samples no longer stall the loads). The same steps in the same
@@ -305,7 +306,7 @@ impl Camera {
             let u = (col as f32 + 0.5 - 0.5 * w as f32) / f;
             let (dx, dy) = (c + s * u, s - c * u);
             let mut ybuf = h as i32;
-            'column: for chunk in zs.chunks(CHUNK) {
+            'column: for chunk in self.zs.chunks(CHUNK) {
                 for (t, &z) in tops.iter_mut().zip(chunk) {
                     *t = match surface.sample(cx + dx * z, cy + dy * z) {
                         Some((hz, color)) => {
