@@ -109,6 +109,10 @@ pub struct EncoderSplit {
     pub max_abs_err_vs_encoder: f64,
 }
 
+/// Largest `noise_split.film_width` accepted: it sizes the condition rows the policy keeps
+/// (steps x width numbers; the shipped models have 2,560).
+pub const MAX_FILM_WIDTH: usize = 1 << 16;
+
 /// `model.json`'s `noise_split` (`rover/training/split_condition.py`).
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 pub struct NoiseSplitMeta {
@@ -192,6 +196,14 @@ impl ModelMeta {
         }
         if let Some(v) = meta.arrival_steps {
             check_arrival_steps("arrival_steps", v).map_err(bad)?;
+        }
+        if let Some(split) = &meta.noise_split
+            && !(1..=MAX_FILM_WIDTH).contains(&split.film_width)
+        {
+            return Err(bad(format!(
+                "noise_split.film_width must be in [1, {MAX_FILM_WIDTH}], got {}",
+                split.film_width
+            )));
         }
         Ok(meta)
     }

@@ -417,6 +417,17 @@ fn missing_or_corrupt_model_files_are_clear_errors() {
     .unwrap();
     let e = Policy::load(&dir).unwrap_err();
     assert!(e.to_string().contains("schedule"), "{e}");
+    // A split noise predictor whose condition width would size an absurd buffer.
+    std::fs::write(
+        dir.join("model.json"),
+        text.replace("\"film_width\": 2560", "\"film_width\": 100000000000"),
+    )
+    .unwrap();
+    let e = Policy::load(&dir).unwrap_err();
+    assert!(
+        matches!(&e, PolicyError::Meta { reason, .. } if reason.contains("film_width")),
+        "{e}"
+    );
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
