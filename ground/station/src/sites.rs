@@ -324,39 +324,67 @@ pub fn drive(
     let wall0 = Instant::now();
     let ended_because = loop {
         let now = r.clock.now();
-        if !taken && now >= s.takeover_at_s {
-            backup.takeover(&s.takeover_operator, t_out)?;
-            println!(
-                "[mission t = {now:>9.1} s] {} takes the uplink authority at the backup site",
-                s.takeover_operator
-            );
-            taken = true;
-        }
-        while next < r.actions.len() && r.actions[next].0 <= now {
-            let (_, life, cmd, inj) = &r.actions[next];
-            match (cmd, inj) {
-                (Some(c), _) => {
-                    let (site, client, op) = if taken {
-                        ("backup", &backup, &s.backup_operator)
-                    } else {
-                        ("main", &main, &s.main_operator)
-                    };
-                    submit(client, site, op, c.clone(), *life, now)?;
+        // Everything due is done in mission-time order, the takeover first among equal
+        // times: when the servers came up late (a loaded machine; at mars-sim's 60x one
+        // wall second is a mission minute), the timeline's commands due before the
+        // takeover still go through the main site, before the takeover.
+        loop {
+            let mut due: Option<(f64, u8)> = None;
+            let mut consider = |t: f64, kind: u8| {
+                if t <= now && due.is_none_or(|(bt, bk)| (t, kind) < (bt, bk)) {
+                    due = Some((t, kind));
                 }
-                (None, Some(i)) => skipped.push(format!("{i:?}")),
-                _ => {}
+            };
+            if !taken {
+                consider(s.takeover_at_s, 0);
             }
-            next += 1;
-        }
-        while taken && next_backup < backup_ops.len() && backup_ops[next_backup].0 <= now {
-            let (_, life, c) = &backup_ops[next_backup];
-            submit(&backup, "backup", &s.backup_operator, c.clone(), *life, now)?;
-            next_backup += 1;
-        }
-        while next_main < main_ops.len() && main_ops[next_main].0 <= now {
-            let (_, life, c) = &main_ops[next_main];
-            submit(&main, "main", &s.main_operator, c.clone(), *life, now)?;
-            next_main += 1;
+            if let Some(a) = r.actions.get(next) {
+                consider(a.0, 1);
+            }
+            if let Some(op) = backup_ops.get(next_backup) {
+                // The backup's own commands wait for its authority.
+                consider(op.0.max(s.takeover_at_s), 2);
+            }
+            if let Some(op) = main_ops.get(next_main) {
+                consider(op.0, 3);
+            }
+            match due {
+                None => break,
+                Some((_, 0)) => {
+                    backup.takeover(&s.takeover_operator, t_out)?;
+                    println!(
+                        "[mission t = {now:>9.1} s] {} takes the uplink authority at the backup site",
+                        s.takeover_operator
+                    );
+                    taken = true;
+                }
+                Some((_, 1)) => {
+                    let (_, life, cmd, inj) = &r.actions[next];
+                    match (cmd, inj) {
+                        (Some(c), _) => {
+                            let (site, client, op) = if taken {
+                                ("backup", &backup, &s.backup_operator)
+                            } else {
+                                ("main", &main, &s.main_operator)
+                            };
+                            submit(client, site, op, c.clone(), *life, now)?;
+                        }
+                        (None, Some(i)) => skipped.push(format!("{i:?}")),
+                        _ => {}
+                    }
+                    next += 1;
+                }
+                Some((_, 2)) => {
+                    let (_, life, c) = &backup_ops[next_backup];
+                    submit(&backup, "backup", &s.backup_operator, c.clone(), *life, now)?;
+                    next_backup += 1;
+                }
+                Some(_) => {
+                    let (_, life, c) = &main_ops[next_main];
+                    submit(&main, "main", &s.main_operator, c.clone(), *life, now)?;
+                    next_main += 1;
+                }
+            }
         }
         r.station.poll();
         r.children.1.sample(&r.children.0);
