@@ -230,6 +230,47 @@ impl SitesSection {
     }
 }
 
+/// What a two-site rehearsal does next.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Due {
+    /// The backup takes the uplink authority.
+    Takeover,
+    /// The scenario's next timeline command (through the site that holds the authority).
+    Timeline,
+    /// The backup's next own command.
+    Backup,
+    /// The main site's next own command.
+    Main,
+}
+
+/// The earliest of what is due at mission time `now`, given the time of each source's
+/// next event (`None`: nothing left; `takeover`: `None` once taken): in mission-time
+/// order, the takeover first among equal times, so that however late the loop runs (the
+/// servers came up late on a loaded machine; at 60x one wall second is a mission
+/// minute) the timeline's commands due before the takeover still go through the main
+/// site, before it. The backup's own commands wait for its authority (`takeover_at`).
+fn next_due(
+    now: f64,
+    takeover: Option<f64>,
+    timeline: Option<f64>,
+    backup: Option<f64>,
+    main: Option<f64>,
+    takeover_at: f64,
+) -> Option<Due> {
+    [
+        takeover.map(|t| (t, Due::Takeover)),
+        timeline.map(|t| (t, Due::Timeline)),
+        backup.map(|t| (t.max(takeover_at), Due::Backup)),
+        main.map(|t| (t, Due::Main)),
+    ]
+    .into_iter()
+    .flatten()
+    .filter(|&(t, _)| t <= now)
+    // Stable: the first of equal times wins (the sources' order above).
+    .min_by(|a, b| a.0.total_cmp(&b.0))
+    .map(|(_, d)| d)
+}
+
 /// Runs the two sites over a started rehearsal `r` (its link, rover and listening
 /// station) as `s` says, then finishes it: `sites.md`/`sites.json` and the rehearsal's
 /// own report in its run directory. Returns both reports.
@@ -324,33 +365,19 @@ pub fn drive(
     let wall0 = Instant::now();
     let ended_because = loop {
         let now = r.clock.now();
-        // Everything due is done in mission-time order, the takeover first among equal
-        // times: when the servers came up late (a loaded machine; at mars-sim's 60x one
-        // wall second is a mission minute), the timeline's commands due before the
-        // takeover still go through the main site, before the takeover.
+        // Everything due, in mission-time order (`next_due`).
         loop {
-            let mut due: Option<(f64, u8)> = None;
-            let mut consider = |t: f64, kind: u8| {
-                if t <= now && due.is_none_or(|(bt, bk)| (t, kind) < (bt, bk)) {
-                    due = Some((t, kind));
-                }
-            };
-            if !taken {
-                consider(s.takeover_at_s, 0);
-            }
-            if let Some(a) = r.actions.get(next) {
-                consider(a.0, 1);
-            }
-            if let Some(op) = backup_ops.get(next_backup) {
-                // The backup's own commands wait for its authority.
-                consider(op.0.max(s.takeover_at_s), 2);
-            }
-            if let Some(op) = main_ops.get(next_main) {
-                consider(op.0, 3);
-            }
+            let due = next_due(
+                now,
+                (!taken).then_some(s.takeover_at_s),
+                r.actions.get(next).map(|a| a.0),
+                backup_ops.get(next_backup).map(|op| op.0),
+                main_ops.get(next_main).map(|op| op.0),
+                s.takeover_at_s,
+            );
             match due {
                 None => break,
-                Some((_, 0)) => {
+                Some(Due::Takeover) => {
                     backup.takeover(&s.takeover_operator, t_out)?;
                     println!(
                         "[mission t = {now:>9.1} s] {} takes the uplink authority at the backup site",
@@ -358,7 +385,7 @@ pub fn drive(
                     );
                     taken = true;
                 }
-                Some((_, 1)) => {
+                Some(Due::Timeline) => {
                     let (_, life, cmd, inj) = &r.actions[next];
                     match (cmd, inj) {
                         (Some(c), _) => {
@@ -374,12 +401,12 @@ pub fn drive(
                     }
                     next += 1;
                 }
-                Some((_, 2)) => {
+                Some(Due::Backup) => {
                     let (_, life, c) = &backup_ops[next_backup];
                     submit(&backup, "backup", &s.backup_operator, c.clone(), *life, now)?;
                     next_backup += 1;
                 }
-                Some(_) => {
+                Some(Due::Main) => {
                     let (_, life, c) = &main_ops[next_main];
                     submit(&main, "main", &s.main_operator, c.clone(), *life, now)?;
                     next_main += 1;
@@ -530,4 +557,59 @@ pub fn markdown(r: &SitesReport) -> String {
         );
     }
     m
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{Due, next_due};
+
+    /// Runs the loop's order over event times as `drive` does, at one `now`.
+    fn order(now: f64, timeline: &[f64], backup: &[f64], main: &[f64], at: f64) -> Vec<Due> {
+        let (mut taken, mut i, mut j, mut k) = (false, 0, 0, 0);
+        let mut done = Vec::new();
+        while let Some(d) = next_due(
+            now,
+            (!taken).then_some(at),
+            timeline.get(i).copied(),
+            backup.get(j).copied(),
+            main.get(k).copied(),
+            at,
+        ) {
+            match d {
+                Due::Takeover => taken = true,
+                Due::Timeline => i += 1,
+                Due::Backup => j += 1,
+                Due::Main => k += 1,
+            }
+            done.push(d);
+        }
+        done
+    }
+
+    #[test]
+    fn a_late_loop_sends_what_was_due_before_the_takeover_first() {
+        use Due::*;
+        // The servers came up at mission t = 200 s, past the takeover at 60 s: the
+        // timeline's commands of 0-40 s still come before the takeover (through the main
+        // site), the backup's own command after it, the main site's late one at its time.
+        let timeline = [0.0, 10.0, 20.0, 25.0, 90.0];
+        let done = order(200.0, &timeline, &[120.0], &[180.0], 60.0);
+        assert_eq!(
+            done,
+            [
+                Timeline, Timeline, Timeline, Timeline, Takeover, Timeline, Backup, Main
+            ]
+        );
+        // On time, nothing is early: at t = 30 s only the first four are due.
+        assert_eq!(
+            order(30.0, &timeline, &[120.0], &[180.0], 60.0),
+            [Timeline, Timeline, Timeline, Timeline]
+        );
+        // A timeline command at the takeover's own time goes after it (to the backup),
+        // and a backup command scheduled before the takeover waits for it.
+        assert_eq!(
+            order(60.0, &[60.0], &[10.0], &[], 60.0),
+            [Takeover, Timeline, Backup]
+        );
+    }
 }
