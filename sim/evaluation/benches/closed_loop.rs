@@ -17,7 +17,13 @@
 //! N set in the state), the methods interleaved state by state, and the sample stage's
 //! p50 / p99 / max is printed with each method's ratio to the unguided one: for the first
 //! pass, and for each state's fastest of three passes (the tail over states without the
-//! machine's passing stalls, which at N = 50 move a p99 by more than guidance does).
+//! machine's passing stalls, which at N = 50 move a p99 by more than guidance does). A
+//! pass goes over every state before the next begins, so a state's three runs are about
+//! a third of the comparison apart, longer than this VM's slow stretches (seconds to
+//! minutes; runs back to back would share one). Below each table, the correlation over
+//! states of the unguided sample stage between the first two passes: near 1 when some
+//! states cost more than others, near 0 or below when the slow cycles are where the
+//! machine was slow.
 //!
 //! Before the first table and after the last, a **machine probe** (the median of 200
 //! noise-predictor calls at N = 8) says what state the machine was in: on a VM whose
@@ -123,35 +129,35 @@ fn same_states(worlds: &[Arc<World>]) {
                 (name, m, e)
             })
             .collect();
-        // Each state REPEATS times, the methods in turn each time: the first pass's times
-        // (as a drive meets them) and each state's fastest of the passes (what the state
-        // costs, without the machine's passing stalls).
-        let mut first: Vec<Vec<f32>> = vec![Vec::new(); execs.len()];
-        let mut fastest: Vec<Vec<f32>> = vec![Vec::new(); execs.len()];
-        for ps in &states {
-            let mut best = vec![f32::INFINITY; execs.len()];
-            for pass in 0..REPEATS {
+        // REPEATS passes over every state, the methods in turn on each: the first pass's
+        // times (as a drive meets them) and each state's fastest of the passes (what the
+        // state costs, without the machine's slow stretches).
+        // times[pass][method][state]
+        let mut times = vec![vec![vec![0.0f32; states.len()]; execs.len()]; REPEATS];
+        for pass_times in &mut times {
+            for (si, ps) in states.iter().enumerate() {
                 for (k, (_, m, e)) in execs.iter_mut().enumerate() {
                     let mut p = ps.clone();
                     p.state.method = *m;
                     p.state.samples = n;
                     match e.plan_from(&p) {
-                        Ok(r) => {
-                            if pass == 0 {
-                                first[k].push(r.sample_ms);
-                            }
-                            best[k] = best[k].min(r.sample_ms);
-                        }
+                        Ok(r) => pass_times[k][si] = r.sample_ms,
                         Err(err) => panic!("closed-loop bench: {err}"),
                     }
                 }
             }
-            for (f, b) in fastest.iter_mut().zip(best) {
-                f.push(b);
-            }
         }
+        let first: Vec<Vec<f32>> = times[0].clone();
+        let fastest: Vec<Vec<f32>> = (0..execs.len())
+            .map(|k| {
+                (0..states.len())
+                    .map(|si| times.iter().map(|t| t[k][si]).fold(f32::INFINITY, f32::min))
+                    .collect()
+            })
+            .collect();
+        let r = correlation(&times[0][0], &times[1][0]);
         println!(
-            "same states, N = {n}: the planner states of {} cycles of the projection drives, each method in turn on each state, {REPEATS} passes; sample stage, ms: first pass | each state's fastest pass",
+            "same states, N = {n}: the planner states of {} cycles of the projection drives, {REPEATS} passes over all the states, each method in turn on each; sample stage, ms: first pass | each state's fastest pass",
             states.len()
         );
         println!(
@@ -170,7 +176,25 @@ fn same_states(worlds: &[Arc<World>]) {
                 e / b2[1]
             );
         }
+        println!(
+            "unguided sample stage, per state, pass 1 against pass 2: correlation {r:.2} (near 1: some states cost more; near 0 or below: the slow cycles are the machine's)"
+        );
     }
+}
+
+/// Pearson's correlation of two equally long series.
+fn correlation(a: &[f32], b: &[f32]) -> f64 {
+    let n = a.len().min(b.len()) as f64;
+    let mean = |v: &[f32]| v.iter().map(|&x| f64::from(x)).sum::<f64>() / n;
+    let (ma, mb) = (mean(a), mean(b));
+    let (mut sab, mut saa, mut sbb) = (0.0, 0.0, 0.0);
+    for (&x, &y) in a.iter().zip(b) {
+        let (dx, dy) = (f64::from(x) - ma, f64::from(y) - mb);
+        sab += dx * dy;
+        saa += dx * dx;
+        sbb += dy * dy;
+    }
+    sab / (saa * sbb).sqrt()
 }
 
 /// The machine's state: the median of 200 noise-predictor calls at N = 8 (one condition
