@@ -243,22 +243,22 @@ enum Due {
     Main,
 }
 
-/// The earliest of what is due at mission time `now`, given the time of each source's
-/// next event (`None`: nothing left; `takeover`: `None` once taken): in mission-time
-/// order, the takeover first among equal times, so that however late the loop runs (the
-/// servers came up late on a loaded machine; at 60x one wall second is a mission
-/// minute) the timeline's commands due before the takeover still go through the main
-/// site, before it. The backup's own commands wait for its authority (`takeover_at`).
+/// The earliest of what is due at mission time `now`, given whether the takeover (at
+/// `takeover_at`) was `taken` and the time of each source's next event (`None`: nothing
+/// left): in mission-time order, the takeover first among equal times, so that however
+/// late the loop runs (the servers came up late on a loaded machine; at 60x one wall
+/// second is a mission minute) the timeline's commands due before the takeover still go
+/// through the main site, before it. The backup's own commands wait for its authority.
 fn next_due(
     now: f64,
-    takeover: Option<f64>,
+    taken: bool,
+    takeover_at: f64,
     timeline: Option<f64>,
     backup: Option<f64>,
     main: Option<f64>,
-    takeover_at: f64,
 ) -> Option<Due> {
     [
-        takeover.map(|t| (t, Due::Takeover)),
+        (!taken).then_some((takeover_at, Due::Takeover)),
         timeline.map(|t| (t, Due::Timeline)),
         backup.map(|t| (t.max(takeover_at), Due::Backup)),
         main.map(|t| (t, Due::Main)),
@@ -369,11 +369,11 @@ pub fn drive(
         loop {
             let due = next_due(
                 now,
-                (!taken).then_some(s.takeover_at_s),
+                taken,
+                s.takeover_at_s,
                 r.actions.get(next).map(|a| a.0),
                 backup_ops.get(next_backup).map(|op| op.0),
                 main_ops.get(next_main).map(|op| op.0),
-                s.takeover_at_s,
             );
             match due {
                 None => break,
@@ -569,11 +569,11 @@ mod tests {
         let mut done = Vec::new();
         while let Some(d) = next_due(
             now,
-            (!taken).then_some(at),
+            taken,
+            at,
             timeline.get(i).copied(),
             backup.get(j).copied(),
             main.get(k).copied(),
-            at,
         ) {
             match d {
                 Due::Takeover => taken = true,
