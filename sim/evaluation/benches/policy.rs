@@ -22,8 +22,15 @@
 //!   AVX2 + FMA, else scalar), so that `noise_step`'s throughput over `fma_peak`'s is the
 //!   model's share of the peak;
 //! - `ort_node_floor`: ONNX Runtime's cost per graph node, on a chain of as many `Add`
-//!   nodes as `noise_pred.onnx` has nodes, on the (N, 128) activations of one call: the
-//!   floor under a call that no faster GEMM can remove.
+//!   nodes as `noise_pred.onnx` has nodes, each a row broadcast on the (N, 128)
+//!   activations of one call: every node the costliest elementwise kind, so more than
+//!   the graph's own elementwise nodes cost (`elementwise_floor` measures those);
+//! - `elementwise_floor`: the noise body's own elementwise nodes (its 311 Mul, Add, Div,
+//!   Min, Exp and Pow nodes with their shapes and broadcasts, chained by width, no GEMM;
+//!   `benches/data/elementwise_floor.onnx`, written by `tools/elementwise_floor_onnx.py`)
+//!   at N = 1, 8, 50 and 200: what ONNX Runtime spends on them in a call, so that
+//!   `noise_step` minus it is what the GEMMs and the rest take, and the MACs at
+//!   `fma_peak` plus it bound the share of the peak a call can reach.
 //!
 //! The multiply-accumulate counts per call are printed first.
 //!
@@ -225,6 +232,37 @@ fn ort_node_floor(bencher: divan::Bencher, n: usize) {
             &[
                 ("x", &[n, 128], black_box(&x)),
                 ("y", &[1, 128], black_box(&y)),
+            ],
+            "out",
+            &mut out,
+        ) {
+            panic!("{e}");
+        }
+    });
+}
+
+#[divan::bench(args = [1, 8, 50, 200])]
+fn elementwise_floor(bencher: divan::Bencher, n: usize) {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("benches/data/elementwise_floor.onnx");
+    let names = ["x128", "x64", "x8", "r128", "r64", "r8"];
+    let mut m = match policy::OnnxModel::load(&path, 1, &names, &["out"]) {
+        Ok(m) => m,
+        Err(e) => panic!("{e}"),
+    };
+    // Values in [0.5, 1.5): the chains' divisions and exponentials stay finite.
+    let x = |w: usize| -> Vec<f32> { (0..n * w).map(|i| 0.5 + (i % 17) as f32 / 17.0).collect() };
+    let (x128, x64, x8) = (x(128), x(64), x(8));
+    let (r128, r64, r8) = (vec![1e-3f32; 128], vec![1e-3f32; 64], vec![1e-3f32; 8]);
+    let mut out = vec![0.0; n * 200];
+    bencher.bench_local(|| {
+        if let Err(e) = m.run(
+            &[
+                ("x128", &[n, 128], black_box(&x128)),
+                ("x64", &[n, 64], black_box(&x64)),
+                ("x8", &[n, 8], black_box(&x8)),
+                ("r128", &[1, 128], black_box(&r128)),
+                ("r64", &[1, 64], black_box(&r64)),
+                ("r8", &[1, 8], black_box(&r8)),
             ],
             "out",
             &mut out,

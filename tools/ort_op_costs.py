@@ -1,0 +1,236 @@
+"""What ONNX Runtime spends on each kind of node of System 1's noise predictor, one CPU
+thread: a bound under a call that does not come from the GEMMs.
+
+For every node of the graph that is not a Gemm or MatMul, the node's kind is its op, the
+shape of its output at batch N, and how its second input broadcasts (`full`: the same
+shape, `row`: one row over the batch, as FiLM's scales and GroupNorm's bias; `scalar`;
+`none`: one input). For each kind, a chain of `--chain` such nodes on the same shapes
+(x_{i+1} = op(x_i, y)) is timed, so a node's cost is its kernel plus ONNX Runtime's
+dispatch and allocation, with nothing folded away. The sum over the graph's nodes of their
+kind's cost is the graph's elementwise floor at that batch; the whole graph is timed in the
+same run, interleaved with the chains, and so are the alternatives the graph could use
+without changing a bit of its output (`Clip` for `Min` with a constant) and a chain of
+single-element `Add` nodes (the dispatch alone).
+
+Usage (from the repository root; the `onnx` and `onnxruntime` packages of
+rover/training/requirements.txt):
+
+    .venv/bin/python tools/ort_op_costs.py rover/models/base/noise_body.onnx --batch 8 50
+
+prints one table per batch (microseconds per node, medians of `--rounds` rounds).
+
+    .venv/bin/python tools/ort_op_costs.py rover/models/base/noise_body.onnx --batch 8 50 --drives 4 8
+
+instead times what batching several drives' calls into one would give (an evaluation
+running K drives in lock-step): K calls of N samples, each with its own condition row,
+against one call of K N samples with each sample's row, and checks that the batched
+call's rows are bit for bit the K calls' outputs.
+"""
+
+import argparse
+import collections
+import time
+
+import numpy as np
+import onnx
+import onnxruntime as ort
+from onnx import TensorProto, helper, numpy_helper, shape_inference
+
+GEMMS = {"Gemm", "MatMul"}
+# Nodes that move data and have no chain form here (a handful per graph), counted apart.
+LAYOUT = {"Reshape", "Concat", "Split", "Identity", "Unsqueeze", "Squeeze", "Transpose", "Shape"}
+BINARY = {"Add", "Mul", "Div", "Sub", "Min", "Max", "Pow"}
+
+
+def session(model_bytes):
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = 1
+    so.inter_op_num_threads = 1
+    so.log_severity_level = 3
+    return ort.InferenceSession(model_bytes, so, providers=["CPUExecutionProvider"])
+
+
+def shapes_at(model, feeds):
+    """Every value's shape at the given feeds (shape inference with the batch fixed)."""
+    m = onnx.ModelProto()
+    m.CopyFrom(model)
+    for i in m.graph.input:
+        if i.name in feeds:
+            dims = i.type.tensor_type.shape.dim
+            for d, v in zip(dims, feeds[i.name].shape):
+                d.Clear()
+                d.dim_value = v
+    m = shape_inference.infer_shapes(m)
+    out = {}
+    for v in list(m.graph.value_info) + list(m.graph.input) + list(m.graph.output):
+        out[v.name] = tuple(d.dim_value for d in v.type.tensor_type.shape.dim)
+    for t in m.graph.initializer:
+        out[t.name] = tuple(t.dims)
+    return out
+
+
+def kinds(model, shapes):
+    """(op, output shape, broadcast) of every non-GEMM node, counted."""
+    consts = {t.name: numpy_helper.to_array(t) for t in model.graph.initializer}
+    count, layout = collections.Counter(), collections.Counter()
+    for n in model.graph.node:
+        if n.op_type in GEMMS:
+            continue
+        if n.op_type in LAYOUT:
+            layout[n.op_type] += 1
+            continue
+        out = shapes.get(n.output[0], ())
+        if n.op_type in BINARY and len(n.input) == 2:
+            s = shapes.get(n.input[1], ())
+            b = "scalar" if int(np.prod(s or (1,))) == 1 else ("full" if s == out else "row")
+            value = float(consts[n.input[1]].reshape(-1)[0]) if b == "scalar" and n.input[1] in consts else None
+        else:
+            b, value = "none", None
+        count[(n.op_type, out, b, value)] += 1
+    return count, layout
+
+
+def chain(op, shape, bcast, value, n):
+    """A chain of n `op` nodes on `shape`, the second input broadcast as `bcast`."""
+    rng = np.random.default_rng(0)
+    x = helper.make_tensor_value_info("x", TensorProto.FLOAT, list(shape))
+    inputs, inits, feeds = [x], [], {"x": (rng.random(shape, dtype=np.float32) + 0.5)}
+    if bcast == "full":
+        inputs.append(helper.make_tensor_value_info("y", TensorProto.FLOAT, list(shape)))
+        feeds["y"] = np.full(shape, 1.0, np.float32)
+    elif bcast == "row":
+        inputs.append(helper.make_tensor_value_info("y", TensorProto.FLOAT, [1, shape[-1]]))
+        feeds["y"] = np.full((1, shape[-1]), 1.0, np.float32)
+    elif bcast == "scalar":
+        # The graph's own constant (Pow's exponent, Min's clamp), kept a constant as there.
+        inits.append(numpy_helper.from_array(np.array(1.0 if value is None else value, np.float32), "y"))
+    nodes, prev = [], "x"
+    for i in range(n):
+        o = f"t{i}"
+        if op == "Clip":
+            nodes.append(helper.make_node("Clip", [prev, "", "y"], [o]))
+        elif bcast == "none":
+            nodes.append(helper.make_node(op, [prev], [o]))
+        else:
+            nodes.append(helper.make_node(op, [prev, "y"], [o]))
+        prev = o
+    g = helper.make_graph(nodes, "chain", inputs, [helper.make_tensor_value_info(prev, TensorProto.FLOAT, list(shape))], inits)
+    m = helper.make_model(g, opset_imports=[helper.make_opsetid("", 17)])
+    m.ir_version = 8
+    return session(m.SerializeToString()), feeds
+
+
+def time_rounds(runs, rounds, reps):
+    """runs: {name: (session, feeds)}; interleaved rounds; median seconds per call."""
+    for s, f in runs.values():
+        for _ in range(20):
+            s.run(None, f)
+    t = {k: [] for k in runs}
+    for _ in range(rounds):
+        for k, (s, f) in runs.items():
+            t0 = time.perf_counter()
+            for _ in range(reps):
+                s.run(None, f)
+            t[k].append((time.perf_counter() - t0) / reps)
+    return {k: float(np.median(v)) for k, v in t.items()}
+
+
+def drives(path, batches, ks, rounds, reps):
+    s = session(onnx.load(path).SerializeToString())
+    rng = np.random.default_rng(2)
+    width = next(d.dim_value for i in onnx.load(path).graph.input if i.name == "film"
+                 for d in i.type.tensor_type.shape.dim[1:])
+    print("| N | drives K | K calls, us | one call of K N, us (rows repeated included) | ratio | rows identical |")
+    print("|---|---|---|---|---|---|")
+    for n in batches:
+        for k in ks:
+            films = [rng.standard_normal((1, width)).astype(np.float32) for _ in range(k)]
+            xs = [rng.standard_normal((n, 8, 2)).astype(np.float32) for _ in range(k)]
+            x = np.concatenate(xs)
+            apart = np.concatenate([s.run(None, {"sample": xs[i], "film": films[i]})[0] for i in range(k)])
+            together = s.run(None, {"sample": x, "film": np.concatenate([np.repeat(f, n, 0) for f in films])})[0]
+            same = np.array_equal(apart.view(np.uint32), together.view(np.uint32))
+            ta, tb = [], []
+            for _ in range(rounds):
+                t0 = time.perf_counter()
+                for _ in range(reps):
+                    for i in range(k):
+                        s.run(None, {"sample": xs[i], "film": films[i]})
+                ta.append((time.perf_counter() - t0) / reps)
+                t0 = time.perf_counter()
+                for _ in range(reps):
+                    f = np.concatenate([np.repeat(f1, n, 0) for f1 in films])
+                    s.run(None, {"sample": x, "film": f})
+                tb.append((time.perf_counter() - t0) / reps)
+            r = float(np.median(np.array(tb) / np.array(ta)))
+            print(f"| {n} | {k} | {np.median(ta) * 1e6:.0f} | {np.median(tb) * 1e6:.0f} | {r:.2f} | {same} |")
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("graph", help="the noise predictor's body (noise_body.onnx) or noise_pred.onnx")
+    ap.add_argument("--batch", type=int, nargs="+", default=[8, 50])
+    ap.add_argument("--chain", type=int, default=200)
+    ap.add_argument("--rounds", type=int, default=15)
+    ap.add_argument("--reps", type=int, default=20)
+    ap.add_argument("--peak-gmacs", type=float, help="one core's fp32 MAC peak (`cargo bench -p evaluation --bench policy -- fma_peak`): prints the share of it the graph could reach at most")
+    ap.add_argument("--drives", type=int, nargs="+", help="time batching K drives' calls into one instead (see above)")
+    args = ap.parse_args()
+    if args.drives:
+        drives(args.graph, args.batch, args.drives, args.rounds, args.reps)
+        return
+    model = onnx.load(args.graph)
+    rng = np.random.default_rng(1)
+    for b in args.batch:
+        feeds = {}
+        for i in model.graph.input:
+            dims = [d.dim_value if d.dim_value else None for d in i.type.tensor_type.shape.dim]
+            name = i.name
+            # The batch dimension is the first; a shared condition input (`film`,
+            # `timestep`, `latent`) has one row, as the planner passes it.
+            rows = b if name == "sample" else 1
+            shape = [rows] + [d for d in dims[1:]]
+            feeds[name] = rng.standard_normal(shape).astype(np.float32)
+        sh = shapes_at(model, feeds)
+        count, layout = kinds(model, sh)
+        runs = {"graph": (session(model.SerializeToString()), feeds)}
+        runs["dispatch (Add, 1 element)"] = chain("Add", (1, 1), "scalar", 1.0, args.chain)
+        for (op, shape, bc, v) in count:
+            runs[(op, shape, bc, v)] = chain(op, shape, bc, v, args.chain)
+            if op == "Min" and bc == "scalar":
+                runs[("Clip", shape, bc, v)] = chain("Clip", shape, bc, v, args.chain)
+        t = time_rounds(runs, args.rounds, args.reps)
+        per = {k: v / args.chain * 1e6 for k, v in t.items() if k != "graph"}
+        floor = sum(per[k] * c for k, c in count.items())
+        nodes = sum(count.values())
+        gemms = sum(1 for n in model.graph.node if n.op_type in GEMMS)
+        macs = 0
+        for n in model.graph.node:
+            if n.op_type in GEMMS:
+                a, w = sh[n.input[0]], sh[n.input[1]]
+                macs += int(np.prod(a)) * w[-1]
+        print(f"\n## batch {b}: {len(model.graph.node)} nodes: {gemms} GEMM, {nodes} elementwise, "
+              f"{sum(layout.values())} layout ({dict(layout)}, not timed)")
+        print(f"graph call {t['graph'] * 1e6:.1f} us; the non-GEMM nodes at their chains' cost {floor:.1f} us "
+              f"({floor / (t['graph'] * 1e6):.0%} of the call); dispatch alone {per['dispatch (Add, 1 element)']:.2f} us per node")
+        rest = t["graph"] * 1e6 - floor
+        print(f"the rest ({gemms} GEMM and {sum(layout.values())} layout nodes): {rest:.1f} us for {macs / 1e6:.2f} M MACs "
+              f"({macs / rest / 1e3:.1f} GMAC/s)")
+        if args.peak_gmacs:
+            at_peak = macs / (args.peak_gmacs * 1e3)
+            print(f"at the peak ({args.peak_gmacs:g} GMAC/s) the MACs take {at_peak:.1f} us: the call runs at "
+                  f"{at_peak / (t['graph'] * 1e6):.1%} of it, and with every GEMM at the peak and the elementwise nodes "
+                  f"as they are it could reach {at_peak / (at_peak + floor):.1%}")
+        print("| op | output | second input | nodes | us per node | us in the graph |")
+        print("|---|---|---|---|---|---|")
+        for k, c in sorted(count.items(), key=lambda kv: -per[kv[0]] * kv[1]):
+            op, shape, bc, v = k
+            extra = ""
+            if ("Clip", shape, bc, v) in per:
+                extra = f" (as Clip: {per[('Clip', shape, bc, v)]:.2f})"
+            val = "" if v is None else f" {v:g}"
+            print(f"| {op} | {shape} | {bc}{val} | {c} | {per[k]:.2f}{extra} | {per[k] * c:.1f} |")
+
+
+if __name__ == "__main__":
+    main()
