@@ -138,8 +138,10 @@ def time_rounds(runs, rounds, reps):
 def drives(path, batches, ks, rounds, reps):
     s = session(onnx.load(path).SerializeToString())
     rng = np.random.default_rng(2)
-    width = next(d.dim_value for i in onnx.load(path).graph.input if i.name == "film"
-                 for d in i.type.tensor_type.shape.dim[1:])
+    film = [i for i in onnx.load(path).graph.input if i.name == "film"]
+    if not film:
+        raise SystemExit(f"{path}: --drives needs the body (noise_body.onnx), whose input `film` is the condition row")
+    width = film[0].type.tensor_type.shape.dim[1].dim_value
     print("| N | drives K | K calls, us | one call of K N, us (rows repeated included) | ratio | rows identical |")
     print("|---|---|---|---|---|---|")
     for n in batches:
