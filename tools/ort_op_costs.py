@@ -90,7 +90,7 @@ def kinds(model, shapes):
     return count, layout
 
 
-def chain(op, shape, bcast, value, n):
+def chain(op, shape, bcast, value, n, opset=17):
     """A chain of n `op` nodes on `shape`, the second input broadcast as `bcast`."""
     rng = np.random.default_rng(0)
     x = helper.make_tensor_value_info("x", TensorProto.FLOAT, list(shape))
@@ -115,9 +115,15 @@ def chain(op, shape, bcast, value, n):
             nodes.append(helper.make_node(op, [prev, "y"], [o]))
         prev = o
     g = helper.make_graph(nodes, "chain", inputs, [helper.make_tensor_value_info(prev, TensorProto.FLOAT, list(shape))], inits)
-    m = helper.make_model(g, opset_imports=[helper.make_opsetid("", 17)])
+    m = helper.make_model(g, opset_imports=[helper.make_opsetid("", opset)])
     m.ir_version = 8
     return session(m.SerializeToString()), feeds
+
+
+# What a rewrite that changes the output's low bits could use instead (timed with
+# --alternatives): Mish as ONNX Runtime's own kernels (Softplus, Tanh, opset 18's Mish)
+# against the graph's seven-node form, and 1/sqrt by Sqrt and Reciprocal against Pow(-0.5).
+ALTERNATIVES = [("Softplus", 128), ("Tanh", 128), ("Mish", 128), ("Sqrt", 8), ("Reciprocal", 8)]
 
 
 def time_rounds(runs, rounds, reps):
@@ -176,6 +182,7 @@ def main():
     ap.add_argument("--rounds", type=int, default=15)
     ap.add_argument("--reps", type=int, default=20)
     ap.add_argument("--peak-gmacs", type=float, help="one core's fp32 MAC peak (`cargo bench -p evaluation --bench policy -- fma_peak`): prints the share of it the graph could reach at most")
+    ap.add_argument("--alternatives", action="store_true", help="also time the kernels a bit-changing rewrite could use (ALTERNATIVES)")
     ap.add_argument("--drives", type=int, nargs="+", help="time batching K drives' calls into one instead (see above)")
     args = ap.parse_args()
     if args.drives:
@@ -201,9 +208,13 @@ def main():
             runs[(op, shape, bc, v)] = chain(op, shape, bc, v, args.chain)
             if op == "Min" and bc == "scalar":
                 runs[("Clip", shape, bc, v)] = chain("Clip", shape, bc, v, args.chain)
+        if args.alternatives:
+            for op, w in ALTERNATIVES:
+                runs[("alt", op, w)] = chain(op, (b, w), "none", None, args.chain, opset=18)
         t = time_rounds(runs, args.rounds, args.reps)
         per = {k: v / args.chain * 1e6 for k, v in t.items() if k != "graph"}
         floor = sum(per[k] * c for k, c in count.items())
+        alts = {k: v for k, v in per.items() if isinstance(k, tuple) and k[0] == "alt"}
         nodes = sum(count.values())
         gemms = sum(1 for n in model.graph.node if n.op_type in GEMMS)
         macs = 0
@@ -232,6 +243,12 @@ def main():
                 extra = f" (as Clip: {per[('Clip', shape, bc, v)]:.2f})"
             val = "" if v is None else f" {v:g}"
             print(f"| {op} | {shape} | {bc}{val} | {c} | {per[k]:.2f}{extra} | {per[k] * c:.1f} |")
+        if alts:
+            mish = sum(per[k] for k in count if k[1] == (b, 128) and (k[0], k[2], k[3]) in
+                       {("Min", "scalar", 20.0), ("Exp", "none", None), ("Div", "full", None)})
+            mish += 2 * per.get(("Add", (b, 128), "scalar", 2.0), 0.0) + 2 * per.get(("Mul", (b, 128), "full", None), 0.0)
+            print(f"the graph's Mish at width 128 (Min, Exp, 2 Add, 2 Mul, Div): {mish:.2f} us; a bit-changing rewrite could use "
+                  + ", ".join(f"{op} at width {w}: {alts[('alt', op, w)]:.2f} us" for op, w in ALTERNATIVES))
 
 
 if __name__ == "__main__":
