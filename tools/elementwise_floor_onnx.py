@@ -60,7 +60,8 @@ def main():
             continue
         out = shape[n.output[0]]
         if len(out) != 2 or out[0] != N:
-            raise SystemExit(f"{src}: node {n.name} ({n.op_type}) has output shape {out}, expected (batch, width)")
+            raise SystemExit(f"{src}: node {n.name} ({n.op_type}) has output shape {out}, expected (batch, width): "
+                             "give the body (noise_body.onnx), whose nodes all run on the samples")
         w = out[1]
         x = prev.get(w, f"x{w}")
         o = f"w{w}_{count[w]}"

@@ -3,8 +3,8 @@ a chain of as many `Add` nodes as the given noise_pred.onnx has nodes, x_{i+1} =
 on inputs x (batch, 128) and y (1, 128) (a row broadcast over the batch, as FiLM's scales
 and biases are). y is an input, not a constant, so ONNX Runtime cannot fold the chain
 away. The time of one call is then ONNX Runtime's cost per node (dispatch, allocation,
-one small elementwise kernel) times the node count, every node a row broadcast, the
-costliest elementwise kind the graph has: more than the graph's own elementwise nodes
+one small elementwise kernel) times the node count, every node a row broadcast, a kind
+that costs more than most of the graph's: more than the graph's own elementwise nodes
 cost, which `tools/elementwise_floor_onnx.py`'s graph (`elementwise_floor`) measures.
 
 Usage (from the repository root; needs the `onnx` package of rover/training/requirements.txt):

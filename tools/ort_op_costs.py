@@ -69,6 +69,12 @@ def shapes_at(model, feeds):
     return out
 
 
+def shape_of(shapes, name, node):
+    if name not in shapes:
+        raise SystemExit(f"no inferred shape for {name!r} (an input of node {node.name or node.op_type})")
+    return shapes[name]
+
+
 def kinds(model, shapes):
     """(op, output shape, broadcast) of every non-GEMM node, counted."""
     consts = {t.name: numpy_helper.to_array(t) for t in model.graph.initializer}
@@ -79,9 +85,13 @@ def kinds(model, shapes):
         if n.op_type in LAYOUT:
             layout[n.op_type] += 1
             continue
-        out = shapes.get(n.output[0], ())
+        out = shape_of(shapes, n.output[0], n)
         if n.op_type in BINARY and len(n.input) == 2:
-            s = shapes.get(n.input[1], ())
+            s = shape_of(shapes, n.input[1], n)
+            if shape_of(shapes, n.input[0], n) != out:
+                # The first input is the broadcast one (the condition path of
+                # noise_pred.onnx has one); timed as a same-shape node.
+                print(f"note: {n.name or n.op_type}: its first input broadcasts; timed as same-shape")
             b = "scalar" if int(np.prod(s or (1,))) == 1 else ("full" if s == out else "row")
             value = float(consts[n.input[1]].reshape(-1)[0]) if b == "scalar" and n.input[1] in consts else None
         else:
@@ -94,6 +104,9 @@ def chain(op, shape, bcast, value, n, opset=17):
     """A chain of n `op` nodes on `shape`, the second input broadcast as `bcast`."""
     rng = np.random.default_rng(0)
     x = helper.make_tensor_value_info("x", TensorProto.FLOAT, list(shape))
+    # A chain of Exp reaches inf after a few nodes; ONNX Runtime's Exp costs the same on
+    # it (a chain of Min(x, 20), Exp pairs less a chain of Min: 0.64 / 1.56 us per Exp at
+    # N = 8 / 50, the Exp chain 0.63 / 1.55).
     inputs, inits, feeds = [x], [], {"x": (rng.random(shape, dtype=np.float32) + 0.5)}
     if bcast == "full":
         inputs.append(helper.make_tensor_value_info("y", TensorProto.FLOAT, list(shape)))
@@ -221,14 +234,15 @@ def main():
         for n in model.graph.node:
             if n.op_type in GEMMS:
                 a, w = sh[n.input[0]], sh[n.input[1]]
-                macs += int(np.prod(a)) * w[-1]
+                trans_b = any(at.name == "transB" and at.i == 1 for at in n.attribute)
+                macs += int(np.prod(a)) * (w[0] if trans_b else w[-1])
         print(f"\n## batch {b}: {len(model.graph.node)} nodes: {gemms} GEMM, {nodes} elementwise, "
               f"{sum(layout.values())} layout ({dict(layout)}, not timed)")
         print(f"graph call {t['graph'] * 1e6:.1f} us; the non-GEMM nodes at their chains' cost {floor:.1f} us "
               f"({floor / (t['graph'] * 1e6):.0%} of the call); dispatch alone {per['dispatch (Add, 1 element)']:.2f} us per node")
         rest = t["graph"] * 1e6 - floor
-        print(f"the rest ({gemms} GEMM and {sum(layout.values())} layout nodes): {rest:.1f} us for {macs / 1e6:.2f} M MACs "
-              f"({macs / rest / 1e3:.1f} GMAC/s)")
+        rate = f"{macs / rest / 1e3:.1f} GMAC/s" if rest > 0 else "the chains cost more than the graph: the machine moved, run again"
+        print(f"the rest ({gemms} GEMM and {sum(layout.values())} layout nodes): {rest:.1f} us for {macs / 1e6:.2f} M MACs ({rate})")
         if args.peak_gmacs:
             at_peak = macs / (args.peak_gmacs * 1e3)
             print(f"at the peak ({args.peak_gmacs:g} GMAC/s) the MACs take {at_peak:.1f} us: the call runs at "

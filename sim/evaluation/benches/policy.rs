@@ -23,8 +23,9 @@
 //!   model's share of the peak;
 //! - `ort_node_floor`: ONNX Runtime's cost per graph node, on a chain of as many `Add`
 //!   nodes as `noise_pred.onnx` has nodes, each a row broadcast on the (N, 128)
-//!   activations of one call: every node the costliest elementwise kind, so more than
-//!   the graph's own elementwise nodes cost (`elementwise_floor` measures those);
+//!   activations of one call: every node a kind that costs more than most of the
+//!   graph's, so more than the graph's own elementwise nodes cost (`elementwise_floor`
+//!   measures those);
 //! - `elementwise_floor`: the noise body's own elementwise nodes (its 311 Mul, Add, Div,
 //!   Min, Exp and Pow nodes with their shapes and broadcasts, chained by width, no GEMM;
 //!   `benches/data/elementwise_floor.onnx`, written by `tools/elementwise_floor_onnx.py`)
