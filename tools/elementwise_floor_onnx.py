@@ -1,8 +1,9 @@
 """Writes the ONNX graph of `cargo bench -p evaluation --bench policy`'s
 `elementwise_floor`: every elementwise node of the noise predictor's body
-(`noise_body.onnx`), with the same op, the same output shape and the same broadcast of
-its second input (the same tensor, a row broadcast over the samples, or the node's own
-scalar constant), and none of its GEMMs. The nodes are chained by width (the body's
+(`noise_body.onnx`; Mish's clamp is a `Clip` there since split_condition.py v2), with
+the same op, the same output shape and the same broadcast of its second input (the same
+tensor, a row broadcast over the samples, or the node's own scalar constant), and none of
+its GEMMs. The nodes are chained by width (the body's
 activations are (N, 128), (N, 64) and (N, 8) matrices): x_{i+1} = op(x_i, y), one chain
 per width, in the body's order, joined by one Concat at the end. The inputs are the three
 starting matrices `x128`, `x64`, `x8` (also the same-shape second inputs) and the rows
@@ -66,7 +67,11 @@ def main():
         x = prev.get(w, f"x{w}")
         o = f"w{w}_{count[w]}"
         count[w] += 1
-        if n.op_type in BINARY and len(n.input) == 2:
+        if n.op_type == "Clip" and len(n.input) == 3 and not n.input[1] and n.input[2] in consts:
+            c = f"c{len(inits)}"
+            inits.append(numpy_helper.from_array(consts[n.input[2]].reshape(()).astype(np.float32), c))
+            nodes.append(helper.make_node("Clip", [x, "", c], [o], name=o))
+        elif n.op_type in BINARY and len(n.input) == 2:
             s = shape.get(n.input[1], ())
             if int(np.prod(s or (1,))) == 1:
                 c = f"c{len(inits)}"

@@ -9,8 +9,9 @@ shape, `row`: one row over the batch, as FiLM's scales and GroupNorm's bias; `sc
 dispatch and allocation, with nothing folded away. The sum over the graph's nodes of their
 kind's cost is the graph's elementwise floor at that batch; the whole graph is timed in the
 same run, interleaved with the chains, and so are the alternatives the graph could use
-without changing a bit of its output (`Clip` for `Min` with a constant) and a chain of
-single-element `Add` nodes (the dispatch alone).
+without changing a bit of its output (`Clip` for `Min` with a constant, and back: the
+shipped bodies have `Clip` since split_condition.py v2) and a chain of single-element
+`Add` nodes (the dispatch alone).
 
 Usage (from the repository root; the `onnx` and `onnxruntime` packages of
 rover/training/requirements.txt):
@@ -25,6 +26,12 @@ instead times what batching several drives' calls into one would give (an evalua
 running K drives in lock-step): K calls of N samples, each with its own condition row,
 against one call of K N samples with each sample's row, and checks that the batched
 call's rows are bit for bit the K calls' outputs.
+
+    .venv/bin/python tools/ort_op_costs.py NEW.onnx --against OLD.onnx --batch 8 50
+
+times two graphs of the same inputs against each other in one process (interleaved
+blocks of `--reps` calls, alternating which goes first; the median of the per-round
+ratios NEW / OLD) and checks that their outputs are bit for bit the same.
 """
 
 import argparse
@@ -86,6 +93,10 @@ def kinds(model, shapes):
             layout[n.op_type] += 1
             continue
         out = shape_of(shapes, n.output[0], n)
+        if n.op_type == "Clip" and len(n.input) == 3 and not n.input[1] and n.input[2] in consts:
+            # Clip(x, max = c): Mish's clamp as split_condition.py v2 writes it.
+            count[("Clip", out, "scalar", float(consts[n.input[2]].reshape(-1)[0]))] += 1
+            continue
         if n.op_type in BINARY and len(n.input) == 2:
             s = shape_of(shapes, n.input[1], n)
             if shape_of(shapes, n.input[0], n) != out:
@@ -187,6 +198,33 @@ def drives(path, batches, ks, rounds, reps):
             print(f"| {n} | {k} | {np.median(ta) * 1e6:.0f} | {np.median(tb) * 1e6:.0f} | {r:.2f} | {same} |")
 
 
+def against(new_path, old_path, batches, rounds, reps):
+    new, old = session(onnx.load(new_path).SerializeToString()), session(onnx.load(old_path).SerializeToString())
+    rng = np.random.default_rng(3)
+    print(f"| N | {old_path}, us | {new_path}, us | ratio (median of rounds) | outputs identical |")
+    print("|---|---|---|---|---|")
+    for b in batches:
+        feeds = {}
+        for i in onnx.load(new_path).graph.input:
+            dims = [d.dim_value if d.dim_value else None for d in i.type.tensor_type.shape.dim]
+            feeds[i.name] = rng.standard_normal([b if i.name == "sample" else 1] + dims[1:]).astype(np.float32)
+        same = all(np.array_equal(x.view(np.uint32), y.view(np.uint32))
+                   for x, y in zip(new.run(None, feeds), old.run(None, feeds)))
+        for s in (new, old):
+            for _ in range(50):
+                s.run(None, feeds)
+        tn, to = [], []
+        for r in range(rounds * 2):
+            order = [(new, tn), (old, to)] if r % 2 == 0 else [(old, to), (new, tn)]
+            for s, acc in order:
+                t0 = time.perf_counter()
+                for _ in range(reps):
+                    s.run(None, feeds)
+                acc.append((time.perf_counter() - t0) / reps)
+        ratio = float(np.median(np.array(tn) / np.array(to)))
+        print(f"| {b} | {np.median(to) * 1e6:.1f} | {np.median(tn) * 1e6:.1f} | {ratio:.3f} | {same} |")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("graph", help="the noise predictor's body (noise_body.onnx) or noise_pred.onnx")
@@ -197,7 +235,11 @@ def main():
     ap.add_argument("--peak-gmacs", type=float, help="one core's fp32 MAC peak (`cargo bench -p evaluation --bench policy -- fma_peak`): prints the share of it the graph could reach at most")
     ap.add_argument("--alternatives", action="store_true", help="also time the kernels a bit-changing rewrite could use (ALTERNATIVES)")
     ap.add_argument("--drives", type=int, nargs="+", help="time batching K drives' calls into one instead (see above)")
+    ap.add_argument("--against", help="time GRAPH against this graph of the same inputs instead (see above)")
     args = ap.parse_args()
+    if args.against:
+        against(args.graph, args.against, args.batch, args.rounds, args.reps)
+        return
     if args.drives:
         drives(args.graph, args.batch, args.drives, args.rounds, args.reps)
         return
@@ -221,6 +263,8 @@ def main():
             runs[(op, shape, bc, v)] = chain(op, shape, bc, v, args.chain)
             if op == "Min" and bc == "scalar":
                 runs[("Clip", shape, bc, v)] = chain("Clip", shape, bc, v, args.chain)
+            if op == "Clip":
+                runs[("Min", shape, bc, v)] = chain("Min", shape, bc, v, args.chain)
         if args.alternatives:
             for op, w in ALTERNATIVES:
                 runs[("alt", op, w)] = chain(op, (b, w), "none", None, args.chain, opset=18)
@@ -253,15 +297,17 @@ def main():
         for k, c in sorted(count.items(), key=lambda kv: -per[kv[0]] * kv[1]):
             op, shape, bc, v = k
             extra = ""
-            if ("Clip", shape, bc, v) in per:
+            if op == "Min" and ("Clip", shape, bc, v) in per:
                 extra = f" (as Clip: {per[('Clip', shape, bc, v)]:.2f})"
+            if op == "Clip" and ("Min", shape, bc, v) in per:
+                extra = f" (as Min: {per[('Min', shape, bc, v)]:.2f})"
             val = "" if v is None else f" {v:g}"
             print(f"| {op} | {shape} | {bc}{val} | {c} | {per[k]:.2f}{extra} | {per[k] * c:.1f} |")
         if alts:
             mish = sum(per[k] for k in count if k[1] == (b, 128) and (k[0], k[2], k[3]) in
-                       {("Min", "scalar", 20.0), ("Exp", "none", None), ("Div", "full", None)})
+                       {("Min", "scalar", 20.0), ("Clip", "scalar", 20.0), ("Exp", "none", None), ("Div", "full", None)})
             mish += 2 * per.get(("Add", (b, 128), "scalar", 2.0), 0.0) + 2 * per.get(("Mul", (b, 128), "full", None), 0.0)
-            print(f"the graph's Mish at width 128 (Min, Exp, 2 Add, 2 Mul, Div): {mish:.2f} us; a bit-changing rewrite could use "
+            print(f"the graph's Mish at width 128 (Min or Clip, Exp, 2 Add, 2 Mul, Div): {mish:.2f} us; a bit-changing rewrite could use "
                   + ", ".join(f"{op} at width {w}: {alts[('alt', op, w)]:.2f} us" for op, w in ALTERNATIVES))
 
 

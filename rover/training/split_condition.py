@@ -16,7 +16,11 @@ What it writes, from DIR/noise_pred.onnx (nodes and weights copied, nothing reco
   FiLM Split and the U-Net (cond is 1, shared by every sample, or batch).
 
 `body(sample, cond(t, z))` computes the same nodes on the same values as `noise_pred(sample,
-t, z)`; the split is refused unless eps is **identical** (bit for bit) to noise_pred.onnx's on
+t, z)`, with one exchange: each `Min(x, c)` of a constant `c` (Mish's clamp at 20) is
+written as `Clip(x, max = c)`, the same IEEE minimum in ONNX Runtime's faster kernel
+(0.79 against 1.33 us per (50, 128) node; `tools/ort_op_costs.py`,
+docs/performance.md, "The noise predictor's floor, node kind by node kind"). The split is
+refused unless eps is **identical** (bit for bit) to noise_pred.onnx's on
 the fixtures and on random inputs at batches 1, 8, 50 and 200, with the condition rows of all
 T steps computed in one call of `noise_cond.onnx` (ONNX Runtime's Gemm computes a row the
 same way whatever the number of rows; checked here, not assumed). It records the split in
@@ -42,7 +46,7 @@ from onnx import helper
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from split_encoder import session  # noqa: E402
 
-TAG = "split_condition.py v1"
+TAG = "split_condition.py v2"  # v2: Min(x, constant) as Clip
 NEEDS = "optimize_onnx.py v2"
 
 
@@ -81,6 +85,11 @@ def split(model):
         m.ir_version = model.ir_version
         return m
 
+    # Clip's bound must be a scalar (a tensor of no dimensions), and an input (opset 11 on).
+    opset = max((o.version for o in model.opset_import if o.domain in ("", "ai.onnx")), default=0)
+    scalars = {i.name for i in g.initializer if len(i.dims) == 0} if opset >= 11 else set()
+    cond_nodes = [_clip_for_min(n, scalars) for n in cond_nodes]
+    body_nodes = [_clip_for_min(n, scalars) for n in body_nodes]
     cond = graph(cond_nodes, [ins["timestep"], ins["latent"]], [film_info], "noise_cond")
     cond.graph.node.append(helper.make_node("Identity", [film], ["film"], name="/cond/out"))
     body_nodes = [_renamed(n, film, "film") for n in body_nodes]
@@ -88,6 +97,14 @@ def split(model):
     for m in (cond, body):
         onnx.checker.check_model(m)
     return cond, body, width
+
+
+def _clip_for_min(node, scalars):
+    """`Min(x, c)` with `c` a scalar initializer as `Clip(x, max = c)` (the same values:
+    both are the IEEE minimum of x and c); any other node as it is."""
+    if node.op_type != "Min" or len(node.input) != 2 or node.input[1] not in scalars:
+        return node
+    return helper.make_node("Clip", [node.input[0], "", node.input[1]], list(node.output), name=node.name)
 
 
 def _renamed(node, old, new):

@@ -27,7 +27,7 @@
 //!   graph's, so more than the graph's own elementwise nodes cost (`elementwise_floor`
 //!   measures those);
 //! - `elementwise_floor`: the noise body's own elementwise nodes (its 311 Mul, Add, Div,
-//!   Min, Exp and Pow nodes with their shapes and broadcasts, chained by width, no GEMM;
+//!   Clip, Exp and Pow nodes with their shapes and broadcasts, chained by width, no GEMM;
 //!   `benches/data/elementwise_floor.onnx`, written by `tools/elementwise_floor_onnx.py`)
 //!   at N = 1, 8, 50 and 200: what ONNX Runtime spends on them in a call, so that
 //!   `noise_step` minus it is what the GEMMs and the rest take, and the MACs at
