@@ -26,13 +26,16 @@ Usage (from the repository root; the `onnx` package of rover/training/requiremen
 import collections
 import sys
 
+from pathlib import Path
+
 import numpy as np
 import onnx
-from onnx import TensorProto, helper, numpy_helper, shape_inference
+from onnx import TensorProto, helper, numpy_helper
 
-GEMMS = {"Gemm", "MatMul"}
-LAYOUT = {"Reshape", "Concat", "Split", "Identity", "Unsqueeze", "Squeeze", "Transpose", "Shape"}
-BINARY = {"Add", "Mul", "Div", "Sub", "Min", "Max", "Pow"}
+# The node kinds as tools/ort_op_costs.py reads them (one classification for both).
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from ort_op_costs import classify, feeds_at, shapes_at  # noqa: E402
+
 N = 50  # any batch: only the widths are read from the inferred shapes
 
 
@@ -41,25 +44,16 @@ def main():
         raise SystemExit(__doc__)
     src, dst = sys.argv[1], sys.argv[2]
     ref = onnx.load(src)
-    m = onnx.ModelProto()
-    m.CopyFrom(ref)
-    for i in m.graph.input:
-        d = i.type.tensor_type.shape.dim
-        d[0].Clear()
-        d[0].dim_value = N if i.name == "sample" else 1
-    m = shape_inference.infer_shapes(m)
-    shape = {v.name: tuple(d.dim_value for d in v.type.tensor_type.shape.dim)
-             for v in list(m.graph.value_info) + list(m.graph.input) + list(m.graph.output)}
+    shape = shapes_at(ref, feeds_at(ref, N, np.random.default_rng(0)))
     consts = {t.name: numpy_helper.to_array(t) for t in ref.graph.initializer}
-    for t in ref.graph.initializer:
-        shape[t.name] = tuple(t.dims)
     nodes, inits = [], []
     prev = {}
     count = collections.Counter()
     for n in ref.graph.node:
-        if n.op_type in GEMMS or n.op_type in LAYOUT:
+        kind = classify(n, shape, consts)
+        if kind is None:
             continue
-        out = shape[n.output[0]]
+        op, out, bcast, value = kind
         if len(out) != 2 or out[0] != N:
             raise SystemExit(f"{src}: node {n.name} ({n.op_type}) has output shape {out}, expected (batch, width): "
                              "give the body (noise_body.onnx), whose nodes all run on the samples")
@@ -67,24 +61,15 @@ def main():
         x = prev.get(w, f"x{w}")
         o = f"w{w}_{count[w]}"
         count[w] += 1
-        if n.op_type == "Clip" and len(n.input) == 3 and not n.input[1] and n.input[2] in consts:
+        if bcast == "scalar":
             c = f"c{len(inits)}"
-            inits.append(numpy_helper.from_array(consts[n.input[2]].reshape(()).astype(np.float32), c))
-            nodes.append(helper.make_node("Clip", [x, "", c], [o], name=o))
-        elif n.op_type in BINARY and len(n.input) == 2:
-            s = shape.get(n.input[1], ())
-            if int(np.prod(s or (1,))) == 1:
-                c = f"c{len(inits)}"
-                value = consts[n.input[1]].reshape(()) if n.input[1] in consts else np.array(1.0, np.float32)
-                inits.append(numpy_helper.from_array(value.astype(np.float32), c))
-                second = c
-            elif s == out:
-                second = f"x{w}"
-            else:
-                second = f"r{w}"
-            nodes.append(helper.make_node(n.op_type, [x, second], [o], name=o))
+            inits.append(numpy_helper.from_array(np.array(1.0 if value is None else value, np.float32), c))
+            nodes.append(helper.make_node("Clip", [x, "", c], [o], name=o) if op == "Clip"
+                         else helper.make_node(op, [x, c], [o], name=o))
+        elif bcast in ("full", "row"):
+            nodes.append(helper.make_node(op, [x, f"x{w}" if bcast == "full" else f"r{w}"], [o], name=o))
         elif len(n.input) == 1:
-            nodes.append(helper.make_node(n.op_type, [x], [o], name=o))
+            nodes.append(helper.make_node(op, [x], [o], name=o))
         else:
             raise SystemExit(f"{src}: node {n.name} ({n.op_type}) has {len(n.input)} inputs")
         prev[w] = o

@@ -82,32 +82,47 @@ def shape_of(shapes, name, node):
     return shapes[name]
 
 
+def feeds_at(model, b, rng):
+    """Random inputs at batch b: `sample` has b rows; a shared condition input (`film`,
+    `timestep`, `latent`) has one row, as the planner passes it."""
+    feeds = {}
+    for i in model.graph.input:
+        dims = [d.dim_value if d.dim_value else None for d in i.type.tensor_type.shape.dim]
+        feeds[i.name] = rng.standard_normal([b if i.name == "sample" else 1] + dims[1:]).astype(np.float32)
+    return feeds
+
+
+def classify(n, shapes, consts):
+    """An elementwise node's kind: (op, output shape, how its second input broadcasts,
+    the scalar constant's value or None); None for a GEMM or a layout node."""
+    if n.op_type in GEMMS or n.op_type in LAYOUT:
+        return None
+    out = shape_of(shapes, n.output[0], n)
+    if n.op_type == "Clip" and len(n.input) == 3 and not n.input[1] and n.input[2] in consts:
+        # Clip(x, max = c): Mish's clamp as split_condition.py v2 writes it.
+        return ("Clip", out, "scalar", float(consts[n.input[2]].reshape(-1)[0]))
+    if n.op_type in BINARY and len(n.input) == 2:
+        s = shape_of(shapes, n.input[1], n)
+        if shape_of(shapes, n.input[0], n) != out:
+            # The first input is the broadcast one (the condition path of
+            # noise_pred.onnx has one); timed as a same-shape node.
+            print(f"note: {n.name or n.op_type}: its first input broadcasts; timed as same-shape")
+        b = "scalar" if int(np.prod(s or (1,))) == 1 else ("full" if s == out else "row")
+        value = float(consts[n.input[1]].reshape(-1)[0]) if b == "scalar" and n.input[1] in consts else None
+        return (n.op_type, out, b, value)
+    return (n.op_type, out, "none", None)
+
+
 def kinds(model, shapes):
-    """(op, output shape, broadcast) of every non-GEMM node, counted."""
+    """(op, output shape, broadcast, value) of every non-GEMM node, counted."""
     consts = {t.name: numpy_helper.to_array(t) for t in model.graph.initializer}
     count, layout = collections.Counter(), collections.Counter()
     for n in model.graph.node:
-        if n.op_type in GEMMS:
-            continue
         if n.op_type in LAYOUT:
             layout[n.op_type] += 1
-            continue
-        out = shape_of(shapes, n.output[0], n)
-        if n.op_type == "Clip" and len(n.input) == 3 and not n.input[1] and n.input[2] in consts:
-            # Clip(x, max = c): Mish's clamp as split_condition.py v2 writes it.
-            count[("Clip", out, "scalar", float(consts[n.input[2]].reshape(-1)[0]))] += 1
-            continue
-        if n.op_type in BINARY and len(n.input) == 2:
-            s = shape_of(shapes, n.input[1], n)
-            if shape_of(shapes, n.input[0], n) != out:
-                # The first input is the broadcast one (the condition path of
-                # noise_pred.onnx has one); timed as a same-shape node.
-                print(f"note: {n.name or n.op_type}: its first input broadcasts; timed as same-shape")
-            b = "scalar" if int(np.prod(s or (1,))) == 1 else ("full" if s == out else "row")
-            value = float(consts[n.input[1]].reshape(-1)[0]) if b == "scalar" and n.input[1] in consts else None
-        else:
-            b, value = "none", None
-        count[(n.op_type, out, b, value)] += 1
+        k = classify(n, shapes, consts)
+        if k is not None:
+            count[k] += 1
     return count, layout
 
 
@@ -166,9 +181,10 @@ def time_rounds(runs, rounds, reps):
 
 
 def drives(path, batches, ks, rounds, reps):
-    s = session(onnx.load(path).SerializeToString())
+    model = onnx.load(path)
+    s = session(model.SerializeToString())
     rng = np.random.default_rng(2)
-    film = [i for i in onnx.load(path).graph.input if i.name == "film"]
+    film = [i for i in model.graph.input if i.name == "film"]
     if not film:
         raise SystemExit(f"{path}: --drives needs the body (noise_body.onnx), whose input `film` is the condition row")
     width = film[0].type.tensor_type.shape.dim[1].dim_value
@@ -199,15 +215,13 @@ def drives(path, batches, ks, rounds, reps):
 
 
 def against(new_path, old_path, batches, rounds, reps):
-    new, old = session(onnx.load(new_path).SerializeToString()), session(onnx.load(old_path).SerializeToString())
+    new_model = onnx.load(new_path)
+    new, old = session(new_model.SerializeToString()), session(onnx.load(old_path).SerializeToString())
     rng = np.random.default_rng(3)
     print(f"| N | {old_path}, us | {new_path}, us | ratio (median of rounds) | outputs identical |")
     print("|---|---|---|---|---|")
     for b in batches:
-        feeds = {}
-        for i in onnx.load(new_path).graph.input:
-            dims = [d.dim_value if d.dim_value else None for d in i.type.tensor_type.shape.dim]
-            feeds[i.name] = rng.standard_normal([b if i.name == "sample" else 1] + dims[1:]).astype(np.float32)
+        feeds = feeds_at(new_model, b, rng)
         same = all(np.array_equal(x.view(np.uint32), y.view(np.uint32))
                    for x, y in zip(new.run(None, feeds), old.run(None, feeds)))
         for s in (new, old):
@@ -246,15 +260,7 @@ def main():
     model = onnx.load(args.graph)
     rng = np.random.default_rng(1)
     for b in args.batch:
-        feeds = {}
-        for i in model.graph.input:
-            dims = [d.dim_value if d.dim_value else None for d in i.type.tensor_type.shape.dim]
-            name = i.name
-            # The batch dimension is the first; a shared condition input (`film`,
-            # `timestep`, `latent`) has one row, as the planner passes it.
-            rows = b if name == "sample" else 1
-            shape = [rows] + [d for d in dims[1:]]
-            feeds[name] = rng.standard_normal(shape).astype(np.float32)
+        feeds = feeds_at(model, b, rng)
         sh = shapes_at(model, feeds)
         count, layout = kinds(model, sh)
         runs = {"graph": (session(model.SerializeToString()), feeds)}
